@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
-__all__ = ["VusrpError", "ConfigError", "InputError"]
+__all__ = [
+    "VusrpError",
+    "ConfigError",
+    "InputError",
+    "FrameError",
+    "DeviceNotFound",
+    "SecurityError",
+    "StreamTimeout",
+]
 
 
 class VusrpError(Exception):
@@ -15,3 +23,19 @@ class ConfigError(VusrpError, ValueError):
 
 class InputError(VusrpError, ValueError):
     """Input data (a file, a frame, a sample buffer) is malformed (names what and where)."""
+
+
+class FrameError(InputError):
+    """A wire frame is malformed: bad magic, unknown version, wrong sizes (names the field)."""
+
+
+class SecurityError(ConfigError):
+    """A request that would weaken security (a wildcard bind, a missing key) was refused."""
+
+
+class DeviceNotFound(VusrpError, LookupError):
+    """No device matches the device arguments (UHD raises ``LookupError`` for this)."""
+
+
+class StreamTimeout(VusrpError, TimeoutError):
+    """A blocking stream operation gave up after its timeout."""

@@ -1,0 +1,191 @@
+"""Reader for the shared flight format (one CSV row per sounder period, a JSON sidecar).
+
+Columns: ``t_s,time_local,lat_deg,lon_deg,alt_m,roll_deg,pitch_deg,yaw_deg,speed_mps,vz_mps,
+power_db,quality_db``; ``alt_m`` is above the take-off point. The sidecar (same name, ``.json``)
+gives ``rover_lat_deg``, ``rover_lon_deg`` and optionally ``rover_antenna_height_m`` (1.5 m).
+``power_db``/``quality_db`` are optional (a planned trajectory has none) and ``time_local``,
+``speed_mps``, ``vz_mps`` may be missing. Broken files raise :class:`InputError` naming the file,
+the line and the column.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .geometry import EnuFrame, Pose, PoseTrack
+
+__all__ = ["Flight", "read_flight", "read_sidecar", "REQUIRED_COLUMNS", "write_measurements"]
+
+REQUIRED_COLUMNS = ("t_s", "lat_deg", "lon_deg", "alt_m", "roll_deg", "pitch_deg", "yaw_deg")
+OPTIONAL_COLUMNS = ("speed_mps", "vz_mps", "power_db", "quality_db")
+DEFAULT_ROVER_HEIGHT_M = 1.5
+
+
+@dataclass
+class Flight:
+    """One flight: the UAV trajectory in the ENU frame of its take-off point, and the rover.
+
+    ``power_db``/``quality_db`` are ``None`` when the file has no measurements.
+    """
+
+    path: Path
+    frame: EnuFrame
+    track: PoseTrack
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    rover_pose: Pose
+    power_db: np.ndarray | None = None
+    quality_db: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.path.stem
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return self.track.t_s
+
+    def __len__(self) -> int:
+        return len(self.track)
+
+    def geometry(self) -> dict[str, np.ndarray]:
+        """3-D distance (m) and elevation (deg) of the UAV seen from the rover antenna, per row."""
+        d = np.stack([self.track.east_m - self.rover_pose.east_m, self.track.north_m - self.rover_pose.north_m,
+                      self.track.up_m - self.rover_pose.up_m], axis=-1)
+        horiz = np.hypot(d[:, 0], d[:, 1])
+        return {"distance_m": np.linalg.norm(d, axis=-1), "elevation_deg": np.degrees(np.arctan2(d[:, 2], horiz)),
+                "horizontal_m": horiz}
+
+
+def read_sidecar(csv_path: str | Path) -> dict:
+    """The JSON sidecar beside a flight CSV (validated: rover position present and numeric)."""
+    path = Path(csv_path).with_suffix(".json")
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise InputError(f"{path}: sidecar with the rover position not found (needed beside {csv_path})") from exc
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read the JSON sidecar: {exc}") from exc
+    if not isinstance(meta, dict):
+        raise InputError(f"{path}: the sidecar must be a JSON object")
+    for key, lo, hi in (("rover_lat_deg", -90, 90), ("rover_lon_deg", -180, 360)):
+        v = meta.get(key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
+            raise InputError(f"{path}: {key} = {v!r}: must be a number in [{lo}, {hi}]")
+    h = meta.get("rover_antenna_height_m", DEFAULT_ROVER_HEIGHT_M)
+    if isinstance(h, bool) or not isinstance(h, (int, float)) or not 0 <= h < 1000:
+        raise InputError(f"{path}: rover_antenna_height_m = {h!r}: must be a number in [0, 1000)")
+    meta["rover_antenna_height_m"] = float(h)
+    return meta
+
+
+def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None) -> Flight:
+    """Read a flight CSV (and its sidecar, unless ``rover=(lat, lon)`` is given).
+
+    The ENU frame is anchored at the first row's position (the take-off point); ``up_m`` is
+    ``alt_m``. Horizontal velocities come from the positions (central differences), the vertical
+    one from ``vz_mps`` when present.
+    """
+    path = Path(path)
+    try:
+        fh = path.open(newline="", encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot open flight file: {exc.strerror or exc}") from exc
+    with fh:
+        reader = csv.reader(fh)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise InputError(f"{path}: empty file (expected a header line)") from None
+        except (csv.Error, UnicodeDecodeError) as exc:
+            raise InputError(f"{path}:1: cannot parse the header: {exc}") from exc
+        header = [h.strip() for h in header]
+        missing = [c for c in REQUIRED_COLUMNS if c not in header]
+        if missing:
+            raise InputError(f"{path}:1: missing column(s) {', '.join(missing)} (have: {', '.join(header)})")
+        wanted = REQUIRED_COLUMNS + tuple(c for c in OPTIONAL_COLUMNS if c in header)
+        index = [header.index(c) for c in wanted]
+        rows: list[list[float]] = []
+        line = 1
+        try:
+            for line, row in enumerate(reader, start=2):
+                if not row or (len(row) == 1 and not row[0].strip()):
+                    continue
+                if len(row) < len(header):
+                    raise InputError(f"{path}:{line}: {len(row)} fields, expected {len(header)}")
+                vals = []
+                for col, i in zip(wanted, index):
+                    text = row[i].strip()
+                    try:
+                        v = float(text)
+                    except ValueError:
+                        raise InputError(f"{path}:{line}: column {col}: {text!r} is not a number") from None
+                    if not math.isfinite(v) and col in REQUIRED_COLUMNS:
+                        raise InputError(f"{path}:{line}: column {col}: {text!r} is not finite")
+                    vals.append(v)
+                rows.append(vals)
+        except (csv.Error, UnicodeDecodeError) as exc:
+            raise InputError(f"{path}:{line}: cannot parse: {exc}") from exc
+    if len(rows) < 2:
+        raise InputError(f"{path}: need at least 2 data rows, found {len(rows)}")
+    data = np.asarray(rows, dtype=np.float64)
+    col = {c: data[:, k] for k, c in enumerate(wanted)}
+    t = col["t_s"]
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        raise InputError(f"{path}:{_line_of(bad[0] + 1)}: t_s = {t[bad[0] + 1]!r} does not increase "
+                         f"(previous {t[bad[0]]!r})")
+    for c, lo, hi in (("lat_deg", -90, 90), ("lon_deg", -180, 360)):
+        out = np.flatnonzero((col[c] < lo) | (col[c] > hi))
+        if out.size:
+            raise InputError(f"{path}:{_line_of(out[0])}: column {c}: {col[c][out[0]]!r} out of [{lo}, {hi}]")
+    if rover is None:
+        meta = read_sidecar(path)
+        rover_lat, rover_lon = meta["rover_lat_deg"], meta["rover_lon_deg"]
+    else:
+        meta = {"rover_lat_deg": rover[0], "rover_lon_deg": rover[1], "rover_antenna_height_m": DEFAULT_ROVER_HEIGHT_M}
+        rover_lat, rover_lon = rover
+    frame = EnuFrame(float(col["lat_deg"][0]), float(col["lon_deg"][0]), 0.0)
+    e, n, _ = frame.to_enu(col["lat_deg"], col["lon_deg"], np.zeros_like(t))
+    re_, rn, _ = frame.to_enu(rover_lat, rover_lon, 0.0)
+    rover_pose = Pose(t_s=0.0, east_m=float(re_), north_m=float(rn), up_m=meta["rover_antenna_height_m"])
+    vu = col.get("vz_mps")
+    if vu is not None and not np.all(np.isfinite(vu)):
+        vu = None
+    track = PoseTrack(t, e, n, col["alt_m"], col["roll_deg"], col["pitch_deg"], col["yaw_deg"],
+                      ve_mps=_smooth_gradient(e, t), vn_mps=_smooth_gradient(n, t),
+                      vu_mps=vu if vu is not None else _smooth_gradient(col["alt_m"], t))
+    return Flight(path=path, frame=frame, track=track, lat_deg=col["lat_deg"], lon_deg=col["lon_deg"],
+                  rover_pose=rover_pose, power_db=col.get("power_db"), quality_db=col.get("quality_db"), meta=meta)
+
+
+def _line_of(row_index: int) -> int:
+    return int(row_index) + 2  # header is line 1 (assumes no blank lines before the row)
+
+
+def _smooth_gradient(x: np.ndarray, t: np.ndarray, window_s: float = 0.5) -> np.ndarray:
+    """Velocity from positions over +-window_s/2 (GPS positions are quantised)."""
+    lo = np.searchsorted(t, t - window_s / 2)
+    hi = np.minimum(np.searchsorted(t, t + window_s / 2, side="right") - 1, t.size - 1)
+    dt = t[hi] - t[lo]
+    return np.where(dt > 0, (x[hi] - x[lo]) / np.where(dt > 0, dt, 1.0), 0.0)
+
+
+def write_measurements(path: str | Path, t_s, power_db, quality_db) -> None:
+    """Write ``t_s,power_db,quality_db`` rows (the replay output format)."""
+    path = Path(path)
+    try:
+        with path.open("w", encoding="utf-8", newline="") as fh:
+            fh.write("t_s,power_db,quality_db\n")
+            for t, p, q in zip(t_s, power_db, quality_db):
+                fh.write(f"{t:.6f},{p:.4f},{q:.4f}\n")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write: {exc.strerror or exc}") from exc

@@ -1,0 +1,325 @@
+"""One transmitter -> one receiver: a channel realisation, and its two fidelities.
+
+``Link(profile, tx_pose, rng)`` *generates* the realisation: the transmit-level draw, the
+shadowing field, the fading scatterers, the dropout process, the carrier offset and the noise
+stream, each from its own child of ``rng``. ``state`` evaluates the realisation at a receiver
+pose; ``measure`` turns it into what the sounder would report (measurement fidelity) and
+``apply_iq`` applies it to a block of complex64 samples (IQ fidelity). Both read the same
+realisation, so they agree (``tests/test_channel_fidelity.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sounder.config import SounderConfig
+
+from . import _kernels
+from .antenna import pattern_gain_db
+from .dropout import DropoutProcess
+from .errors import ConfigError, InputError
+from .estimator import REF_POWER_DB, estimate, iq_noise_to_bin_db, snr_chip_db
+from .fading import RicianFading
+from .geometry import Pose, PoseTrack, interpolate_pose, ray_angles_in_body
+from .profile import Profile, load_profile
+from .propagation import (fresnel_reflection, free_space_gain_db, roughness_factor, two_ray_geometry,
+                          wavelength_m)
+from .shadowing import ShadowField
+
+__all__ = ["Link", "LinkState", "BOLTZMANN_DBM_HZ"]
+
+BOLTZMANN_DBM_HZ = 10.0 * math.log10(1.380649e-23) + 30.0  # dBm per hertz per kelvin
+GRID_STEP = 256  # samples between complex channel-gain points in apply_iq (fading resolution)
+COARSE_STEP = 8192  # samples between geometry evaluations in apply_iq
+
+
+@dataclass(frozen=True)
+class LinkState:
+    """The realisation evaluated at one receiver pose (all gains in dB).
+
+    ``signal_db`` is the ``power_db`` the sounder would read without noise; ``noise_bin_db``
+    its per-bin correlation noise; ``iq_gain_db`` the amplitude gain applied to the IQ and
+    ``iq_noise_db`` the IQ noise variance per complex sample.
+    """
+
+    t_s: float
+    distance_m: float
+    elevation_deg: float
+    azimuth_deg: float
+    free_space_db: float
+    antenna_tx_db: float
+    antenna_rx_db: float
+    ground_db: float
+    airframe_db: float
+    shadowing_db: float
+    fading_db: float
+    dropped: bool
+    path_gain_db: float
+    iq_gain_db: float
+    iq_noise_db: float
+    signal_db: float
+    noise_bin_db: float
+    snr_db: float
+    doppler_hz: float
+    max_doppler_hz: float
+
+    def to_dict(self) -> dict:
+        """Plain-Python dict."""
+        return {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in self.__dict__.items()}
+
+
+def _as_arrays(poses) -> dict[str, np.ndarray]:
+    if isinstance(poses, Pose):
+        poses = [poses]
+    if isinstance(poses, PoseTrack):
+        return {"t_s": poses.t_s, **{f: getattr(poses, f) for f in PoseTrack.FIELDS}}
+    if isinstance(poses, dict):
+        return {k: np.atleast_1d(np.asarray(v, dtype=np.float64)) for k, v in poses.items()}
+    return {f: np.array([getattr(p, f) for p in poses], dtype=np.float64) for f in ("t_s",) + PoseTrack.FIELDS}
+
+
+class Link:
+    """A channel realisation between one TX and one RX.
+
+    Parameters
+    ----------
+    profile : Profile or str or path
+        The channel description (a name or path is loaded with :func:`load_profile`).
+    tx_pose : Pose
+        The transmitter (the rover: ``up_m`` is its antenna height above the home point).
+    rng : numpy.random.Generator
+        Seeds the whole realisation (a seed reproduces it bit for bit).
+    sounder : SounderConfig
+        The waveform (sample rate and code length for both fidelities).
+    """
+
+    def __init__(self, profile, tx_pose: Pose, rng: np.random.Generator, *, sounder: SounderConfig = SounderConfig()):
+        if not isinstance(rng, np.random.Generator):
+            raise ConfigError(f"Link: rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        if not isinstance(tx_pose, Pose):
+            raise ConfigError(f"Link: tx_pose must be a channel.Pose, got {type(tx_pose).__name__}")
+        self.profile: Profile = load_profile(profile)
+        self.tx_pose = tx_pose
+        self.sounder = sounder
+        p = self.profile
+        level_rng, shadow_rng, fading_rng, dropout_rng, noise_rng, est_rng = rng.spawn(6)
+        self.tx_level_db = float(level_rng.normal(0.0, p.link.tx_level_sigma_db)) if p.link.tx_level_sigma_db else 0.0
+        self.cfo_hz = p.impairments.cfo_hz + (float(level_rng.normal(0.0, p.impairments.cfo_sigma_hz))
+                                              if p.impairments.cfo_sigma_hz else 0.0)
+        self.shadow = ShadowField(p.shadowing.sigma_db, p.shadowing.correlation_m, shadow_rng, p.shadowing.n_components)
+        self.fading = RicianFading(p.fading.k_factor_db, p.fading.n_sinusoids, fading_rng) if p.fading.enabled else None
+        d = p.dropout
+        self.dropout = DropoutProcess(d.rate_hz, d.rate_per_mps, d.rate_per_dps, d.mean_duration_s, dropout_rng)
+        self.noise_seed = np.uint64(noise_rng.integers(0, 2 ** 63))
+        self._est_rng = est_rng
+        self.wavelength_m = wavelength_m(p.link.carrier_hz)
+        if p.noise.enabled:
+            bw = p.noise.bandwidth_hz or sounder.sample_rate_hz
+            noise_dbm = BOLTZMANN_DBM_HZ + 10 * math.log10(p.noise.temperature_k * bw) + p.noise.noise_figure_db
+            self.iq_noise_db = noise_dbm + p.link.iq_scale_db
+        else:
+            self.iq_noise_db = -math.inf
+        self.noise_bin_db = float(iq_noise_to_bin_db(self.iq_noise_db, sounder))
+        # streaming state shared by both fidelities
+        self._last_turn = None  # (t, yaw)
+        self._iq_state = np.zeros(4, dtype=np.float64)
+        self._iq_counter = np.uint64(0)
+        self._iq_fading_cycles = 0.0
+
+    # ---- the realisation at receiver poses ------------------------------------------------
+    def _large_scale(self, a: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        p = self.profile
+        tx = self.tx_pose.position_m
+        rx = np.stack([a["east_m"], a["north_m"], a["up_m"]], axis=-1)
+        ray = rx - tx  # leaves the TX towards the RX
+        dist = np.linalg.norm(ray, axis=-1)
+        horiz = np.hypot(ray[:, 0], ray[:, 1])
+        elev = np.degrees(np.arctan2(ray[:, 2], horiz))
+        azim = np.degrees(np.arctan2(ray[:, 0], ray[:, 1])) % 360.0
+        fs = free_space_gain_db(dist, p.link.carrier_hz, p.link.distance_exponent) if p.link.free_space \
+            else np.zeros_like(dist)
+        ant = p.antenna
+
+        def tx_theta(direction):  # the rover's antenna is fixed in the world frame
+            z = direction[:, 2] / np.maximum(np.linalg.norm(direction, axis=-1), 1e-12)
+            z = z if ant.tx_axis == "up" else -z
+            return np.degrees(np.arccos(np.clip(z, -1.0, 1.0)))
+
+        def rx_theta(direction):  # direction from the RX towards where the wave comes from
+            if ant.attitude:
+                th, _ = ray_angles_in_body(direction, a["roll_deg"], a["pitch_deg"], a["yaw_deg"],
+                                           axis="down" if ant.rx_axis == "down" else "up")
+                return th
+            z = direction[:, 2] / np.maximum(np.linalg.norm(direction, axis=-1), 1e-12)
+            z = z if ant.rx_axis == "up" else -z
+            return np.degrees(np.arccos(np.clip(z, -1.0, 1.0)))
+
+        g_tx = pattern_gain_db(ant.tx_pattern, tx_theta(ray))
+        g_rx = pattern_gain_db(ant.rx_pattern, rx_theta(-ray))
+        ground = np.zeros_like(dist)
+        if p.ground.enabled:
+            g = p.ground
+            d1, d2, psi, image = two_ray_geometry(tx, rx, g.ground_up_m)
+            refl_ray = image - tx
+            image_tx = tx.copy()
+            image_tx[2] = g.ground_up_m - (tx[2] - g.ground_up_m)
+            g_tx2 = pattern_gain_db(ant.tx_pattern, tx_theta(refl_ray))
+            g_rx2 = pattern_gain_db(ant.rx_pattern, rx_theta(image_tx - rx))
+            gamma = fresnel_reflection(psi, p.link.carrier_hz, g.rel_permittivity, g.conductivity_s_m, g.polarization)
+            gamma = gamma * roughness_factor(psi, p.link.carrier_hz, g.roughness_m)
+            k = 2.0 * np.pi / self.wavelength_m
+            ratio = 10.0 ** ((g_tx2 + g_rx2 - g_tx - g_rx) / 20.0) * (d1 / d2) * gamma * np.exp(-1j * k * (d2 - d1))
+            ground = 20.0 * np.log10(np.maximum(np.abs(1.0 + ratio), 1e-6))
+        airframe = np.zeros_like(dist)
+        if ant.airframe_elevation_deg:
+            airframe = np.interp(elev, ant.airframe_elevation_deg, ant.airframe_gain_db)
+        shadow = self.shadow(rx) if p.shadowing.sigma_db else np.zeros_like(dist)
+        v_rel = np.stack([a["ve_mps"], a["vn_mps"], a["vu_mps"]], axis=-1) - self.tx_pose.velocity_mps
+        unit = ray / np.maximum(dist, 1e-9)[:, None]
+        doppler = -(v_rel * unit).sum(axis=-1) / self.wavelength_m
+        max_doppler = np.linalg.norm(v_rel, axis=-1) / self.wavelength_m + p.fading.min_doppler_hz
+        return {"distance_m": dist, "elevation_deg": elev, "azimuth_deg": azim, "free_space_db": fs,
+                "antenna_tx_db": g_tx, "antenna_rx_db": g_rx, "ground_db": ground, "airframe_db": airframe,
+                "shadowing_db": shadow, "doppler_hz": doppler, "max_doppler_hz": max_doppler}
+
+    def _turn_rates(self, a: dict[str, np.ndarray]) -> np.ndarray:
+        t, yaw = a["t_s"], a["yaw_deg"]
+        prev_t, prev_yaw = self._last_turn if self._last_turn is not None else (t[0], yaw[0])
+        tt = np.concatenate([[prev_t], t])
+        yy = np.concatenate([[prev_yaw], yaw])
+        dy = (np.diff(yy) + 180.0) % 360.0 - 180.0
+        dt = np.diff(tt)
+        rate = np.where(dt > 0, dy / np.where(dt > 0, dt, 1.0), 0.0)
+        self._last_turn = (float(t[-1]), float(yaw[-1]))
+        return rate
+
+    def _evaluate(self, a: dict[str, np.ndarray], *, period_s: float) -> dict[str, np.ndarray]:
+        """Every component at times ``a["t_s"]`` (increasing), advancing the streaming parts."""
+        p = self.profile
+        c = self._large_scale(a)
+        n = a["t_s"].size
+        fading_db = np.zeros(n)
+        if self.fading is not None:
+            cyc_end = np.empty(n)
+            for i in range(n):
+                cyc_end[i] = self.fading.advance(float(a["t_s"][i]), float(c["max_doppler_hz"][i]))
+            span = c["max_doppler_hz"] * period_s
+            grid = cyc_end[:, None] - span[:, None] * np.linspace(1.0, 0.0, 8)[None, :]
+            fading_db = 10.0 * np.log10(np.maximum(np.mean(np.abs(self.fading.gains(grid)) ** 2, axis=1), 1e-12))
+        turn = self._turn_rates(a)
+        speed = np.hypot(a["ve_mps"], a["vn_mps"])
+        dropped = np.array([self.dropout.dropped(float(t), float(s), float(r))
+                            for t, s, r in zip(a["t_s"], speed, turn)], dtype=bool)
+        path = (c["free_space_db"] + c["antenna_tx_db"] + c["antenna_rx_db"] + c["ground_db"] + c["airframe_db"]
+                + c["shadowing_db"] + fading_db - np.where(dropped, p.dropout.depth_db, 0.0))
+        iq_gain = p.link.tx_power_dbm + self.tx_level_db + p.link.iq_scale_db + path
+        c.update(fading_db=fading_db, dropped=dropped, path_gain_db=path, iq_gain_db=iq_gain,
+                 signal_db=REF_POWER_DB + iq_gain)
+        return c
+
+    def state(self, rx_pose: Pose) -> LinkState:
+        """The realisation at one receiver pose (advances the fading and dropout processes)."""
+        c = self._evaluate(_as_arrays(rx_pose), period_s=self.sounder.period_s)
+        snr = snr_chip_db(c["signal_db"], self.noise_bin_db, self.sounder)
+        return LinkState(t_s=float(rx_pose.t_s), **{k: (bool(v[0]) if k == "dropped" else float(v[0]))
+                                                    for k, v in c.items()},
+                         iq_noise_db=self.iq_noise_db, noise_bin_db=self.noise_bin_db, snr_db=float(snr[0]))
+
+    def measure_many(self, rx_poses) -> dict[str, np.ndarray]:
+        """Measurement fidelity for a sequence of periods (poses, a PoseTrack or a dict of arrays).
+
+        Returns arrays ``t_s, power_db, quality_db, snr_db, locked`` and the geometry
+        ``distance_m, elevation_deg, signal_db, dropped``.
+        """
+        a = _as_arrays(rx_poses)
+        if a["t_s"].size == 0:
+            raise InputError("Link.measure_many: no poses")
+        c = self._evaluate(a, period_s=self.sounder.period_s)
+        power, quality = estimate(c["signal_db"], self.noise_bin_db, self._est_rng, self.sounder.n_chips)
+        return {"t_s": a["t_s"], "power_db": power, "quality_db": quality,
+                "snr_db": snr_chip_db(c["signal_db"], self.noise_bin_db, self.sounder),
+                "locked": quality >= self.profile.receiver.lock_quality_db,
+                "distance_m": c["distance_m"], "elevation_deg": c["elevation_deg"],
+                "signal_db": c["signal_db"], "dropped": c["dropped"]}
+
+    def measure(self, rx_pose: Pose) -> dict:
+        """What the sounder reports for the period ending at ``rx_pose`` (measurement fidelity).
+
+        Returns ``{"t_s", "power_db", "quality_db", "snr_db", "locked"}``.
+        """
+        m = self.measure_many([rx_pose])
+        return {"t_s": float(rx_pose.t_s), "power_db": float(m["power_db"][0]),
+                "quality_db": float(m["quality_db"][0]), "snr_db": float(m["snr_db"][0]),
+                "locked": bool(m["locked"][0])}
+
+    # ---- IQ fidelity ----------------------------------------------------------------------
+    def apply_iq(self, tx_iq: np.ndarray, rx_pose_start: Pose, rx_pose_end: Pose) -> np.ndarray:
+        """Apply the channel to a block of transmitted samples (IQ fidelity), complex64 out.
+
+        The block's samples are spread evenly from ``rx_pose_start.t_s`` to ``rx_pose_end.t_s``
+        (poses interpolated between them). Successive calls continue one stream: the carrier
+        phase, the fractional delay, the fading and the noise carry over, so processing in
+        chunks equals processing at once.
+        """
+        x = np.asarray(tx_iq)
+        if x.ndim != 1:
+            raise InputError(f"Link.apply_iq: expected a 1-D sample array, got shape {x.shape}")
+        if not np.iscomplexobj(x) and x.size:
+            raise InputError(f"Link.apply_iq: expected complex samples, got {x.dtype}")
+        x = np.ascontiguousarray(x, dtype=np.complex64)
+        n = x.size
+        out = np.empty(n, dtype=np.complex64)
+        if n == 0:
+            return out
+        gain = self.iq_gains(n, rx_pose_start, rx_pose_end)
+        mean_doppler = float(np.mean(gain["doppler_hz"]))
+        fs = self.sounder.sample_rate_hz
+        dphase = 2.0 * math.pi * (self.cfo_hz + mean_doppler) / fs
+        dmu = self.profile.impairments.clock_ppm * 1e-6
+        sigma = math.sqrt(10.0 ** (self.iq_noise_db / 10.0) / 2.0) if math.isfinite(self.iq_noise_db) else 0.0
+        _kernels.apply_channel_kernel(x, out, self._iq_state, gain["re"], gain["im"], GRID_STEP, dmu, dphase,
+                                      sigma, self.noise_seed, self._iq_counter, self.profile.impairments.clip_level)
+        self._iq_counter = np.uint64(self._iq_counter + np.uint64(n))
+        return out
+
+    def iq_gains(self, n: int, rx_pose_start: Pose, rx_pose_end: Pose) -> dict[str, np.ndarray]:
+        """The complex gain grid (every ``GRID_STEP`` samples) ``apply_iq`` uses for an ``n``-sample block.
+
+        Generating it is the realisation's job; applying it is the kernel's. Geometry, shadowing
+        and dropouts are evaluated every ``COARSE_STEP`` samples and interpolated in dB; the
+        fading is evaluated on the fine grid with its phase continuous across blocks; the LOS
+        Doppler is applied by the kernel as a carrier offset.
+        """
+        k = -(-n // GRID_STEP) + 1
+        idx = np.minimum(np.arange(k) * GRID_STEP, n).astype(np.float64)
+        coarse = np.unique(np.concatenate([np.arange(0, n, COARSE_STEP), [n]])).astype(np.float64)
+        t0, t1 = rx_pose_start.t_s, rx_pose_end.t_s
+        w = coarse / n
+        a = {"t_s": t0 + w * (t1 - t0)}
+        for f in PoseTrack.FIELDS:
+            v0, v1 = getattr(rx_pose_start, f), getattr(rx_pose_end, f)
+            if f == "yaw_deg":
+                v1 = v0 + ((v1 - v0 + 180.0) % 360.0 - 180.0)
+            a[f] = v0 + w * (v1 - v0)
+        c = self._large_scale(a)
+        turn = self._turn_rates(a)
+        speed = np.hypot(a["ve_mps"], a["vn_mps"])
+        p = self.profile
+        dropped = np.array([self.dropout.dropped(float(t), float(s), float(r))
+                            for t, s, r in zip(a["t_s"], speed, turn)], dtype=bool)
+        amp_db = (p.link.tx_power_dbm + self.tx_level_db + p.link.iq_scale_db + c["free_space_db"] + c["antenna_tx_db"]
+                  + c["antenna_rx_db"] + c["ground_db"] + c["airframe_db"] + c["shadowing_db"]
+                  - np.where(dropped, p.dropout.depth_db, 0.0))
+        g = 10.0 ** (np.interp(idx, coarse, amp_db) / 20.0) + 0j
+        if self.fading is not None:
+            f_max = np.interp(idx, coarse, c["max_doppler_hz"])
+            dt = np.diff(idx) / self.sounder.sample_rate_hz
+            steps = 0.5 * (f_max[1:] + f_max[:-1]) * dt
+            cycles = self._iq_fading_cycles + np.concatenate([[0.0], np.cumsum(steps)])
+            self._iq_fading_cycles = float(cycles[-1])
+            g = g * self.fading.gains(cycles)
+        return {"re": np.ascontiguousarray(g.real), "im": np.ascontiguousarray(g.imag),
+                "doppler_hz": c["doppler_hz"], "dropped": dropped}

@@ -1,0 +1,336 @@
+"""Channel profiles: typed, validated parameter sets loaded from TOML.
+
+A profile is a TOML file with one table per model (``[link]``, ``[noise]``, ``[antenna]``,
+``[ground]``, ``[shadowing]``, ``[fading]``, ``[dropout]``, ``[impairments]``, ``[receiver]``).
+Missing keys take the defaults below (an empty file is a noiseless free-space link); unknown
+tables or keys, wrong types and out-of-range values raise :class:`ConfigError` naming the file
+and the field. The shipped profiles live in ``channel/profiles/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+
+__all__ = [
+    "Profile",
+    "LinkBudget",
+    "NoiseModel",
+    "AntennaModel",
+    "GroundModel",
+    "ShadowingModel",
+    "FadingModel",
+    "DropoutModel",
+    "Impairments",
+    "ReceiverModel",
+    "load_profile",
+    "list_profiles",
+    "profile_to_toml",
+    "PROFILE_DIR",
+]
+
+PROFILE_DIR = Path(__file__).resolve().parent / "profiles"
+
+
+def _p(default, lo=None, hi=None, doc=""):
+    """A profile field with an inclusive range check."""
+    return field(default=default, metadata={"lo": lo, "hi": hi, "doc": doc})
+
+
+@dataclass(frozen=True)
+class LinkBudget:
+    """Transmit level and the scale from antenna-port power to receiver IQ."""
+
+    carrier_hz: float = _p(3.4e9, 1e6, 1e12, "carrier frequency")
+    tx_power_dbm: float = _p(0.0, -100.0, 60.0, "transmit power at the antenna port")
+    iq_scale_db: float = _p(0.0, -200.0, 200.0, "IQ power (dBFS) per dBm at the RX antenna port; 0 with tx 0 dBm = unit-gain link at 0 dB path")
+    tx_level_sigma_db: float = _p(0.0, 0.0, 20.0, "per-realisation spread of the transmit level (flight to flight)")
+    free_space: bool = _p(True, doc="apply free-space loss (False: path gain 0 dB, for loopback tests)")
+    distance_exponent: float = _p(2.0, 1.0, 6.0, "path-loss exponent (2 = free space)")
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Receiver thermal noise: k T B plus the noise figure, scaled like the signal."""
+
+    enabled: bool = _p(False)
+    temperature_k: float = _p(290.0, 1.0, 10000.0)
+    noise_figure_db: float = _p(5.0, 0.0, 80.0)
+    bandwidth_hz: float = _p(0.0, 0.0, 1e10, "noise bandwidth; 0 = the sample rate")
+
+
+@dataclass(frozen=True)
+class AntennaModel:
+    """Antenna patterns of both ends and the installation correction."""
+
+    tx_pattern: str = _p("isotropic", doc="isotropic | dipole | sa1400 | rmwb1")
+    tx_axis: str = _p("up", doc="world direction of the TX antenna's polar axis (theta=0): up | down")
+    rx_pattern: str = _p("isotropic")
+    rx_axis: str = _p("up", doc="body direction of the RX antenna's polar axis: up | down")
+    attitude: bool = _p(True, doc="rotate the RX antenna with the vehicle's roll/pitch/yaw")
+    airframe_elevation_deg: tuple = _p((), doc="nodes of the installation gain vs elevation")
+    airframe_gain_db: tuple = _p((), doc="installation (airframe) gain at the nodes, dB")
+
+
+@dataclass(frozen=True)
+class GroundModel:
+    """Flat-earth ground reflection (two-ray) with a Fresnel coefficient."""
+
+    enabled: bool = _p(False)
+    rel_permittivity: float = _p(15.0, 1.0, 100.0)
+    conductivity_s_m: float = _p(0.005, 0.0, 100.0)
+    polarization: str = _p("vertical", doc="vertical | horizontal")
+    roughness_m: float = _p(0.0, 0.0, 10.0, "rms height of the ground (Rayleigh roughness factor)")
+    ground_up_m: float = _p(0.0, -1000.0, 1000.0, "ENU height of the (flat) ground plane")
+
+
+@dataclass(frozen=True)
+class ShadowingModel:
+    """Spatially correlated log-normal shadowing over the field (frozen per realisation)."""
+
+    sigma_db: float = _p(0.0, 0.0, 30.0)
+    correlation_m: float = _p(20.0, 0.1, 10000.0, "exponential-like correlation distance")
+    n_components: int = _p(256, 8, 4096, "random Fourier features of the field")
+
+
+@dataclass(frozen=True)
+class FadingModel:
+    """Rician small-scale fading with Doppler from the relative motion."""
+
+    enabled: bool = _p(False)
+    k_factor_db: float = _p(10.0, -30.0, 60.0)
+    n_sinusoids: int = _p(16, 1, 256)
+    min_doppler_hz: float = _p(0.5, 0.0, 1e4, "Doppler floor (wind, rotors) when hovering")
+
+
+@dataclass(frozen=True)
+class DropoutModel:
+    """Receiver dropouts: an on/off process whose start rate grows with speed and turning."""
+
+    rate_hz: float = _p(0.0, 0.0, 100.0, "dropout starts per second at rest")
+    rate_per_mps: float = _p(0.0, 0.0, 100.0, "added start rate per m/s of horizontal speed")
+    rate_per_dps: float = _p(0.0, 0.0, 100.0, "added start rate per deg/s of yaw rate")
+    mean_duration_s: float = _p(0.5, 0.001, 100.0)
+    depth_db: float = _p(40.0, 0.0, 200.0, "signal attenuation during a dropout")
+
+
+@dataclass(frozen=True)
+class Impairments:
+    """Radio impairments applied at IQ level (and their effect at measurement level)."""
+
+    cfo_hz: float = _p(0.0, -1e6, 1e6, "fixed carrier offset")
+    cfo_sigma_hz: float = _p(0.0, 0.0, 1e6, "per-realisation random carrier offset (std)")
+    clock_ppm: float = _p(0.0, -1000.0, 1000.0, "sample-clock offset")
+    clip_level: float = _p(0.0, 0.0, 1e6, "front-end clipping amplitude per I/Q rail; 0 = off")
+
+
+@dataclass(frozen=True)
+class ReceiverModel:
+    """What the sounder reports: its gain setting and the lock decision."""
+
+    gain_rx_db: float = _p(30.0, -100.0, 200.0)
+    lock_quality_db: float = _p(60.0, 0.0, 200.0, "quality above which a period counts as locked")
+
+
+_SECTIONS: dict[str, type] = {
+    "link": LinkBudget,
+    "noise": NoiseModel,
+    "antenna": AntennaModel,
+    "ground": GroundModel,
+    "shadowing": ShadowingModel,
+    "fading": FadingModel,
+    "dropout": DropoutModel,
+    "impairments": Impairments,
+    "receiver": ReceiverModel,
+}
+
+_CHOICES = {
+    ("antenna", "tx_pattern"): ("isotropic", "dipole", "sa1400", "rmwb1"),
+    ("antenna", "rx_pattern"): ("isotropic", "dipole", "sa1400", "rmwb1"),
+    ("antenna", "tx_axis"): ("up", "down"),
+    ("antenna", "rx_axis"): ("up", "down"),
+    ("ground", "polarization"): ("vertical", "horizontal"),
+}
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A complete channel description (immutable); build with :func:`load_profile`."""
+
+    name: str = "custom"
+    description: str = ""
+    source: str = ""
+    link: LinkBudget = field(default_factory=LinkBudget)
+    noise: NoiseModel = field(default_factory=NoiseModel)
+    antenna: AntennaModel = field(default_factory=AntennaModel)
+    ground: GroundModel = field(default_factory=GroundModel)
+    shadowing: ShadowingModel = field(default_factory=ShadowingModel)
+    fading: FadingModel = field(default_factory=FadingModel)
+    dropout: DropoutModel = field(default_factory=DropoutModel)
+    impairments: Impairments = field(default_factory=Impairments)
+    receiver: ReceiverModel = field(default_factory=ReceiverModel)
+    fit: dict = field(default_factory=dict)
+
+    def replace(self, **sections: dict) -> "Profile":
+        """A copy with some fields changed: ``p.replace(noise={"enabled": False})``."""
+        changes: dict[str, Any] = {}
+        for sec, values in sections.items():
+            if sec in _SECTIONS:
+                changes[sec] = dataclasses.replace(getattr(self, sec), **values)
+            else:
+                changes[sec] = values
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        """Plain nested dict (the TOML layout)."""
+        out: dict[str, Any] = {"profile": {"name": self.name, "description": self.description,
+                                           "source": self.source}}
+        for sec in _SECTIONS:
+            out[sec] = {k: (list(v) if isinstance(v, tuple) else v)
+                        for k, v in dataclasses.asdict(getattr(self, sec)).items()}
+        if self.fit:
+            out["fit"] = dict(self.fit)
+        return out
+
+
+def _check_value(where: str, sec: str, key: str, f: dataclasses.Field, value: Any) -> Any:
+    default = f.default
+    name = f"{where}: [{sec}] {key}"
+    if isinstance(default, tuple):  # lists of numbers
+        if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                  and math.isfinite(v) for v in value):
+            raise ConfigError(f"{name} = {value!r}: must be a list of finite numbers")
+        return tuple(float(v) for v in value)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name} = {value!r}: must be true or false")
+        return value
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{name} = {value!r}: must be a string")
+        choices = _CHOICES.get((sec, key))
+        if choices and value not in choices:
+            raise ConfigError(f"{name} = {value!r}: must be one of {', '.join(choices)}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name} = {value!r}: must be an integer")
+    elif isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{name} = {value!r}: must be a finite number")
+    lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ConfigError(f"{name} = {value!r}: must be in [{lo}, {hi}]")
+    return type(default)(value)
+
+
+def profile_from_dict(data: dict, where: str = "<dict>") -> Profile:
+    """Validate a nested dict (the TOML layout) into a :class:`Profile`; errors name ``where``."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: a profile must be a table")
+    head = data.get("profile", {})
+    if not isinstance(head, dict):
+        raise ConfigError(f"{where}: [profile] must be a table")
+    for key in head:
+        if key not in ("name", "description", "source"):
+            raise ConfigError(f"{where}: [profile] {key}: unknown key (known: name, description, source)")
+        if not isinstance(head[key], str):
+            raise ConfigError(f"{where}: [profile] {key} = {head[key]!r}: must be a string")
+    kwargs: dict[str, Any] = {k: head[k] for k in head}
+    for sec, value in data.items():
+        if sec in ("profile", "fit"):
+            continue
+        if sec not in _SECTIONS:
+            raise ConfigError(f"{where}: [{sec}]: unknown table (known: profile, {', '.join(_SECTIONS)}, fit)")
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: [{sec}] must be a table")
+    for sec, cls in _SECTIONS.items():
+        table = data.get(sec, {})
+        known = {f.name: f for f in fields(cls)}
+        values: dict[str, Any] = {}
+        for key, value in table.items():
+            if key not in known:
+                raise ConfigError(f"{where}: [{sec}] {key}: unknown key (known: {', '.join(known)})")
+            values[key] = _check_value(where, sec, key, known[key], value)
+        kwargs[sec] = cls(**values)
+    fit = data.get("fit", {})
+    if not isinstance(fit, dict):
+        raise ConfigError(f"{where}: [fit] must be a table")
+    kwargs["fit"] = fit
+    prof = Profile(**kwargs)
+    ant = prof.antenna
+    if len(ant.airframe_elevation_deg) != len(ant.airframe_gain_db):
+        raise ConfigError(f"{where}: [antenna] airframe_gain_db has {len(ant.airframe_gain_db)} values but "
+                          f"airframe_elevation_deg has {len(ant.airframe_elevation_deg)}")
+    nodes = ant.airframe_elevation_deg
+    if any(b <= a for a, b in zip(nodes, nodes[1:])) or any(not -90 <= x <= 90 for x in nodes):
+        raise ConfigError(f"{where}: [antenna] airframe_elevation_deg must increase within [-90, 90]")
+    return prof
+
+
+def list_profiles() -> list[str]:
+    """Names of the shipped profiles (``channel/profiles/*.toml``), sorted."""
+    return sorted(p.stem for p in PROFILE_DIR.glob("*.toml"))
+
+
+def load_profile(name_or_path) -> Profile:
+    """Load a shipped profile by name (``"free"``, ``"twin2023"``, ``"testbed"``) or a TOML path.
+
+    Raises
+    ------
+    ConfigError
+        The name is unknown, the file is missing or not valid TOML, or a field is wrong (the
+        message names the file and the field).
+    """
+    if isinstance(name_or_path, Profile):
+        return name_or_path
+    text = str(name_or_path)
+    path = Path(text)
+    if path.suffix != ".toml" and "/" not in text and "\\" not in text:
+        path = PROFILE_DIR / f"{text}.toml"
+        if not path.exists():
+            raise ConfigError(f"unknown channel profile {text!r} (shipped: {', '.join(list_profiles())}; "
+                              "or give a path to a .toml file)")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read profile: {exc.strerror or exc}") from exc
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    prof = profile_from_dict(data, where=str(path))
+    if prof.name == "custom" and "name" not in data.get("profile", {}):
+        prof = dataclasses.replace(prof, name=path.stem)
+    return prof
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, float):
+        return repr(round(v, 6)) if math.isfinite(v) else '"nan"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    return repr(v)
+
+
+def profile_to_toml(prof: Profile, header: str = "") -> str:
+    """Serialise a profile to TOML text that :func:`load_profile` reads back to an equal profile."""
+    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
+    for sec, table in prof.to_dict().items():
+        if lines:
+            lines.append("")
+        lines.append(f"[{sec}]")
+        for key, value in table.items():
+            lines.append(f"{key} = {_toml_value(value)}")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,149 @@
+"""The signal chain behind a mission: from the vehicle's poses to sounder measurements, per period.
+
+Two fidelities, one interface: :meth:`process` takes consecutive sounder periods, each as
+``(period, pose_start, pose_end)`` (the vehicle at the period's start and end), and returns the
+measurements completed in them, each tagged with its period:
+
+* :class:`MeasurementChain` (``--fidelity measurement``): the channel's measurement-level model,
+  ``channel.Link.measure_many`` over the batch (one measurement per period, at ``pose_end``;
+  batching is what makes a 10-minute mission take about a second);
+* :class:`IqChain` (``--fidelity iq``): the real chain on every sample: ``sounder.Transmitter``
+  (the rover) -> ``channel.Link.apply_iq`` -> the UAV radio's receive front end (a vusrp
+  in-process front end when the installed vusrp provides one, see :func:`_rx_front_end`) ->
+  ``sounder.Receiver`` -> measurements. Time is split by stage in :attr:`IqChain.timing_s`.
+
+Both are deterministic given the link's generator.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from channel.geometry import Pose
+from sounder import SounderConfig
+
+from .errors import ConfigError
+
+__all__ = ["ChainMeasurement", "MeasurementChain", "IqChain", "make_chain", "FIDELITIES"]
+
+FIDELITIES = ("iq", "measurement")
+_POSE_FIELDS = ("t_s", "east_m", "north_m", "up_m", "roll_deg", "pitch_deg", "yaw_deg", "ve_mps", "vn_mps", "vu_mps")
+
+
+@dataclass(frozen=True, slots=True)
+class ChainMeasurement:
+    """One measurement out of a chain: the sounder period it belongs to and its values."""
+
+    period: int
+    power_db: float
+    quality_db: float
+    snr_db: float
+    locked: bool
+
+
+class MeasurementChain:
+    """``channel.Link.measure`` once per period at the pose at the period's end."""
+
+    fidelity = "measurement"
+
+    def __init__(self, link, sounder: SounderConfig = SounderConfig()) -> None:
+        self.link = link
+        self.sounder = sounder
+        self.timing_s: dict[str, float] = {"channel": 0.0}
+
+    def process(self, periods: list[tuple[int, Pose, Pose]]) -> list[ChainMeasurement]:
+        if not periods:
+            return []
+        t0 = time.perf_counter()
+        ends = [p[2] for p in periods]
+        arrays = {name: np.fromiter((getattr(q, name) for q in ends), dtype=np.float64, count=len(ends))
+                  for name in _POSE_FIELDS}
+        m = self.link.measure_many(arrays)
+        self.timing_s["channel"] += time.perf_counter() - t0
+        snr = m.get("snr_db")
+        return [ChainMeasurement(periods[i][0], float(m["power_db"][i]), float(m["quality_db"][i]),
+                                 math.nan if snr is None else float(snr[i]), bool(m["locked"][i]))
+                for i in range(len(periods))]
+
+
+def _rx_front_end(sounder: SounderConfig):
+    """The UAV radio's receive front end, if the installed vusrp offers an in-process one.
+
+    Returns an object with ``process(iq) -> iq`` or ``None`` (then the channel's output goes
+    straight to the receiver, as complex64).
+    """
+    try:
+        from vusrp import frontend  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    factory = getattr(frontend, "RxFrontEnd", None)
+    if factory is None:
+        return None
+    return factory(sample_rate_hz=sounder.sample_rate_hz)
+
+
+class IqChain:
+    """The sample-level chain: TX -> channel -> (front end) -> RX, one PN period per step.
+
+    Parameters
+    ----------
+    link : channel.Link
+        The rover-to-UAV link (its ``apply_iq``).
+    sounder : SounderConfig
+        Waveform parameters shared by the transmitter and the receiver.
+    receiver_mode : {"fast", "aerpaw"}
+        Which ``sounder.Receiver`` algorithm measures.
+    gain_rx_db : float
+        Receiver gain subtracted in the power scale (AERPAW: 30 dB... the profile's own figure).
+    """
+
+    fidelity = "iq"
+
+    def __init__(self, link, sounder: SounderConfig = SounderConfig(), *, receiver_mode: str = "fast",
+                 gain_rx_db: float = 30.0, use_front_end: bool = True) -> None:
+        from sounder import Receiver, Transmitter
+
+        if receiver_mode not in ("fast", "aerpaw"):
+            raise ConfigError(f"receiver_mode={receiver_mode!r}: choose 'fast' or 'aerpaw'")
+        self.link = link
+        self.sounder = sounder
+        self.tx = Transmitter(sounder)
+        self.rx = Receiver(sounder, mode=receiver_mode, gain_rx_db=gain_rx_db)
+        self.front_end = _rx_front_end(sounder) if use_front_end else None
+        self.timing_s: dict[str, float] = {"tx": 0.0, "channel": 0.0, "front_end": 0.0, "rx": 0.0}
+
+    def process(self, periods: list[tuple[int, Pose, Pose]]) -> list[ChainMeasurement]:
+        clock = time.perf_counter
+        timing = self.timing_s
+        results: list[ChainMeasurement] = []
+        for _, pose_start, pose_end in periods:
+            t0 = clock()
+            tx_iq = self.tx.generate(self.sounder.period_samples)
+            t1 = clock()
+            rx_iq = self.link.apply_iq(tx_iq, pose_start, pose_end)
+            t2 = clock()
+            if self.front_end is not None:
+                rx_iq = self.front_end.process(rx_iq)
+            t3 = clock()
+            out = self.rx.process(np.asarray(rx_iq, dtype=np.complex64))
+            t4 = clock()
+            timing["tx"] += t1 - t0
+            timing["channel"] += t2 - t1
+            timing["front_end"] += t3 - t2
+            timing["rx"] += t4 - t3
+            results.extend(ChainMeasurement(int(m.period), float(m.power_db), float(m.quality_db), float(m.snr_db),
+                                            bool(m.locked)) for m in out)
+        return results
+
+
+def make_chain(fidelity: str, link, sounder: SounderConfig = SounderConfig(), **kwargs):
+    """The chain for a fidelity name (``"iq"`` or ``"measurement"``)."""
+    if fidelity == "measurement":
+        return MeasurementChain(link, sounder)
+    if fidelity == "iq":
+        return IqChain(link, sounder, **kwargs)
+    raise ConfigError(f"fidelity={fidelity!r}: choose one of {', '.join(FIDELITIES)}")

@@ -1,0 +1,143 @@
+"""A grid posterior over the rover position, the transmit level marginalised.
+
+The prior is uniform over the whole rover area (no hiding spot, no past rover position is
+used). Each 1-s :class:`~search.estimators.binning.Bin` multiplies the posterior by the
+measurement model's likelihood on a (cell x level) grid; the estimate is the posterior mean,
+which is far more robust than the most likely cell on fading channels, and its uncertainty is
+the radius around it holding 90 % of the posterior mass.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy.special import logsumexp
+
+from search.errors import ConfigError
+from search.estimators.binning import Bin
+from search.estimators.model import MeasurementModel, antenna_elevation_deg
+
+__all__ = ["Estimate", "GridPosterior", "grid_cells"]
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A position estimate in ENU metres with its 90 % radius."""
+
+    east_m: float
+    north_m: float
+    radius90_m: float
+    n_bins: int = 0
+
+
+def grid_cells(area, cell_m: float) -> np.ndarray:
+    """Centres (E, N) of a square grid of ``cell_m`` covering a shapely polygon (centres inside)."""
+    if cell_m <= 0:
+        raise ConfigError(f"cell_m must be > 0 (got {cell_m})")
+    x0, y0, x1, y1 = area.bounds
+    xs = np.arange(x0 + cell_m / 2, x1, cell_m)
+    ys = np.arange(y0 + cell_m / 2, y1, cell_m)
+    gx, gy = np.meshgrid(xs, ys)
+    gx, gy = gx.ravel(), gy.ravel()
+    inside = shapely.contains_xy(area, gx, gy)
+    cells = np.column_stack([gx[inside], gy[inside]])
+    if len(cells) == 0:
+        raise ConfigError("grid_cells: the area holds no grid cell")
+    return cells
+
+
+class GridPosterior:
+    """Posterior over (rover cell, transmit level) updated bin by bin.
+
+    Parameters
+    ----------
+    model : MeasurementModel
+    area : shapely Polygon
+        The rover area in ENU metres (the prior's support).
+    cell_m : float
+        Grid spacing.
+    """
+
+    def __init__(self, model: MeasurementModel, area, cell_m: float = 4.0) -> None:
+        self.model = model
+        self.area = area
+        self.cells = grid_cells(area, cell_m)
+        self.cell_m = cell_m
+        self.levels = model.level_grid()
+        self.log_prior_level = model.level_log_prior(self.levels)
+        self.loglik = np.zeros((len(self.cells), len(self.levels)))
+        self.n_bins = 0
+
+    # -- evidence ------------------------------------------------------------------------
+    def predicted_base_db(self, east_m: float, north_m: float, up_m: float, roll_deg: float = 0.0,
+                          pitch_deg: float = 0.0, yaw_deg: float = 0.0,
+                          cells: np.ndarray | None = None) -> np.ndarray:
+        """Predicted power minus level for every cell (or the given cells) from one UAV pose."""
+        m = self.model
+        c = self.cells if cells is None else cells
+        de = c[:, 0] - east_m
+        dn = c[:, 1] - north_m
+        du = np.full(len(c), m.rover_height_m - up_m)
+        dist = np.sqrt(de * de + dn * dn + du * du)
+        if m.use_attitude:
+            el = antenna_elevation_deg(de, dn, du, roll_deg, pitch_deg, yaw_deg)
+        else:
+            el = np.degrees(np.arctan2(-du, np.hypot(de, dn)))
+        return m.base_db(dist, el)
+
+    def bin_loglik(self, b: Bin) -> np.ndarray | None:
+        """The (cell x level) log-likelihood of one bin, tempered; None if the bin is unusable."""
+        m = self.model
+        if b.n == 0 or b.up_m < m.min_alt_m:
+            return None
+        base = self.predicted_base_db(b.east_m, b.north_m, b.up_m, b.roll_deg, b.pitch_deg, b.yaw_deg)
+        pred = base[:, None] + self.levels[None, :]
+        locked = b.n_locked > 0 and b.locked_fraction >= m.min_locked_fraction and np.isfinite(b.power_db)
+        if locked:
+            w = min(1.0, b.n_locked / m.full_weight_locked)
+            ll = w * m.locked_loglik(b.power_db - pred) + m.lock_logprob(pred, True)
+        else:
+            ll = m.lock_logprob(pred, False)
+        return m.tempering * ll
+
+    def update(self, b: Bin) -> bool:
+        """Fold one bin into the posterior; return whether it was used."""
+        ll = self.bin_loglik(b)
+        if ll is None:
+            return False
+        self.loglik += ll
+        self.n_bins += 1
+        return True
+
+    # -- summaries -----------------------------------------------------------------------
+    def cell_log_posterior(self) -> np.ndarray:
+        """Log posterior of each cell (level marginalised), normalised."""
+        lp = logsumexp(self.loglik + self.log_prior_level[None, :], axis=1)
+        return lp - logsumexp(lp)
+
+    def cell_posterior(self) -> np.ndarray:
+        """Posterior probability of each cell."""
+        return np.exp(self.cell_log_posterior())
+
+    def level_posterior(self) -> np.ndarray:
+        """Posterior of the transmit level (cells marginalised)."""
+        lp = logsumexp(self.loglik, axis=0) + self.log_prior_level
+        return np.exp(lp - logsumexp(lp))
+
+    def estimate(self, prob: float = 0.9) -> Estimate:
+        """Posterior mean and the radius around it holding ``prob`` of the posterior mass."""
+        p = self.cell_posterior()
+        mean = p @ self.cells
+        r = np.hypot(self.cells[:, 0] - mean[0], self.cells[:, 1] - mean[1])
+        order = np.argsort(r)
+        cum = np.cumsum(p[order])
+        k = min(int(np.searchsorted(cum, prob)), len(r) - 1)
+        radius = float(r[order][k]) + self.cell_m / 2
+        return Estimate(float(mean[0]), float(mean[1]), radius, self.n_bins)
+
+    def map_cell(self) -> tuple[float, float]:
+        """The most probable cell (for comparison only; the mean is the robust estimate)."""
+        k = int(np.argmax(self.cell_log_posterior()))
+        return float(self.cells[k, 0]), float(self.cells[k, 1])

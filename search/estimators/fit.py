@@ -1,0 +1,196 @@
+"""Fit the measurement model on recorded flights whose rover position is known.
+
+Steps (all on 1-s bins above ``min_alt_m``):
+
+1. gain profile + per-flight transmit level + two-piece Student-t scales, by maximum
+   likelihood on the locked bins (distance exponent fixed: with these trajectories it is not
+   identifiable against an elevation profile), with a second-difference smoothness penalty;
+2. the lock logistic ``P(locked | predicted power)`` on all bins;
+3. the level prior: mean and spread of the per-flight levels;
+4. the tempering factor: the posterior is evaluated on every flight at checkpoints and the
+   factor is chosen so that the 90 % regions hold the truth in ~90 % of the cases (with
+   leave-one-flight-out models when ``calibrate_lofo`` is set).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.optimize import minimize
+
+from search.errors import InputError
+from search.estimators.binning import Bin, bin_samples
+from search.estimators.geo import flight_enu
+from search.estimators.model import MeasurementModel, antenna_elevation_deg, two_piece_t_logpdf
+from search.flightlogs import FlightLog
+
+__all__ = ["FlightBins", "prepare_flight", "fit_model", "calibrate_tempering", "CHECKPOINTS_S"]
+
+CHECKPOINTS_S = (60.0, 120.0, 180.0, 240.0, 300.0, 360.0, 420.0, 480.0, 540.0, 600.0)
+
+
+@dataclass
+class FlightBins:
+    """A flight's bins with the geometry to its true rover (ENU metres)."""
+
+    name: str
+    bins: list[Bin]
+    rover_east_m: float
+    rover_north_m: float
+    distance_m: np.ndarray
+    elevation_deg: np.ndarray
+    locked: np.ndarray
+    power_db: np.ndarray
+    weight: np.ndarray
+    valid: np.ndarray
+
+
+def prepare_flight(log: FlightLog, frame, model: MeasurementModel) -> FlightBins:
+    """Bin a flight and compute distance and antenna elevation of each bin to the true rover."""
+    if not log.has_truth:
+        raise InputError(f"flight {log.name}: fitting needs the true rover position (sidecar)")
+    e, n, u = flight_enu(frame, log.lat_deg, log.lon_deg, log.alt_m)
+    bins = bin_samples(log.t_s, e, n, u, log.roll_deg, log.pitch_deg, log.yaw_deg, log.power_db,
+                       log.quality_db, bin_s=model.bin_s, lock_quality_db=model.lock_quality_db)
+    re_, rn_, _ = frame.to_enu(log.rover_lat_deg, log.rover_lon_deg, 0.0)
+    re_, rn_ = float(re_), float(rn_)
+    k = len(bins)
+    dist, el = np.zeros(k), np.zeros(k)
+    locked, power, weight, valid = np.zeros(k, bool), np.full(k, np.nan), np.zeros(k), np.zeros(k, bool)
+    for i, b in enumerate(bins):
+        de, dn, du = re_ - b.east_m, rn_ - b.north_m, model.rover_height_m - b.up_m
+        dist[i] = float(np.sqrt(de * de + dn * dn + du * du))
+        if model.use_attitude:
+            el[i] = float(antenna_elevation_deg(np.array([de]), np.array([dn]), np.array([du]),
+                                                b.roll_deg, b.pitch_deg, b.yaw_deg)[0])
+        else:
+            el[i] = float(np.degrees(np.arctan2(-du, np.hypot(de, dn))))
+        valid[i] = b.n > 0 and b.up_m >= model.min_alt_m
+        locked[i] = b.n_locked > 0 and b.locked_fraction >= model.min_locked_fraction and np.isfinite(b.power_db)
+        power[i] = b.power_db
+        weight[i] = min(1.0, b.n_locked / model.full_weight_locked)
+    return FlightBins(log.name, bins, re_, rn_, dist, el, locked, power, weight, valid)
+
+
+def _fit_gain_and_noise(flights: list[FlightBins], model: MeasurementModel, smooth: float
+                        ) -> tuple[np.ndarray, np.ndarray, float, float]:
+    knots = np.asarray(model.knots_deg)
+    nk, nf = len(knots), len(flights)
+    anchor = int(np.argmin(np.abs(knots - 40.0)))   # gain(40 deg) = 0: the level absorbs the rest
+    free = [j for j in range(nk) if j != anchor]
+    data = []
+    for f, fb in enumerate(flights):
+        m = fb.valid & fb.locked
+        data.append((f, fb.elevation_deg[m], fb.power_db[m] + 10 * model.path_loss_exponent *
+                     np.log10(np.maximum(fb.distance_m[m], 1.0)), fb.weight[m]))
+    if sum(len(d[1]) for d in data) < 30:
+        raise InputError("fit: fewer than 30 usable locked bins")
+    f_idx = np.concatenate([np.full(len(d[1]), d[0]) for d in data])
+    el = np.concatenate([d[1] for d in data])
+    y = np.concatenate([d[2] for d in data])
+    w = np.concatenate([d[3] for d in data])
+    # interpolation matrix of the gain profile at each bin's elevation
+    eye = np.eye(nk)
+    basis = np.stack([np.interp(el, knots, eye[j]) for j in range(nk)], axis=1)
+    nu = model.nu
+
+    def unpack(theta):
+        levels = theta[:nf]
+        g = np.zeros(nk)
+        g[free] = theta[nf:nf + nk - 1]
+        s_lo, s_hi = np.exp(theta[-2:])
+        return levels, g, s_lo, s_hi
+
+    def objective(theta):
+        levels, g, s_lo, s_hi = unpack(theta)
+        r = y - levels[f_idx] - basis @ g
+        nll = -np.sum(w * two_piece_t_logpdf(r, s_lo, s_hi, nu))
+        return nll + smooth * np.sum(np.diff(g, 2) ** 2)
+
+    lv0 = np.array([np.median(y[f_idx == f]) if np.any(f_idx == f) else np.median(y) for f in range(nf)])
+    theta0 = np.concatenate([lv0, np.zeros(nk - 1), np.log([8.0, 4.0])])
+    res = minimize(objective, theta0, method="L-BFGS-B", options={"maxiter": 2000})
+    levels, g, s_lo, s_hi = unpack(res.x)
+    return levels, g, float(s_lo), float(s_hi)
+
+
+def _fit_lock(flights: list[FlightBins], model: MeasurementModel, levels: np.ndarray
+              ) -> tuple[float, float]:
+    preds, ys = [], []
+    for fb, lv in zip(flights, levels):
+        m = fb.valid
+        preds.append(lv + model.base_db(fb.distance_m[m], fb.elevation_deg[m]))
+        ys.append(fb.locked[m])
+    x, y = np.concatenate(preds), np.concatenate(ys)
+
+    def nll(theta):
+        mid, logw = theta
+        p = 1 / (1 + np.exp(-np.clip((x - mid) / np.exp(logw), -50, 50)))
+        p = model.lock_floor + (1 - 2 * model.lock_floor) * p
+        return -np.sum(np.where(y, np.log(p), np.log1p(-p)))
+
+    res = minimize(nll, [float(np.median(x)), np.log(3.0)], method="Nelder-Mead")
+    return float(res.x[0]), float(np.exp(res.x[1]))
+
+
+def fit_model(flights: list[FlightBins], base: MeasurementModel | None = None, *, smooth: float = 20.0,
+              source: str = "") -> MeasurementModel:
+    """Fit gain, noise, lock and level prior on *flights* (tempering left as in *base*)."""
+    base = base or MeasurementModel()
+    if not flights:
+        raise InputError("fit: no flights")
+    levels, g, s_lo, s_hi = _fit_gain_and_noise(flights, base, smooth)
+    model = replace(base, gain_db=[float(v) for v in g], sigma_below_db=s_lo, sigma_above_db=s_hi)
+    mid, width = _fit_lock(flights, model, levels)
+    sd = float(np.std(levels)) if len(levels) > 1 else base.level_sd_db
+    return replace(model, lock_mid_db=mid, lock_width_db=width, level_mean_db=float(np.mean(levels)),
+                   level_sd_db=max(2.0, sd), source=source or base.source)
+
+
+def checkpoint_logliks(fb: FlightBins, model: MeasurementModel, area, checkpoints=CHECKPOINTS_S,
+                       cell_m: float = 4.0):
+    """Untempered cumulative log-likelihoods of the grid at each checkpoint (for calibration)."""
+    from search.estimators.bayes import GridPosterior
+
+    post = GridPosterior(replace(model, tempering=1.0), area, cell_m)
+    out = []
+    t0 = 0.0
+    cps = list(checkpoints)
+    j = 0
+    for b in fb.bins:
+        while j < len(cps) and b.t_s > t0 + cps[j]:
+            out.append(post.loglik.copy())
+            j += 1
+        post.update(b)
+    while j < len(cps):
+        out.append(post.loglik.copy())
+        j += 1
+    return post, out
+
+
+def coverage_for(post, logliks, truth_en, tempering: float, prob: float = 0.9):
+    """Fraction of checkpoints whose ``prob`` radius holds the truth, and the mean error."""
+    hits, errs = [], []
+    for ll in logliks:
+        post.loglik = tempering * ll
+        est = post.estimate(prob)
+        err = float(np.hypot(est.east_m - truth_en[0], est.north_m - truth_en[1]))
+        hits.append(err <= est.radius90_m)
+        errs.append(err)
+    return float(np.mean(hits)), float(np.mean(errs))
+
+
+def calibrate_tempering(items, candidates=(1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12, 0.08, 0.05),
+                        prob: float = 0.9) -> tuple[float, dict[float, float]]:
+    """Pick the largest tempering whose pooled coverage is >= *prob*.
+
+    *items* is a list of ``(post, logliks, truth_en)`` from :func:`checkpoint_logliks`.
+    """
+    cov: dict[float, float] = {}
+    for t in candidates:
+        c = [coverage_for(p, ll, tr, t, prob)[0] for p, ll, tr in items]
+        cov[t] = float(np.mean(c))
+    ok = [t for t in candidates if cov[t] >= prob]
+    best = max(ok) if ok else min(candidates)
+    return best, cov

@@ -1,0 +1,192 @@
+"""The measurement model: what power a sounder bin should read, and how wrong it may be.
+
+``power_db = level_db - 20 log10(d_m) + gain(elevation in the antenna frame) + e``
+
+* ``level_db`` is the unknown transmit level (per flight / per profile); the estimator
+  marginalises it on a grid around ``level_mean_db`` with a ``level_sd_db`` prior.
+* ``gain`` is a piecewise-linear profile of the elevation of the rover as seen from the UAV
+  antenna, i.e. after rotating the line of sight into the body frame by roll, pitch and yaw
+  (the antenna tilts with the airframe, so attitude moves the overhead null).
+* ``e`` follows a two-piece Student-t: wide below the prediction (fades and blockage make deep
+  drops weak evidence), narrow above it (a strong reading is strong evidence).
+* a bin that did not lock carries only ``P(unlocked | predicted power)``, a logistic in the
+  predicted power (``lock_mid_db``, ``lock_width_db``).
+* ``tempering`` scales every log-likelihood (bins are correlated in time; it is fitted so the
+  90 % regions cover the truth ~90 % of the time).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.special import gammaln
+
+from search.errors import ConfigError, InputError
+
+__all__ = [
+    "MeasurementModel",
+    "DATA_DIR",
+    "DEFAULT_MODEL",
+    "load_model",
+    "antenna_elevation_deg",
+    "two_piece_t_logpdf",
+]
+
+DATA_DIR = Path(__file__).resolve().parent / "data"
+DEFAULT_MODEL = DATA_DIR / "testbed2023.toml"
+
+
+@dataclass
+class MeasurementModel:
+    """Parameters of the bin-level measurement model (see the module docstring)."""
+
+    knots_deg: list[float] = field(default_factory=lambda: [-10.0, 0.0, 5.0, 10.0, 15.0, 20.0, 30.0,
+                                                               40.0, 50.0, 60.0, 70.0, 80.0, 90.0])
+    gain_db: list[float] = field(default_factory=lambda: [0.0] * 13)
+    path_loss_exponent: float = 2.0
+    level_mean_db: float = 60.0
+    level_sd_db: float = 3.0
+    level_span_db: float = 30.0
+    level_step_db: float = 1.0
+    sigma_below_db: float = 8.0
+    sigma_above_db: float = 4.0
+    nu: float = 4.0
+    lock_mid_db: float = -20.0
+    lock_width_db: float = 3.0
+    lock_floor: float = 0.05
+    tempering: float = 1.0
+    bin_s: float = 1.0
+    lock_quality_db: float = 60.0
+    min_locked_fraction: float = 0.3
+    full_weight_locked: int = 15
+    min_alt_m: float = 5.0
+    rover_height_m: float = 1.5
+    use_attitude: bool = True
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if len(self.knots_deg) != len(self.gain_db) or len(self.knots_deg) < 2:
+            raise ConfigError("model: knots_deg and gain_db must have the same length (>= 2)")
+        if np.any(np.diff(self.knots_deg) <= 0):
+            raise ConfigError("model: knots_deg must increase")
+        for name in ("sigma_below_db", "sigma_above_db", "nu", "lock_width_db", "level_step_db",
+                     "bin_s", "tempering"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"model: {name} must be > 0 (got {getattr(self, name)})")
+        if not 0 <= self.lock_floor < 0.5:
+            raise ConfigError("model: lock_floor must be in [0, 0.5)")
+
+    # -- predictions ---------------------------------------------------------------------
+    def gain(self, elevation_deg: np.ndarray) -> np.ndarray:
+        """Elevation gain profile (dB), flat beyond the end knots."""
+        return np.interp(elevation_deg, self.knots_deg, self.gain_db)
+
+    def base_db(self, distance_m: np.ndarray, elevation_deg: np.ndarray) -> np.ndarray:
+        """Predicted power without the transmit level: ``-10 n log10 d + gain(el)``."""
+        d = np.maximum(distance_m, 1.0)
+        return -10.0 * self.path_loss_exponent * np.log10(d) + self.gain(elevation_deg)
+
+    def level_grid(self, mean_db: float | None = None) -> np.ndarray:
+        """Transmit levels the estimator marginalises over."""
+        mu = self.level_mean_db if mean_db is None else mean_db
+        k = int(round(self.level_span_db / self.level_step_db))
+        return mu + self.level_step_db * np.arange(-k, k + 1)
+
+    def level_log_prior(self, levels: np.ndarray) -> np.ndarray:
+        """Gaussian prior on the level with a 2 % uniform floor (robust to a wrong calibration)."""
+        z = (levels - self.level_mean_db) / self.level_sd_db
+        g = np.exp(-0.5 * z * z)
+        g /= g.sum()
+        p = 0.98 * g + 0.02 / len(levels)
+        return np.log(p)
+
+    def locked_loglik(self, residual_db: np.ndarray) -> np.ndarray:
+        """Log-density of a locked bin's residual (observed - predicted)."""
+        return two_piece_t_logpdf(residual_db, self.sigma_below_db, self.sigma_above_db, self.nu)
+
+    def lock_logprob(self, predicted_db: np.ndarray, locked: bool) -> np.ndarray:
+        """log P(locked or not | predicted power)."""
+        x = (np.asarray(predicted_db) - self.lock_mid_db) / self.lock_width_db
+        p_lock = 1.0 / (1.0 + np.exp(-np.clip(x, -50, 50)))
+        p_lock = self.lock_floor + (1.0 - 2.0 * self.lock_floor) * p_lock
+        return np.log(p_lock if locked else 1.0 - p_lock)
+
+    # -- persistence ---------------------------------------------------------------------
+    def to_toml(self) -> str:
+        """Serialise as TOML (a flat ``[model]`` table)."""
+        lines = ["# foxhunt measurement model (search.estimators); produced by", "#   " + (self.source or "hand-written"),
+                 "[model]"]
+        for k, v in asdict(self).items():
+            if isinstance(v, bool):
+                lines.append(f"{k} = {'true' if v else 'false'}")
+            elif isinstance(v, str):
+                lines.append(f"{k} = {v!r}".replace("'", '"'))
+            elif isinstance(v, list):
+                lines.append(f"{k} = [" + ", ".join(f"{float(x):.4f}" for x in v) + "]")
+            elif isinstance(v, int):
+                lines.append(f"{k} = {v}")
+            else:
+                lines.append(f"{k} = {float(v):.6g}")
+        return "\n".join(lines) + "\n"
+
+    def save(self, path: str | Path) -> None:
+        """Write the model as TOML."""
+        Path(path).write_text(self.to_toml())
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "MeasurementModel":
+        known = set(cls.__dataclass_fields__)
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"model: unknown keys {sorted(unknown)}")
+        return cls(**d)
+
+
+def load_model(path: str | Path | None = None) -> MeasurementModel:
+    """Load a model TOML (default: the one fitted on the 2023 testbed flights)."""
+    path = Path(path) if path is not None else DEFAULT_MODEL
+    if not path.exists() and not path.suffix:
+        path = DATA_DIR / f"{path}.toml"
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise InputError(f"{path}: cannot read model TOML ({exc})") from exc
+    if "model" not in data:
+        raise InputError(f"{path}: no [model] table")
+    return MeasurementModel.from_dict(data["model"])
+
+
+def two_piece_t_logpdf(r: np.ndarray, s_lo: float, s_hi: float, nu: float) -> np.ndarray:
+    """Two-piece Student-t log-density: scale ``s_lo`` for r < 0, ``s_hi`` for r >= 0 (continuous at 0)."""
+    r = np.asarray(r, dtype=np.float64)
+    s = np.where(r < 0, s_lo, s_hi)
+    c = (gammaln((nu + 1) / 2) - gammaln(nu / 2) - 0.5 * math.log(nu * math.pi)
+         + math.log(2.0 / (s_lo + s_hi)))
+    return c - (nu + 1) / 2 * np.log1p((r / s) ** 2 / nu)
+
+
+def antenna_elevation_deg(d_east: np.ndarray, d_north: np.ndarray, d_up: np.ndarray,
+                          roll_deg: float = 0.0, pitch_deg: float = 0.0, yaw_deg: float = 0.0
+                          ) -> np.ndarray:
+    """Elevation (deg) below the antenna's horizontal plane of the line of sight to the rover.
+
+    ``d_*`` is the rover minus the UAV (ENU). The line of sight is rotated into the body frame
+    (aerospace yaw-pitch-roll, NED); the antenna axis is the body z axis, so with level flight
+    this is the geometric depression angle ``atan(h / r)``.
+    """
+    # NED components of the line of sight.
+    n, e, d = d_north, d_east, -d_up
+    cy, sy = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    cp, sp = math.cos(math.radians(pitch_deg)), math.sin(math.radians(pitch_deg))
+    cr, sr = math.cos(math.radians(roll_deg)), math.sin(math.radians(roll_deg))
+    # body = R1(roll) R2(pitch) R3(yaw) ned; only the body-z row is needed.
+    x1 = cy * n + sy * e
+    y1 = -sy * n + cy * e
+    z2 = sp * x1 + cp * d
+    zb = -sr * y1 + cr * z2
+    rng = np.sqrt(n * n + e * e + d * d)
+    return np.degrees(np.arcsin(np.clip(zb / np.maximum(rng, 1e-9), -1.0, 1.0)))

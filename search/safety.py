@@ -1,0 +1,148 @@
+"""The safety checker: AERPAW's rules between a strategy's commands and the vehicle.
+
+Like AERPAW's safety checker it vets every command *before* the vehicle executes it and rejects
+one that would
+
+* put the target, or the straight path to it, outside the UAV area (``uav_area``, with a
+  ``tolerance_m`` of GPS slack so the home point on the fence line is usable);
+* leave the allowed altitude band (``min_alt_m``..``max_alt_m``, 20-110 m for AFAR), except the
+  take-off climb and the landing;
+* exceed the speed limit (``max_speed_mps``, 10 m/s for AFAR).
+
+While flying it also watches the vehicle: a velocity command whose stopping point would cross the
+fence or the altitude band is cut short (the vehicle brakes and holds) and counts as a violation;
+being outside the area or band counts once per excursion. Every rejection and event is kept in
+:attr:`SafetyChecker.violations`; a mission with at least one is flagged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import shapely
+from shapely.geometry import LineString
+
+from .field import Field
+from .vehicle import Vehicle
+
+__all__ = ["Violation", "SafetyChecker"]
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One safety event: when (search clock, s), which command or check, and why."""
+
+    t_s: float
+    command: str
+    reason: str
+
+    def to_dict(self) -> dict:
+        return {"t_s": round(float(self.t_s), 4), "command": self.command, "reason": self.reason}
+
+
+class SafetyChecker:
+    """Vets commands against a field's limits and counts violations (see the module docstring).
+
+    Parameters
+    ----------
+    field : Field
+        Supplies ``uav_area``, ``min_alt_m``, ``max_alt_m`` and ``max_speed_mps``.
+    tolerance_m : float, default 1.0
+        Horizontal slack on the fence (the AFAR home point sits 0.1 m outside its UAV area).
+    alt_tolerance_m : float, default 0.5
+        Vertical slack on the altitude band for the monitor (not for commands).
+    """
+
+    def __init__(self, field: Field, *, tolerance_m: float = 1.0, alt_tolerance_m: float = 0.5) -> None:
+        self.field = field
+        self.tolerance_m = float(tolerance_m)
+        self.alt_tolerance_m = float(alt_tolerance_m)
+        self._area = field.uav_area.buffer(self.tolerance_m) if self.tolerance_m > 0 else field.uav_area
+        shapely.prepare(self._area)
+        self.violations: list[Violation] = []
+        self._outside = False
+
+    # ---- pure checks (no counting) --------------------------------------------------------
+    def area_covers(self, east_m: float, north_m: float) -> bool:
+        """Whether a point is inside the (tolerance-grown) UAV area."""
+        return bool(shapely.contains_xy(self._area, east_m, north_m)) or bool(
+            self._area.covers(shapely.Point(east_m, north_m)))
+
+    def goto_problem(self, start: tuple[float, float, float], target: tuple[float, float, float],
+                     speed_mps: float) -> str | None:
+        """Why a goto from *start* to *target* (ENU) at *speed_mps* would be rejected, or None."""
+        f = self.field
+        te, tn, tu = target
+        if not (f.min_alt_m <= tu <= f.max_alt_m):
+            return f"target altitude {tu:.1f} m outside {f.min_alt_m:g}-{f.max_alt_m:g} m"
+        if speed_mps > f.max_speed_mps + 1e-9:
+            return f"speed {speed_mps:.2f} m/s over the {f.max_speed_mps:g} m/s limit"
+        if not self.area_covers(te, tn):
+            return f"target ({te:.1f} E, {tn:.1f} N) outside the UAV area"
+        if (start[0], start[1]) != (te, tn) and not self._area.covers(LineString([start[:2], (te, tn)])):
+            return "path to the target leaves the UAV area"
+        return None
+
+    def velocity_problem(self, start: tuple[float, float, float], velocity_enu: tuple[float, float, float],
+                         duration_s: float | None) -> str | None:
+        """Why a velocity command would be rejected up front, or None."""
+        f = self.field
+        ve, vn, vu = velocity_enu
+        speed = (ve * ve + vn * vn) ** 0.5
+        if speed > f.max_speed_mps + 1e-9:
+            return f"speed {speed:.2f} m/s over the {f.max_speed_mps:g} m/s limit"
+        if duration_s is not None:
+            end = (start[0] + ve * duration_s, start[1] + vn * duration_s, start[2] + vu * duration_s)
+            if not (f.min_alt_m <= end[2] <= f.max_alt_m):
+                return f"altitude after {duration_s:g} s would be {end[2]:.1f} m, outside {f.min_alt_m:g}-{f.max_alt_m:g} m"
+            if not self._area.covers(LineString([start[:2], end[:2]])) and speed > 0:
+                return f"path over {duration_s:g} s leaves the UAV area"
+        return None
+
+    def takeoff_problem(self, alt_m: float, airborne: bool) -> str | None:
+        """Why a take-off to *alt_m* would be rejected, or None."""
+        f = self.field
+        if airborne:
+            return "already airborne"
+        if not (f.min_alt_m <= alt_m <= f.max_alt_m):
+            return f"take-off altitude {alt_m:.1f} m outside {f.min_alt_m:g}-{f.max_alt_m:g} m"
+        return None
+
+    # ---- counting -------------------------------------------------------------------------
+    def reject(self, t_s: float, command: str, reason: str) -> Violation:
+        """Record a rejected command and return the record."""
+        v = Violation(t_s, command, reason)
+        self.violations.append(v)
+        return v
+
+    def monitor(self, vehicle: Vehicle, t_s: float, *, climbing: bool) -> None:
+        """Per-step watch: brake a velocity command before the fence; count excursions.
+
+        *climbing* is true during the take-off climb (the altitude floor does not apply yet).
+        """
+        if not vehicle.airborne or vehicle.mode == "land":
+            self._outside = False
+            return
+        f = self.field
+        if vehicle.mode == "velocity":
+            se, sn, su = vehicle.stopping_point()
+            lookahead_e, lookahead_n = se + vehicle.ve * 0.1, sn + vehicle.vn * 0.1
+            low = su < f.min_alt_m and vehicle.vu < 0
+            high = su > f.max_alt_m and vehicle.vu > 0
+            if not self.area_covers(lookahead_e, lookahead_n) or low or high:
+                vehicle.hold()
+                where = "altitude band" if (low or high) else "UAV area"
+                self.violations.append(Violation(t_s, "set_velocity", f"velocity would leave the {where}; braked and holding"))
+        outside = not self.area_covers(vehicle.e, vehicle.n)
+        if not climbing:
+            tol = self.alt_tolerance_m
+            outside = outside or not (f.min_alt_m - tol <= vehicle.u <= f.max_alt_m + tol)
+        if outside and not self._outside:
+            self.violations.append(Violation(t_s, "monitor", f"vehicle outside the UAV area or altitude band at "
+                                                             f"({vehicle.e:.1f} E, {vehicle.n:.1f} N, {vehicle.u:.1f} m)"))
+        self._outside = outside
+
+    @property
+    def count(self) -> int:
+        """Number of violations so far."""
+        return len(self.violations)

@@ -1,0 +1,131 @@
+"""Command lines of the sounder: ``tx_main`` (write a waveform file) and ``rx_main`` (measure a file).
+
+Both are ``main(argv=None) -> int`` functions; ``foxhunt tx|rx`` and ``python -m sounder tx|rx``
+run them. ``rx --json`` prints one JSON object per PN period (JSON lines), for machines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+
+from .config import SounderConfig
+from .errors import SounderError
+from .fileio import FORMATS, IqWriter, open_iq
+
+__all__ = ["rx_main", "tx_main"]
+
+
+def _progress(total: int, description: str, enabled: bool):
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn(description), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                    TimeRemainingColumn(), transient=True, disable=not enabled,
+                    console=__import__("rich.console").console.Console(stderr=True))
+
+
+def _finite(record: dict) -> dict:
+    """Strict JSON: non-finite floats (an unknown SNR, the log of zero) become null."""
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in record.items()}
+
+
+def _tx_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="foxhunt tx", description=(
+        "Write the PN sounder waveform (AERPAW's TX chain: GNU Radio glfsr m-sequence, RRC pulses) to a "
+        "file: raw .cf32/.sc16 by extension, or SigMF (.sigmf-meta)."))
+    p.add_argument("--seconds", type=float, required=True, help="duration to write, in seconds")
+    p.add_argument("--out", required=True, help="output file (.cf32, .sc16, .sigmf-meta)")
+    p.add_argument("--format", choices=FORMATS, default=None, help="override the format given by the extension")
+    p.add_argument("--sigmf-datatype", choices=("cf32", "sc16"), default="cf32",
+                   help="sample type inside a SigMF recording (default cf32)")
+    p.add_argument("--gold", type=int, default=None, metavar="K",
+                   help="transmit Gold code K instead of the m-sequence (several rovers)")
+    p.add_argument("--amplitude", type=float, default=SounderConfig.amplitude, help="linear scale (default 0.6)")
+    p.add_argument("--sample-rate", type=float, default=SounderConfig.sample_rate_hz,
+                   help="sample rate in Hz (default 2e6)")
+    p.add_argument("--center-freq", type=float, default=3.4e9, help="centre frequency recorded in SigMF (Hz)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary instead of a sentence")
+    return p
+
+
+def tx_main(argv: Sequence[str] | None = None) -> int:
+    """``foxhunt tx``: write *seconds* of the sounder waveform to a file."""
+    args = _tx_parser().parse_args(argv)
+    from .tx import Transmitter
+
+    try:
+        if not (math.isfinite(args.seconds) and args.seconds >= 0):
+            raise SounderError(f"--seconds={args.seconds!r} must be a non-negative number")
+        config = SounderConfig(sample_rate_hz=args.sample_rate, gold_index=args.gold, amplitude=args.amplitude)
+        total = int(round(args.seconds * config.sample_rate_hz))
+        tx = Transmitter(config)
+        writer = IqWriter(args.out, args.format, sample_rate_hz=config.sample_rate_hz,
+                          center_freq_hz=args.center_freq, sigmf_datatype=args.sigmf_datatype,
+                          description=f"foxhunt PN sounder, degree {config.pn_degree}"
+                                      + (f", Gold code {args.gold}" if args.gold is not None else ""))
+        chunk = config.period_samples * 16
+        with writer, _progress(total, "tx", sys.stderr.isatty() and total > 50 * chunk) as bar:
+            task = bar.add_task("tx", total=total)
+            while tx.sample_index < total:
+                n = min(chunk, total - tx.sample_index)
+                writer.write(tx.generate(n))
+                bar.advance(task, n)
+    except SounderError as exc:
+        print(f"foxhunt tx: error: {exc}", file=sys.stderr)
+        return 2
+    summary = {"out": str(writer.data_path), "format": writer.format, "samples": writer.samples_written,
+               "seconds": writer.samples_written / config.sample_rate_hz, "sample_rate_hz": config.sample_rate_hz,
+               "gold_index": args.gold}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {summary['samples']} samples ({summary['seconds']:.3f} s) to {summary['out']}")
+    return 0
+
+
+def _rx_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="foxhunt rx", description=(
+        "Measure power_db / quality_db per PN period from an IQ recording (.cf32, .sc16, SigMF)."))
+    p.add_argument("--in", dest="inp", required=True, help="input recording")
+    p.add_argument("--format", choices=FORMATS, default=None, help="override the format given by the extension")
+    p.add_argument("--mode", choices=("fast", "aerpaw"), default="fast",
+                   help="fast: foxhunt's acquisition+tracking receiver; aerpaw: the GNU Radio chain replica")
+    p.add_argument("--gain-rx", type=float, default=30.0, metavar="DB",
+                   help="receiver gain subtracted from the correlation peak (default 30)")
+    p.add_argument("--gold", type=int, default=None, metavar="K", help="receive Gold code K")
+    p.add_argument("--sample-rate", type=float, default=None,
+                   help="sample rate in Hz (default: from SigMF metadata, else 2e6)")
+    p.add_argument("--cir", action="store_true", help="include the correlation profile (cir_re, cir_im) in JSON")
+    p.add_argument("--json", action="store_true", help="print one JSON object per period (JSON lines)")
+    return p
+
+
+def rx_main(argv: Sequence[str] | None = None) -> int:
+    """``foxhunt rx``: run a receiver over a recording and print its measurements."""
+    args = _rx_parser().parse_args(argv)
+    from .rx import Receiver
+
+    try:
+        iq = open_iq(args.inp, args.format)
+        rate = args.sample_rate or iq.sample_rate_hz or SounderConfig.sample_rate_hz
+        config = SounderConfig(sample_rate_hz=float(rate), gold_index=args.gold)
+        rx = Receiver(config, mode=args.mode, gain_rx_db=args.gain_rx, return_cir=args.cir)
+        chunk = config.period_samples * 8
+        with _progress(len(iq), "rx", sys.stderr.isatty() and not args.json and len(iq) > 50 * chunk) as bar:
+            task = bar.add_task("rx", total=len(iq))
+            for part in iq.chunks(chunk):
+                for m in rx.process(part):
+                    if args.json:
+                        print(json.dumps(_finite(m.to_dict(include_cir=args.cir)), allow_nan=False))
+                    else:
+                        print(f"{m.period:6d} t={m.t_s:9.4f}s power={m.power_db:7.2f} dB "
+                              f"quality={m.quality_db:6.2f} dB snr={m.snr_db:6.2f} dB "
+                              f"cfo={m.cfo_hz:9.1f} Hz {'locked' if m.locked else 'lost'}")
+                bar.advance(task, part.size)
+    except SounderError as exc:
+        print(f"foxhunt rx: error: {exc}", file=sys.stderr)
+        return 2
+    return 0

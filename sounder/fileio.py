@@ -1,0 +1,207 @@
+"""IQ recordings: raw ``.cf32``/``.sc16`` files (by extension) and SigMF (via the ``sigmf`` package).
+
+* ``.cf32`` / ``.fc32`` / ``.cfile``: interleaved little-endian float32 I/Q (GNU Radio's file_sink).
+* ``.sc16``: interleaved little-endian int16 I/Q, full scale 32767 (UHD's wire format).
+* ``.sigmf-meta`` / ``.sigmf-data`` / ``.sigmf`` (a base name): a SigMF pair, datatype
+  ``cf32_le`` or ``ci16_le``; sample rate and centre frequency go into the metadata.
+
+Reading is streaming (memory-mapped), so hour-long recordings need no more memory than a chunk.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .convert import fc32_to_sc16, sc16_to_fc32
+from .errors import InputError
+
+__all__ = ["FORMATS", "IqFile", "format_of", "open_iq", "read_iq", "write_iq", "IqWriter"]
+
+FORMATS = ("cf32", "sc16", "sigmf")
+_EXT = {".cf32": "cf32", ".fc32": "cf32", ".cfile": "cf32", ".sc16": "sc16",
+        ".sigmf-meta": "sigmf", ".sigmf-data": "sigmf", ".sigmf": "sigmf"}
+_SIGMF_TYPES = {"cf32": "cf32_le", "sc16": "ci16_le"}
+
+
+def format_of(path: str | Path, fmt: str | None = None) -> str:
+    """The format of *path*: *fmt* if given, else from its extension."""
+    if fmt is not None:
+        if fmt not in FORMATS:
+            raise InputError(f"{path}: unknown format {fmt!r} (choose from {FORMATS})")
+        return fmt
+    suffix = Path(path).suffix.lower()
+    if suffix not in _EXT:
+        raise InputError(f"{path}: cannot tell the IQ format from the extension {suffix!r} "
+                         f"(use one of {sorted(_EXT)} or give the format)")
+    return _EXT[suffix]
+
+
+def _sigmf_paths(path: str | Path) -> tuple[Path, Path]:
+    p = Path(path)
+    base = p.with_suffix("") if p.suffix.lower() in (".sigmf-meta", ".sigmf-data", ".sigmf") else p
+    return base.with_suffix(".sigmf-meta"), base.with_suffix(".sigmf-data")
+
+
+@dataclass
+class IqFile:
+    """An opened recording: ``samples`` is a read-only memory map of the raw data.
+
+    Use :meth:`chunks` (complex64 pieces) or :meth:`read` (all of it, complex64).
+    """
+
+    path: Path
+    format: str
+    raw: np.ndarray  # complex64 (n,) or int16 (n, 2)
+    sample_rate_hz: float | None = None
+    center_freq_hz: float | None = None
+    metadata: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.raw.shape[0])
+
+    def _convert(self, part: np.ndarray) -> np.ndarray:
+        if self.raw.dtype == np.int16:
+            return sc16_to_fc32(np.ascontiguousarray(part))
+        return np.array(part, dtype=np.complex64)
+
+    def read(self, start: int = 0, count: int | None = None) -> np.ndarray:
+        """Samples ``start .. start+count`` as complex64 (all by default)."""
+        stop = len(self) if count is None else min(len(self), start + count)
+        return self._convert(self.raw[start:stop])
+
+    def chunks(self, chunk_samples: int = 1 << 18) -> Iterator[np.ndarray]:
+        """The recording as consecutive complex64 chunks."""
+        if chunk_samples < 1:
+            raise InputError(f"chunk_samples={chunk_samples!r} must be >= 1")
+        for start in range(0, len(self), chunk_samples):
+            yield self._convert(self.raw[start: start + chunk_samples])
+
+
+def _map_raw(data_path: Path, fmt: str, offset_bytes: int = 0) -> np.ndarray:
+    try:
+        size = data_path.stat().st_size - offset_bytes
+    except OSError as exc:
+        raise InputError(f"{data_path}: cannot open IQ file ({exc})") from exc
+    item = 8 if fmt == "cf32" else 4
+    if size % item:
+        raise InputError(f"{data_path}: {size} bytes is not a whole number of {fmt} samples ({item} bytes each)")
+    n = size // item
+    if n == 0:
+        return np.zeros(0, np.complex64) if fmt == "cf32" else np.zeros((0, 2), np.int16)
+    if fmt == "cf32":
+        return np.memmap(data_path, dtype="<c8", mode="r", offset=offset_bytes, shape=(n,))
+    return np.memmap(data_path, dtype="<i2", mode="r", offset=offset_bytes, shape=(n, 2))
+
+
+def open_iq(path: str | Path, fmt: str | None = None) -> IqFile:
+    """Open a recording for streaming reads (see :class:`IqFile`)."""
+    fmt = format_of(path, fmt)
+    if fmt != "sigmf":
+        return IqFile(Path(path), fmt, _map_raw(Path(path), fmt))
+    from sigmf import sigmffile
+    from sigmf.error import SigMFError
+
+    meta_path, data_path = _sigmf_paths(path)
+    try:
+        handle = sigmffile.fromfile(str(meta_path), skip_checksum=True)
+    except (SigMFError, OSError, ValueError) as exc:
+        raise InputError(f"{meta_path}: not a readable SigMF recording ({exc})") from exc
+    datatype = handle.get_global_field("core:datatype")
+    kinds = {v: k for k, v in _SIGMF_TYPES.items()}
+    if datatype not in kinds:
+        raise InputError(f"{meta_path}: SigMF datatype {datatype!r} not supported (use cf32_le or ci16_le)")
+    if handle.get_global_field("core:num_channels", 1) != 1:
+        raise InputError(f"{meta_path}: only single-channel recordings are supported")
+    captures = handle.get_captures()
+    freq = captures[0].get("core:frequency") if captures else None
+    raw = _map_raw(data_path, kinds[datatype])
+    return IqFile(data_path, "sigmf", raw, handle.get_global_field("core:sample_rate"), freq,
+                  dict(handle.get_global_info()))
+
+
+def read_iq(path: str | Path, fmt: str | None = None) -> np.ndarray:
+    """Read a whole recording as complex64."""
+    return open_iq(path, fmt).read()
+
+
+class IqWriter:
+    """Append complex64 chunks to a recording; a SigMF pair gets its metadata on :meth:`close`.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output path; the format comes from the extension unless *fmt* is given.
+    fmt : {"cf32", "sc16", "sigmf"} or None
+        Output format.
+    sample_rate_hz, center_freq_hz : float or None
+        Recorded in SigMF metadata.
+    sigmf_datatype : {"cf32", "sc16"}
+        Sample type inside a SigMF recording.
+    description : str
+        SigMF ``core:description``.
+    """
+
+    def __init__(self, path: str | Path, fmt: str | None = None, *, sample_rate_hz: float | None = None,
+                 center_freq_hz: float | None = None, sigmf_datatype: str = "cf32", description: str = "") -> None:
+        self.format = format_of(path, fmt)
+        if sigmf_datatype not in _SIGMF_TYPES:
+            raise InputError(f"sigmf_datatype={sigmf_datatype!r} must be one of {sorted(_SIGMF_TYPES)}")
+        self.sample_type = sigmf_datatype if self.format == "sigmf" else self.format
+        if self.format == "sigmf":
+            self.meta_path, self.data_path = _sigmf_paths(path)
+        else:
+            self.meta_path, self.data_path = None, Path(path)
+        self.sample_rate_hz = sample_rate_hz
+        self.center_freq_hz = center_freq_hz
+        self.description = description
+        self.samples_written = 0
+        try:
+            self._fh = open(self.data_path, "wb")
+        except OSError as exc:
+            raise InputError(f"{self.data_path}: cannot write ({exc})") from exc
+
+    def write(self, samples: np.ndarray) -> None:
+        """Append *samples* (complex, or int16 ``(n, 2)`` for an sc16 file)."""
+        samples = np.asarray(samples)
+        if self.sample_type == "sc16":
+            data = samples if samples.dtype == np.int16 else fc32_to_sc16(samples)
+            data = np.ascontiguousarray(data, dtype="<i2")
+        else:
+            data = np.ascontiguousarray(samples, dtype="<c8")
+        data.tofile(self._fh)
+        self.samples_written += int(data.shape[0])
+
+    def close(self) -> None:
+        """Flush the data and, for SigMF, write the metadata file."""
+        if self._fh.closed:
+            return
+        self._fh.close()
+        if self.format != "sigmf":
+            return
+        from sigmf import SigMFFile
+
+        info = {"core:datatype": _SIGMF_TYPES[self.sample_type], "core:recorder": "foxhunt sounder",
+                "core:description": self.description or "foxhunt PN channel sounder waveform"}
+        if self.sample_rate_hz is not None:
+            info["core:sample_rate"] = float(self.sample_rate_hz)
+        handle = SigMFFile(data_file=str(self.data_path), global_info=info)
+        capture = {} if self.center_freq_hz is None else {"core:frequency": float(self.center_freq_hz)}
+        handle.add_capture(0, metadata=capture)
+        handle.tofile(str(self.meta_path), overwrite=True)
+
+    def __enter__(self) -> IqWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def write_iq(path: str | Path, samples: np.ndarray, fmt: str | None = None, **options) -> Path:
+    """Write *samples* to *path* in one go (see :class:`IqWriter` for the options); returns the data path."""
+    with IqWriter(path, fmt, **options) as writer:
+        writer.write(samples)
+    return writer.data_path

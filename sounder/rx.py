@@ -1,0 +1,68 @@
+"""The receiver facade: ``Receiver(config, mode="fast" | "aerpaw", ...)``.
+
+``mode="aerpaw"`` is :class:`sounder.rx_aerpaw.AerpawReceiver`, the faithful replica of the
+GNU Radio flowgraph; ``mode="fast"`` (the default) is :class:`sounder.rx_fast.FastReceiver`,
+foxhunt's own acquisition-and-tracking design. Both report :class:`~sounder.Measurement` with
+the same ``power_db``/``quality_db`` definitions and scale.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+
+from .config import SounderConfig
+from .errors import ConfigError
+from .measurement import Measurement
+
+__all__ = ["MODES", "Mode", "Receiver"]
+
+Mode = Literal["fast", "aerpaw"]
+MODES: tuple[str, ...] = ("fast", "aerpaw")
+
+
+class Receiver:
+    """Streaming sounder receiver (state kept across chunks).
+
+    Parameters
+    ----------
+    config : SounderConfig
+        Waveform parameters (defaults are AERPAW's).
+    mode : {"fast", "aerpaw"}
+        Which receiver design runs.
+    gain_rx_db : float
+        Subtracted from the correlation peak to give ``power_db``.
+    return_cir : bool
+        Attach each period's correlation profile to its measurement.
+    **options
+        Passed to the chosen implementation (e.g. ``lock_threshold_db``).
+    """
+
+    def __init__(self, config: SounderConfig = SounderConfig(), mode: Mode = "fast", gain_rx_db: float = 30.0,
+                 return_cir: bool = False, **options) -> None:
+        if mode not in MODES:
+            raise ConfigError(f"Receiver: mode={mode!r} must be one of {MODES}")
+        self.config = config
+        self.mode = mode
+        if mode == "aerpaw":
+            from .rx_aerpaw import AerpawReceiver
+
+            self._impl = AerpawReceiver(config, gain_rx_db=gain_rx_db, return_cir=return_cir, **options)
+        else:
+            from .rx_fast import FastReceiver  # written alongside; imported only when used
+
+            self._impl = FastReceiver(config, gain_rx_db=gain_rx_db, return_cir=return_cir, **options)
+
+    @property
+    def impl(self):
+        """The receiver doing the work (``AerpawReceiver`` or ``FastReceiver``)."""
+        return self._impl
+
+    @property
+    def gain_rx_db(self) -> float:
+        return self._impl.gain_rx_db
+
+    def process(self, iq: np.ndarray) -> list[Measurement]:
+        """Feed the next chunk (any size, complex64); return the measurements it completed."""
+        return self._impl.process(iq)

@@ -1,0 +1,214 @@
+"""The faithful receiver: AERPAW's GNU Radio RX flowgraph, block for block, as a streaming object.
+
+The chain (GNU Radio 3.10 semantics, checked against Debian's GNU Radio in
+``tests/test_sounder_gr_interop.py``):
+
+1. ``fll_band_edge_cc(sps, rolloff, 33, 2*pi/sps/100)``; its ``history = filter_size + 1``
+   means its output is the input delayed by ``filter_size`` samples (GNU Radio feeds zeros first).
+2. ``fir_filter_ccf(1, rrc_taps(1, fs, chip_rate, rolloff, ntaps))``.
+3. ``keep_one_in_n(sps)``: keeps samples ``sps-1, 2*sps-1, ...`` (no timing recovery).
+4. ``costas_loop_cc(0.5, 2)``.
+5. ``fft_filter_ccc(1, reversed chips)``: a causal correlator, then ``stream_to_vector(N)``.
+6. Per vector: roll so ``argmax|c|`` sits at index 2; ``power_db = 20*log10|c[1]+c[2]+c[3]| -
+   gain_rx_db``; ``quality_db = 20*log10|c[1]+c[2]+c[3]| - 20*log10|mean(c[2000:3000])|``.
+
+Vector ``k`` is complete after ``(k+1) * period_samples`` input samples, so this receiver emits
+exactly one :class:`~sounder.measurement.Measurement` per input period, as the flowgraph does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.fft
+
+from ._kernels_aerpaw import costas_kernel, fll_rrc_decimate_kernel, roll_measure_kernel
+from .config import SounderConfig
+from .errors import ConfigError, InputError
+from .measurement import Measurement
+from .rrc import rrc_taps
+
+__all__ = ["AerpawReceiver", "band_edge_prototype", "loop_gains"]
+
+MEAN_LO, MEAN_HI = 2000, 3000  # AERPAW's "noise" window of the rolled vector
+
+
+def loop_gains(loop_bw: float, damping: float = math.sqrt(2.0) / 2.0) -> tuple[float, float]:
+    """(alpha, beta) of GNU Radio's ``control_loop`` for *loop_bw* (critically damped by default)."""
+    bw = np.float32(loop_bw)
+    d = np.float32(damping)
+    denom = np.float32(1.0 + 2.0 * d * bw + bw * bw)
+    return float(np.float32(4 * d * bw) / denom), float(np.float32(4 * bw * bw) / denom)
+
+
+def band_edge_prototype(sps: float, rolloff: float, filter_size: int) -> np.ndarray:
+    """``t`` (complex64, window order): the FLL's band-edge filters are ``t`` and ``conj(t)``.
+
+    As GNU Radio's ``fll_band_edge_cc::design_filter``: a baseband filter made of two sincs,
+    normalised to unit sum, spun to ``-(1+rolloff)/(2*sps)`` cycles per sample.
+    """
+    m = int(np.rint(filter_size / sps))
+    i = np.arange(filter_size)
+    k = (-m + i * 2.0 / sps).astype(np.float32)
+    bb = (np.sinc(rolloff * k - 0.5) + np.sinc(rolloff * k + 0.5)).astype(np.float32)
+    bb = bb / np.float32(bb.sum(dtype=np.float32))
+    half = int((filter_size - 1.0) / 2.0)
+    kk = ((-half + i) / (2.0 * sps)).astype(np.float32)
+    return (bb * np.exp(-2j * np.pi * (1 + rolloff) * kk)).astype(np.complex64)
+
+
+class AerpawReceiver:
+    """Streaming replica of AERPAW's GNU Radio sounder receiver.
+
+    Parameters
+    ----------
+    config : SounderConfig
+        Waveform parameters.
+    gain_rx_db : float
+        Subtracted from the correlation peak to give ``power_db`` (AERPAW's scale).
+    return_cir : bool
+        Attach each period's rolled correlation vector (complex64) to the measurement.
+    fll_filter_size : int
+        Band-edge filter length (33 in AERPAW's flowgraph).
+    fll_bw : float or None
+        FLL loop bandwidth in rad/sample; ``None`` is AERPAW's ``2*pi/sps/100``.
+    costas_bw : float
+        Costas loop bandwidth (0.5 in AERPAW's flowgraph).
+    lock_threshold_db : float
+        ``locked`` is ``20*log10|c[1]+c[2]+c[3]| - 10*log10(mean|c[2000:3000]|^2) >=
+        lock_threshold_db``: the peak over the *power* of the off-peak window. Noise alone reads
+        9-15 dB there (the largest of 4095 draws), a signal reads ``36 dB + Ec/N0``, so 20 dB
+        means detection down to Ec/N0 ~ -16 dB with a negligible false-alarm rate. (AERPAW's
+        ``quality_db`` divides by a *coherent* mean, whose magnitude can be small by chance, so
+        noise alone sometimes reads 55-60 dB: it makes a poor lock flag.)
+    """
+
+    def __init__(self, config: SounderConfig = SounderConfig(), gain_rx_db: float = 30.0,
+                 return_cir: bool = False, *, fll_filter_size: int = 33, fll_bw: float | None = None,
+                 costas_bw: float = 0.5, lock_threshold_db: float = 20.0) -> None:
+        if not isinstance(config, SounderConfig):
+            raise ConfigError(f"AerpawReceiver: config must be a SounderConfig, got {type(config).__name__}")
+        if not math.isfinite(gain_rx_db):
+            raise ConfigError(f"AerpawReceiver: gain_rx_db={gain_rx_db!r} must be finite")
+        if not (isinstance(fll_filter_size, int) and fll_filter_size >= 1):
+            raise ConfigError(f"AerpawReceiver: fll_filter_size={fll_filter_size!r} must be a positive integer")
+        if config.n_chips <= MEAN_HI:
+            raise ConfigError(f"AerpawReceiver: AERPAW's quality window c[{MEAN_LO}:{MEAN_HI}] needs more than "
+                              f"{MEAN_HI} chips per period, got {config.n_chips} (pn_degree={config.pn_degree})")
+        self.config = config
+        self.gain_rx_db = float(gain_rx_db)
+        self.return_cir = bool(return_cir)
+        self.lock_threshold_db = float(lock_threshold_db)
+        fll_bw = 2 * math.pi / config.sps / 100 if fll_bw is None else float(fll_bw)
+        if not (math.isfinite(fll_bw) and fll_bw >= 0 and math.isfinite(costas_bw) and costas_bw >= 0):
+            raise ConfigError(f"AerpawReceiver: loop bandwidths must be >= 0 (fll_bw={fll_bw!r}, costas_bw={costas_bw!r})")
+        proto = band_edge_prototype(config.sps, config.rolloff, fll_filter_size)
+        self._be_p = np.ascontiguousarray(proto.real, dtype=np.float32)
+        self._be_q = np.ascontiguousarray(proto.imag, dtype=np.float32)
+        taps = rrc_taps(1.0, config.sample_rate_hz, config.chip_rate_hz, config.rolloff, config.ntaps)
+        self._rrc = np.ascontiguousarray(taps[::-1], dtype=np.float32)
+        self._hist = max(self._rrc.size, self._be_p.size) - 1
+        a, b = loop_gains(fll_bw)
+        fmax = 2 * math.pi * (2.0 / config.sps)
+        self._fll = np.array([0.0, 0.0, a, b, fmax, -fmax], dtype=np.float32)
+        a, b = loop_gains(costas_bw)
+        self._costas = np.array([0.0, 0.0, a, b, 1.0, -1.0], dtype=np.float32)
+        self._tail = np.zeros(self._hist, dtype=np.float32), np.zeros(self._hist, dtype=np.float32)
+        self._count = 0
+        n = config.n_chips
+        self._n = n
+        self._nfft = scipy.fft.next_fast_len(2 * n - 1)
+        chips = config.chips().astype(np.complex64)
+        self._chips_fft = np.conj(scipy.fft.fft(chips, self._nfft))
+        # The correlator's input: the previous vector's last n-1 samples, then the current one.
+        self._corr = np.zeros(2 * n - 1, dtype=np.complex64)
+        self._fill = 0  # samples of the current vector in self._corr[n-1:]
+        self._period = 0
+        self.sample_index = 0  # input samples consumed
+        # GNU Radio's FLL history: its first `filter_size` outputs come from zeros; the samples
+        # they decimate to are the correlator's first inputs.
+        self._pending = self._run_front(np.zeros(fll_filter_size, dtype=np.complex64))
+        self._cfo_hz = 0.0  # the loops' estimate at the last correlator input
+
+    # ---- stages -------------------------------------------------------------------------
+    def _run_front(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """FLL -> RRC -> decimation -> Costas over *x*: (samples, CFO estimate in Hz after each)."""
+        n = x.size
+        wr = np.empty(self._hist + n, dtype=np.float32)
+        wi = np.empty(self._hist + n, dtype=np.float32)
+        wr[: self._hist], wi[: self._hist] = self._tail
+        out = np.empty(n // self.config.sps + 1, dtype=np.complex64)
+        fll_freq = np.empty(out.size, dtype=np.float32)
+        n_out, self._count = fll_rrc_decimate_kernel(
+            x, wr, wi, self._hist, self._be_p, self._be_q, self._rrc, self._fll, self._count,
+            self.config.sps, out, fll_freq)
+        self._tail = wr[:self._hist].copy(), wi[:self._hist].copy()
+        dec = out[:n_out]
+        costas_freq = np.empty(n_out, dtype=np.float32)
+        costas_kernel(dec, self._costas, dec, costas_freq)
+        cfg = self.config
+        cfo = (fll_freq[:n_out] * (-cfg.sample_rate_hz) + costas_freq * cfg.chip_rate_hz) / (2 * math.pi)
+        return dec, cfo
+
+    def _measure(self) -> Measurement:
+        """The formulas on the completed correlator vector."""
+        n = self._n
+        spec = scipy.fft.fft(self._corr, self._nfft)
+        v = scipy.fft.ifft(spec * self._chips_fft)[:n]  # v[t] = sum_m chip[m] * x[t + m]
+        arg, peak, mean_abs, pw = roll_measure_kernel(v, MEAN_LO, MEAN_HI)
+        with np.errstate(divide="ignore"):
+            peak_db = 20.0 * math.log10(peak) if peak > 0 else -math.inf
+            mean_db = 20.0 * math.log10(mean_abs) if mean_abs > 0 else -math.inf
+        amp = peak / n
+        noise = pw - amp * amp  # the m-sequence's sidelobes (-amp each) are not noise
+        snr_db = 10.0 * math.log10(amp * amp / noise) if noise > 0 and amp > 0 else math.inf
+        quality_db = peak_db - mean_db
+        peak_to_noise_db = peak_db - 10.0 * math.log10(pw) if pw > 0 else math.inf
+        cfg = self.config
+        cfo_hz = self._cfo_hz
+        sample_index = self._period * cfg.period_samples
+        cir = None
+        if self.return_cir:
+            cir = np.roll(v, 2 - arg).astype(np.complex64)
+        m = Measurement(
+            period=self._period, sample_index=sample_index, t_s=sample_index / cfg.sample_rate_hz,
+            power_db=peak_db - self.gain_rx_db, quality_db=quality_db, snr_db=snr_db, cfo_hz=cfo_hz,
+            delay_chips=float(arg), locked=bool(peak_to_noise_db >= self.lock_threshold_db), cir=cir)
+        self._period += 1
+        return m
+
+    # ---- public -------------------------------------------------------------------------
+    def process(self, iq: np.ndarray) -> list[Measurement]:
+        """Feed the next chunk (any size, complex64); return the periods it completed."""
+        iq = np.asarray(iq)
+        if iq.ndim != 1:
+            raise InputError(f"AerpawReceiver.process: expected a 1-D complex array, got shape {iq.shape}")
+        if not np.iscomplexobj(iq):
+            raise InputError(f"AerpawReceiver.process: expected complex samples, got {iq.dtype}")
+        iq = np.ascontiguousarray(iq, dtype=np.complex64)
+        self.sample_index += iq.size
+        dec, cfo = self._run_front(iq)
+        if self._pending[0].size:
+            dec = np.concatenate([self._pending[0], dec])
+            cfo = np.concatenate([self._pending[1], cfo])
+        self._pending = dec[:0], cfo[:0]
+        out: list[Measurement] = []
+        n = self._n
+        pos = 0
+        while pos < dec.size:
+            take = min(dec.size - pos, n - self._fill)
+            self._corr[n - 1 + self._fill: n - 1 + self._fill + take] = dec[pos: pos + take]
+            self._fill += take
+            pos += take
+            self._cfo_hz = float(cfo[pos - 1])
+            if self._fill == n:
+                out.append(self._measure())
+                self._corr[: n - 1] = self._corr[n:]
+                self._fill = 0
+        return out
+
+    @property
+    def cfo_hz(self) -> float:
+        """The loops' carrier-offset estimate at the latest decimated sample (Hz)."""
+        return self._cfo_hz

@@ -1,0 +1,439 @@
+"""Transport endpoints: ``StreamSender`` and ``StreamReceiver`` over ZeroMQ DEALER sockets.
+
+One sender feeds one receiver over one address (``tcp://``, ``ipc://``, ``inproc://``).
+Data frames travel downstream; the receiver returns ``CREDIT`` frames upstream.
+
+Clocks (the sender's ``clock`` decides):
+
+``lockstep``
+    The sender sends only what the receiver has granted (credit-based flow control):
+    nothing is dropped, memory stays bounded by the receiver's window, and the pair runs
+    as fast as the consumer pulls. Frame boundaries may differ between runs, the sample
+    stream never does.
+``realtime``
+    The sender paces frames by the wall clock at the sample rate and never blocks: when
+    the receiver's queue is full (the high-water mark) the frame is dropped, the drop is
+    counted, and the next frame that gets through carries ``GAP`` and the exact
+    ``lost_samps``, so the receiver reports an overflow with the exact count, like UHD.
+
+The receiver always grants credit, so it works with either kind of sender. A middle
+process (the channel emulator) reuses both classes: a ``StreamReceiver`` per upstream TX,
+a ``StreamSender`` per downstream RX (see ``docs/README-vusrp.md``).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import zmq
+
+from .errors import ConfigError, FrameError
+from .security import CurveKeys, check_bind_address
+from .wire import FORMAT_NAMES, Flag, Format, FrameHeader, Kind, decode_frame, encode_frame, sample_bytes, HEADER_SIZE
+
+__all__ = [
+    "EndpointOptions",
+    "EndpointStats",
+    "StreamSender",
+    "StreamReceiver",
+    "DEFAULT_SPP",
+    "DEFAULT_WINDOW",
+    "DEFAULT_MAX_SAMPS",
+]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SPP = 16384  # samples per data frame
+DEFAULT_WINDOW = 1 << 20  # lockstep credit window in samples (8 MiB of fc32 in flight at most)
+DEFAULT_MAX_SAMPS = 1 << 21  # largest frame a receiver accepts (ZMQ_MAXMSGSIZE follows from it)
+_REALTIME_HWM = 8  # frames queued per direction before a realtime sender drops
+
+
+@dataclass(frozen=True)
+class EndpointOptions:
+    """How an endpoint opens its socket.
+
+    Attributes
+    ----------
+    bind : bool
+        Bind (server) or connect (client).
+    clock : str
+        ``lockstep`` or ``realtime`` (see the module docstring).
+    max_samps : int
+        Largest data frame accepted, in samples.
+    hwm : int | None
+        ZeroMQ high-water mark in messages (default: 8 in realtime, 1000 in lockstep).
+    allow_wildcard : bool
+        Permit binding every interface.
+    curve : CurveKeys | None
+        CURVE keys (the binding end is the server).
+    linger_ms : int
+        How long ``close`` waits to deliver queued frames.
+    """
+
+    bind: bool = False
+    clock: str = "lockstep"
+    max_samps: int = DEFAULT_MAX_SAMPS
+    hwm: int | None = None
+    allow_wildcard: bool = False
+    curve: CurveKeys | None = None
+    linger_ms: int = 2000
+
+    def __post_init__(self) -> None:
+        if self.clock not in ("lockstep", "realtime"):
+            raise ConfigError(f"clock={self.clock!r} must be lockstep or realtime")
+        if not 1 <= self.max_samps <= (1 << 24):
+            raise ConfigError(f"max_samps={self.max_samps} must be within [1, 2**24]")
+
+
+@dataclass
+class EndpointStats:
+    """Counters of one endpoint (all exact)."""
+
+    frames: int = 0
+    samples: int = 0
+    bad_frames: int = 0
+    lost_samples: int = 0
+    out_of_sequence: int = 0
+    credits: int = 0
+    late_frames: int = 0
+    last_error: str = ""
+
+
+@dataclass
+class _Socket:
+    addr: str
+    options: EndpointOptions
+    context: zmq.Context | None = None
+    socket: zmq.Socket = field(init=False)
+    stats: EndpointStats = field(init=False, default_factory=EndpointStats)
+
+    def _open(self, receive_limit_bytes: int) -> None:
+        opts = self.options
+        ctx = self.context
+        if ctx is None:
+            # CURVE installs a ZAP handler per context: give secured endpoints their own.
+            ctx = zmq.Context() if opts.curve is not None else zmq.Context.instance()
+            self._own_context = opts.curve is not None
+        else:
+            self._own_context = False
+        self.context = ctx
+        sock = ctx.socket(zmq.DEALER)
+        self._auth = None
+        try:
+            sock.linger = opts.linger_ms
+            hwm = opts.hwm if opts.hwm is not None else (_REALTIME_HWM if opts.clock == "realtime" else 1000)
+            sock.sndhwm = hwm
+            sock.rcvhwm = hwm
+            sock.setsockopt(zmq.MAXMSGSIZE, receive_limit_bytes)
+            if opts.curve is not None:
+                if opts.bind:
+                    self._auth = opts.curve.configure_server(sock)
+                else:
+                    opts.curve.configure_client(sock)
+            if opts.bind:
+                check_bind_address(self.addr, opts.allow_wildcard)
+                try:
+                    sock.bind(self.addr)
+                except zmq.ZMQError as exc:
+                    raise ConfigError(f"cannot bind {self.addr}: {exc}") from exc
+            else:
+                try:
+                    sock.connect(self.addr)
+                except zmq.ZMQError as exc:
+                    raise ConfigError(f"cannot connect {self.addr}: {exc}") from exc
+        except BaseException:
+            sock.close(0)
+            if self._auth is not None:
+                self._auth.stop()
+            raise
+        self.socket = sock
+        self._poller = zmq.Poller()
+        self._poller.register(sock, zmq.POLLIN)
+
+    def _bad(self, what: str) -> None:
+        self.stats.bad_frames += 1
+        self.stats.last_error = what
+        log.warning("%s %s: dropped a malformed frame (%s); %d dropped so far",
+                    type(self).__name__, self.addr, what, self.stats.bad_frames)
+
+    def close(self, linger_ms: int | None = None) -> None:
+        """Close the socket (waiting up to *linger_ms* to deliver what is queued)."""
+        sock = getattr(self, "socket", None)
+        if sock is None or sock.closed:
+            return
+        sock.close(self.options.linger_ms if linger_ms is None else linger_ms)
+        if self._auth is not None:
+            self._auth.stop()
+        if self._own_context:
+            self.context.term()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class StreamSender(_Socket):
+    """Sends a sample stream as vusrp data frames (binds by default).
+
+    Parameters
+    ----------
+    addr : str
+        ZeroMQ endpoint.
+    options : EndpointOptions
+        Default: bind, lockstep.
+    rate_hz, center_freq_hz : float
+        Written into every header (change with ``rate_hz``/``center_freq_hz`` attributes).
+    fmt : str
+        ``fc32`` or ``sc16``.
+    stream_id : int
+        Written into every header.
+    spp : int
+        Samples per frame at most.
+    """
+
+    def __init__(self, addr: str, options: EndpointOptions | None = None, *, rate_hz: float = 1e6,
+                 center_freq_hz: float = 0.0, fmt: str = "fc32", stream_id: int = 0, spp: int = DEFAULT_SPP,
+                 context: zmq.Context | None = None) -> None:
+        super().__init__(addr, options or EndpointOptions(bind=True), context)
+        if fmt not in FORMAT_NAMES:
+            raise ConfigError(f"fmt={fmt!r} must be fc32 or sc16")
+        if not 1 <= spp <= self.options.max_samps:
+            raise ConfigError(f"spp={spp} must be within [1, {self.options.max_samps}]")
+        if not rate_hz > 0:
+            raise ConfigError(f"rate_hz={rate_hz} must be > 0")
+        self.fmt = FORMAT_NAMES[fmt]
+        self.rate_hz = float(rate_hz)
+        self.center_freq_hz = float(center_freq_hz)
+        self.stream_id = int(stream_id)
+        self.spp = int(spp)
+        self.credit = 0
+        self.next_ticks = 0
+        self._seq = 0
+        self._pending_lost = 0
+        self._pace_origin: tuple[float, int] | None = None
+        self._open(HEADER_SIZE)  # a sender only ever receives credit frames
+
+    @property
+    def realtime(self) -> bool:
+        return self.options.clock == "realtime"
+
+    def _take_credit(self, timeout_ms: int) -> None:
+        """Read credit frames; wait up to *timeout_ms* for the first one (0: just drain)."""
+        wait = timeout_ms
+        while True:
+            if not self._poller.poll(wait):
+                return
+            wait = 0
+            parts = self.socket.recv_multipart(copy=False)
+            try:
+                header, _ = decode_frame(parts)
+            except FrameError as exc:
+                self._bad(str(exc))
+                continue
+            if header.kind != Kind.CREDIT:
+                self._bad(f"a sender got a {header.kind.name} frame")
+                continue
+            self.credit += header.num_samps
+            self.stats.credits += 1
+
+    def wait_credit(self, timeout_s: float | None = None) -> int:
+        """Block until the receiver has granted credit (lockstep); return the credit."""
+        self._take_credit(0)
+        if self.credit == 0:
+            self._take_credit(-1 if timeout_s is None else max(0, int(timeout_s * 1000)))
+        return self.credit
+
+    def _pace(self, ticks: int) -> None:
+        now = time.monotonic()
+        if self._pace_origin is None:
+            self._pace_origin = (now, ticks)
+            return
+        wall0, ticks0 = self._pace_origin
+        due = wall0 + (ticks - ticks0) / self.rate_hz
+        if due > now:
+            time.sleep(due - now)
+        elif now - due > 0.1:
+            self.stats.late_frames += 1
+
+    def send(self, samples: np.ndarray, *, time_ticks: int | None = None, sob: bool = False, eob: bool = False,
+             timeout_s: float | None = None, owned: bool = False) -> int:
+        """Send *samples*; return how many were sent (fewer only on a lockstep timeout).
+
+        Parameters
+        ----------
+        samples : ndarray
+            complex64 (fc32) or int16 (n, 2) (sc16).
+        time_ticks : int, optional
+            Time of the first sample; default continues from the last sample sent.
+        sob, eob : bool
+            Start / end of burst flags (on the first / last frame).
+        timeout_s : float, optional
+            Lockstep only: how long to wait for credit (None: forever).
+        owned : bool
+            The caller will not modify *samples* again: send without copying.
+
+        In realtime, samples that cannot be queued are dropped and counted in
+        ``stats.lost_samples``; they still count as sent (the radio moved on).
+        """
+        if not owned:
+            samples = np.array(samples, copy=True, order="C")
+        if time_ticks is not None:
+            self.next_ticks = int(time_ticks)  # a deliberate time jump, not a loss
+        total = samples.shape[0]
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        sent = 0
+        first = True
+        while sent < total or (total == 0 and first and (sob or eob)):
+            if self.realtime:
+                count = min(self.spp, total - sent)
+            else:
+                self._take_credit(0)
+                while self.credit == 0:
+                    remaining = -1 if deadline is None else int(max(0.0, deadline - time.monotonic()) * 1000)
+                    if remaining == 0 and deadline is not None:
+                        return sent
+                    self._take_credit(remaining)
+                count = min(self.spp, total - sent, self.credit)
+            chunk = samples[sent:sent + count]
+            last = sent + count >= total
+            flags = Flag(0)
+            if first and sob:
+                flags |= Flag.SOB
+            if last and eob:
+                flags |= Flag.EOB
+            if self._pending_lost:
+                flags |= Flag.GAP
+            header = FrameHeader(Kind.DATA, self.fmt, flags, self.stream_id, count, self._seq, self.next_ticks,
+                                 self._pending_lost, self.rate_hz, self.center_freq_hz)
+            parts = encode_frame(header, chunk)
+            if self.realtime:
+                self._pace(self.next_ticks)
+                self._take_credit(0)
+                try:
+                    self.socket.send_multipart(parts, flags=zmq.NOBLOCK, copy=False)
+                    self._pending_lost = 0
+                    self._seq += 1
+                    self.stats.frames += 1
+                    self.stats.samples += count
+                except zmq.Again:
+                    self._pending_lost += count
+                    self.stats.lost_samples += count
+            else:
+                self.socket.send_multipart(parts, copy=False)
+                self.credit -= count
+                self._seq += 1
+                self.stats.frames += 1
+                self.stats.samples += count
+            self.next_ticks += count
+            sent += count
+            first = False
+            if total == 0:
+                break
+        return sent
+
+
+class StreamReceiver(_Socket):
+    """Receives vusrp data frames (connects by default) and grants lockstep credit.
+
+    Parameters
+    ----------
+    addr : str
+        ZeroMQ endpoint.
+    options : EndpointOptions
+        Default: connect.
+    window : int
+        Samples the sender may have in flight (credit window).
+    """
+
+    def __init__(self, addr: str, options: EndpointOptions | None = None, *, window: int = DEFAULT_WINDOW,
+                 context: zmq.Context | None = None) -> None:
+        super().__init__(addr, options or EndpointOptions(bind=False), context)
+        if window < 1:
+            raise ConfigError(f"window={window} must be >= 1")
+        self.window = int(window)
+        self._to_grant = 0
+        self._started = False
+        self._last_seq: dict[int, int] = {}
+        self.max_samps = self.options.max_samps
+        # largest legal message: header + max_samps fc32 samples
+        self._open(HEADER_SIZE + self.max_samps * sample_bytes(Format.FC32))
+
+    def start(self) -> None:
+        """Grant the first window of credit (idempotent)."""
+        if not self._started:
+            self._started = True
+            self._grant(self.window)
+
+    def _grant(self, count: int) -> None:
+        while count > 0:
+            step = min(count, 0xFFFFFFFF)
+            header = FrameHeader(kind=Kind.CREDIT, num_samps=step)
+            try:
+                self.socket.send_multipart(encode_frame(header), flags=zmq.NOBLOCK)
+            except zmq.Again:
+                # No sender attached yet: keep the credit until one is.
+                self._to_grant += count
+                return
+            count -= step
+
+    def _flush_grants(self) -> None:
+        if self._to_grant:
+            count, self._to_grant = self._to_grant, 0
+            self._grant(count)
+
+    def discard(self) -> int:
+        """Drop every frame queued now (returning their credit); return how many."""
+        dropped = 0
+        while self._poller.poll(0):
+            parts = self.socket.recv_multipart(copy=False)
+            try:
+                header, _ = decode_frame(parts, self.max_samps)
+            except FrameError as exc:
+                self._bad(str(exc))
+                continue
+            if header.kind == Kind.DATA:
+                self._to_grant += header.num_samps
+                dropped += 1
+        return dropped
+
+    def recv_frame(self, timeout_s: float | None = None) -> tuple[FrameHeader, np.ndarray] | None:
+        """The next valid data frame, or None after *timeout_s* (None: wait forever).
+
+        Malformed frames are counted in ``stats.bad_frames``, logged and skipped. The
+        returned samples are a read-only view; the credit for them is returned to the
+        sender when the next frame is asked for.
+        """
+        self.start()
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            if self._to_grant >= max(1, self.window // 4):
+                self._flush_grants()
+            if not self._poller.poll(0):
+                self._flush_grants()  # about to wait: give back everything consumed
+                remaining = -1 if deadline is None else int(max(0.0, deadline - time.monotonic()) * 1000)
+                if not self._poller.poll(remaining):
+                    return None
+            parts = self.socket.recv_multipart(copy=False)
+            try:
+                header, samples = decode_frame(parts, self.max_samps)
+            except FrameError as exc:
+                self._bad(str(exc))
+                continue
+            if header.kind != Kind.DATA:
+                self._bad(f"a receiver got a {header.kind.name} frame")
+                continue
+            last = self._last_seq.get(header.stream_id)
+            if last is not None and header.seq != last + 1:
+                self.stats.out_of_sequence += 1
+            self._last_seq[header.stream_id] = header.seq
+            self.stats.frames += 1
+            self.stats.samples += header.num_samps
+            self.stats.lost_samples += header.lost_samps
+            self._to_grant += header.num_samps
+            return header, samples

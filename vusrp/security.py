@@ -1,0 +1,136 @@
+"""Socket security: loopback-only binds by default, bounded messages, optional CURVE.
+
+* A bind address must be loopback (``127.0.0.0/8``, ``::1``, ``localhost``), an ``ipc://``
+  path or ``inproc://``. A wildcard (``*``, ``0.0.0.0``, ``::``) is refused unless the
+  caller passes ``allow_wildcard=True`` (device arg ``allow_wildcard=1``); any other
+  explicit interface address is taken as the user's deliberate choice.
+* Every receiving socket sets ``ZMQ_MAXMSGSIZE``: a peer that sends a larger message is
+  disconnected by libzmq before the bytes reach Python.
+* CURVE (``curve=DIR``): the binding end is the CURVE server and authenticates clients
+  against the public keys in ``DIR/authorized/`` (a ZAP handler, pyzmq's
+  ``ThreadAuthenticator``); the connecting end is the client. ``python -m vusrp keys DIR``
+  writes a server and a client key pair and authorises the client.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import zmq
+import zmq.auth
+from zmq.auth.thread import ThreadAuthenticator
+
+from .errors import SecurityError
+
+__all__ = ["check_bind_address", "CurveKeys", "create_keys", "is_loopback_address"]
+
+log = logging.getLogger(__name__)
+_WILDCARDS = ("*", "0.0.0.0", "::", "[::]")
+
+
+def _tcp_host(addr: str) -> str:
+    rest = addr.split("://", 1)[1]
+    host = rest.rsplit(":", 1)[0] if ":" in rest else rest
+    return host.split(";")[-1]  # "src;dst" form: the local side is after the semicolon for connect
+
+
+def is_loopback_address(addr: str) -> bool:
+    """True when a ZeroMQ endpoint *addr* cannot be reached from another host."""
+    scheme = addr.split("://", 1)[0]
+    if scheme in ("ipc", "inproc"):
+        return True
+    host = _tcp_host(addr).strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_bind_address(addr: str, allow_wildcard: bool = False) -> None:
+    """Refuse a wildcard bind unless *allow_wildcard*; refuse unknown transports.
+
+    Raises
+    ------
+    SecurityError
+        For ``tcp://*:P``, ``tcp://0.0.0.0:P`` or ``tcp://[::]:P`` without *allow_wildcard*.
+    """
+    if "://" not in addr:
+        raise SecurityError(f"address {addr!r} has no transport (tcp://, ipc://, inproc://)")
+    scheme = addr.split("://", 1)[0]
+    if scheme not in ("tcp", "ipc", "inproc"):
+        raise SecurityError(f"address {addr!r}: transport {scheme!r} not allowed (tcp, ipc, inproc)")
+    if scheme != "tcp":
+        return
+    host = _tcp_host(addr)
+    if host in _WILDCARDS and not allow_wildcard:
+        raise SecurityError(
+            f"refusing to bind {addr!r} on every interface; bind 127.0.0.1 or pass allow_wildcard=1"
+        )
+    if not is_loopback_address(addr):
+        log.warning("binding %s: reachable from other hosts (consider curve=DIR)", addr)
+
+
+def create_keys(directory: str | Path) -> Path:
+    """Write ``server`` and ``client`` CURVE key pairs into *directory* and authorise the client.
+
+    Returns the directory. Layout: ``server.key``, ``server.key_secret``, ``client.key``,
+    ``client.key_secret``, ``authorized/client.key``.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    zmq.auth.create_certificates(directory, "server")
+    client_public, _ = zmq.auth.create_certificates(directory, "client")
+    authorized = directory / "authorized"
+    authorized.mkdir(exist_ok=True)
+    shutil.copy(client_public, authorized / "client.key")
+    return directory
+
+
+@dataclass
+class CurveKeys:
+    """CURVE key material loaded from a directory made by ``create_keys``."""
+
+    directory: Path
+
+    def __post_init__(self) -> None:
+        self.directory = Path(self.directory)
+        if not self.directory.is_dir():
+            raise SecurityError(f"curve key directory {self.directory} does not exist")
+
+    def _load(self, name: str, secret: bool) -> tuple[bytes, bytes | None]:
+        path = self.directory / (f"{name}.key_secret" if secret else f"{name}.key")
+        if not path.exists():
+            raise SecurityError(f"curve key file {path} is missing (python -m vusrp keys {self.directory})")
+        public, secret_key = zmq.auth.load_certificate(path)
+        return public, secret_key
+
+    def configure_server(self, socket: zmq.Socket) -> ThreadAuthenticator:
+        """Make *socket* a CURVE server that only accepts authorised client keys.
+
+        Returns the running authenticator; stop it when the socket closes.
+        """
+        authorized = self.directory / "authorized"
+        if not authorized.is_dir():
+            raise SecurityError(f"curve: {authorized} (the authorised client keys) is missing")
+        auth = ThreadAuthenticator(socket.context, log=logging.getLogger("vusrp.zap"))
+        auth.start()
+        auth.configure_curve(domain="*", location=str(authorized))
+        public, secret = self._load("server", secret=True)
+        socket.curve_publickey = public
+        socket.curve_secretkey = secret
+        socket.curve_server = True
+        return auth
+
+    def configure_client(self, socket: zmq.Socket, name: str = "client") -> None:
+        """Make *socket* a CURVE client with key pair *name* that trusts the server key."""
+        public, secret = self._load(name, secret=True)
+        server_public, _ = self._load("server", secret=False)
+        socket.curve_publickey = public
+        socket.curve_secretkey = secret
+        socket.curve_serverkey = server_public

@@ -1,0 +1,303 @@
+"""SigMF recording and replay (``type=file``) with the ``sigmf`` package.
+
+A recording is ``NAME.sigmf-data`` (raw ``cf32_le`` or ``ci16_le``) plus ``NAME.sigmf-meta``
+(sample rate, a capture per centre frequency with its datetime, and an annotation per gap
+or overflow). Lost samples are not in the data file; their annotation (label
+``overflow``, comment ``lost=N``) at the index of the next good sample lets a replay report
+the same overflow, with the same count, at the same place.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+from sigmf import SigMFFile, sigmffile
+
+from .endpoint import EndpointStats
+from .errors import ConfigError, InputError
+from .wire import Flag, Format, FrameHeader, Kind
+
+__all__ = ["SigMFRecorder", "SigMFSource", "SigMFSink", "meta_path", "data_path", "record"]
+
+log = logging.getLogger(__name__)
+
+_DATATYPES = {"fc32": "cf32_le", "sc16": "ci16_le"}
+_FORMATS = {"cf32_le": Format.FC32, "ci16_le": Format.SC16}
+_LOST = re.compile(r"lost=(\d+)")
+_REPLAY_SPP = 16384
+_MAX_FILL = 1 << 26
+
+
+def _base(path: str | Path) -> str:
+    text = str(path)
+    for suffix in (".sigmf-meta", ".sigmf-data"):
+        if text.endswith(suffix):
+            return text[: -len(suffix)]
+    return text
+
+
+def meta_path(path: str | Path) -> Path:
+    """``NAME.sigmf-meta`` for NAME, NAME.sigmf-meta or NAME.sigmf-data."""
+    return Path(_base(path) + ".sigmf-meta")
+
+
+def data_path(path: str | Path) -> Path:
+    """``NAME.sigmf-data`` for NAME, NAME.sigmf-meta or NAME.sigmf-data."""
+    return Path(_base(path) + ".sigmf-data")
+
+
+def _now_iso() -> str:
+    return dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+class SigMFRecorder:
+    """Write a stream into a SigMF recording, chunk by chunk.
+
+    Parameters
+    ----------
+    path : str or Path
+        Base name (``.sigmf-meta``/``.sigmf-data`` are added).
+    fmt : str
+        ``fc32`` (complex64 input) or ``sc16`` (int16 (n, 2) input).
+    rate_hz, center_freq_hz : float
+        The stream's sample rate and first centre frequency.
+    description : str
+        ``core:description``.
+    """
+
+    def __init__(self, path: str | Path, fmt: str, rate_hz: float, center_freq_hz: float,
+                 description: str = "vusrp recording") -> None:
+        if fmt not in _DATATYPES:
+            raise ConfigError(f"SigMF recorder: fmt={fmt!r} must be fc32 or sc16")
+        self.fmt = fmt
+        self.rate_hz = float(rate_hz)
+        self.description = description
+        self.meta = meta_path(path)
+        self.data = data_path(path)
+        self.data.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.data, "wb")  # noqa: SIM115 - closed in close()
+        self.samples_written = 0
+        self._captures: list[tuple[int, float, str]] = [(0, float(center_freq_hz), _now_iso())]
+        self._annotations: list[tuple[int, int, str, str]] = []
+        self.closed = False
+
+    def write(self, samples: np.ndarray) -> None:
+        """Append samples (complex64, or int16 (n, 2))."""
+        if self.fmt == "fc32":
+            arr = np.ascontiguousarray(samples, dtype="<c8")
+        else:
+            arr = np.ascontiguousarray(samples, dtype="<i2").reshape(-1, 2)
+        self._file.write(memoryview(arr).cast("B"))
+        self.samples_written += arr.shape[0]
+
+    def set_frequency(self, center_freq_hz: float) -> None:
+        """Start a new capture segment if the centre frequency changed."""
+        if float(center_freq_hz) != self._captures[-1][1]:
+            self._captures.append((self.samples_written, float(center_freq_hz), _now_iso()))
+
+    def annotate_overflow(self, lost: int) -> None:
+        """Record that *lost* samples were lost just before the next sample written."""
+        self._annotations.append((self.samples_written, 0, "overflow", f"lost={int(lost)}"))
+
+    def annotate(self, start: int, count: int, label: str, comment: str = "") -> None:
+        """Any other annotation."""
+        self._annotations.append((int(start), int(count), label, comment))
+
+    def close(self) -> Path:
+        """Finish the data file and write the metadata; return the ``.sigmf-meta`` path."""
+        if self.closed:
+            return self.meta
+        self._file.close()
+        self.closed = True
+        handle = SigMFFile(global_info={
+            "core:datatype": _DATATYPES[self.fmt],
+            "core:sample_rate": self.rate_hz,
+            "core:version": "1.0.0",
+            "core:description": self.description,
+            "core:recorder": "vusrp",
+        }, data_file=str(self.data))
+        for start, freq, when in self._captures:
+            handle.add_capture(start, metadata={"core:frequency": freq, "core:datetime": when})
+        for start, count, label, comment in self._annotations:
+            meta = {"core:label": label}
+            if comment:
+                meta["core:comment"] = comment
+            handle.add_annotation(start, length=count or 1, metadata=meta)
+        handle.tofile(str(self.meta), overwrite=True)
+        return self.meta
+
+    def __enter__(self) -> SigMFRecorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class SigMFSource:
+    """Replay a SigMF recording as a frame source (paced by the wall clock in realtime)."""
+
+    def __init__(self, path: str | Path, realtime: bool = False, spp: int = _REPLAY_SPP) -> None:
+        meta = meta_path(path)
+        if not meta.exists():
+            raise InputError(f"SigMF recording {meta} not found")
+        try:
+            handle = sigmffile.fromfile(str(meta), skip_checksum=True)
+        except Exception as exc:  # the sigmf package raises several kinds for a broken file
+            raise InputError(f"SigMF recording {meta} is malformed: {exc}") from exc
+        datatype = handle.get_global_field("core:datatype")
+        if datatype not in _FORMATS:
+            raise InputError(f"SigMF recording {meta}: datatype {datatype!r} is not cf32_le or ci16_le")
+        self.fmt = _FORMATS[datatype]
+        self.rate_hz = float(handle.get_global_field("core:sample_rate"))
+        self._captures = [(c["core:sample_start"], float(c.get("core:frequency", 0.0))) for c in handle.get_captures()]
+        self._gaps: dict[int, int] = {}
+        for note in handle.get_annotations():
+            match = _LOST.search(note.get("core:comment", ""))
+            if note.get("core:label") == "overflow" and match:
+                self._gaps[note["core:sample_start"]] = int(match.group(1))
+        dtype = np.dtype("<c8") if self.fmt == Format.FC32 else np.dtype("<i2")
+        raw = data_path(meta)
+        size = raw.stat().st_size
+        per = 8 if self.fmt == Format.FC32 else 4
+        if size % per:
+            raise InputError(f"SigMF data {raw} is {size} bytes, not whole {datatype} samples")
+        self._data = np.memmap(raw, dtype=dtype, mode="r") if size else np.zeros(0, dtype)
+        if self.fmt == Format.SC16:
+            self._data = self._data.reshape(-1, 2)
+        self.total = self._data.shape[0]
+        self.realtime = realtime
+        self.spp = int(spp)
+        self.stats = EndpointStats()
+        self._index = 0
+        self._ticks = 0
+        self._seq = 0
+        self._pace_origin: float | None = None
+
+    def _freq_at(self, index: int) -> float:
+        freq = self._captures[0][1] if self._captures else 0.0
+        for start, f in self._captures:
+            if start <= index:
+                freq = f
+        return freq
+
+    def start(self) -> None:
+        """Nothing to do: a file is always ready."""
+
+    def discard(self) -> int:
+        """Nothing queues in a file."""
+        return 0
+
+    def recv_frame(self, timeout_s: float | None = None) -> tuple[FrameHeader, np.ndarray] | None:
+        """The next chunk of the recording, or None at its end (after *timeout_s*)."""
+        if self._index >= self.total:
+            if timeout_s:
+                time.sleep(min(timeout_s, 0.05))
+            return None
+        stop = min(self.total, self._index + self.spp)
+        for gap_at in self._gaps:
+            if self._index < gap_at < stop:
+                stop = gap_at
+        for start, _ in self._captures:
+            if self._index < start < stop:
+                stop = start
+        lost = self._gaps.get(self._index, 0) if self._index else self._gaps.get(0, 0)
+        self._ticks += lost
+        flags = Flag.GAP if lost else Flag(0)
+        if stop == self.total:
+            flags |= Flag.EOB
+        if self._index == 0:
+            flags |= Flag.SOB
+        samples = np.asarray(self._data[self._index:stop])
+        header = FrameHeader(Kind.DATA, self.fmt, flags, 0, samples.shape[0], self._seq, self._ticks, lost,
+                             self.rate_hz, self._freq_at(self._index))
+        if self.realtime:
+            now = time.monotonic()
+            if self._pace_origin is None:
+                self._pace_origin = now - self._ticks / self.rate_hz
+            due = self._pace_origin + self._ticks / self.rate_hz
+            if due > now:
+                time.sleep(due - now)
+        self._index = stop
+        self._ticks += samples.shape[0]
+        self._seq += 1
+        self.stats.frames += 1
+        self.stats.samples += samples.shape[0]
+        return header, samples
+
+    def close(self) -> None:
+        self._data = np.zeros(0, np.complex64)
+
+
+class SigMFSink:
+    """Write what a TX streamer sends into a SigMF recording (``type=file`` TX)."""
+
+    def __init__(self, path: str | Path, fmt: str, rate_hz: float, center_freq_hz: float) -> None:
+        self.recorder = SigMFRecorder(path, fmt, rate_hz, center_freq_hz, description="vusrp TX recording")
+        self.rate_hz = float(rate_hz)
+        self.center_freq_hz = float(center_freq_hz)
+        self.stats = EndpointStats()
+        self.next_ticks = 0
+        self.spp = _REPLAY_SPP
+
+    def send(self, samples: np.ndarray, *, time_ticks: int | None = None, sob: bool = False, eob: bool = False,
+             timeout_s: float | None = None, owned: bool = False) -> int:
+        """Append *samples*; a forward time jump is written as silence (zeros)."""
+        if time_ticks is not None and time_ticks > self.next_ticks:
+            gap = time_ticks - self.next_ticks
+            if gap > _MAX_FILL:
+                raise InputError(f"SigMF TX: a time jump of {gap} samples is too large to fill with silence")
+            shape = (gap,) if self.recorder.fmt == "fc32" else (gap, 2)
+            self.recorder.write(np.zeros(shape, np.complex64 if self.recorder.fmt == "fc32" else np.int16))
+            self.next_ticks = time_ticks
+        self.recorder.set_frequency(self.center_freq_hz)
+        self.recorder.write(samples)
+        self.next_ticks += samples.shape[0]
+        self.stats.frames += 1
+        self.stats.samples += samples.shape[0]
+        return samples.shape[0]
+
+    def close(self) -> None:
+        self.recorder.close()
+
+
+def record(device, path: str | Path, num_samps: int, *, cpu_format: str = "fc32", timeout_s: float = 1.0,
+           progress=None) -> dict:
+    """Record *num_samps* from *device*'s RX into a SigMF recording; return a summary.
+
+    Overflows become ``overflow`` annotations; the recording stops early after a timeout.
+    """
+    from .types import RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode
+
+    streamer = device.get_rx_stream(StreamArgs(cpu_format, "sc16"))
+    rec = SigMFRecorder(path, cpu_format, device.get_rx_rate(), device.get_rx_freq())
+    shape = (16384,) if cpu_format == "fc32" else (16384, 2)
+    buffer = np.zeros(shape, np.complex64 if cpu_format == "fc32" else np.int16)
+    md = RXMetadata()
+    streamer.issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+    got = overflows = lost = 0
+    try:
+        while got < num_samps:
+            want = min(buffer.shape[0], num_samps - got)
+            n = streamer.recv(buffer[:want], md, timeout_s)
+            if md.error_code == RXMetadataErrorCode.overflow:
+                overflows += 1
+                lost += md.lost_samples
+                rec.annotate_overflow(md.lost_samples)
+                continue
+            if md.error_code == RXMetadataErrorCode.timeout and n == 0:
+                log.warning("record: timed out after %d samples", got)
+                break
+            rec.set_frequency(device.get_rx_freq())
+            rec.write(buffer[:n])
+            got += n
+            if progress is not None:
+                progress(n)
+    finally:
+        streamer.issue_stream_cmd(StreamCMD(StreamMode.stop_cont))
+        meta = rec.close()
+    return {"path": str(meta), "samples": got, "overflows": overflows, "lost_samples": lost}

@@ -1,0 +1,112 @@
+"""``TXStreamer``: UHD's ``tx_streamer`` over any frame sink (vusrp, GNU Radio, SigMF).
+
+A *frame sink* has ``send(samples, *, time_ticks, sob, eob, timeout_s, owned) -> int``
+(``endpoint.StreamSender`` is one), ``rate_hz``/``center_freq_hz`` attributes, ``stats``
+and ``close()``.
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from .errors import InputError
+from .frontend import TxFrontEnd
+from .types import StreamArgs, TimeSpec, TXAsyncMetadata, TXMetadata, TXMetadataEventCode
+
+__all__ = ["TXStreamer"]
+
+
+class TXStreamer:
+    """Send samples to a frame sink with UHD's ``send`` semantics.
+
+    Parameters
+    ----------
+    sink
+        The frame sink.
+    stream_args : StreamArgs
+        ``cpu_format`` ``fc32`` (complex64) or ``sc16`` (int16 (n, 2)).
+    frontend : TxFrontEnd
+        The transmit chain (gain, clipping).
+    rate_hz, center_freq_hz : callables
+        Read the device's current TX rate and frequency at every send.
+    on_time : callable
+        Told the time (seconds) after the last sample sent (the lockstep clock).
+    """
+
+    def __init__(self, sink, stream_args: StreamArgs, frontend: TxFrontEnd, rate_hz: Callable[[], float],
+                 center_freq_hz: Callable[[], float], on_time: Callable[[float], None] | None = None) -> None:
+        self.sink = sink
+        self.stream_args = stream_args
+        self.cpu_format = stream_args.cpu_format
+        self.frontend = frontend
+        self._rate = rate_hz
+        self._freq = center_freq_hz
+        self._on_time = on_time
+        self._events: collections.deque[TXAsyncMetadata] = collections.deque(maxlen=1024)
+        self._late_seen = 0
+
+    def get_max_num_samps(self) -> int:
+        """Samples per packet (the sink's frame size)."""
+        return int(getattr(self.sink, "spp", 2040))
+
+    def get_num_channels(self) -> int:
+        """Always 1."""
+        return 1
+
+    def send(self, buffer: np.ndarray, metadata: TXMetadata, timeout: float = 0.1) -> int:
+        """Send *buffer*; return the number of samples sent (UHD's ``send``).
+
+        In lockstep, fewer than all samples are sent only when the receiver grants no
+        credit within *timeout*.
+        """
+        if self.cpu_format == "fc32":
+            if buffer.dtype != np.complex64:
+                raise InputError(f"send: an fc32 stream takes complex64 buffers, got {buffer.dtype}")
+            samples = buffer.reshape(-1)
+        else:
+            if buffer.dtype != np.int16 or buffer.size % 2:
+                raise InputError(f"send: an sc16 stream takes int16 (n, 2) buffers, got {buffer.dtype} {buffer.shape}")
+            samples = buffer.reshape(-1, 2)
+        wire = self.frontend.process(samples, self.cpu_format)
+        self.sink.rate_hz = self._rate()
+        self.sink.center_freq_hz = self._freq()
+        ticks = metadata.time_spec.to_ticks(self.sink.rate_hz) if metadata.has_time_spec else None
+        sent = self.sink.send(wire, time_ticks=ticks, sob=metadata.start_of_burst, eob=metadata.end_of_burst,
+                              timeout_s=timeout, owned=True)
+        stats = getattr(self.sink, "stats", None)
+        late = getattr(stats, "late_frames", 0)
+        if late > self._late_seen:
+            self._late_seen = late
+            self._events.append(TXAsyncMetadata(event_code=TXMetadataEventCode.underflow, has_time_spec=True,
+                                                time_spec=self._now()))
+        if metadata.end_of_burst and sent == samples.shape[0]:
+            self._events.append(TXAsyncMetadata(event_code=TXMetadataEventCode.burst_ack, has_time_spec=True,
+                                                time_spec=self._now()))
+        if self._on_time is not None:
+            self._on_time(self.sink.next_ticks / self.sink.rate_hz)
+        return sent
+
+    def _now(self) -> TimeSpec:
+        return TimeSpec.from_ticks(getattr(self.sink, "next_ticks", 0), self.sink.rate_hz)
+
+    def recv_async_msg(self, async_metadata: TXAsyncMetadata, timeout: float = 0.1) -> bool:
+        """Fill *async_metadata* with the next TX event (burst ack, underflow); False if none."""
+        deadline = time.monotonic() + timeout
+        while not self._events:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(min(0.01, timeout))
+        event = self._events.popleft()
+        async_metadata.channel = event.channel
+        async_metadata.has_time_spec = event.has_time_spec
+        async_metadata.time_spec = event.time_spec
+        async_metadata.event_code = event.event_code
+        return True
+
+    def close(self) -> None:
+        """Close the sink (flushing what is queued)."""
+        self.sink.close()
