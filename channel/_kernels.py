@@ -4,10 +4,12 @@ The public wrapper is :meth:`channel.link.Link.apply_iq`; plain-numpy references
 kernel live in ``tests/test_channel_kernels.py``.
 
 Noise is drawn inside the kernel from a counter-based generator (SplitMix64 of
-``seed + counter * golden``), so a stream processed in chunks equals the stream processed at
-once, and the numpy reference can reproduce it exactly. Each Gaussian is the Irwin-Hall sum of
-the four 16-bit words of one 64-bit draw, scaled to unit variance (tails end at 3.46 sigma,
-which a correlating receiver integrating thousands of samples cannot tell from Gaussian).
+``seed + counter * golden``, one 64-bit draw per complex sample), so a stream processed in
+chunks equals the stream processed at once, and the numpy reference reproduces it exactly.
+Each Gaussian is the Irwin-Hall sum of four bytes of that draw (bytes 0-3 for I, 4-7 for Q),
+scaled to unit variance: 1021 levels, tails ending at 3.46 sigma, which a receiver integrating
+thousands of samples cannot tell from Gaussian; one draw instead of two keeps the kernel above
+100 MS/s with every effect on.
 """
 
 from __future__ import annotations
@@ -24,10 +26,10 @@ __all__ = ["apply_channel_kernel", "splitmix64_normal_pair", "GOLDEN", "NORMAL_S
 GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
-_MASK16 = np.uint64(0xFFFF)
-# sum of four U{0..65535} words: mean 2 * 65535, variance 4 * (65536^2 - 1) / 12
-NORMAL_SCALE = 1.0 / math.sqrt(4.0 * (65536.0 ** 2 - 1.0) / 12.0)
-_NORMAL_MEAN = 2.0 * 65535.0
+_MASK8 = np.uint64(0xFF)
+# sum of four U{0..255} bytes: mean 510, variance 4 * (256^2 - 1) / 12
+NORMAL_SCALE = 1.0 / math.sqrt(4.0 * (256.0 ** 2 - 1.0) / 12.0)
+_NORMAL_MEAN = 510.0
 
 
 @njit(**JIT)
@@ -38,16 +40,16 @@ def _mix(z):
 
 
 @njit(**JIT)
-def _words_normal(z):
-    s = (z & _MASK16) + ((z >> np.uint64(16)) & _MASK16) + ((z >> np.uint64(32)) & _MASK16) + (z >> np.uint64(48))
+def _bytes_normal(z):
+    s = (z & _MASK8) + ((z >> np.uint64(8)) & _MASK8) + ((z >> np.uint64(16)) & _MASK8) + ((z >> np.uint64(24)) & _MASK8)
     return (float(s) - _NORMAL_MEAN) * NORMAL_SCALE
 
 
 @njit(**JIT)
 def splitmix64_normal_pair(seed, counter):
     """Two unit-variance normals for sample ``counter`` of stream ``seed`` (real, imaginary)."""
-    base = seed + np.uint64(2) * counter * GOLDEN
-    return _words_normal(_mix(base + GOLDEN)), _words_normal(_mix(base + np.uint64(2) * GOLDEN))
+    z = _mix(seed + (counter + np.uint64(1)) * GOLDEN)
+    return _bytes_normal(z), _bytes_normal(z >> np.uint64(32))
 
 
 @njit(**JIT)
@@ -66,7 +68,7 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
         ``ceil(n / grid_step) + 1`` points); linear interpolation between them.
     grid_step : int
     dmu : float
-        Fractional-delay change per sample (the sample-clock offset).
+        Fractional-delay change per sample (the sample-clock offset), ``|dmu| < 1``.
     dphase : float
         Carrier phase step per sample (carrier offset plus Doppler), radians.
     sigma : float
@@ -75,43 +77,75 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
         Noise stream and the index of this block's first sample in it.
     clip : float
         Clipping level per rail (0: off).
+
+    Notes
+    -----
+    Sample ``i`` is ``((1 - mu_i) x[i] + mu_i x[i-1]) g_i e^{j(phase + i dphase)} + noise``,
+    clipped, with ``mu_i = (mu + i dmu) mod 1``. Within a grid segment nothing is carried from
+    sample to sample (the phasor comes from a per-call table), so the loop vectorises.
     """
     n = x.size
-    mu = state[0]
+    mu0 = state[0]
     phase = state[1]
-    prev = complex(state[2], state[3])
+    prev0 = complex(state[2], state[3])
+    seg = min(grid_step, max(n, 1))
+    rot_re = np.empty(seg)
+    rot_im = np.empty(seg)
+    for j in range(seg):
+        rot_re[j] = math.cos(j * dphase)
+        rot_im[j] = math.sin(j * dphase)
+    noisy = sigma > 0.0
+    clipped = clip > 0.0
     k = 0
     while k * grid_step < n:
         start = k * grid_step
         stop = min(start + grid_step, n)
-        g0 = complex(gain_re[k], gain_im[k])
-        dg = (complex(gain_re[k + 1], gain_im[k + 1]) - g0) / grid_step
-        ph = complex(math.cos(phase + start * dphase), math.sin(phase + start * dphase))
-        rot = complex(math.cos(dphase), math.sin(dphase))
+        g0r = gain_re[k]
+        g0i = gain_im[k]
+        dgr = (gain_re[k + 1] - g0r) / grid_step
+        dgi = (gain_im[k + 1] - g0i) / grid_step
+        p = phase + start * dphase
+        p0r = math.cos(p)
+        p0i = math.sin(p)
+        mu_s = mu0 + start * dmu
+        mu_s -= math.floor(mu_s)
         for i in range(start, stop):
-            cur = complex(x[i].real, x[i].imag)
-            y = (1.0 - mu) * cur + mu * prev
-            prev = cur
-            y = y * (g0 + (i - start) * dg) * ph
-            ph = ph * rot
-            mu += dmu
+            j = i - start
+            mu = mu_s + j * dmu
             if mu >= 1.0:
                 mu -= 1.0
             elif mu < 0.0:
                 mu += 1.0
-            re = y.real
-            im = y.imag
-            if sigma > 0.0:
+            if i > 0:
+                pr = x[i - 1].real
+                pi = x[i - 1].imag
+            else:
+                pr = prev0.real
+                pi = prev0.imag
+            xr = (1.0 - mu) * x[i].real + mu * pr
+            xi = (1.0 - mu) * x[i].imag + mu * pi
+            gr = g0r + j * dgr
+            gi = g0i + j * dgi
+            # c = g * e^{j p0} * rot[j]
+            ar = p0r * rot_re[j] - p0i * rot_im[j]
+            ai = p0r * rot_im[j] + p0i * rot_re[j]
+            cr = gr * ar - gi * ai
+            ci = gr * ai + gi * ar
+            re = xr * cr - xi * ci
+            im = xr * ci + xi * cr
+            if noisy:
                 nr, ni = splitmix64_normal_pair(seed, counter0 + np.uint64(i))
                 re += sigma * nr
                 im += sigma * ni
-            if clip > 0.0:
+            if clipped:
                 re = min(max(re, -clip), clip)
                 im = min(max(im, -clip), clip)
             out[i] = complex(re, im)
         k += 1
-    state[0] = mu
+    end_mu = mu0 + n * dmu
+    state[0] = end_mu - math.floor(end_mu)
     end = phase + n * dphase
     state[1] = end - 2.0 * math.pi * math.floor(end / (2.0 * math.pi))
-    state[2] = prev.real
-    state[3] = prev.imag
+    if n > 0:
+        state[2] = x[n - 1].real
+        state[3] = x[n - 1].imag

@@ -31,10 +31,12 @@ _TABLE_COLUMNS = {"sa1400": "sa1400_dbi", "rmwb1": "rmwb1_dbi"}
 @functools.lru_cache(maxsize=1)
 def _table() -> dict[str, np.ndarray]:
     try:
-        data = np.genfromtxt(PATTERN_TABLE, delimiter=",", names=True, comments="#")
+        lines = [ln for ln in PATTERN_TABLE.read_text(encoding="utf-8").splitlines() if ln and not ln.startswith("#")]
     except OSError as exc:
         raise ConfigError(f"{PATTERN_TABLE}: antenna pattern table missing") from exc
-    return {name: np.asarray(data[name], dtype=np.float64) for name in data.dtype.names}
+    names = lines[0].split(",")
+    values = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]], dtype=np.float64)
+    return {name: values[:, i] for i, name in enumerate(names)}
 
 
 def pattern_gain_db(name: str, theta_deg) -> np.ndarray:

@@ -47,7 +47,7 @@ class RicianFading:
         """Complex diffuse-plus-specular gain at integrated Doppler cycles (specular phase 0)."""
         c = np.asarray(cycles, dtype=np.float64)
         arg = 2.0 * np.pi * c[..., None] * self.cos_angles + self.phases
-        diffuse = self.diffuse_amplitude * np.exp(1j * arg).sum(axis=-1)
+        diffuse = self.diffuse_amplitude * (np.cos(arg).sum(axis=-1) + 1j * np.sin(arg).sum(axis=-1))
         return self.los_amplitude + diffuse
 
     def power_over(self, cycles_start: float, cycles_end: float, n: int = 32) -> float:

@@ -56,6 +56,15 @@ class Flight:
     def __len__(self) -> int:
         return len(self.track)
 
+    def subsample(self, step: int) -> "Flight":
+        """Every ``step``-th row (a lighter flight for iterative fitting)."""
+        tr = self.track
+        sub = PoseTrack(tr.t_s[::step], *(getattr(tr, f)[::step] for f in PoseTrack.FIELDS))
+        pick = (lambda a: None if a is None else a[::step])
+        return Flight(path=self.path, frame=self.frame, track=sub, lat_deg=self.lat_deg[::step],
+                      lon_deg=self.lon_deg[::step], rover_pose=self.rover_pose, power_db=pick(self.power_db),
+                      quality_db=pick(self.quality_db), meta=self.meta)
+
     def geometry(self) -> dict[str, np.ndarray]:
         """3-D distance (m) and elevation (deg) of the UAV seen from the rover antenna, per row."""
         d = np.stack([self.track.east_m - self.rover_pose.east_m, self.track.north_m - self.rover_pose.north_m,

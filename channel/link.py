@@ -119,7 +119,8 @@ class Link:
         if p.noise.enabled:
             bw = p.noise.bandwidth_hz or sounder.sample_rate_hz
             noise_dbm = BOLTZMANN_DBM_HZ + 10 * math.log10(p.noise.temperature_k * bw) + p.noise.noise_figure_db
-            self.iq_noise_db = noise_dbm + p.link.iq_scale_db
+            level = float(level_rng.normal(0.0, p.noise.level_sigma_db)) if p.noise.level_sigma_db else 0.0
+            self.iq_noise_db = noise_dbm + p.link.iq_scale_db + level
         else:
             self.iq_noise_db = -math.inf
         self.noise_bin_db = float(iq_noise_to_bin_db(self.iq_noise_db, sounder))
@@ -141,6 +142,8 @@ class Link:
         azim = np.degrees(np.arctan2(ray[:, 0], ray[:, 1])) % 360.0
         fs = free_space_gain_db(dist, p.link.carrier_hz, p.link.distance_exponent) if p.link.free_space \
             else np.zeros_like(dist)
+        if p.link.excess_distance_m:
+            fs = fs - np.interp(dist, p.link.excess_distance_m, p.link.excess_loss_db)
         ant = p.antenna
 
         def tx_theta(direction):  # the rover's antenna is fixed in the world frame
@@ -207,7 +210,7 @@ class Link:
             for i in range(n):
                 cyc_end[i] = self.fading.advance(float(a["t_s"][i]), float(c["max_doppler_hz"][i]))
             span = c["max_doppler_hz"] * period_s
-            grid = cyc_end[:, None] - span[:, None] * np.linspace(1.0, 0.0, 8)[None, :]
+            grid = cyc_end[:, None] - span[:, None] * np.linspace(1.0, 0.0, 4)[None, :]
             fading_db = 10.0 * np.log10(np.maximum(np.mean(np.abs(self.fading.gains(grid)) ** 2, axis=1), 1e-12))
         turn = self._turn_rates(a)
         speed = np.hypot(a["ve_mps"], a["vn_mps"])
@@ -238,7 +241,10 @@ class Link:
         if a["t_s"].size == 0:
             raise InputError("Link.measure_many: no poses")
         c = self._evaluate(a, period_s=self.sounder.period_s)
-        power, quality = estimate(c["signal_db"], self.noise_bin_db, self._est_rng, self.sounder.n_chips)
+        noise = self.noise_bin_db
+        if self.profile.noise.jitter_db and math.isfinite(noise):
+            noise = noise + self.profile.noise.jitter_db * self._est_rng.standard_normal(a["t_s"].size)
+        power, quality = estimate(c["signal_db"], noise, self._est_rng, self.sounder.n_chips)
         return {"t_s": a["t_s"], "power_db": power, "quality_db": quality,
                 "snr_db": snr_chip_db(c["signal_db"], self.noise_bin_db, self.sounder),
                 "locked": quality >= self.profile.receiver.lock_quality_db,

@@ -53,6 +53,8 @@ class LinkBudget:
     tx_level_sigma_db: float = _p(0.0, 0.0, 20.0, "per-realisation spread of the transmit level (flight to flight)")
     free_space: bool = _p(True, doc="apply free-space loss (False: path gain 0 dB, for loopback tests)")
     distance_exponent: float = _p(2.0, 1.0, 6.0, "path-loss exponent (2 = free space)")
+    excess_distance_m: tuple = _p((), doc="nodes of the excess (clutter) loss against 3-D distance")
+    excess_loss_db: tuple = _p((), doc="excess loss at the nodes, dB (held constant beyond the ends)")
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,8 @@ class NoiseModel:
     temperature_k: float = _p(290.0, 1.0, 10000.0)
     noise_figure_db: float = _p(5.0, 0.0, 80.0)
     bandwidth_hz: float = _p(0.0, 0.0, 1e10, "noise bandwidth; 0 = the sample rate")
+    level_sigma_db: float = _p(0.0, 0.0, 30.0, "per-realisation spread of the noise level (flight to flight)")
+    jitter_db: float = _p(0.0, 0.0, 30.0, "per-period log-normal jitter of the noise level (gain, interference)")
 
 
 @dataclass(frozen=True)
@@ -270,6 +274,13 @@ def profile_from_dict(data: dict, where: str = "<dict>") -> Profile:
     nodes = ant.airframe_elevation_deg
     if any(b <= a for a, b in zip(nodes, nodes[1:])) or any(not -90 <= x <= 90 for x in nodes):
         raise ConfigError(f"{where}: [antenna] airframe_elevation_deg must increase within [-90, 90]")
+    lk = prof.link
+    if len(lk.excess_distance_m) != len(lk.excess_loss_db):
+        raise ConfigError(f"{where}: [link] excess_loss_db has {len(lk.excess_loss_db)} values but "
+                          f"excess_distance_m has {len(lk.excess_distance_m)}")
+    nodes = lk.excess_distance_m
+    if any(b <= a for a, b in zip(nodes, nodes[1:])) or any(x < 0 for x in nodes):
+        raise ConfigError(f"{where}: [link] excess_distance_m must increase from >= 0")
     return prof
 
 

@@ -8,9 +8,9 @@ measurements completed in them, each tagged with its period:
   ``channel.Link.measure_many`` over the batch (one measurement per period, at ``pose_end``;
   batching is what makes a 10-minute mission take about a second);
 * :class:`IqChain` (``--fidelity iq``): the real chain on every sample: ``sounder.Transmitter``
-  (the rover) -> ``channel.Link.apply_iq`` -> the UAV radio's receive front end (a vusrp
-  in-process front end when the installed vusrp provides one, see :func:`_rx_front_end`) ->
-  ``sounder.Receiver`` -> measurements. Time is split by stage in :attr:`IqChain.timing_s`.
+  (the rover) -> ``channel.Link.apply_iq`` -> optionally vusrp's in-process RX front end
+  (``front_end="float"|"adc"``) -> ``sounder.Receiver`` -> measurements. Time is split by stage
+  in :attr:`IqChain.timing_s`.
 
 Both are deterministic given the link's generator.
 """
@@ -28,7 +28,7 @@ from sounder import SounderConfig
 
 from .errors import ConfigError
 
-__all__ = ["ChainMeasurement", "MeasurementChain", "IqChain", "make_chain", "FIDELITIES"]
+__all__ = ["ChainMeasurement", "MeasurementChain", "IqChain", "make_chain", "FIDELITIES", "FRONT_ENDS"]
 
 FIDELITIES = ("iq", "measurement")
 _POSE_FIELDS = ("t_s", "east_m", "north_m", "up_m", "roll_deg", "pitch_deg", "yaw_deg", "ve_mps", "vn_mps", "vu_mps")
@@ -70,20 +70,33 @@ class MeasurementChain:
                 for i in range(len(periods))]
 
 
-def _rx_front_end(sounder: SounderConfig):
-    """The UAV radio's receive front end, if the installed vusrp offers an in-process one.
+FRONT_ENDS = ("none", "float", "adc")
 
-    Returns an object with ``process(iq) -> iq`` or ``None`` (then the channel's output goes
-    straight to the receiver, as complex64).
+
+class _VusrpRx:
+    """vusrp's in-process RX front end (``vusrp.frontend.RxFrontEnd``) at the reference gain.
+
+    ``"float"``: tuning (the link already applies the carrier offset, so none here), unity gain
+    and full-scale clipping; ``"adc"`` adds the 12-bit ADC and the sc16 -> fc32 host conversion,
+    as a B205mini delivers samples. The channel's own receiver noise is the noise floor, so the
+    front end adds none. Note: at the channel's IQ scale (noise near -100 dB per sample) a 12-bit
+    ADC at unity gain quantises the signal away, which is why ``"none"`` is the default.
     """
-    try:
-        from vusrp import frontend  # type: ignore[attr-defined]
-    except ImportError:
-        return None
-    factory = getattr(frontend, "RxFrontEnd", None)
-    if factory is None:
-        return None
-    return factory(sample_rate_hz=sounder.sample_rate_hz)
+
+    def __init__(self, sounder: SounderConfig, quantise: bool) -> None:
+        from vusrp.frontend import RxFrontEnd, fc32_from_sc16
+
+        self._fe = RxFrontEnd(np.random.default_rng(0), rate_hz=sounder.sample_rate_hz, noise_dbfs=None)
+        self._to_fc32 = fc32_from_sc16
+        self._quantise = quantise
+        self._tick = 0
+
+    def process(self, iq: np.ndarray) -> np.ndarray:
+        y = self._fe.process(iq, self._tick, 0.0)
+        self._tick += iq.shape[0]
+        if self._quantise:
+            y = self._to_fc32(self._fe.to_cpu(y, "sc16"))
+        return y
 
 
 class IqChain:
@@ -98,13 +111,15 @@ class IqChain:
     receiver_mode : {"fast", "aerpaw"}
         Which ``sounder.Receiver`` algorithm measures.
     gain_rx_db : float
-        Receiver gain subtracted in the power scale (AERPAW: 30 dB... the profile's own figure).
+        Receiver gain subtracted in the power scale (the profile's ``receiver.gain_rx_db``).
+    front_end : {"none", "float", "adc"}
+        The UAV radio's front end between the channel and the receiver (see :class:`_VusrpRx`).
     """
 
     fidelity = "iq"
 
     def __init__(self, link, sounder: SounderConfig = SounderConfig(), *, receiver_mode: str = "fast",
-                 gain_rx_db: float = 30.0, use_front_end: bool = True) -> None:
+                 gain_rx_db: float = 30.0, front_end: str = "none") -> None:
         from sounder import Receiver, Transmitter
 
         if receiver_mode not in ("fast", "aerpaw"):
@@ -112,8 +127,14 @@ class IqChain:
         self.link = link
         self.sounder = sounder
         self.tx = Transmitter(sounder)
-        self.rx = Receiver(sounder, mode=receiver_mode, gain_rx_db=gain_rx_db)
-        self.front_end = _rx_front_end(sounder) if use_front_end else None
+        try:
+            self.rx = Receiver(sounder, mode=receiver_mode, gain_rx_db=gain_rx_db)
+        except Exception as exc:  # e.g. a receiver algorithm not installed: say which
+            raise ConfigError(f"IQ fidelity: cannot build sounder.Receiver(mode={receiver_mode!r}): "
+                              f"{type(exc).__name__}: {exc}") from exc
+        if front_end not in FRONT_ENDS:
+            raise ConfigError(f"front_end={front_end!r}: choose one of {', '.join(FRONT_ENDS)}")
+        self.front_end = None if front_end == "none" else _VusrpRx(sounder, quantise=front_end == "adc")
         self.timing_s: dict[str, float] = {"tx": 0.0, "channel": 0.0, "front_end": 0.0, "rx": 0.0}
 
     def process(self, periods: list[tuple[int, Pose, Pose]]) -> list[ChainMeasurement]:

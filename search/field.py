@@ -128,10 +128,10 @@ class Field:
             if geom.geom_type != kind:
                 raise InputError(f"field file {source}, feature {fname!r}: expected a {kind}, got {geom.geom_type}")
             if kind == "Polygon":
+                if not geom.is_empty and not geom.is_valid:
+                    raise InputError(f"field file {source}, feature {fname!r}: invalid polygon ({explain_validity(geom)})")
                 if geom.is_empty or geom.area <= 0:
                     raise InputError(f"field file {source}, feature {fname!r}: empty polygon")
-                if not geom.is_valid:
-                    raise InputError(f"field file {source}, feature {fname!r}: invalid polygon ({explain_validity(geom)})")
             if not all(-180.0 <= x <= 180.0 and -90.0 <= y <= 90.0 for x, y in _coords(geom)):
                 raise InputError(f"field file {source}, feature {fname!r}: coordinates must be lon/lat degrees")
             return geom, props

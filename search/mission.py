@@ -297,6 +297,12 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
                 waiting = _check_awaited(coro.send(None))
             except StopIteration:
                 coro, waiting = None, None
+            except RuntimeError as exc:
+                if "event loop" in str(exc):   # asyncio.sleep & co. look for a running loop
+                    fail(VirtualTimeError(f"a strategy awaited an asyncio object ({exc}): only the drone's and "
+                                          "mission's awaitables run in virtual time"))
+                else:
+                    fail(exc)
             except Exception as exc:  # the strategy's own failure: recorded, the mission goes on
                 fail(exc)
 

@@ -54,6 +54,24 @@ class VehicleLimits:
             raise ConfigError("VehicleLimits.default_speed_mps must not exceed max_speed_mps")
 
 
+_APPROACH_GAIN_PER_S = 2.0    # linear region of the approach (ArduPilot's sqrt controller shape)
+_APPROACH_MARGIN = 0.8        # plan the stop at 80 % of the deceleration limit so it can be tracked
+
+
+def _approach_speed(dist_m: float, accel_mps2: float) -> float:
+    """Speed toward a target *dist_m* away that stops on it without overshoot.
+
+    Linear (``gain * d``) near the target, constant deceleration (square root) beyond, joined
+    continuously; planned at a margin below the acceleration limit.
+    """
+    a = _APPROACH_MARGIN * accel_mps2
+    p = _APPROACH_GAIN_PER_S
+    d_lin = a / (p * p)
+    if dist_m <= d_lin:
+        return p * dist_m
+    return math.sqrt(2.0 * a * (dist_m - 0.5 * d_lin))
+
+
 def _wrap180(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
 
@@ -200,14 +218,13 @@ class Vehicle:
         dx, dy, dz = te - self.e, tn - self.n, tu - self.u
         dist = math.hypot(dx, dy)
         if dist > 1e-9:
-            # constant-deceleration approach, never more than one step's travel
-            v = min(self.speed_mps, math.sqrt(2.0 * lim.max_accel_mps2 * dist), dist / dt_s)
+            v = min(self.speed_mps, _approach_speed(dist, lim.max_accel_mps2), dist / dt_s)
             want_e, want_n = dx / dist * v, dy / dist * v
         else:
             want_e = want_n = 0.0
         adz = abs(dz)
         vz = min(lim.max_climb_mps if dz > 0 else lim.max_descent_mps,
-                 math.sqrt(2.0 * lim.max_vaccel_mps2 * adz), adz / dt_s)
+                 _approach_speed(adz, lim.max_vaccel_mps2), adz / dt_s)
         return want_e, want_n, math.copysign(vz, dz)
 
     def _yaw(self, dt_s: float) -> None:

@@ -26,9 +26,34 @@ from numba import njit
 
 from ._jit import JIT
 
-__all__ = ["costas_kernel", "fll_rrc_decimate_kernel", "roll_measure_kernel"]
+__all__ = ["costas_kernel", "fll_rrc_decimate_kernel", "roll_measure_kernel", "sincos_kernel"]
 
 _TWO_PI = np.float32(2.0 * math.pi)
+_HALF_PI = math.pi / 2.0
+_TWO_OVER_PI = 2.0 / math.pi
+
+
+@njit(**JIT, inline="always")
+def sincos_kernel(phase):
+    """``(sin, cos)`` of *phase* to float32 accuracy (|error| < 2e-7 for |phase| <= 4*pi).
+
+    The NCO's ``gr_expj`` is GNU Radio's float ``sincosf``; libm's double sin and cos cost
+    more than the rest of the FLL together, so this is the classic reduction to
+    ``[-pi/4, pi/4]`` by quadrant and the single-precision minimax polynomials.
+    """
+    j = math.floor(phase * _TWO_OVER_PI + 0.5)
+    r = phase - j * _HALF_PI
+    z = r * r
+    sn = r + r * z * (-1.6666654611e-1 + z * (8.3321608736e-3 + z * -1.9515295891e-4))
+    cs = 1.0 - 0.5 * z + z * z * (4.166664568298827e-2 + z * (-1.388731625493765e-3 + z * 2.443315711809948e-5))
+    q = int(j) & 3
+    if q == 0:
+        return sn, cs
+    if q == 1:
+        return cs, -sn
+    if q == 2:
+        return -sn, -cs
+    return -cs, sn
 
 
 @njit(**JIT)
@@ -73,26 +98,36 @@ def fll_rrc_decimate_kernel(x, wr, wi, hist, be_p, be_q, rrc, loop, count, decim
     fmax = loop[4]
     fmin = loop[5]
     n_out = 0
+    last = nb - 1
     for i in range(n):
-        c = np.float32(math.cos(phase))
-        s = np.float32(math.sin(phase))
-        xr = x[i].real
-        xi = x[i].imag
         p = hist + i
-        wr[p] = xr * c - xi * s
-        wi[p] = xr * s + xi * c
+        # The band-edge dot products over the older samples do not depend on this sample's
+        # phase: computing them first takes them off the loop's serial critical path.
         a_ = np.float32(0.0)
         b_ = np.float32(0.0)
         c_ = np.float32(0.0)
         d_ = np.float32(0.0)
-        base = p - nb + 1
-        for k in range(nb):
+        base = p - last
+        for k in range(last):
             ar = wr[base + k]
             ai = wi[base + k]
             a_ += be_p[k] * ar
             b_ += be_q[k] * ai
             c_ += be_q[k] * ar
             d_ += be_p[k] * ai
+        sn, cs = sincos_kernel(np.float64(phase))
+        c = np.float32(cs)
+        s = np.float32(sn)
+        xr = x[i].real
+        xi = x[i].imag
+        ar = xr * c - xi * s
+        ai = xr * s + xi * c
+        wr[p] = ar
+        wi[p] = ai
+        a_ += be_p[last] * ar
+        b_ += be_q[last] * ai
+        c_ += be_q[last] * ar
+        d_ += be_p[last] * ai
         err = np.float32(4.0) * (a_ * b_ - c_ * d_)
         freq = freq + beta * err
         phase = phase + freq + alpha * err

@@ -12,8 +12,9 @@ The chain (GNU Radio 3.10 semantics, checked against Debian's GNU Radio in
 6. Per vector: roll so ``argmax|c|`` sits at index 2; ``power_db = 20*log10|c[1]+c[2]+c[3]| -
    gain_rx_db``; ``quality_db = 20*log10|c[1]+c[2]+c[3]| - 20*log10|mean(c[2000:3000])|``.
 
-Vector ``k`` is complete after ``(k+1) * period_samples`` input samples, so this receiver emits
-exactly one :class:`~sounder.measurement.Measurement` per input period, as the flowgraph does.
+Vector ``k`` is complete after ``(k+1) * period_samples`` input samples (the FLL's 33-sample
+delay counted), so this receiver emits one :class:`~sounder.measurement.Measurement` per
+input period at exactly the input sample where the flowgraph emits it.
 """
 
 from __future__ import annotations
@@ -126,9 +127,9 @@ class AerpawReceiver:
         self._fill = 0  # samples of the current vector in self._corr[n-1:]
         self._period = 0
         self.sample_index = 0  # input samples consumed
-        # GNU Radio's FLL history: its first `filter_size` outputs come from zeros; the samples
-        # they decimate to are the correlator's first inputs.
-        self._pending = self._run_front(np.zeros(fll_filter_size, dtype=np.complex64))
+        # GNU Radio's FLL has history filter_size + 1: its output is its input delayed by
+        # filter_size samples (zeros first), and the last filter_size inputs wait for more.
+        self._delay = np.zeros(fll_filter_size, dtype=np.complex64)
         self._cfo_hz = 0.0  # the loops' estimate at the last correlator input
 
     # ---- stages -------------------------------------------------------------------------
@@ -160,11 +161,16 @@ class AerpawReceiver:
         with np.errstate(divide="ignore"):
             peak_db = 20.0 * math.log10(peak) if peak > 0 else -math.inf
             mean_db = 20.0 * math.log10(mean_abs) if mean_abs > 0 else -math.inf
+        # SNR per chip after the matched filter (Ec/N0): the correlation of N chips of noise has
+        # variance N*sigma^2, and the m-sequence's sidelobes (-amp each) are not noise.
         amp = peak / n
-        noise = pw - amp * amp  # the m-sequence's sidelobes (-amp each) are not noise
-        snr_db = 10.0 * math.log10(amp * amp / noise) if noise > 0 and amp > 0 else math.inf
+        noise = pw - amp * amp
+        snr_db = 10.0 * math.log10(n * amp * amp / noise) if noise > 0 and amp > 0 else math.inf
         quality_db = peak_db - mean_db
-        peak_to_noise_db = peak_db - 10.0 * math.log10(pw) if pw > 0 else math.inf
+        if peak > 0:
+            peak_to_noise_db = peak_db - 10.0 * math.log10(pw) if pw > 0 else math.inf
+        else:
+            peak_to_noise_db = -math.inf  # silence is not a lock
         cfg = self.config
         cfo_hz = self._cfo_hz
         sample_index = self._period * cfg.period_samples
@@ -188,11 +194,15 @@ class AerpawReceiver:
             raise InputError(f"AerpawReceiver.process: expected complex samples, got {iq.dtype}")
         iq = np.ascontiguousarray(iq, dtype=np.complex64)
         self.sample_index += iq.size
-        dec, cfo = self._run_front(iq)
-        if self._pending[0].size:
-            dec = np.concatenate([self._pending[0], dec])
-            cfo = np.concatenate([self._pending[1], cfo])
-        self._pending = dec[:0], cfo[:0]
+        d = self._delay.size
+        if iq.size >= d:
+            dec0, cfo0 = self._run_front(self._delay)
+            dec1, cfo1 = self._run_front(iq[: iq.size - d])
+            dec, cfo = np.concatenate([dec0, dec1]), np.concatenate([cfo0, cfo1])
+            self._delay = iq[iq.size - d:].copy()
+        else:
+            dec, cfo = self._run_front(self._delay[: iq.size])
+            self._delay = np.concatenate([self._delay[iq.size:], iq])
         out: list[Measurement] = []
         n = self._n
         pos = 0

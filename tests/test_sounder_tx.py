@@ -61,7 +61,7 @@ def test_sc16_output_and_reset():
     tx.reset()
     s = tx.generate_sc16(10000)
     assert s.dtype == np.int16 and s.shape == (10000, 2)
-    np.testing.assert_array_equal(s[:, 0], np.rint(x.real * 32767).astype(np.int16))
+    np.testing.assert_array_equal(s[:, 0], np.rint(x.real.astype(np.float64) * 32767).astype(np.int16))
     assert np.all(s[:, 1] == 0)
     np.testing.assert_array_equal(s, fc32_to_sc16(x))
     assert np.abs(s).max() < 32767  # the default waveform (peak 0.911) does not clip

@@ -115,9 +115,11 @@ class _Socket:
         opts = self.options
         ctx = self.context
         if ctx is None:
-            # CURVE installs a ZAP handler per context: give secured endpoints their own.
-            ctx = zmq.Context() if opts.curve is not None else zmq.Context.instance()
-            self._own_context = opts.curve is not None
+            # Own context per endpoint (inproc needs the shared one): CURVE's ZAP handler is per
+            # context, and terminating our own context on close guarantees that libzmq holds no
+            # zero-copy sample buffer any more (else exiting with frames queued can crash).
+            self._own_context = not self.addr.startswith("inproc://")
+            ctx = zmq.Context() if self._own_context else zmq.Context.instance()
         else:
             self._own_context = False
         self.context = ctx
@@ -149,6 +151,8 @@ class _Socket:
             sock.close(0)
             if self._auth is not None:
                 self._auth.stop()
+            if self._own_context:
+                ctx.term()
             raise
         self.socket = sock
         self._poller = zmq.Poller()
@@ -217,7 +221,9 @@ class StreamSender(_Socket):
         self._seq = 0
         self._pending_lost = 0
         self._pace_origin: tuple[float, int] | None = None
-        self._open(HEADER_SIZE)  # a sender only ever receives credit frames
+        # A sender only ever receives 56-byte credit frames; the limit leaves room for the CURVE
+        # handshake's commands, which libzmq also holds to ZMQ_MAXMSGSIZE.
+        self._open(4096)
 
     @property
     def realtime(self) -> bool:

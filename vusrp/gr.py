@@ -87,8 +87,15 @@ class GrSource:
         self._request_items = int(request_items)
         self.stats = EndpointStats()
         self.max_samps = options.max_samps
-        self.context = context or zmq.Context.instance()
-        self.socket = _open(self.context, SOURCE_PATTERNS[pattern], addr, options, options.max_samps * _ITEM)
+        # own context (not for inproc): terminating it on close releases every zero-copy buffer
+        self._own_context = context is None and not addr.startswith("inproc://")
+        self.context = context or (zmq.Context() if self._own_context else zmq.Context.instance())
+        try:
+            self.socket = _open(self.context, SOURCE_PATTERNS[pattern], addr, options, options.max_samps * _ITEM)
+        except BaseException:
+            if self._own_context:
+                self.context.term()
+            raise
         self._poller = zmq.Poller()
         self._poller.register(self.socket, zmq.POLLIN)
         self._ticks = 0
@@ -139,6 +146,8 @@ class GrSource:
 
     def close(self) -> None:
         _close(self.socket, 0)
+        if self._own_context:
+            self.context.term()
 
 
 class GrSink:
@@ -154,8 +163,15 @@ class GrSink:
         self.spp = min(int(spp), GR_SPP) if spp else GR_SPP
         self.stats = EndpointStats()
         self.next_ticks = 0
-        self.context = context or zmq.Context.instance()
-        self.socket = _open(self.context, SINK_PATTERNS[pattern], addr, options, 64)
+        # own context (not for inproc): terminating it on close releases every zero-copy buffer
+        self._own_context = context is None and not addr.startswith("inproc://")
+        self.context = context or (zmq.Context() if self._own_context else zmq.Context.instance())
+        try:
+            self.socket = _open(self.context, SINK_PATTERNS[pattern], addr, options, 4096)
+        except BaseException:
+            if self._own_context:
+                self.context.term()
+            raise
         self._pace_origin: tuple[float, int] | None = None
 
     def _pace(self) -> None:
@@ -211,3 +227,5 @@ class GrSink:
 
     def close(self) -> None:
         _close(self.socket, self.options.linger_ms)
+        if self._own_context:
+            self.context.term()

@@ -69,6 +69,7 @@ class GridPosterior:
         self.log_prior_level = model.level_log_prior(self.levels)
         self.loglik = np.zeros((len(self.cells), len(self.levels)))
         self.n_bins = 0
+        self._visited: list[tuple[float, float, float]] = []
 
     # -- evidence ------------------------------------------------------------------------
     def predicted_base_db(self, east_m: float, north_m: float, up_m: float, roll_deg: float = 0.0,
@@ -102,12 +103,24 @@ class GridPosterior:
             ll = m.lock_logprob(pred, False)
         return m.tempering * ll
 
+    def novelty_weight(self, b: Bin) -> float:
+        """Down-weight a bin taken where many bins were already taken (correlated shadowing)."""
+        m = self.model
+        if m.novelty_radius_m <= 0 or not self._visited:
+            return 1.0
+        v = np.asarray(self._visited)
+        d2 = (v[:, 0] - b.east_m) ** 2 + (v[:, 1] - b.north_m) ** 2 + (v[:, 2] - b.up_m) ** 2
+        k = int(np.count_nonzero(d2 < m.novelty_radius_m ** 2))
+        return 1.0 / (1.0 + k / m.novelty_count)
+
     def update(self, b: Bin) -> bool:
         """Fold one bin into the posterior; return whether it was used."""
         ll = self.bin_loglik(b)
         if ll is None:
             return False
-        self.loglik += ll
+        w = self.novelty_weight(b)
+        self._visited.append((b.east_m, b.north_m, b.up_m))
+        self.loglik += w * ll
         self.n_bins += 1
         return True
 

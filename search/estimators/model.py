@@ -66,6 +66,8 @@ class MeasurementModel:
     min_alt_m: float = 5.0
     rover_height_m: float = 1.5
     use_attitude: bool = True
+    novelty_radius_m: float = 0.0
+    novelty_count: float = 3.0
     source: str = ""
 
     def __post_init__(self) -> None:

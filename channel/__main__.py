@@ -1,0 +1,12 @@
+"""``python -m channel``: the same as ``foxhunt channel``."""
+
+from __future__ import annotations
+
+import sys
+
+from .cli import main
+
+__all__: list[str] = []
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,252 @@
+"""``foxhunt channel``: profiles, show, replay, fit, validate (and ``serve``, the emulator process).
+
+``foxhunt channel serve ...`` and ``foxhunt channel --profile P ...`` (options first) run the
+emulator process, ``channel.emulator:main``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ChannelError, InputError
+
+__all__ = ["main", "build_parser"]
+
+SUBCOMMANDS = ("profiles", "show", "replay", "fit", "validate")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``foxhunt channel``."""
+    ap = argparse.ArgumentParser(prog="foxhunt channel", description=(
+        "3.4 GHz air-to-ground channel: list and show profiles, replay a recorded flight, fit a profile to "
+        "real flights, validate a profile against them. `foxhunt channel serve ...` (or options first, "
+        "e.g. `foxhunt channel --profile testbed ...`) runs the emulator process."))
+    sub = ap.add_subparsers(dest="command", metavar="{profiles,show,replay,fit,validate,serve}")
+    p = sub.add_parser("profiles", help="list the shipped profiles")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p = sub.add_parser("show", help="print a profile (a shipped name or a TOML path)")
+    p.add_argument("profile")
+    p.add_argument("--json", action="store_true", help="print as JSON instead of TOML")
+    p = sub.add_parser("replay", help="simulate measurements along a recorded trajectory")
+    p.add_argument("--flight", required=True, type=Path, help="flight CSV (rover position from its .json sidecar)")
+    p.add_argument("--profile", required=True, help="profile name or TOML path")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, type=Path, help="output CSV: t_s,power_db,quality_db")
+    p.add_argument("--rover", nargs=2, type=float, metavar=("LAT", "LON"), help="rover position (instead of the sidecar)")
+    p = sub.add_parser("fit", help="fit a profile to real flights")
+    p.add_argument("--flights", required=True, nargs="+", type=Path)
+    p.add_argument("--out", required=True, type=Path, help="profile TOML to write")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--iterations", type=int, default=3, help="censoring-correction iterations")
+    p.add_argument("--name", default="testbed")
+    p.add_argument("--json", action="store_true", help="print the fitted profile as JSON")
+    p = sub.add_parser("validate", help="real against simulated on recorded flights")
+    p.add_argument("--flights", required=True, nargs="+", type=Path)
+    p.add_argument("--profile", default="testbed", help="profile name or TOML path")
+    p.add_argument("--leave-one-out", action="store_true",
+                   help="for each flight: fit on the others, validate on it (ignores --profile)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--n-seeds", type=int, default=3, help="replays per flight")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--plot", type=Path, metavar="DIR", help="write comparison plots (PNG) here")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status (0 ok, 2 bad input or configuration)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and (argv[0] == "serve" or (argv[0].startswith("-") and argv[0] not in ("-h", "--help"))):
+        from . import emulator  # the emulator process is another module's; imported only when asked for
+
+        return emulator.main(argv[1:] if argv[0] == "serve" else argv)
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if args.command is None:
+        ap.print_help()
+        return 0
+    try:
+        return {"profiles": _profiles, "show": _show, "replay": _replay, "fit": _fit,
+                "validate": _validate}[args.command](args)
+    except ChannelError as exc:
+        print(f"foxhunt channel {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _profiles(args) -> int:
+    from .profile import list_profiles, load_profile
+
+    rows = [(name, load_profile(name).description) for name in list_profiles()]
+    if args.json:
+        print(json.dumps([{"name": n, "description": d} for n, d in rows], indent=2))
+    else:
+        width = max(len(n) for n, _ in rows)
+        for n, d in rows:
+            print(f"{n:<{width}}  {d}")
+    return 0
+
+
+def _show(args) -> int:
+    from .profile import load_profile, profile_to_toml
+
+    prof = load_profile(args.profile)
+    if args.json:
+        print(json.dumps(prof.to_dict(), indent=2))
+    else:
+        sys.stdout.write(profile_to_toml(prof))
+    return 0
+
+
+def _replay(args) -> int:
+    from .flights import read_flight, write_measurements
+    from .replay import replay_flight
+
+    flight = read_flight(args.flight, rover=tuple(args.rover) if args.rover else None)
+    sim = replay_flight(flight, args.profile, args.seed)
+    write_measurements(args.out, flight.t_s, sim["power_db"], sim["quality_db"])
+    print(f"wrote {len(flight)} rows to {args.out}", file=sys.stderr)
+    return 0
+
+
+def _progress():
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    return lambda msg: console.log(msg)
+
+
+def _fit(args) -> int:
+    from .fit import fit_profile
+    from .flights import read_flight
+    from .profile import profile_to_toml
+
+    flights = [read_flight(p) for p in args.flights]
+    prof = fit_profile(flights, seed=args.seed, iterations=args.iterations, name=args.name, progress=_progress())
+    cmd = "foxhunt channel fit --flights " + " ".join(str(p) for p in args.flights) + f" --out {args.out}"
+    if args.seed:
+        cmd += f" --seed {args.seed}"
+    if args.iterations != 3:
+        cmd += f" --iterations {args.iterations}"
+    from dataclasses import replace
+
+    prof = replace(prof, source=cmd)
+    header = ("Fitted by `foxhunt channel fit` (channel/fit.py) to real flights; do not edit by hand.\n"
+              f"Command: {cmd}")
+    try:
+        args.out.write_text(profile_to_toml(prof, header=header), encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"{args.out}: cannot write: {exc.strerror or exc}") from exc
+    if args.json:
+        print(json.dumps(prof.to_dict(), indent=2))
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def _fmt(v, spec=".2f"):
+    return "nan" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
+
+
+def _validate(args) -> int:
+    from .flights import read_flight
+    from .validate import validate_flights
+
+    flights = [read_flight(p) for p in args.flights]
+    log = _progress()
+    if args.leave_one_out:
+        from .fit import fit_profile
+        from .validate import compare, _pooled, simulate_rows
+
+        if len(flights) < 2:
+            raise InputError("--leave-one-out needs at least 2 flights")
+        per = {}
+        for i, held in enumerate(flights):
+            train = [f for j, f in enumerate(flights) if j != i]
+            log(f"fit without {held.name}")
+            prof = fit_profile(train, seed=args.seed)
+            res = validate_flights([held], prof, seed=args.seed + 17 * i, n_seeds=args.n_seeds)
+            per[held.name] = res["flights"][held.name]
+            log(f"{held.name}: elevation RMSE {per[held.name]['rmse_elevation_db']:.2f} dB")
+        result = {"mode": "leave-one-out", "flights": per, "overall": _summary(per)}
+    else:
+        result = validate_flights(flights, args.profile, seed=args.seed, n_seeds=args.n_seeds,
+                                  progress=lambda name: log(f"replayed {name}"))
+        result["mode"] = "profile"
+        result["summary"] = _summary(result["flights"])
+    if args.plot:
+        _plots(result, args.plot)
+    if args.json:
+        print(json.dumps(result, indent=2, default=_json_default))
+    else:
+        _print_table(result)
+    return 0
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+def _summary(per: dict) -> dict:
+    """Means over flights of the per-flight errors (absolute where signed)."""
+    keys = ("rmse_elevation_db", "rmse_distance_db")
+    out = {f"mean_{k}": float(np.nanmean([m[k] for m in per.values()])) for k in keys}
+    out["mean_abs_lost_fraction_error_pts"] = float(np.nanmean([abs(m["lost_fraction_error_pts"]) for m in per.values()]))
+    out["mean_abs_fluctuation_1s_error_db"] = float(np.nanmean([abs(m["fluctuation_1s_error_db"]) for m in per.values()]))
+    out["mean_quality_ks"] = float(np.nanmean([m["quality_ks"] for m in per.values()]))
+    return out
+
+
+def _print_table(result: dict) -> None:
+    head = (f"{'flight':<26} {'rows':>6} {'RMSE el':>8} {'RMSE d':>7} {'lost real':>9} {'lost sim':>8} "
+            f"{'fluct real':>10} {'fluct sim':>9} {'q KS':>5}")
+    print(head)
+    print("-" * len(head))
+    rows = list(result["flights"].items())
+    if "overall" in result and result.get("mode") != "leave-one-out":
+        rows.append(("(pooled)", result["overall"]))
+    for name, m in rows:
+        print(f"{name:<26} {m['rows']:>6} {_fmt(m['rmse_elevation_db']):>8} {_fmt(m['rmse_distance_db']):>7} "
+              f"{_fmt(100 * m['lost_fraction_real'], '.1f'):>8}% {_fmt(100 * m['lost_fraction_sim'], '.1f'):>7}% "
+              f"{_fmt(m['fluctuation_1s_real_db']):>10} {_fmt(m['fluctuation_1s_sim_db']):>9} {_fmt(m['quality_ks']):>5}")
+    summ = result.get("summary") or result.get("overall")
+    if summ and "mean_rmse_elevation_db" in summ:
+        print(f"mean over flights: RMSE el {summ['mean_rmse_elevation_db']:.2f} dB, RMSE d "
+              f"{summ['mean_rmse_distance_db']:.2f} dB, |lost error| {summ['mean_abs_lost_fraction_error_pts']:.1f} pts, "
+              f"|fluct error| {summ['mean_abs_fluctuation_1s_error_db']:.2f} dB, quality KS {summ['mean_quality_ks']:.2f}")
+
+
+def _plots(result: dict, folder: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{folder}: cannot create plot folder: {exc.strerror or exc}") from exc
+    for name, m in result["flights"].items():
+        fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+        for ax, key, label in ((axes[0], "elevation_table", "elevation (deg)"),
+                               (axes[1], "distance_table", "3-D distance (m)")):
+            rows = m[key]
+            x = [r["bin_lo"] for r in rows]
+            ax.plot(x, [r["real_db"] for r in rows], "o-", label="real")
+            ax.plot(x, [r["sim_db"] for r in rows], "s--", label="simulated")
+            ax.set_xlabel(f"{label}, bin start")
+            ax.set_ylabel("median power_db")
+            ax.grid(True, alpha=0.3)
+            ax.legend()
+        fig.suptitle(f"{name}: RMSE el {m['rmse_elevation_db']:.1f} dB, d {m['rmse_distance_db']:.1f} dB; "
+                     f"lost {100 * m['lost_fraction_real']:.1f}% real / {100 * m['lost_fraction_sim']:.1f}% sim")
+        fig.tight_layout()
+        fig.savefig(folder / f"{name}.png", dpi=90)
+        plt.close(fig)

@@ -1,0 +1,331 @@
+"""Fit a channel profile to recorded flights (``foxhunt channel fit``).
+
+The model: free space (exponent fixed at 2: with 1-s bins of locked samples the exponent is not
+identifiable against an elevation gain profile), the SA-1400 patterns of both antennas with the
+UAV's attitude, a rough-ground two-ray reflection, an installation ("airframe") gain against
+elevation, a per-flight transmit level, spatially correlated shadowing, Rician fading, receiver
+dropouts and thermal noise read through the sounder's estimator. The steps:
+
+1. **Noise**: the median ``power_db`` of clearly lost rows is the estimator's noise-only
+   reading; inverting the estimator model gives the per-bin noise and so the IQ scale.
+2. **Level and elevation gain**: on 1-s bins of locked rows, a robust (soft-L1) least-squares fit
+   of ``measured - physical model = level_f + A(elevation)`` with ``A`` piecewise linear on
+   5-degree nodes and a smoothness penalty; the spread of ``level_f`` is the flight-to-flight
+   transmit-level sigma.
+3. **Shadowing**: the robust spread of the step-2 residuals and their correlation distance
+   along the trajectories.
+4. **Dropouts**: lost rows where the model predicts a strong signal, their run lengths, and how
+   the start rate grows with speed.
+5. **Censoring correction**: locked-only bins overstate weak geometries, so ``A`` is corrected
+   by replaying the flights and matching, per elevation bin, the quantile that sits in the
+   signal part of the real distribution.
+6. **Fading**: the Rician K factor that reproduces the real 1-s power fluctuation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .errors import InputError
+from .estimator import estimate, iq_noise_to_bin_db
+from .flights import Flight
+from .link import BOLTZMANN_DBM_HZ, Link
+from .profile import Profile, profile_from_dict
+from .validate import LOST_QUALITY_DB, MIN_ALT_M, fluctuation_1s_db
+
+__all__ = ["fit_profile", "TEMPLATE", "NODES_DEG", "DISTANCE_NODES_M"]
+
+NODES_DEG = tuple(float(x) for x in range(0, 95, 5))
+DISTANCE_NODES_M = tuple(float(x) for x in range(0, 376, 25))
+EXCESS_FREE_M = 75.0  # no clutter loss this close to the rover
+FIT_SUBSAMPLE = 3
+LEVEL_MATCH = "quantile"  # or "lock": match lock fractions where the signal is often lost
+LOCKED_QUALITY_DB = 62.0
+CLEARLY_LOST_QUALITY_DB = 45.0
+
+TEMPLATE: dict = {
+    "profile": {"name": "testbed", "description": "fitted to the 2023 AERPAW testbed flights"},
+    "link": {"carrier_hz": 3.4e9, "tx_power_dbm": 10.0, "iq_scale_db": 60.0, "tx_level_sigma_db": 2.5},
+    "noise": {"enabled": True, "noise_figure_db": 6.0, "temperature_k": 290.0},
+    "antenna": {"tx_pattern": "sa1400", "tx_axis": "down", "rx_pattern": "sa1400", "rx_axis": "up",
+                "attitude": True, "airframe_elevation_deg": list(NODES_DEG),
+                "airframe_gain_db": [0.0] * len(NODES_DEG)},
+    "ground": {"enabled": True, "rel_permittivity": 15.0, "conductivity_s_m": 0.005, "polarization": "vertical",
+               "roughness_m": 0.05},
+    "shadowing": {"sigma_db": 4.0, "correlation_m": 20.0},
+    "fading": {"enabled": True, "k_factor_db": 10.0, "n_sinusoids": 16},
+    "dropout": {"rate_hz": 0.0, "rate_per_mps": 0.0, "mean_duration_s": 0.5},
+    "receiver": {"gain_rx_db": 30.0, "lock_quality_db": LOST_QUALITY_DB},
+}
+
+
+def _update(data: dict, **sections) -> dict:
+    out = {k: dict(v) for k, v in data.items()}
+    for sec, values in sections.items():
+        out.setdefault(sec, {}).update(values)
+    return out
+
+
+def _hat_basis(x: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """Piecewise-linear interpolation weights (rows sum to 1)."""
+    eye = np.eye(nodes.size)
+    return np.stack([np.interp(x, nodes, eye[j]) for j in range(nodes.size)], axis=1)
+
+
+def _bins_1s(t: np.ndarray, mask: np.ndarray, *cols: np.ndarray, min_rows: int = 10):
+    w = np.floor(t).astype(np.int64)
+    keys = np.unique(w[mask])
+    out = [[] for _ in cols]
+    kept = []
+    for k in keys:
+        sel = mask & (w == k)
+        if sel.sum() >= min_rows:
+            kept.append(k)
+            for o, c in zip(out, cols):
+                o.append(np.median(c[sel]))
+    return np.asarray(kept), [np.asarray(o) for o in out]
+
+
+def _deterministic_signal(flight: Flight, prof_dict: dict) -> dict:
+    """Physical-model signal_db without airframe, shadowing, fading, dropouts or level spread."""
+    d = _update(prof_dict, shadowing={"sigma_db": 0.0}, fading={"enabled": False},
+                dropout={"rate_hz": 0.0, "rate_per_mps": 0.0}, link={"tx_level_sigma_db": 0.0},
+                antenna={"airframe_elevation_deg": [], "airframe_gain_db": []})
+    link = Link(profile_from_dict(d, "<fit>"), flight.rover_pose, np.random.default_rng(0))
+    return link._evaluate({"t_s": flight.t_s, **{f: getattr(flight.track, f) for f in flight.track.FIELDS}},
+                          period_s=link.sounder.period_s)
+
+
+def _replay(flights, prof_dict, seed):
+    prof = profile_from_dict(prof_dict, "<fit>")
+    out = []
+    for i, f in enumerate(flights):
+        link = Link(prof, f.rover_pose, np.random.default_rng(seed + i))
+        out.append(link.measure_many(f.track))
+    return out
+
+
+def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, name: str = "testbed",
+                progress: Callable[[str], None] | None = None) -> Profile:
+    """Fit the testbed model to ``flights`` (each with power/quality columns); see the module doc."""
+    if not flights:
+        raise InputError("fit_profile: no flights given")
+    for f in flights:
+        if f.power_db is None or f.quality_db is None:
+            raise InputError(f"{f.path}: fitting needs power_db and quality_db columns")
+    say = progress or (lambda msg: None)
+    prof = _update(TEMPLATE, profile={"name": name})
+    air = [f.track.up_m >= MIN_ALT_M for f in flights]
+
+    # 1. noise floor -> IQ scale
+    lost_sel = [a & (f.quality_db < CLEARLY_LOST_QUALITY_DB) for f, a in zip(flights, air)]
+    floor = np.concatenate([f.power_db[s] for f, s in zip(flights, lost_sel)])
+    if floor.size < 50:
+        raise InputError("fit_profile: fewer than 50 clearly lost rows: cannot estimate the noise floor")
+    noise_p, noise_q = estimate(np.full(200_000, -np.inf), 0.0, np.random.default_rng(seed))
+    noise_p = noise_p[noise_q < CLEARLY_LOST_QUALITY_DB]  # the same selection as the real rows
+    noise_bin_db = float(np.median(floor) - np.median(noise_p))
+    per_flight = [np.median(f.power_db[s]) for f, s in zip(flights, lost_sel) if s.sum() >= 50]
+    noise_level_sigma = float(np.std(per_flight, ddof=1)) if len(per_flight) > 1 else 0.0
+    spread_real = float(np.subtract(*np.percentile(floor, [75, 25])))
+    spread_model = float(np.subtract(*np.percentile(noise_p, [75, 25])))
+    jitter = math.sqrt(max(spread_real ** 2 - spread_model ** 2, 0.0)) / 1.349
+    prof = _update(prof, noise={"level_sigma_db": round(noise_level_sigma, 3), "jitter_db": round(jitter, 3)})
+    iq_noise_db = noise_bin_db - float(iq_noise_to_bin_db(0.0))
+    nf = prof["noise"]["noise_figure_db"]
+    ktb = BOLTZMANN_DBM_HZ + 10 * math.log10(290.0 * 2e6)
+    prof = _update(prof, link={"iq_scale_db": iq_noise_db - (ktb + nf)})
+    say(f"noise: floor median {np.median(floor):.1f} dB -> per-bin noise {noise_bin_db:.1f} dB")
+
+    # 2. level + elevation gain on locked 1-s bins
+    nodes = np.asarray(NODES_DEG)
+    rows_el, rows_res, rows_f = [], [], []
+    preds = []
+    for k, (f, a) in enumerate(zip(flights, air)):
+        det = _deterministic_signal(f, prof)
+        preds.append(det)
+        lock = a & (f.quality_db >= LOCKED_QUALITY_DB)
+        geo = f.geometry()
+        _, (p_med, s_med, el_med) = _bins_1s(f.t_s, lock, f.power_db, det["signal_db"], geo["elevation_deg"])
+        rows_el.append(el_med)
+        rows_res.append(p_med - s_med)
+        rows_f.append(np.full(p_med.size, k))
+    el = np.concatenate(rows_el)
+    res = np.concatenate(rows_res)
+    fid = np.concatenate(rows_f)
+    basis = _hat_basis(el, nodes)
+    nf_ = len(flights)
+    counts = basis.sum(axis=0)
+    smooth = 2.0
+
+    def resid(x):
+        lvl, gain = x[:nf_], x[nf_:]
+        r = res - lvl[fid] - basis @ gain
+        curv = smooth * np.diff(gain, 2)
+        anchor = 10.0 * np.array([np.sum(gain * counts) / max(counts.sum(), 1.0)])  # gain has zero mean
+        return np.concatenate([r, curv, anchor])
+
+    x0 = np.concatenate([np.full(nf_, np.median(res)), np.zeros(nodes.size)])
+    sol = least_squares(resid, x0, loss="soft_l1", f_scale=5.0)
+    level, gain = sol.x[:nf_], sol.x[nf_:]
+    r = res - level[fid] - basis @ gain
+    sigma_res = float(1.4826 * np.median(np.abs(r - np.median(r))))
+    level_sigma = float(np.std(level, ddof=1)) if nf_ > 1 else 2.5
+    prof = _update(prof, link={"tx_power_dbm": prof["link"]["tx_power_dbm"] + float(np.mean(level)),
+                               "tx_level_sigma_db": round(level_sigma, 3)},
+                   antenna={"airframe_gain_db": [round(float(g), 3) for g in gain]})
+    say(f"level: per-flight sigma {level_sigma:.2f} dB; 1-s residual sigma {sigma_res:.2f} dB")
+
+    # 3. shadowing: residual spread and correlation distance along the tracks
+    corr_m = _correlation_distance(flights, air, preds, level, prof)
+    prof = _update(prof, shadowing={"sigma_db": round(sigma_res, 3), "correlation_m": round(corr_m, 2)})
+    say(f"shadowing: sigma {sigma_res:.2f} dB, correlation {corr_m:.1f} m")
+
+    # 4. dropouts where the model predicts a strong signal
+    prof = _update(prof, dropout=_fit_dropouts(flights, air, preds, level, gain, nodes, noise_bin_db))
+    say(f"dropout: {prof['dropout']}")
+
+    # 5. censoring correction: backfit the elevation gain and the distance excess loss on replays
+    light = [f.subsample(FIT_SUBSAMPLE) for f in flights]
+    light_air = [f.track.up_m >= MIN_ALT_M for f in light]
+    dnodes = np.asarray(DISTANCE_NODES_M)
+    prof = _update(prof, link={"excess_distance_m": list(DISTANCE_NODES_M), "excess_loss_db": [0.0] * dnodes.size})
+    for it in range(iterations):
+        sims = _replay(light, prof, seed + 100 * it)
+        gain = _censoring_step(light, light_air, sims, "elevation_deg", nodes,
+                               np.asarray(prof["antenna"]["airframe_gain_db"]), sign=+1.0)
+        prof = _update(prof, antenna={"airframe_gain_db": [round(float(g), 3) for g in gain]})
+        sims = _replay(light, prof, seed + 100 * it + 50)
+        loss = _censoring_step(light, light_air, sims, "distance_m", dnodes,
+                               np.asarray(prof["link"]["excess_loss_db"]), sign=-1.0)
+        loss = np.maximum.accumulate(np.maximum(loss, 0.0))  # clutter loss grows with distance
+        loss[dnodes <= EXCESS_FREE_M] = 0.0
+        prof = _update(prof, link={"excess_loss_db": [round(float(v), 3) for v in loss]})
+        say(f"censoring correction {it + 1}/{iterations}")
+    prof = _update(prof, fading={"k_factor_db": _fit_k_factor(flights, air, prof, seed)})
+    say(f"fading: K = {prof['fading']['k_factor_db']} dB")
+    prof["fit"] = {"flights": [f.name for f in flights], "seed": seed, "iterations": iterations,
+                   "noise_bin_db": round(noise_bin_db, 3), "residual_sigma_1s_db": round(sigma_res, 3),
+                   "level_per_flight_db": [round(float(v - np.mean(level)), 3) for v in level]}
+    return profile_from_dict(prof, "<fit>")
+
+
+def _correlation_distance(flights, air, preds, level, prof) -> float:
+    """Distance (m) at which the correlation of 1-s residuals falls to 1/e (5..200 m)."""
+    nodes = np.asarray(prof["antenna"]["airframe_elevation_deg"])
+    gain = np.asarray(prof["antenna"]["airframe_gain_db"])
+    seps, prods, vars_ = [], [], []
+    for k, (f, a, det) in enumerate(zip(flights, air, preds)):
+        lock = a & (f.quality_db >= LOCKED_QUALITY_DB)
+        geo = f.geometry()
+        _, (p, s, el, e, n, u) = _bins_1s(f.t_s, lock, f.power_db, det["signal_db"], geo["elevation_deg"],
+                                          f.track.east_m, f.track.north_m, f.track.up_m)
+        if p.size < 10:
+            continue
+        r = p - s - level[k] - np.interp(el, nodes, gain)
+        r = np.clip(r - np.median(r), -15, 15)
+        pos = np.stack([e, n, u], axis=1)
+        for lag in range(1, min(60, r.size)):
+            d = np.linalg.norm(pos[lag:] - pos[:-lag], axis=1)
+            seps.append(d)
+            prods.append(r[lag:] * r[:-lag])
+        vars_.append(r * r)
+    if not seps:
+        return 20.0
+    d = np.concatenate(seps)
+    pr = np.concatenate(prods)
+    var = float(np.mean(np.concatenate(vars_)))
+    edges = np.arange(0.0, 205.0, 5.0)
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (d >= lo) & (d < hi)
+        if sel.sum() > 50 and np.mean(pr[sel]) / var < math.exp(-1):
+            return float(max(5.0, 0.5 * (lo + hi)))
+    return 200.0
+
+
+def _runs(mask: np.ndarray) -> np.ndarray:
+    """Lengths of runs of True."""
+    m = np.r_[False, mask, False].astype(np.int8)
+    d = np.diff(m)
+    return np.flatnonzero(d == -1) - np.flatnonzero(d == 1)
+
+
+def _fit_dropouts(flights, air, preds, level, gain, nodes, noise_bin_db) -> dict:
+    lost_slow, n_slow, lost_fast, n_fast, speeds, run_s = 0, 0, 0, 0, [], []
+    for k, (f, a, det) in enumerate(zip(flights, air, preds)):
+        el = f.geometry()["elevation_deg"]
+        expected = det["signal_db"] + level[k] + np.interp(el, nodes, gain)
+        strong = a & (expected > noise_bin_db + 45.0)
+        lost = strong & (f.quality_db < LOST_QUALITY_DB)
+        dt = float(np.median(np.diff(f.t_s)))
+        run_s.extend(_runs(lost) * dt)
+        speed = np.hypot(f.track.ve_mps, f.track.vn_mps)
+        fast = speed >= 2.0
+        starts = np.flatnonzero(np.diff(lost.astype(np.int8)) == 1) + 1
+        lost_slow += np.sum(~fast[starts])
+        lost_fast += np.sum(fast[starts])
+        n_slow += np.sum(strong & ~fast) * dt
+        n_fast += np.sum(strong & fast) * dt
+        speeds.extend(speed[strong & fast])
+    if not run_s:
+        return {"rate_hz": 0.0, "rate_per_mps": 0.0, "mean_duration_s": 0.5}
+    duration = float(np.mean(run_s))
+    r_slow = lost_slow / max(n_slow, 1e-9)
+    r_fast = lost_fast / max(n_fast, 1e-9)
+    slope = max(0.0, (r_fast - r_slow) / max(float(np.mean(speeds)) if speeds else 1.0, 1e-9))
+    return {"rate_hz": round(float(r_slow), 5), "rate_per_mps": round(float(slope), 5),
+            "mean_duration_s": round(max(duration, 0.01), 4)}
+
+
+def _censoring_step(flights, air, sims, key, nodes, values, sign: float, damping: float = 0.8) -> np.ndarray:
+    """Move each node by the damped real-minus-simulated level of its bin of ``key``.
+
+    Where the real signal is nearly always locked the level is the median power; elsewhere it
+    is the shift of the simulated (noiseless) signal distribution that makes the simulated lock
+    fraction equal the real one (quantile mapping on the latent signal level), which still moves
+    where most rows sit at the noise floor.
+    """
+    width = nodes[1] - nodes[0]
+    rp, sp, rq, sq, ss, x = (np.concatenate(v) for v in zip(*[
+        (f.power_db[a], s["power_db"][a], f.quality_db[a], s["quality_db"][a], s["signal_db"][a],
+         f.geometry()[key][a]) for f, a, s in zip(flights, air, sims)]))
+    delta = np.full(nodes.size, np.nan)
+    for j, c in enumerate(nodes):
+        sel = np.abs(x - c) <= width / 2
+        if sel.sum() < 100:
+            continue
+        lock_r = np.mean(rq[sel] >= LOST_QUALITY_DB)
+        lock_s = np.mean(sq[sel] >= LOST_QUALITY_DB)
+        if LEVEL_MATCH == "quantile" or (lock_r >= 0.9 and lock_s >= 0.9):
+            u = 100.0 * (1.0 - 0.5 * max(lock_r, 0.2))
+            delta[j] = np.percentile(rp[sel], u) - np.percentile(sp[sel], u)
+        else:
+            lr, ls = np.clip([lock_r, lock_s], 0.02, 0.98)
+            delta[j] = np.percentile(ss[sel], 100 * (1 - ls)) - np.percentile(ss[sel], 100 * (1 - lr))
+        delta[j] = float(np.clip(delta[j], -15.0, 15.0))
+    ok = np.isfinite(delta)
+    if not ok.any():
+        return values
+    step = np.where(ok, delta, 0.0)
+    return values + sign * damping * step
+
+
+def _fit_k_factor(flights, air, prof, seed) -> float:
+    real = []
+    for f, a in zip(flights, air):
+        real.append(fluctuation_1s_db(f.t_s[a], f.power_db[a], f.quality_db[a] >= LOST_QUALITY_DB))
+    target = float(np.nanmedian(real))
+    best, best_err = prof["fading"]["k_factor_db"], math.inf
+    for k_db in (0.0, 3.0, 6.0, 9.0, 12.0, 15.0, 20.0, 30.0):
+        sims = _replay(flights, _update(prof, fading={"k_factor_db": k_db}), seed + 7)
+        vals = [fluctuation_1s_db(f.t_s[a], s["power_db"][a], s["quality_db"][a] >= LOST_QUALITY_DB)
+                for f, a, s in zip(flights, air, sims)]
+        err = abs(float(np.nanmedian(vals)) - target)
+        if err < best_err:
+            best, best_err = k_db, err
+    return float(best)

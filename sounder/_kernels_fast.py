@@ -1,0 +1,295 @@
+"""numba kernels of the fast receiver (``rx_fast.py``): the decimating matched filter and despreading.
+
+No checks here; ``rx_fast.py`` validates, owns the state and calls these on period windows.
+
+The matched filter runs in two stages (a CIC-plus-compensator design):
+
+1. :func:`cic_decimate` (or the unrolled :func:`cic4_decimate` for the default ``d1 = 4``): a
+   second-order CIC (a triangle, ``box(d1) * box(d1)``) decimating the 2 MS/s input by ``d1`` to
+   4 samples per chip, then :func:`deinterleave4` into 4 polyphase planes
+   (``z[4*r + p] -> planes[re|im, p, r]``) so that stage 2 reads contiguous memory.
+2. :func:`fir_poly4`: a short FIR at 4 samples per chip, least-squares fitted so that the cascade
+   equals the RX root-raised-cosine (161 taps at 2 MS/s), evaluated only at chip instants. It loops
+   over taps outside and chips inside, which vectorises.
+
+:func:`despread_period` then derotates the chip-rate samples by the carrier estimate (the phasor
+from :func:`rotate_chips`) and forms, in one pass, the correlations at lags -1, 0, +1, the coherent
+off-peak window sum AERPAW's ``quality_db`` needs (a dot product with a precomputed weight
+vector), and the sample power.
+
+Array windows are sliced before the loops (``w = x[start:]``): indexing with ``start + i`` would
+make numba keep its negative-index wrap-around check in the loop, which stops vectorisation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ._jit import JIT
+
+__all__ = [
+    "argmax_abs2", "cic4_decimate", "cic_decimate", "deinterleave4", "despread_period", "fir_poly4",
+    "period_kernel", "rotate_chips", "shifted_products",
+]
+
+
+@njit(**JIT)
+def cic_decimate(xf, start, d1, cic, n_out, zf):
+    """``z[m] = sum_k cic[k] * x[start + d1*m + k]`` for ``m < n_out`` (any ``d1``).
+
+    Parameters
+    ----------
+    xf : float32[:]
+        The input, complex64 viewed as interleaved float32 (``re0, im0, re1, ...``);
+        complex samples ``start .. start + d1*(n_out - 1) + len(cic) - 1`` must exist.
+    start : int
+        Index (in complex samples) of the first input sample of the window.
+    d1 : int
+        Decimation factor.
+    cic : float32[:]
+        CIC taps.
+    n_out : int
+        Number of outputs.
+    zf : float32[>= 2*n_out]
+        Output, interleaved complex.
+    """
+    w = xf[2 * start:]
+    nc = cic.shape[0]
+    for m in range(n_out):
+        b = 2 * d1 * m
+        ar = np.float32(0.0)
+        ai = np.float32(0.0)
+        for k in range(nc):
+            ar += cic[k] * w[b + 2 * k]
+            ai += cic[k] * w[b + 2 * k + 1]
+        zf[2 * m] = ar
+        zf[2 * m + 1] = ai
+
+
+@njit(**JIT)
+def cic4_decimate(xf, start, n_out, zf):
+    """:func:`cic_decimate` for ``d1 = 4`` and ``cic = [1, 2, 3, 4, 3, 2, 1]``, unrolled."""
+    w = xf[2 * start:]
+    for m in range(n_out):
+        b = 8 * m
+        zf[2 * m] = (w[b] + w[b + 12]) + 2 * (w[b + 2] + w[b + 10]) + 3 * (w[b + 4] + w[b + 8]) + 4 * w[b + 6]
+        zf[2 * m + 1] = (w[b + 1] + w[b + 13]) + 2 * (w[b + 3] + w[b + 11]) + 3 * (w[b + 5] + w[b + 9]) \
+            + 4 * w[b + 7]
+
+
+@njit(**JIT)
+def deinterleave4(zf, n_rows, planes):
+    """``planes[0, p, r] = Re z[4r + p]``, ``planes[1, p, r] = Im z[4r + p]`` for ``r < n_rows``."""
+    for r in range(n_rows):
+        b = 8 * r
+        for p in range(4):
+            planes[0, p, r] = zf[b + 2 * p]
+            planes[1, p, r] = zf[b + 2 * p + 1]
+
+
+@njit(**JIT)
+def fir_poly4(planes, g4, n_out, y_re, y_im):
+    """``y[j] = sum_{p, q} g4[p, q] * z[4*(j + q) + p]`` for ``j < n_out`` (chip-rate FIR output).
+
+    Taps loop outside and chips inside (which vectorises), over blocks of 256 chips so that the
+    block of ``y`` and the plane windows it reads stay in L1.
+
+    Parameters
+    ----------
+    planes : float32[2, 4, >= n_out + Q - 1]
+        Stage-1 output from :func:`deinterleave4`.
+    g4 : float32[4, Q]
+        Stage-2 taps in polyphase order: ``g4[p, q] = g[4*q + p]``.
+    n_out : int
+        Number of chip-rate outputs.
+    y_re, y_im : float32[>= n_out]
+        Output (overwritten).
+    """
+    nq = g4.shape[1]
+    for j in range(n_out):
+        y_re[j] = np.float32(0.0)
+        y_im[j] = np.float32(0.0)
+    for j0 in range(0, n_out, 256):
+        m = min(256, n_out - j0)
+        yr = y_re[j0: j0 + m]
+        yi = y_im[j0: j0 + m]
+        for p in range(4):
+            for q in range(nq):
+                tap = g4[p, q]
+                if tap == 0.0:
+                    continue
+                a = planes[0, p, j0 + q: j0 + q + m]
+                b = planes[1, p, j0 + q: j0 + q + m]
+                for j in range(m):
+                    yr[j] += tap * a[j]
+                    yi[j] += tap * b[j]
+
+
+@njit(**JIT)
+def rotate_chips(n, ph_re, ph_im, step_re, step_im, rot_re, rot_im):
+    """``rot[i] = ph * step**i`` for ``i < n`` (the derotation phasor).
+
+    Blocks of 64: ``step**i`` for ``i < 64`` once, then each block is its start phasor times that
+    table (a vectorisable product). The recurrences run in float64 and the block phasor is
+    renormalised, so over a 4099-chip period the phase error stays ~1e-12 rad.
+    """
+    inner_re = np.empty(64)
+    inner_im = np.empty(64)
+    cr = 1.0
+    ci = 0.0
+    for i in range(64):
+        inner_re[i] = cr
+        inner_im[i] = ci
+        nr = cr * step_re - ci * step_im
+        ci = cr * step_im + ci * step_re
+        cr = nr
+    s64_re = cr
+    s64_im = ci
+    o_re = ph_re
+    o_im = ph_im
+    for b0 in range(0, n, 64):
+        m = min(64, n - b0)
+        rr = rot_re[b0: b0 + m]
+        ri = rot_im[b0: b0 + m]
+        for i in range(m):
+            rr[i] = o_re * inner_re[i] - o_im * inner_im[i]
+            ri[i] = o_re * inner_im[i] + o_im * inner_re[i]
+        nr = o_re * s64_re - o_im * s64_im
+        ni = o_re * s64_im + o_im * s64_re
+        mag = np.sqrt(nr * nr + ni * ni)
+        o_re = nr / mag
+        o_im = ni / mag
+
+
+@njit(**JIT)
+def despread_period(y_re, y_im, lead, n, chips, weights, rot_re, rot_im, d_re, d_im, out):
+    """Derotate one period of chip-rate samples and form the sums the measurement needs.
+
+    Sample ``i`` of the period (``-lead <= i < n + lead``, ``lead >= 1``) is ``y[lead + i]``; it is
+    derotated by ``rot[lead + i]`` into ``d[lead + i]`` (kept for the CIR). Then, with
+    ``s = chips`` and ``0 <= i < n``:
+
+    * ``out[0:2] = c(-1) = sum_i s[i] d[i - 1]``, ``out[2:4] = c(0) = sum_i s[i] d[i]``,
+      ``out[4:6] = c(+1) = sum_i s[i] d[i + 1]``,
+    * ``out[6:8] = sum_i weights[i] d[i]`` (the coherent off-peak window sum),
+    * ``out[8] = sum_i |d[i]|^2``,
+    * ``out[9:11]``, ``out[11:13]``: ``c(0)`` over the first ``n // 2`` chips and over the rest.
+    """
+    total = n + 2 * lead
+    for k in range(total):
+        yr = y_re[k]
+        yi = y_im[k]
+        d_re[k] = yr * rot_re[k] - yi * rot_im[k]
+        d_im[k] = yr * rot_im[k] + yi * rot_re[k]
+    a_re = d_re[lead:]
+    a_im = d_im[lead:]
+    m_re = d_re[lead - 1:]
+    m_im = d_im[lead - 1:]
+    p_re = d_re[lead + 1:]
+    p_im = d_im[lead + 1:]
+    m1r = np.float32(0.0)
+    m1i = np.float32(0.0)
+    p1r = np.float32(0.0)
+    p1i = np.float32(0.0)
+    wr = np.float32(0.0)
+    wi = np.float32(0.0)
+    pw = np.float32(0.0)
+    for i in range(n):
+        s = chips[i]
+        m1r += s * m_re[i]
+        m1i += s * m_im[i]
+        p1r += s * p_re[i]
+        p1i += s * p_im[i]
+        w = weights[i]
+        ar = a_re[i]
+        ai = a_im[i]
+        wr += w * ar
+        wi += w * ai
+        pw += ar * ar + ai * ai
+    half = n // 2
+    h1r = np.float32(0.0)
+    h1i = np.float32(0.0)
+    for i in range(half):
+        h1r += chips[i] * a_re[i]
+        h1i += chips[i] * a_im[i]
+    h2r = np.float32(0.0)
+    h2i = np.float32(0.0)
+    for i in range(half, n):
+        h2r += chips[i] * a_re[i]
+        h2i += chips[i] * a_im[i]
+    out[0] = m1r
+    out[1] = m1i
+    out[2] = h1r + h2r
+    out[3] = h1i + h2i
+    out[4] = p1r
+    out[5] = p1i
+    out[6] = wr
+    out[7] = wi
+    out[8] = pw
+    out[9] = h1r
+    out[10] = h1i
+    out[11] = h2r
+    out[12] = h2i
+
+
+@njit(**JIT)
+def period_kernel(xf, start, fast_cic, d1, cic, g4, lead, n, chips, weights, ph_re, ph_im, step_re, step_im,
+                  zf, planes, y_re, y_im, rot_re, rot_im, d_re, d_im, out):
+    """One tracked period in one call: stage 1, stage 2, derotation and :func:`despread_period`.
+
+    ``start`` is the first input sample (complex index into ``xf``'s samples) of the window;
+    ``fast_cic`` selects :func:`cic4_decimate` (``d1 = 4``, the default waveform). The scratch
+    arrays are sized by the caller (``rx_fast.FastPeriodEngine``).
+    """
+    n_rows = planes.shape[2]
+    n_z = 4 * n_rows
+    n_y = n + 2 * lead
+    if fast_cic:
+        cic4_decimate(xf, start, n_z, zf)
+    else:
+        cic_decimate(xf, start, d1, cic, n_z, zf)
+    deinterleave4(zf, n_rows, planes)
+    fir_poly4(planes, g4, n_y, y_re, y_im)
+    rotate_chips(n_y, ph_re, ph_im, step_re, step_im, rot_re, rot_im)
+    despread_period(y_re, y_im, lead, n, chips, weights, rot_re, rot_im, d_re, d_im, out)
+
+
+@njit(**JIT)
+def shifted_products(spec, conj_code, bins, out):
+    """``out[b, k] = spec[(k + bins[b]) mod n] * conj_code[k]`` (acquisition: one carrier bin per row).
+
+    Shifting the period's spectrum by ``bins[b]`` bins derotates it by that many bins exactly
+    (circularly); the product with the code's conjugate spectrum, inverse-transformed, is the
+    circular correlation at every code phase for that bin.
+    """
+    n = spec.shape[0]
+    for b in range(bins.shape[0]):
+        sh = bins[b] % n
+        row = out[b]
+        first = n - sh
+        head = spec[sh:]
+        for k in range(first):
+            row[k] = head[k] * conj_code[k]
+        tail_code = conj_code[first:]
+        tail = row[first:]
+        for k in range(n - first):
+            tail[k] = spec[k] * tail_code[k]
+
+
+@njit(**JIT)
+def argmax_abs2(corr, n_rows):
+    """``(row, column, |corr[row, column]|^2)`` of the largest magnitude in ``corr[:n_rows]``."""
+    best = -1.0
+    br = 0
+    bc = 0
+    for r in range(n_rows):
+        row = corr[r]
+        for c in range(row.shape[0]):
+            v = row[c]
+            m = v.real * v.real + v.imag * v.imag
+            if m > best:
+                best = m
+                br = r
+                bc = c
+    return br, bc, best

@@ -1,0 +1,130 @@
+"""channel/_kernels.py against plain-numpy references: random, edge and chunked inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from channel import _kernels as K
+
+GOLD = 0x9E3779B97F4A7C15
+M1, M2 = 0xBF58476D1CE4E5B9, 0x94D049BB133111EB
+
+
+def ref_mix(z: np.ndarray) -> np.ndarray:
+    z = z.astype(np.uint64)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(M1)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(M2)
+    return z ^ (z >> np.uint64(31))
+
+
+def ref_normal(z: np.ndarray) -> np.ndarray:
+    """Irwin-Hall sum of the low four bytes, scaled to unit variance."""
+    b = [(z >> np.uint64(8 * k)) & np.uint64(0xFF) for k in range(4)]
+    s = (b[0] + b[1] + b[2] + b[3]).astype(np.float64)
+    return (s - 510.0) / np.sqrt(4.0 * (256.0 ** 2 - 1.0) / 12.0)
+
+
+def ref_noise(seed: int, counter0: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    idx = np.arange(counter0 + 1, counter0 + n + 1, dtype=np.uint64)
+    z = ref_mix(np.uint64(seed) + idx * np.uint64(GOLD))  # array arithmetic wraps modulo 2**64, like the kernel
+    return ref_normal(z), ref_normal(z >> np.uint64(32))
+
+
+def ref_apply(x, state, gre, gim, step, dmu, dphase, sigma, seed, counter0, clip):
+    """The obvious per-sample formula of the kernel, vectorised."""
+    n = x.size
+    i = np.arange(n)
+    xx = x.astype(np.complex128)
+    prev = np.concatenate([[complex(state[2], state[3])], xx[:-1]])
+    mu = (state[0] + i * dmu) % 1.0
+    y = (1.0 - mu) * xx + mu * prev
+    k = i // step
+    frac = (i - k * step) / step
+    g = (gre[k] + 1j * gim[k]) + frac * ((gre[k + 1] + 1j * gim[k + 1]) - (gre[k] + 1j * gim[k]))
+    y = y * g * np.exp(1j * (state[1] + i * dphase))
+    if sigma > 0:
+        nr, ni = ref_noise(seed, counter0, n)
+        y = y + sigma * (nr + 1j * ni)
+    if clip > 0:
+        y = np.clip(y.real, -clip, clip) + 1j * np.clip(y.imag, -clip, clip)
+    return y.astype(np.complex64)
+
+
+def run_kernel(x, state, gre, gim, step, dmu, dphase, sigma, seed, counter0, clip):
+    out = np.empty_like(x)
+    K.apply_channel_kernel(x, out, state, gre, gim, step, dmu, dphase, sigma, np.uint64(seed), np.uint64(counter0), clip)
+    return out
+
+
+def random_case(rng, n, step=64):
+    x = (rng.standard_normal(n) + 1j * rng.standard_normal(n)).astype(np.complex64)
+    k = -(-n // step) + 2
+    gre, gim = rng.standard_normal(k), rng.standard_normal(k)
+    return x, gre, gim
+
+
+def test_noise_generator_matches_reference_and_is_normal():
+    n = 200_000
+    nr, ni = ref_noise(12345, 7, n)
+    for j in (0, 1, n - 1):
+        a, b = K.splitmix64_normal_pair(np.uint64(12345), np.uint64(7 + j))
+        assert a == pytest.approx(nr[j], abs=1e-12) and b == pytest.approx(ni[j], abs=1e-12)  # fastmath may reassociate
+    # unit variance, zero mean, uncorrelated I/Q: 5-sigma tolerances for n = 2e5
+    tol = 5 / np.sqrt(n)
+    assert abs(nr.mean()) < tol and abs(ni.mean()) < tol
+    assert abs(nr.var() - 1) < 5 * np.sqrt(2 / n) * 1.0
+    assert abs(np.mean(nr * ni)) < tol
+    assert abs(np.corrcoef(nr[1:], nr[:-1])[0, 1]) < tol
+
+
+@pytest.mark.parametrize("n", [1, 5, 63, 64, 65, 1000, 4097])
+def test_kernel_equals_reference_random(rng, n):
+    x, gre, gim = random_case(rng, n)
+    state = np.array([0.3, 1.1, 0.2, -0.4])
+    args = (gre, gim, 64, 2.3e-3, 0.01, 0.05, 99, 1234, 0.0)  # mu never lands on a wrap exactly
+    want = ref_apply(x, state.copy(), *args)
+    got = run_kernel(x, state, *args)
+    np.testing.assert_allclose(got, want, rtol=0, atol=2e-5 * max(1.0, np.abs(want).max()))
+    assert 0.0 <= state[0] < 1.0
+    assert state[2] == np.float32(x[-1].real) and state[3] == np.float32(x[-1].imag)
+
+
+def test_kernel_edges_zero_length_clip_and_wraps(rng):
+    x, gre, gim = random_case(rng, 0)
+    state = np.zeros(4)
+    assert run_kernel(x, state, gre, gim, 64, 0.0, 0.0, 0.0, 1, 0, 0.0).size == 0
+    # clipping bounds every rail; negative clock offset wraps mu from below
+    x, gre, gim = random_case(rng, 3000)
+    state = np.array([0.0, 0.0, 0.0, 0.0])
+    args = (gre * 10, gim * 10, 64, -3.1e-3, -0.2, 0.0, 5, 0, 0.5)
+    want = ref_apply(x, state.copy(), *args)
+    got = run_kernel(x, state, *args)
+    assert np.abs(got.real).max() <= 0.5 and np.abs(got.imag).max() <= 0.5
+    np.testing.assert_allclose(got, want, atol=2e-5 * 10)
+
+
+def test_kernel_propagates_nan(rng):
+    x, gre, gim = random_case(rng, 200)
+    x[100] = np.nan
+    got = run_kernel(x, np.zeros(4), gre, gim, 64, 0.0, 0.0, 0.0, 1, 0, 0.0)
+    assert np.isnan(got[100]) and np.isfinite(got[99])
+
+
+@pytest.mark.parametrize("cuts", [[64 * 3, 64 * 10], [1, 2, 64 * 7], [500, 777]])
+def test_kernel_chunked_equals_one_shot(rng, cuts):
+    n = 64 * 20
+    x, gre, gim = random_case(rng, n)
+    state = np.array([0.1, 0.0, 0.0, 0.0])
+    dmu, dphase, sigma, seed, clip = 1e-3, 0.003, 0.1, 42, 0.0
+    # a per-sample gain grid (step 1) makes any chunk boundary a grid point
+    rows = np.interp(np.arange(n + 1), np.arange(gre.size) * 64, gre)
+    rows_i = np.interp(np.arange(n + 1), np.arange(gim.size) * 64, gim)
+    one = run_kernel(x, state.copy(), rows, rows_i, 1, dmu, dphase, sigma, seed, 0, clip)
+    st = state.copy()
+    parts, start = [], 0
+    for stop in cuts + [n]:
+        parts.append(run_kernel(x[start:stop], st, rows[start:stop + 1], rows_i[start:stop + 1], 1, dmu, dphase,
+                                sigma, seed, start, clip))
+        start = stop
+    np.testing.assert_allclose(np.concatenate(parts), one, atol=1e-5)

@@ -1,0 +1,96 @@
+"""Security: loopback binds, refused wildcards, bounded messages, CURVE with real keys."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import zmq
+
+from vusrp.endpoint import EndpointOptions, StreamReceiver, StreamSender
+from vusrp.errors import SecurityError
+from vusrp.security import CurveKeys, check_bind_address, create_keys, is_loopback_address
+from vusrp.wire import FrameHeader, encode_frame
+
+
+@pytest.mark.parametrize("addr", ["tcp://*:5555", "tcp://0.0.0.0:5555", "tcp://[::]:5555"])
+def test_wildcard_bind_is_refused_unless_asked(addr):
+    with pytest.raises(SecurityError, match="allow_wildcard"):
+        check_bind_address(addr)
+    check_bind_address(addr, allow_wildcard=True)
+
+
+def test_unknown_transports_are_refused():
+    with pytest.raises(SecurityError, match="transport"):
+        check_bind_address("pgm://eth0;239.192.1.1:5555")
+    with pytest.raises(SecurityError, match="no transport"):
+        check_bind_address("127.0.0.1:5555")
+
+
+def test_loopback_detection():
+    assert is_loopback_address("tcp://127.0.0.1:1")
+    assert is_loopback_address("tcp://localhost:1")
+    assert is_loopback_address("tcp://[::1]:1")
+    assert is_loopback_address("ipc:///tmp/x")
+    assert not is_loopback_address("tcp://10.0.0.1:1")
+
+
+def test_a_device_refuses_to_bind_everywhere(free_port):
+    import vusrp
+
+    dev = vusrp.open(f"type=zmq,addr=tcp://*:{free_port}")
+    with pytest.raises(SecurityError):
+        dev.get_tx_stream(vusrp.StreamArgs("fc32"))
+
+
+def test_oversized_messages_never_reach_python(free_port):
+    addr = f"tcp://127.0.0.1:{free_port}"
+    receiver = StreamReceiver(addr, EndpointOptions(bind=True, max_samps=1000))
+    ctx = zmq.Context.instance()
+    peer = ctx.socket(zmq.DEALER)
+    peer.linger = 0
+    peer.connect(addr)
+    try:
+        big = np.zeros(5000, np.complex64)
+        peer.send_multipart(encode_frame(FrameHeader(num_samps=5000, rate_hz=1.0), big))
+        assert receiver.recv_frame(0.5) is None  # libzmq dropped the peer (ZMQ_MAXMSGSIZE)
+    finally:
+        peer.close()
+        receiver.close()
+
+
+def test_curve_encrypts_and_rejects_an_unauthorised_client(tmp_path, free_port):
+    good = create_keys(tmp_path / "keys")
+    create_keys(tmp_path / "other")  # a client whose key the server has never seen
+    addr = f"tcp://127.0.0.1:{free_port}"
+    sender = StreamSender(addr, EndpointOptions(bind=True, curve=CurveKeys(good), linger_ms=0), rate_hz=1e6)
+    rogue = StreamReceiver(addr, EndpointOptions(bind=False, curve=_mixed_keys(tmp_path), linger_ms=0))
+    try:
+        # the rogue's credit never arrives: the ZAP handler refuses its key
+        rogue.start()
+        assert sender.wait_credit(0.5) == 0
+        honest = StreamReceiver(addr, EndpointOptions(bind=False, curve=CurveKeys(good), linger_ms=0))
+        try:
+            honest.start()
+            assert sender.wait_credit(5.0) > 0
+            x = (np.arange(100) * (1 + 1j)).astype(np.complex64)
+            assert sender.send(x, timeout_s=5.0) == 100
+            header, y = honest.recv_frame(5.0)
+            np.testing.assert_array_equal(y, x)
+            assert rogue.recv_frame(0.2) is None
+        finally:
+            honest.close()
+    finally:
+        rogue.close()
+        sender.close()
+
+
+def _mixed_keys(tmp_path):
+    """A key directory with the real server's public key but an unauthorised client pair."""
+    import shutil
+
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    shutil.copy(tmp_path / "keys" / "server.key", mixed / "server.key")
+    shutil.copy(tmp_path / "other" / "client.key", mixed / "client.key")
+    shutil.copy(tmp_path / "other" / "client.key_secret", mixed / "client.key_secret")
+    return CurveKeys(mixed)

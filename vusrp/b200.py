@@ -1,0 +1,215 @@
+"""``type=b200``: the vusrp device API backed by the real UHD library (a USRP B205mini).
+
+The adapter converts vusrp's UHD-shaped types to and from the real ``uhd`` module's
+types (``to_uhd_*`` / ``from_uhd_*``), so application code is the same for a virtual and
+a real radio. Without hardware, opening raises ``DeviceNotFound`` with UHD's reason.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .args import DeviceArgs
+from .errors import DeviceNotFound, InputError
+from .types import (RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode, TimeSpec, TuneRequest,
+                    TuneRequestPolicy, TuneResult, TXAsyncMetadata, TXMetadata, TXMetadataEventCode)
+
+__all__ = [
+    "B200USRP",
+    "load_uhd",
+    "to_uhd_time_spec",
+    "from_uhd_time_spec",
+    "to_uhd_tune_request",
+    "from_uhd_tune_result",
+    "to_uhd_stream_args",
+    "to_uhd_stream_cmd",
+    "from_uhd_rx_metadata",
+    "to_uhd_tx_metadata",
+    "from_uhd_async_metadata",
+]
+
+
+def load_uhd():
+    """The real ``uhd`` module, or ``DeviceNotFound`` saying how to get it."""
+    try:
+        import uhd
+    except Exception as exc:  # ImportError, or a broken binary module
+        raise DeviceNotFound(f"type=b200 needs the uhd python module (Debian's python3-uhd): {exc}") from exc
+    return uhd
+
+
+def to_uhd_time_spec(ts: TimeSpec):
+    return load_uhd().types.TimeSpec(ts.get_full_secs(), ts.get_frac_secs())
+
+
+def from_uhd_time_spec(uts) -> TimeSpec:
+    return TimeSpec(uts.get_full_secs(), uts.get_frac_secs())
+
+
+def _uhd_policy(uhd, policy: TuneRequestPolicy):
+    return uhd.types.TuneRequestPolicy.__members__[TuneRequestPolicy(policy).name]
+
+
+def to_uhd_tune_request(request: TuneRequest):
+    uhd = load_uhd()
+    out = uhd.types.TuneRequest(request.target_freq)
+    out.rf_freq_policy = _uhd_policy(uhd, request.rf_freq_policy)
+    out.dsp_freq_policy = _uhd_policy(uhd, request.dsp_freq_policy)
+    out.rf_freq = request.rf_freq
+    out.dsp_freq = request.dsp_freq
+    if request.args:
+        out.args = uhd.types.DeviceAddr(request.args)
+    return out
+
+
+def from_uhd_tune_result(result) -> TuneResult:
+    return TuneResult(result.clipped_rf_freq, result.target_rf_freq, result.actual_rf_freq, result.target_dsp_freq,
+                      result.actual_dsp_freq)
+
+
+def to_uhd_stream_args(stream_args: StreamArgs):
+    uhd = load_uhd()
+    out = uhd.usrp.StreamArgs(stream_args.cpu_format, stream_args.otw_format)
+    out.args = uhd.types.DeviceAddr(stream_args.args)
+    out.channels = list(stream_args.channels)
+    return out
+
+
+def to_uhd_stream_cmd(cmd: StreamCMD):
+    uhd = load_uhd()
+    out = uhd.types.StreamCMD(uhd.types.StreamMode.__members__[StreamMode(cmd.stream_mode).name])
+    out.num_samps = int(cmd.num_samps)
+    out.stream_now = bool(cmd.stream_now)
+    out.time_spec = to_uhd_time_spec(cmd.time_spec)
+    return out
+
+
+def from_uhd_rx_metadata(umd, metadata: RXMetadata | None = None) -> RXMetadata:
+    """Copy a real ``uhd.types.RXMetadata`` into a vusrp one (error codes by value)."""
+    metadata = metadata if metadata is not None else RXMetadata()
+    metadata.reset()
+    metadata.has_time_spec = bool(umd.has_time_spec)
+    metadata.time_spec = from_uhd_time_spec(umd.time_spec)
+    metadata.more_fragments = bool(umd.more_fragments)
+    metadata.start_of_burst = bool(umd.start_of_burst)
+    metadata.end_of_burst = bool(umd.end_of_burst)
+    metadata.out_of_sequence = bool(umd.out_of_sequence)
+    metadata.error_code = RXMetadataErrorCode(int(umd.error_code))
+    return metadata
+
+
+def to_uhd_tx_metadata(metadata: TXMetadata):
+    out = load_uhd().types.TXMetadata()
+    out.has_time_spec = bool(metadata.has_time_spec)
+    out.time_spec = to_uhd_time_spec(metadata.time_spec)
+    out.start_of_burst = bool(metadata.start_of_burst)
+    out.end_of_burst = bool(metadata.end_of_burst)
+    return out
+
+
+def from_uhd_async_metadata(uam, metadata: TXAsyncMetadata | None = None) -> TXAsyncMetadata:
+    metadata = metadata if metadata is not None else TXAsyncMetadata()
+    metadata.channel = int(uam.channel)
+    metadata.has_time_spec = bool(uam.has_time_spec)
+    metadata.time_spec = from_uhd_time_spec(uam.time_spec)
+    code = int(uam.event_code)
+    if code not in TXMetadataEventCode._value2member_map_:
+        raise InputError(f"UHD async event code {code} is not a TXMetadataEventCode")
+    metadata.event_code = TXMetadataEventCode(code)
+    return metadata
+
+
+class _RxStreamer:
+    def __init__(self, streamer) -> None:
+        self._s = streamer
+        self._uhd = load_uhd()
+
+    def get_max_num_samps(self) -> int:
+        return int(self._s.get_max_num_samps())
+
+    def recv(self, buffer: np.ndarray, metadata: RXMetadata, timeout: float = 0.1) -> int:
+        umd = self._uhd.types.RXMetadata()
+        n = self._s.recv(buffer, umd, timeout)
+        from_uhd_rx_metadata(umd, metadata)
+        return int(n)
+
+    def issue_stream_cmd(self, cmd: StreamCMD) -> None:
+        self._s.issue_stream_cmd(to_uhd_stream_cmd(cmd))
+
+    def close(self) -> None:
+        self._s = None
+
+
+class _TxStreamer:
+    def __init__(self, streamer) -> None:
+        self._s = streamer
+        self._uhd = load_uhd()
+
+    def get_max_num_samps(self) -> int:
+        return int(self._s.get_max_num_samps())
+
+    def send(self, buffer: np.ndarray, metadata: TXMetadata, timeout: float = 0.1) -> int:
+        return int(self._s.send(buffer, to_uhd_tx_metadata(metadata), timeout))
+
+    def recv_async_msg(self, async_metadata: TXAsyncMetadata, timeout: float = 0.1) -> bool:
+        uam = self._uhd.types.TXAsyncMetadata()
+        if not self._s.recv_async_msg(uam, timeout):
+            return False
+        from_uhd_async_metadata(uam, async_metadata)
+        return True
+
+    def close(self) -> None:
+        self._s = None
+
+
+class B200USRP:
+    """A real USRP (B200 family) behind the vusrp device API."""
+
+    def __init__(self, args: DeviceArgs) -> None:
+        uhd = load_uhd()
+        uhd_args = ",".join(f"{k}={v}" for k, v in args.items() if k not in ("clock",))
+        try:
+            self._usrp = uhd.usrp.MultiUSRP(uhd_args)
+        except (RuntimeError, LookupError, KeyError) as exc:
+            raise DeviceNotFound(f"no USRP matches {uhd_args!r}: {exc}") from exc
+        self.args = args
+
+    def __getattr__(self, name: str) -> Any:
+        # Settings that take and return plain numbers/strings pass straight through.
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self._usrp, name)
+
+    def set_rx_freq(self, tune_request: TuneRequest | float, chan: int = 0) -> TuneResult:
+        request = tune_request if isinstance(tune_request, TuneRequest) else TuneRequest(float(tune_request))
+        return from_uhd_tune_result(self._usrp.set_rx_freq(to_uhd_tune_request(request), chan))
+
+    def set_tx_freq(self, tune_request: TuneRequest | float, chan: int = 0) -> TuneResult:
+        request = tune_request if isinstance(tune_request, TuneRequest) else TuneRequest(float(tune_request))
+        return from_uhd_tune_result(self._usrp.set_tx_freq(to_uhd_tune_request(request), chan))
+
+    def get_time_now(self, mboard: int = 0) -> TimeSpec:
+        return from_uhd_time_spec(self._usrp.get_time_now(mboard))
+
+    def set_time_now(self, time_spec: TimeSpec, mboard: int = 0) -> None:
+        self._usrp.set_time_now(to_uhd_time_spec(time_spec), mboard)
+
+    def get_rx_stream(self, stream_args: StreamArgs) -> _RxStreamer:
+        return _RxStreamer(self._usrp.get_rx_stream(to_uhd_stream_args(stream_args)))
+
+    def get_tx_stream(self, stream_args: StreamArgs) -> _TxStreamer:
+        return _TxStreamer(self._usrp.get_tx_stream(to_uhd_stream_args(stream_args)))
+
+    def issue_stream_cmd(self, cmd: StreamCMD, chan: int = 0) -> None:
+        self._usrp.issue_stream_cmd(to_uhd_stream_cmd(cmd), chan)
+
+    def close(self) -> None:
+        self._usrp = None
+
+    def __enter__(self) -> B200USRP:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
