@@ -18,6 +18,7 @@ from channel import _kernels as K
 from tests.test_channel_kernels import ref_apply
 
 N = 1 << 20
+SIGMA = np.full(N // 256 + 1, 1e-4)  # noise per grid segment
 
 
 def _case(rng):
@@ -30,7 +31,7 @@ def _numpy_seconds(x, gre, gim) -> float:
     best = np.inf
     for _ in range(3):
         t0 = time.perf_counter()
-        ref_apply(x, np.array([0.2, 0.0, 0.0, 0.0]), gre, gim, 256, 1e-6, 1e-3, 1e-4, 7, 0, 0.05)
+        ref_apply(x, np.array([0.2, 0.0, 0.0, 0.0]), gre, gim, 256, 1e-6, 1e-3, SIGMA, 7, 0, 0.05)
         best = min(best, time.perf_counter() - t0)
     return best
 
@@ -42,7 +43,7 @@ def test_bench_apply_kernel_every_effect(benchmark):
     state = np.array([0.2, 0.0, 0.0, 0.0])
 
     def run():
-        K.apply_channel_kernel(x, out, state, gre, gim, 256, 1e-6, 1e-3, 1e-4, np.uint64(7), np.uint64(0), 0.05)
+        K.apply_channel_kernel(x, out, state, gre, gim, 256, 1e-6, 1e-3, SIGMA, np.uint64(7), np.uint64(0), 0.05)
 
     run()  # compile outside the timing
     benchmark.pedantic(run, rounds=20, iterations=1, warmup_rounds=2)

@@ -71,8 +71,9 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
         Fractional-delay change per sample (the sample-clock offset), ``|dmu| < 1``.
     dphase : float
         Carrier phase step per sample (carrier offset plus Doppler), radians.
-    sigma : float
-        Noise standard deviation per real component.
+    sigma : float64[:]
+        Noise standard deviation per real component, one value per grid segment (the noise
+        level may move from one sounder period to the next).
     seed, counter0 : uint64
         Noise stream and the index of this block's first sample in it.
     clip : float
@@ -94,7 +95,6 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
     for j in range(seg):
         rot_re[j] = math.cos(j * dphase)
         rot_im[j] = math.sin(j * dphase)
-    noisy = sigma > 0.0
     clipped = clip > 0.0
     k = 0
     while k * grid_step < n:
@@ -107,6 +107,8 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
         p = phase + start * dphase
         p0r = math.cos(p)
         p0i = math.sin(p)
+        sig = sigma[k]
+        noisy = sig > 0.0
         mu_s = mu0 + start * dmu
         mu_s -= math.floor(mu_s)
         for i in range(start, stop):
@@ -135,8 +137,8 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
             im = xr * ci + xi * cr
             if noisy:
                 nr, ni = splitmix64_normal_pair(seed, counter0 + np.uint64(i))
-                re += sigma * nr
-                im += sigma * ni
+                re += sig * nr
+                im += sig * ni
             if clipped:
                 re = min(max(re, -clip), clip)
                 im = min(max(im, -clip), clip)

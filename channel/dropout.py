@@ -53,7 +53,10 @@ class DropoutProcess:
         p_accept = self.rate(speed_mps, turn_dps) / self.max_rate_hz
         while self._next_candidate <= t_s:
             start = self._next_candidate
-            if self._rng.uniform() < p_accept:
-                self._until = max(self._until, start + self._rng.exponential(self.mean_duration_s))
+            # both draws happen for every candidate, so how often this is called does not change them
+            accept = self._rng.uniform() < p_accept
+            duration = self._rng.exponential(self.mean_duration_s)
+            if accept:
+                self._until = max(self._until, start + duration)
             self._next_candidate = start + self._rng.exponential(1.0 / self.max_rate_hz)
         return t_s < self._until

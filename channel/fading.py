@@ -38,7 +38,9 @@ class RicianFading:
 
     def advance(self, t_s: float, max_doppler_hz: float) -> float:
         """Move the process to ``t_s`` at the current maximum Doppler; returns the cycles at ``t_s``."""
-        if self._t_last is not None and t_s > self._t_last:
+        if self._t_last is None:
+            self._cycles = max_doppler_hz * t_s  # as if at this Doppler since t = 0
+        elif t_s > self._t_last:
             self._cycles += max_doppler_hz * (t_s - self._t_last)
         self._t_last = t_s if self._t_last is None else max(self._t_last, t_s)
         return self._cycles

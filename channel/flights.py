@@ -150,12 +150,12 @@ def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None) -
     t = col["t_s"]
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
-        raise InputError(f"{path}:{_line_of(bad[0] + 1)}: t_s = {t[bad[0] + 1]!r} does not increase "
-                         f"(previous {t[bad[0]]!r})")
+        raise InputError(f"{path}:{_line_of(bad[0] + 1)}: t_s = {float(t[bad[0] + 1])!r} does not increase "
+                         f"(previous {float(t[bad[0]])!r})")
     for c, lo, hi in (("lat_deg", -90, 90), ("lon_deg", -180, 360)):
         out = np.flatnonzero((col[c] < lo) | (col[c] > hi))
         if out.size:
-            raise InputError(f"{path}:{_line_of(out[0])}: column {c}: {col[c][out[0]]!r} out of [{lo}, {hi}]")
+            raise InputError(f"{path}:{_line_of(out[0])}: column {c}: {float(col[c][out[0]])!r} out of [{lo}, {hi}]")
     if rover is None:
         meta = read_sidecar(path)
         rover_lat, rover_lon = meta["rover_lat_deg"], meta["rover_lon_deg"]

@@ -34,6 +34,7 @@ __all__ = ["Link", "LinkState", "BOLTZMANN_DBM_HZ"]
 BOLTZMANN_DBM_HZ = 10.0 * math.log10(1.380649e-23) + 30.0  # dBm per hertz per kelvin
 GRID_STEP = 256  # samples between complex channel-gain points in apply_iq (fading resolution)
 COARSE_STEP = 8192  # samples between geometry evaluations in apply_iq
+JITTER_TABLE = 1 << 16  # noise-jitter values, one per sounder period (repeats after ~36 min)
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,11 @@ class Link:
         self._last_turn = None  # (t, yaw)
         self._iq_state = np.zeros(4, dtype=np.float64)
         self._iq_counter = np.uint64(0)
-        self._iq_fading_cycles = 0.0
+        self._iq_fading_cycles: float | None = None
+        self._iq_los_cycles: float | None = None
+        # per-period noise-level jitter: a function of the period index, shared by both fidelities
+        self._jitter_db = (p.noise.jitter_db * noise_rng.standard_normal(JITTER_TABLE)
+                           if p.noise.jitter_db else None)
 
     # ---- the realisation at receiver poses ------------------------------------------------
     def _large_scale(self, a: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -179,6 +184,8 @@ class Link:
         airframe = np.zeros_like(dist)
         if ant.airframe_elevation_deg:
             airframe = np.interp(elev, ant.airframe_elevation_deg, ant.airframe_gain_db)
+        if ant.airframe_azimuth_deg:
+            airframe = airframe + self._airframe_azimuth(-ray, elev, a)
         shadow = self.shadow(rx) if p.shadowing.sigma_db else np.zeros_like(dist)
         v_rel = np.stack([a["ve_mps"], a["vn_mps"], a["vu_mps"]], axis=-1) - self.tx_pose.velocity_mps
         unit = ray / np.maximum(dist, 1e-9)[:, None]
@@ -187,6 +194,17 @@ class Link:
         return {"distance_m": dist, "elevation_deg": elev, "azimuth_deg": azim, "free_space_db": fs,
                 "antenna_tx_db": g_tx, "antenna_rx_db": g_rx, "ground_db": ground, "airframe_db": airframe,
                 "shadowing_db": shadow, "doppler_hz": doppler, "max_doppler_hz": max_doppler}
+
+    def _airframe_azimuth(self, to_tx: np.ndarray, elev: np.ndarray, a: dict) -> np.ndarray:
+        """Airframe gain against the body azimuth of the TX, blended from low to high elevation."""
+        ant = self.profile.antenna
+        _, phi = ray_angles_in_body(to_tx, a["roll_deg"], a["pitch_deg"], a["yaw_deg"])
+        nodes = np.r_[ant.airframe_azimuth_deg, ant.airframe_azimuth_deg[0] + 360.0]
+        low = np.interp(phi, nodes, np.r_[ant.airframe_azimuth_low_db, ant.airframe_azimuth_low_db[0]], period=360.0)
+        high = np.interp(phi, nodes, np.r_[ant.airframe_azimuth_high_db, ant.airframe_azimuth_high_db[0]], period=360.0)
+        lo, hi = ant.airframe_blend_deg
+        w = np.clip((elev - lo) / (hi - lo), 0.0, 1.0)
+        return (1.0 - w) * low + w * high
 
     def _turn_rates(self, a: dict[str, np.ndarray]) -> np.ndarray:
         t, yaw = a["t_s"], a["yaw_deg"]
@@ -223,6 +241,14 @@ class Link:
                  signal_db=REF_POWER_DB + iq_gain)
         return c
 
+    def noise_jitter_db(self, t_s) -> np.ndarray:
+        """The noise-level jitter (dB) of the sounder periods containing times ``t_s``."""
+        t = np.asarray(t_s, dtype=np.float64)
+        if self._jitter_db is None:
+            return np.zeros_like(t)
+        k = np.floor(t / self.sounder.period_s).astype(np.int64) % JITTER_TABLE
+        return self._jitter_db[k]
+
     def state(self, rx_pose: Pose) -> LinkState:
         """The realisation at one receiver pose (advances the fading and dropout processes)."""
         c = self._evaluate(_as_arrays(rx_pose), period_s=self.sounder.period_s)
@@ -241,9 +267,7 @@ class Link:
         if a["t_s"].size == 0:
             raise InputError("Link.measure_many: no poses")
         c = self._evaluate(a, period_s=self.sounder.period_s)
-        noise = self.noise_bin_db
-        if self.profile.noise.jitter_db and math.isfinite(noise):
-            noise = noise + self.profile.noise.jitter_db * self._est_rng.standard_normal(a["t_s"].size)
+        noise = self.noise_bin_db + self.noise_jitter_db(a["t_s"] - 0.5 * self.sounder.period_s)
         power, quality = estimate(c["signal_db"], noise, self._est_rng, self.sounder.n_chips)
         return {"t_s": a["t_s"], "power_db": power, "quality_db": quality,
                 "snr_db": snr_chip_db(c["signal_db"], self.noise_bin_db, self.sounder),
@@ -281,11 +305,17 @@ class Link:
         if n == 0:
             return out
         gain = self.iq_gains(n, rx_pose_start, rx_pose_end)
-        mean_doppler = float(np.mean(gain["doppler_hz"]))
         fs = self.sounder.sample_rate_hz
-        dphase = 2.0 * math.pi * (self.cfo_hz + mean_doppler) / fs
+        dphase = 2.0 * math.pi * self.cfo_hz / fs  # the LOS Doppler phase is in the gain grid
         dmu = self.profile.impairments.clock_ppm * 1e-6
-        sigma = math.sqrt(10.0 ** (self.iq_noise_db / 10.0) / 2.0) if math.isfinite(self.iq_noise_db) else 0.0
+        n_seg = gain["re"].size - 1
+        if math.isfinite(self.iq_noise_db):
+            # the noise level of the sounder period holding each segment's first sample (stream time)
+            first = float(self._iq_counter) + np.arange(n_seg) * GRID_STEP
+            jitter = self.noise_jitter_db(first / fs)
+            sigma = np.sqrt(10.0 ** ((self.iq_noise_db + jitter) / 10.0) / 2.0)
+        else:
+            sigma = np.zeros(n_seg)
         _kernels.apply_channel_kernel(x, out, self._iq_state, gain["re"], gain["im"], GRID_STEP, dmu, dphase,
                                       sigma, self.noise_seed, self._iq_counter, self.profile.impairments.clip_level)
         self._iq_counter = np.uint64(self._iq_counter + np.uint64(n))
@@ -296,8 +326,8 @@ class Link:
 
         Generating it is the realisation's job; applying it is the kernel's. Geometry, shadowing
         and dropouts are evaluated every ``COARSE_STEP`` samples and interpolated in dB; the
-        fading is evaluated on the fine grid with its phase continuous across blocks; the LOS
-        Doppler is applied by the kernel as a carrier offset.
+        fading and the LOS Doppler phase are evaluated on the fine grid, both continuous across
+        blocks; the kernel adds the realisation's fixed carrier offset.
         """
         k = -(-n // GRID_STEP) + 1
         idx = np.minimum(np.arange(k) * GRID_STEP, n).astype(np.float64)
@@ -320,10 +350,19 @@ class Link:
                   + c["antenna_rx_db"] + c["ground_db"] + c["airframe_db"] + c["shadowing_db"]
                   - np.where(dropped, p.dropout.depth_db, 0.0))
         g = 10.0 ** (np.interp(idx, coarse, amp_db) / 20.0) + 0j
+        dt = np.diff(idx) / self.sounder.sample_rate_hz
+        # LOS Doppler: the phase of the integrated radial velocity, continuous across blocks
+        f_los = np.interp(idx, coarse, c["doppler_hz"])
+        if self._iq_los_cycles is None:
+            self._iq_los_cycles = 0.0
+        los = self._iq_los_cycles + np.concatenate([[0.0], np.cumsum(0.5 * (f_los[1:] + f_los[:-1]) * dt)])
+        self._iq_los_cycles = float(los[-1] % 1.0)
+        g = g * np.exp(2j * np.pi * (los % 1.0))
         if self.fading is not None:
             f_max = np.interp(idx, coarse, c["max_doppler_hz"])
-            dt = np.diff(idx) / self.sounder.sample_rate_hz
             steps = 0.5 * (f_max[1:] + f_max[:-1]) * dt
+            if self._iq_fading_cycles is None:  # as if at this Doppler since t = 0, like measure()
+                self._iq_fading_cycles = float(f_max[0] * t0)
             cycles = self._iq_fading_cycles + np.concatenate([[0.0], np.cumsum(steps)])
             self._iq_fading_cycles = float(cycles[-1])
             g = g * self.fading.gains(cycles)

@@ -80,6 +80,10 @@ class AntennaModel:
     attitude: bool = _p(True, doc="rotate the RX antenna with the vehicle's roll/pitch/yaw")
     airframe_elevation_deg: tuple = _p((), doc="nodes of the installation gain vs elevation")
     airframe_gain_db: tuple = _p((), doc="installation (airframe) gain at the nodes, dB")
+    airframe_azimuth_deg: tuple = _p((), doc="body azimuth nodes (0 = the rover ahead of the UAV's nose, cw), [0, 360)")
+    airframe_azimuth_low_db: tuple = _p((), doc="airframe gain vs body azimuth at low elevation")
+    airframe_azimuth_high_db: tuple = _p((), doc="airframe gain vs body azimuth at high elevation")
+    airframe_blend_deg: tuple = _p((10.0, 40.0), doc="elevations where the low table ends and the high one is whole")
 
 
 @dataclass(frozen=True)
@@ -274,6 +278,15 @@ def profile_from_dict(data: dict, where: str = "<dict>") -> Profile:
     nodes = ant.airframe_elevation_deg
     if any(b <= a for a, b in zip(nodes, nodes[1:])) or any(not -90 <= x <= 90 for x in nodes):
         raise ConfigError(f"{where}: [antenna] airframe_elevation_deg must increase within [-90, 90]")
+    az = ant.airframe_azimuth_deg
+    if not (len(az) == len(ant.airframe_azimuth_low_db) == len(ant.airframe_azimuth_high_db)):
+        raise ConfigError(f"{where}: [antenna] airframe_azimuth_deg, airframe_azimuth_low_db and "
+                          "airframe_azimuth_high_db must have the same length")
+    if any(b <= a for a, b in zip(az, az[1:])) or any(not 0 <= x < 360 for x in az):
+        raise ConfigError(f"{where}: [antenna] airframe_azimuth_deg must increase within [0, 360)")
+    bl = ant.airframe_blend_deg
+    if len(bl) != 2 or not bl[0] < bl[1]:
+        raise ConfigError(f"{where}: [antenna] airframe_blend_deg must be two increasing elevations")
     lk = prof.link
     if len(lk.excess_distance_m) != len(lk.excess_loss_db):
         raise ConfigError(f"{where}: [link] excess_loss_db has {len(lk.excess_loss_db)} values but "

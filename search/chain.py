@@ -8,8 +8,9 @@ measurements completed in them, each tagged with its period:
   ``channel.Link.measure_many`` over the batch (one measurement per period, at ``pose_end``;
   batching is what makes a 10-minute mission take about a second);
 * :class:`IqChain` (``--fidelity iq``): the real chain on every sample: ``sounder.Transmitter``
-  (the rover) -> ``channel.Link.apply_iq`` -> optionally vusrp's in-process RX front end
-  (``front_end="float"|"adc"``) -> ``sounder.Receiver`` -> measurements. Time is split by stage
+  (the rover) -> ``channel.Link.apply_iq`` -> the UAV radio's front end (vusrp's in-process
+  ``RxFrontEnd``: clipping and the 12-bit ADC; ``front_end="adc"|"float"|"none"``) ->
+  ``sounder.Receiver`` -> measurements. Time is split by stage
   in :attr:`IqChain.timing_s`.
 
 Both are deterministic given the link's generator.
@@ -77,10 +78,10 @@ class _VusrpRx:
     """vusrp's in-process RX front end (``vusrp.frontend.RxFrontEnd``) at the reference gain.
 
     ``"float"``: tuning (the link already applies the carrier offset, so none here), unity gain
-    and full-scale clipping; ``"adc"`` adds the 12-bit ADC and the sc16 -> fc32 host conversion,
-    as a B205mini delivers samples. The channel's own receiver noise is the noise floor, so the
-    front end adds none. Note: at the channel's IQ scale (noise near -100 dB per sample) a 12-bit
-    ADC at unity gain quantises the signal away, which is why ``"none"`` is the default.
+    and full-scale clipping at +-1; ``"adc"`` (the default) adds the 12-bit ADC (AD9364) and the
+    sc16 -> fc32 host conversion, as a B205mini delivers samples. The channel's own receiver noise
+    is the noise floor, so the front end adds none. This relies on the channel's IQ being in
+    full-scale units at the reference gain (its noise well above one ADC step, its peaks below 1).
     """
 
     def __init__(self, sounder: SounderConfig, quantise: bool) -> None:
@@ -119,7 +120,7 @@ class IqChain:
     fidelity = "iq"
 
     def __init__(self, link, sounder: SounderConfig = SounderConfig(), *, receiver_mode: str = "fast",
-                 gain_rx_db: float = 30.0, front_end: str = "none") -> None:
+                 gain_rx_db: float = 30.0, front_end: str = "adc") -> None:
         from sounder import Receiver, Transmitter
 
         if receiver_mode not in ("fast", "aerpaw"):

@@ -214,7 +214,8 @@ class Drone:
         """Fly straight to *coordinates* (its ``alt`` included) at the current ground speed.
 
         Faces the direction of travel unless *target_heading* (degrees) is given. Returns when
-        the 3-D distance to the target is at most *tolerance* metres.
+        the 3-D distance to the target is at most *tolerance* metres (at least 0.05 m: the
+        vehicle closes the last centimetres exponentially).
         """
         v = self._vehicle
         if not v.airborne:
@@ -225,7 +226,7 @@ class Drone:
             self._reject("goto_coordinates", problem)
         self._climbing = False
         v.goto(*target, yaw_deg=target_heading)
-        tol = float(tolerance)
+        tol = max(float(tolerance), 0.05)
         await Wait(lambda: v.distance_to_target_m() <= tol, f"goto within {tol} m")
 
     async def set_heading(self, heading: float, blocking: bool = True) -> None:

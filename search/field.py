@@ -29,7 +29,7 @@ from shapely.validation import explain_validity
 from channel.geometry import EnuFrame
 
 from .errors import InputError
-from .geo import Coordinate
+from .geo import Coordinate, enu_to_geodetic
 
 __all__ = ["DEFAULT_FIELD_PATH", "Field"]
 
@@ -179,9 +179,11 @@ class Field:
         return self.to_enu(c.lat, c.lon, c.alt)
 
     def to_coordinate(self, east_m: float, north_m: float, up_m: float = 0.0) -> Coordinate:
-        """The :class:`Coordinate` of a local ENU point."""
-        lat, lon, h = self.frame.to_geodetic(east_m, north_m, up_m)
-        return Coordinate(float(lat), float(lon), float(h))
+        """The :class:`Coordinate` of a local ENU point (closed form, a few microseconds;
+        agrees with ``frame.to_geodetic`` to well under a millimetre)."""
+        f = self.frame
+        lat, lon, h = enu_to_geodetic(float(east_m), float(north_m), float(up_m), f.lat0_deg, f.lon0_deg, f.h0_m)
+        return Coordinate(lat, lon, h)
 
     # ---- queries --------------------------------------------------------------------------
     def in_uav_area(self, east_m: float, north_m: float, *, tolerance_m: float = 0.0) -> bool:

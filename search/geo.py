@@ -10,7 +10,11 @@ the same here:
   (degrees clockwise from north, in [0, 360)).
 
 Altitudes are metres above the home (take-off) point, as aerpawlib's relative frame. The maths is
-exact on the WGS84 ellipsoid (pymap3d ENU at the first operand), not a flat-earth shortcut.
+on the WGS84 ellipsoid (ENU at the first operand), not a flat-earth shortcut: geodetic -> ENU by
+pymap3d, ENU -> geodetic by :func:`enu_to_geodetic` (closed form, Bowring's formula, sub-millimetre
+near the ground and ~50x faster than pymap3d's iteration, which matters at 30 conversions a second).
+Note that :meth:`Coordinate.bearing` is the true bearing; aerpawlib's uses unscaled degree
+differences and reads up to several degrees off at this latitude.
 """
 
 from __future__ import annotations
@@ -20,7 +24,36 @@ from dataclasses import dataclass
 
 import pymap3d
 
-__all__ = ["Coordinate", "VectorNED"]
+__all__ = ["Coordinate", "VectorNED", "enu_to_geodetic"]
+
+_A = 6378137.0                      # WGS84 semi-major axis (m)
+_F = 1.0 / 298.257223563
+_B = _A * (1.0 - _F)
+_E2 = _F * (2.0 - _F)               # first eccentricity squared
+_EP2 = (_A * _A - _B * _B) / (_B * _B)
+
+
+def enu_to_geodetic(east_m: float, north_m: float, up_m: float, lat0_deg: float, lon0_deg: float,
+                    h0_m: float = 0.0) -> tuple[float, float, float]:
+    """Local ENU metres around (lat0, lon0, h0) to WGS84 (lat_deg, lon_deg, h_m), scalars.
+
+    Closed form: ENU -> ECEF exactly, then ECEF -> geodetic with Bowring's formula (one step;
+    errors far below a millimetre for heights within kilometres of the ellipsoid).
+    """
+    phi0, lam0 = math.radians(lat0_deg), math.radians(lon0_deg)
+    sp, cp, sl, cl = math.sin(phi0), math.cos(phi0), math.sin(lam0), math.cos(lam0)
+    n0 = _A / math.sqrt(1.0 - _E2 * sp * sp)
+    x = (n0 + h0_m) * cp * cl - sl * east_m - sp * cl * north_m + cp * cl * up_m
+    y = (n0 + h0_m) * cp * sl + cl * east_m - sp * sl * north_m + cp * sl * up_m
+    z = (n0 * (1.0 - _E2) + h0_m) * sp + cp * north_m + sp * up_m
+    p = math.hypot(x, y)
+    theta = math.atan2(z * _A, p * _B)
+    st, ct = math.sin(theta), math.cos(theta)
+    phi = math.atan2(z + _EP2 * _B * st * st * st, p - _E2 * _A * ct * ct * ct)
+    sphi = math.sin(phi)
+    n = _A / math.sqrt(1.0 - _E2 * sphi * sphi)
+    h = p / math.cos(phi) - n
+    return math.degrees(phi), math.degrees(math.atan2(y, x)), h
 
 
 @dataclass(frozen=True)
@@ -126,8 +159,8 @@ class Coordinate:
     def __add__(self, v: VectorNED) -> Coordinate:
         if not isinstance(v, VectorNED):
             return NotImplemented
-        lat, lon, _ = pymap3d.enu2geodetic(v.east, v.north, 0.0, self.lat, self.lon, self.alt)
-        return Coordinate(float(lat), float(lon), self.alt - v.down)
+        lat, lon, _ = enu_to_geodetic(v.east, v.north, 0.0, self.lat, self.lon, self.alt)
+        return Coordinate(lat, lon, self.alt - v.down)
 
     def __sub__(self, other):
         if isinstance(other, VectorNED):

@@ -22,6 +22,7 @@ generator, so changing a strategy's draws does not change the channel's realisat
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from collections.abc import Callable
@@ -33,9 +34,9 @@ import numpy as np
 from channel.geometry import Pose
 from sounder import SounderConfig
 
-from .chain import FIDELITIES, make_chain
+from .chain import FIDELITIES, FRONT_ENDS, make_chain
 from .drone import Drone, VehicleView, _check_awaited
-from .errors import ConfigError, InputError, SearchError, VirtualTimeError
+from .errors import ConfigError, InputError, SearchError, StrategyError, VirtualTimeError
 from .field import Field
 from .geo import Coordinate
 from .registry import default_strategy, load_strategy
@@ -75,6 +76,8 @@ class MissionConfig:
         Strategy options (passed as ``**options``).
     receiver_mode : {"fast", "aerpaw"}
         The IQ chain's receiver.
+    front_end : {"adc", "float", "none"}
+        The IQ chain's UAV radio front end (see :mod:`search.chain`).
     fast_deadline_s, final_deadline_s : float
         The AFAR deadlines (180 s, 600 s).
     """
@@ -88,6 +91,7 @@ class MissionConfig:
     field_path: str | None = None
     options: dict[str, Any] = field(default_factory=dict)
     receiver_mode: str = "fast"
+    front_end: str = "adc"
     fast_deadline_s: float = FAST_DEADLINE_S
     final_deadline_s: float = FINAL_DEADLINE_S
 
@@ -99,6 +103,8 @@ class MissionConfig:
             raise ConfigError(f"fidelity={self.fidelity!r}: choose one of {', '.join(FIDELITIES)}")
         if self.receiver_mode not in ("fast", "aerpaw"):
             raise ConfigError(f"receiver_mode={self.receiver_mode!r}: choose 'fast' or 'aerpaw'")
+        if self.front_end not in FRONT_ENDS:
+            raise ConfigError(f"front_end={self.front_end!r}: choose one of {', '.join(FRONT_ENDS)}")
         if not (0 < self.fast_deadline_s <= self.final_deadline_s) or not math.isfinite(self.final_deadline_s):
             raise ConfigError(f"deadlines: need 0 < fast ({self.fast_deadline_s}) <= final ({self.final_deadline_s})")
 
@@ -196,6 +202,58 @@ class _Clock:
             self.takeoff_at_s = self.elapsed_s
 
 
+class _StrategyDriver:
+    """Drives a strategy's ``run`` coroutine in virtual time and keeps its failure, if any.
+
+    ``advance()`` resumes the coroutine while the :class:`~search.drone.Wait` it awaits is ready;
+    a failure (an exception from the strategy, a foreign awaitable, a loop that never lets time
+    pass) is recorded in ``error``, stops the strategy (``alive`` false) and brakes a vehicle
+    left in velocity mode; the mission goes on.
+    """
+
+    def __init__(self, coro, vehicle: Vehicle, raise_errors: bool) -> None:
+        self.coro = coro
+        self.vehicle = vehicle
+        self.raise_errors = raise_errors
+        self.waiting = None
+        self.alive = True
+        self.error: str | None = None
+
+    def fail(self, exc: BaseException) -> None:
+        if self.raise_errors:
+            raise exc
+        self.error = f"{type(exc).__name__}: {exc}"
+        self.alive = False
+        self.close()
+        if self.vehicle.airborne and self.vehicle.mode == "velocity":
+            self.vehicle.hold()
+
+    def close(self) -> None:
+        if self.coro is not None:
+            self.coro.close()
+        self.coro, self.waiting = None, None
+
+    def advance(self) -> None:
+        resumes = 0
+        while self.coro is not None and (self.waiting is None or self.waiting.ready()):
+            resumes += 1
+            if resumes > _MAX_IMMEDIATE_RESUMES:
+                self.fail(VirtualTimeError(f"strategy resumed {resumes} times without virtual time passing"))
+                return
+            try:
+                self.waiting = _check_awaited(self.coro.send(None))
+            except StopIteration:
+                self.coro, self.waiting = None, None
+            except RuntimeError as exc:
+                if "event loop" in str(exc):   # asyncio.sleep & co. look for a running loop
+                    self.fail(VirtualTimeError(f"a strategy awaited an asyncio object ({exc}): only the drone's "
+                                               "and mission's awaitables run in virtual time"))
+                else:
+                    self.fail(exc)
+            except Exception as exc:  # the strategy's own failure: recorded, the mission goes on
+                self.fail(exc)
+
+
 def channel_link(profile_name: str, rover_pose: Pose, rng: np.random.Generator, sounder: SounderConfig):
     """The real rover-to-UAV link: ``channel.Link(load_profile(profile_name), rover_pose, rng)``.
 
@@ -237,7 +295,7 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
     rover, rover_label = resolve_rover(field_, config.rover)
     strategy_name = config.strategy or default_strategy()
     cls = strategy_cls or load_strategy(strategy_name)
-    ss_link, ss_strategy, ss_chain = np.random.SeedSequence(int(config.seed)).spawn(3)
+    ss_link, ss_strategy, _ss_spare = np.random.SeedSequence(int(config.seed)).spawn(3)
     sounder = SounderConfig()
     re_, rn, _ = field_.coordinate_to_enu(rover)
     rover_pose = Pose(0.0, re_, rn, ROVER_ANTENNA_HEIGHT_M)
@@ -245,6 +303,7 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
     chain_kwargs: dict[str, Any] = {}
     if config.fidelity == "iq":
         chain_kwargs["receiver_mode"] = config.receiver_mode
+        chain_kwargs["front_end"] = config.front_end
         if gain_rx_db is not None:
             chain_kwargs["gain_rx_db"] = gain_rx_db
     chain = make_chain(config.fidelity, link, sounder, **chain_kwargs)
@@ -261,53 +320,20 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
         raise
     except TypeError as exc:
         raise ConfigError(f"strategy {strategy_name!r}: bad options {config.options!r} ({exc})") from exc
+    except Exception as exc:  # a strategy's constructor may fail in any way: name it
+        raise StrategyError(f"strategy {strategy_name!r}: construction failed ({type(exc).__name__}: {exc})") from exc
 
     dt = sounder.period_s
     log = TrajectoryLog()
     timing = {"vehicle": 0.0, "strategy": 0.0}
-    strategy_error: str | None = None
     coro = strategy.run(drone, mission)
-    waiting = None
+    if not inspect.iscoroutine(coro):
+        raise StrategyError(f"strategy {strategy_name!r}: run() must be an 'async def' coroutine function")
+    driver = _StrategyDriver(coro, vehicle, raise_strategy_errors)
     ended_reason = "final deadline"
 
-    strategy_alive = True
-
-    def fail(exc: BaseException) -> None:
-        nonlocal strategy_error, coro, waiting, strategy_alive
-        if raise_strategy_errors:
-            raise exc
-        strategy_error = f"{type(exc).__name__}: {exc}"
-        strategy_alive = False
-        if coro is not None:
-            coro.close()
-        coro, waiting = None, None
-        if vehicle.airborne and vehicle.mode == "velocity":
-            vehicle.hold()
-
-    def advance() -> None:
-        """Resume the strategy while what it awaits is ready."""
-        nonlocal coro, waiting
-        resumes = 0
-        while coro is not None and (waiting is None or waiting.ready()):
-            resumes += 1
-            if resumes > _MAX_IMMEDIATE_RESUMES:
-                fail(VirtualTimeError(f"strategy resumed {resumes} times without virtual time passing"))
-                return
-            try:
-                waiting = _check_awaited(coro.send(None))
-            except StopIteration:
-                coro, waiting = None, None
-            except RuntimeError as exc:
-                if "event loop" in str(exc):   # asyncio.sleep & co. look for a running loop
-                    fail(VirtualTimeError(f"a strategy awaited an asyncio object ({exc}): only the drone's and "
-                                          "mission's awaitables run in virtual time"))
-                else:
-                    fail(exc)
-            except Exception as exc:  # the strategy's own failure: recorded, the mission goes on
-                fail(exc)
-
     t_strategy = time.perf_counter()
-    advance()
+    driver.advance()
     timing["strategy"] += time.perf_counter() - t_strategy
     pose_prev = vehicle.pose()
     recent: dict[int, Pose] = {}        # period -> pose at its end (the IQ receiver may lag a period)
@@ -337,7 +363,7 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
             elif clock.search() >= config.final_deadline_s - 1e-9:
                 finished = True
                 break
-            if waiting is not None and waiting.ready():
+            if driver.waiting is not None and driver.waiting.ready():
                 break
         t1 = perf()
         timing["vehicle"] += t1 - t0
@@ -356,7 +382,7 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
             log.search_t_s.append(search_t)
             log.rows.append((pose.east_m, pose.north_m, pose.up_m, pose.roll_deg, pose.pitch_deg, pose.yaw_deg,
                              pose.ve_mps, pose.vn_mps, pose.vu_mps, m.power_db, m.quality_db, m.locked))
-            if strategy_alive:
+            if driver.alive:
                 drone._view = VehicleView(pose)
                 try:
                     strategy.on_measurement(MeasurementRecord(
@@ -364,14 +390,14 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
                         pose.up_m, pose.roll_deg, pose.pitch_deg, pose.yaw_deg, pose.ve_mps, pose.vn_mps,
                         pose.vu_mps, field_))
                 except Exception as exc:  # recorded like a failure of run()
-                    fail(exc)
+                    driver.fail(exc)
         drone._view = None
         clock.elapsed_s = batch_end_s
         for key in [k for k in recent if k < period - 64]:
             del recent[key]
         # 4. resume the strategy
         if not finished:
-            advance()
+            driver.advance()
         timing["strategy"] += perf() - t2
         if progress is not None and clock.search() >= next_progress:
             progress(clock.search(), config.final_deadline_s)
@@ -380,8 +406,7 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
             ahead = wall_start + clock.elapsed_s - perf()
             if ahead > 0:
                 time.sleep(ahead)
-    if coro is not None:
-        coro.close()
+    driver.close()
     fast = score_estimate(field_, rover, mission.latest_estimate(config.fast_deadline_s)
                           if clock.takeoff_at_s is not None else None)
     final = score_estimate(field_, rover, mission.latest_estimate(config.final_deadline_s)
@@ -398,6 +423,7 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
         "seed": int(config.seed),
         "fidelity": config.fidelity,
         "receiver_mode": config.receiver_mode if config.fidelity == "iq" else None,
+        "front_end": config.front_end if config.fidelity == "iq" else None,
         "realtime": bool(config.realtime),
         "field": field_.name,
         "home": {"lat": field_.home.lat, "lon": field_.home.lon},
@@ -418,7 +444,7 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
         "sounder_period_s": dt,
         "periods": period,
         "estimates": [e.to_dict() for e in mission.estimates],
-        "strategy_error": strategy_error,
+        "strategy_error": driver.error,
     }
     timing.update({f"chain_{k}": v for k, v in chain.timing_s.items()})
     timing["total"] = time.perf_counter() - wall0

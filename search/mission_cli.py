@@ -31,6 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fidelity", choices=("iq", "measurement"), default="iq",
                    help="iq: the real TX->channel->RX sample chain; measurement: the channel's fast model")
     p.add_argument("--receiver", choices=("fast", "aerpaw"), default="fast", help="IQ fidelity's receiver")
+    p.add_argument("--front-end", choices=("adc", "float", "none"), default="adc",
+                   help="IQ fidelity's UAV radio front end: vusrp's with the 12-bit ADC (default), without it, or none")
     p.add_argument("--realtime", action="store_true", help="pace at the wall clock instead of lockstep")
     p.add_argument("--field", default=None, help="GeoJSON field file (default: the AFAR 2023 field)")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
@@ -77,6 +79,9 @@ def _summary(console, data: dict) -> None:
     console.print(f"{flag}violations {data['violations']} | measurements {data['measurements']} "
                   f"(locked {100 * data['locked_fraction']:.0f}%) | path {data['path_m']:.0f} m | "
                   f"wall {t['total']:.2f} s ({t['realtime_factor']:.1f}x real time)")
+    if data["measurements"] < 0.9 * data["periods"]:
+        console.print(f"[yellow]the receiver reported only {data['measurements']} measurements in "
+                      f"{data['periods']} sounder periods[/yellow]")
     if data["strategy_error"]:
         console.print(f"[yellow]strategy stopped early: {data['strategy_error']}[/yellow]")
 
@@ -100,7 +105,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         load_strategy(strategy)   # refuse an unknown strategy before anything starts
         config = MissionConfig(strategy=strategy, rover=args.rover, profile=args.profile, seed=args.seed,
                                fidelity=args.fidelity, realtime=args.realtime, field_path=args.field,
-                               options=parse_options(args.option), receiver_mode=args.receiver)
+                               options=parse_options(args.option), receiver_mode=args.receiver,
+                               front_end=args.front_end)
         config.validate()
         show_progress = not args.no_progress and err.is_terminal
         if show_progress:

@@ -24,9 +24,13 @@ The mission runner
 2. calls :meth:`Strategy.run` once and drives the coroutine in **virtual time** (see
    :mod:`search.drone`): only ``await drone.<command>(...)``, ``await mission.sleep(s)`` and the
    strategy's own coroutines made of those may be awaited;
-3. calls :meth:`Strategy.on_measurement` synchronously with every sounder measurement (a
-   :class:`MeasurementRecord`: search-clock time, power, quality, lock and the vehicle state at
-   that moment) *before* resuming ``run`` in the same period;
+3. calls :meth:`Strategy.on_measurement` synchronously with every sounder measurement, in
+   order (a :class:`MeasurementRecord`: search-clock time, power, quality, lock and the vehicle
+   state at that moment), always before ``run`` is resumed at a later time. Measurements are
+   delivered in batches between two resumptions of ``run`` (the path cannot change in between);
+   during the call ``mission.t_s`` and the drone's properties read as of that measurement, so
+   the batching is invisible. ``on_measurement`` may call ``mission.report_estimate`` but
+   cannot command the drone (commands are awaited, in ``run``);
 4. takes the latest estimate reported at or before the fast deadline (180 s on the search clock)
    and the final deadline (600 s, where the mission ends). A deadline with no estimate scores as
    missing. Score = horizontal error in metres from the true rover position.
@@ -34,7 +38,9 @@ The mission runner
 The search clock starts at the take-off command (``mission.t_s`` and ``MeasurementRecord.t_s``
 read 0.0 until then); a strategy must take off within ``MissionContext.max_pre_takeoff_s`` (30 s of
 virtual time) or the mission ends with both estimates missing. If ``run`` raises,
-the error is recorded, the vehicle holds, and the estimates reported so far still count.
+the error is recorded, the vehicle holds, and the estimates reported so far still count. A
+command the safety checker rejects raises :class:`~search.errors.SafetyViolation` from its
+``await`` (catch it to carry on); it counts as a violation and flags the mission.
 
 A strategy may expose its belief for the plots with :meth:`Strategy.posterior_map`.
 """
@@ -44,6 +50,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
@@ -102,7 +109,7 @@ class MeasurementRecord:
     ve_mps: float
     vn_mps: float
     vu_mps: float
-    field: Field
+    field: Field = dataclass_field(repr=False, compare=False)
 
     @property
     def alt_m(self) -> float:
@@ -121,7 +128,7 @@ class MeasurementRecord:
 
     @property
     def position(self) -> Coordinate:
-        """The vehicle position as a :class:`Coordinate` (a geodetic conversion: ~0.1 ms)."""
+        """The vehicle position as a :class:`Coordinate` (computed on access, a few microseconds)."""
         return self.field.to_coordinate(self.east_m, self.north_m, self.up_m)
 
     @property

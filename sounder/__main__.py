@@ -7,7 +7,9 @@ from collections.abc import Sequence
 
 __all__ = ["main"]
 
-USAGE = "usage: python -m sounder {tx,rx} [--help] ...\n  tx  write the sounder waveform to a file\n  rx  measure a recording"
+USAGE = ("usage: python -m sounder {tx,rx} [--help] ...\n"
+         "  tx  write the sounder waveform to a file\n"
+         "  rx  measure a recording")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

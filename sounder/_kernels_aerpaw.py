@@ -102,7 +102,7 @@ def fll_rrc_decimate_kernel(x, wr, wi, hist, be_p, be_q, rrc, loop, count, decim
     for i in range(n):
         p = hist + i
         # The band-edge dot products over the older samples do not depend on this sample's
-        # phase: computing them first takes them off the loop's serial critical path.
+        # phase, so they are summed first and only the newest tap waits for the NCO.
         a_ = np.float32(0.0)
         b_ = np.float32(0.0)
         c_ = np.float32(0.0)

@@ -29,8 +29,8 @@ from numba import njit
 from ._jit import JIT
 
 __all__ = [
-    "argmax_abs2", "cic4_decimate", "cic_decimate", "deinterleave4", "despread_period", "fir_poly4",
-    "period_kernel", "rotate_chips", "shifted_products",
+    "argmax_abs2", "cic4_decimate", "cic_decimate", "deinterleave4", "despread_period", "early_late",
+    "fir_poly4", "period_kernel", "rotate_chips", "shifted_products",
 ]
 
 
@@ -89,18 +89,23 @@ def deinterleave4(zf, n_rows, planes):
 
 
 @njit(**JIT)
-def fir_poly4(planes, g4, n_out, y_re, y_im):
-    """``y[j] = sum_{p, q} g4[p, q] * z[4*(j + q) + p]`` for ``j < n_out`` (chip-rate FIR output).
+def fir_poly4(planes, g4, shift, n_out, y_re, y_im):
+    """``y[j] = sum_{p, q} g4[p, q] * z[4*(j + q) + p + shift]`` for ``j < n_out`` (chip-rate FIR).
+
+    ``shift = 0`` gives the chip instants, ``shift = 2`` the instants half a chip later (the
+    early/late samples of the delay-locked loop) from the same stage-1 planes.
 
     Taps loop outside and chips inside (which vectorises), over blocks of 256 chips so that the
     block of ``y`` and the plane windows it reads stay in L1.
 
     Parameters
     ----------
-    planes : float32[2, 4, >= n_out + Q - 1]
+    planes : float32[2, 4, >= n_out + Q - 1 + (shift > 0)]
         Stage-1 output from :func:`deinterleave4`.
     g4 : float32[4, Q]
         Stage-2 taps in polyphase order: ``g4[p, q] = g[4*q + p]``.
+    shift : int
+        Offset in stage-1 samples, 0..3.
     n_out : int
         Number of chip-rate outputs.
     y_re, y_im : float32[>= n_out]
@@ -115,12 +120,14 @@ def fir_poly4(planes, g4, n_out, y_re, y_im):
         yr = y_re[j0: j0 + m]
         yi = y_im[j0: j0 + m]
         for p in range(4):
+            plane = (p + shift) % 4
+            row0 = j0 + (p + shift) // 4
             for q in range(nq):
                 tap = g4[p, q]
                 if tap == 0.0:
                     continue
-                a = planes[0, p, j0 + q: j0 + q + m]
-                b = planes[1, p, j0 + q: j0 + q + m]
+                a = planes[0, plane, row0 + q: row0 + q + m]
+                b = planes[1, plane, row0 + q: row0 + q + m]
                 for j in range(m):
                     yr[j] += tap * a[j]
                     yi[j] += tap * b[j]
@@ -234,9 +241,46 @@ def despread_period(y_re, y_im, lead, n, chips, weights, rot_re, rot_im, d_re, d
 
 
 @njit(**JIT)
+def early_late(h_re, h_im, lead, n, chips, rot_re, rot_im, out):
+    """Correlations half a chip late and early, from the half-chip samples ``h``.
+
+    ``h[lead + i]`` is the matched-filter output half a chip after chip ``i``'s instant; it is
+    derotated by ``rot[lead + i]`` (the caller corrects the constant half-chip phase). Then
+    ``out[0:2] = c(+1/2) = sum_i s[i] h[i]`` and ``out[2:4] = c(-1/2) = sum_i s[i] h[i - 1]``.
+    """
+    a_re = h_re[lead:]
+    a_im = h_im[lead:]
+    b_re = h_re[lead - 1:]
+    b_im = h_im[lead - 1:]
+    r_re = rot_re[lead:]
+    r_im = rot_im[lead:]
+    q_re = rot_re[lead - 1:]
+    q_im = rot_im[lead - 1:]
+    lr = np.float32(0.0)
+    li = np.float32(0.0)
+    er = np.float32(0.0)
+    ei = np.float32(0.0)
+    for i in range(n):
+        s = chips[i]
+        xr = a_re[i] * r_re[i] - a_im[i] * r_im[i]
+        xi = a_re[i] * r_im[i] + a_im[i] * r_re[i]
+        lr += s * xr
+        li += s * xi
+        yr = b_re[i] * q_re[i] - b_im[i] * q_im[i]
+        yi = b_re[i] * q_im[i] + b_im[i] * q_re[i]
+        er += s * yr
+        ei += s * yi
+    out[0] = lr
+    out[1] = li
+    out[2] = er
+    out[3] = ei
+
+
+@njit(**JIT)
 def period_kernel(xf, start, fast_cic, d1, cic, g4, lead, n, chips, weights, ph_re, ph_im, step_re, step_im,
-                  zf, planes, y_re, y_im, rot_re, rot_im, d_re, d_im, out):
-    """One tracked period in one call: stage 1, stage 2, derotation and :func:`despread_period`.
+                  zf, planes, y_re, y_im, h_re, h_im, rot_re, rot_im, d_re, d_im, out, out_el):
+    """One tracked period in one call: stage 1, stage 2 (on time and half a chip late), the
+    derotation phasor, :func:`despread_period` and :func:`early_late`.
 
     ``start`` is the first input sample (complex index into ``xf``'s samples) of the window;
     ``fast_cic`` selects :func:`cic4_decimate` (``d1 = 4``, the default waveform). The scratch
@@ -250,9 +294,11 @@ def period_kernel(xf, start, fast_cic, d1, cic, g4, lead, n, chips, weights, ph_
     else:
         cic_decimate(xf, start, d1, cic, n_z, zf)
     deinterleave4(zf, n_rows, planes)
-    fir_poly4(planes, g4, n_y, y_re, y_im)
+    fir_poly4(planes, g4, 0, n_y, y_re, y_im)
+    fir_poly4(planes, g4, 2, n_y, h_re, h_im)
     rotate_chips(n_y, ph_re, ph_im, step_re, step_im, rot_re, rot_im)
     despread_period(y_re, y_im, lead, n, chips, weights, rot_re, rot_im, d_re, d_im, out)
+    early_late(h_re, h_im, lead, n, chips, rot_re, rot_im, out_el)
 
 
 @njit(**JIT)

@@ -19,12 +19,13 @@ from .fileio import FORMATS, IqWriter, open_iq
 __all__ = ["rx_main", "tx_main"]
 
 
-def _progress(total: int, description: str, enabled: bool):
+def _progress(description: str, enabled: bool):
+    """A rich progress bar on stderr (shown only for long work on a terminal)."""
+    from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     return Progress(TextColumn(description), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                    TimeRemainingColumn(), transient=True, disable=not enabled,
-                    console=__import__("rich.console").console.Console(stderr=True))
+                    TimeRemainingColumn(), transient=True, disable=not enabled, console=Console(stderr=True))
 
 
 def _finite(record: dict) -> dict:
@@ -67,7 +68,7 @@ def tx_main(argv: Sequence[str] | None = None) -> int:
                           description=f"foxhunt PN sounder, degree {config.pn_degree}"
                                       + (f", Gold code {args.gold}" if args.gold is not None else ""))
         chunk = config.period_samples * 16
-        with writer, _progress(total, "tx", sys.stderr.isatty() and total > 50 * chunk) as bar:
+        with writer, _progress("tx", sys.stderr.isatty() and total > 50 * chunk) as bar:
             task = bar.add_task("tx", total=total)
             while tx.sample_index < total:
                 n = min(chunk, total - tx.sample_index)
@@ -114,7 +115,7 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
         config = SounderConfig(sample_rate_hz=float(rate), gold_index=args.gold)
         rx = Receiver(config, mode=args.mode, gain_rx_db=args.gain_rx, return_cir=args.cir)
         chunk = config.period_samples * 8
-        with _progress(len(iq), "rx", sys.stderr.isatty() and not args.json and len(iq) > 50 * chunk) as bar:
+        with _progress("rx", sys.stderr.isatty() and not args.json and len(iq) > 50 * chunk) as bar:
             task = bar.add_task("rx", total=len(iq))
             for part in iq.chunks(chunk):
                 for m in rx.process(part):

@@ -4,8 +4,10 @@ GNU Radio's ``glfsr`` is a right-shifting Galois LFSR: each step outputs the reg
 lowest bit, shifts right, and XORs the mask in when that bit was 1. Its output obeys the
 linear recurrence ``y[n+d] = XOR_j m[d-1-j] * y[n+j]`` (``m`` the mask bits, ``d`` the
 degree), which is exactly the Fibonacci form that :func:`scipy.signal.max_len_seq`
-computes in compiled code, so we simulate only the first ``d`` steps in Python and let
-scipy do the rest.
+computes in compiled code. Short sequences (up to ``2**16`` bits: 4095 take 0.7 ms) are
+stepped in Python, which spares every receiver the import of ``scipy.signal`` (0.5-2.6 s
+measured on the 2-core machine); longer ones simulate the first ``d`` steps and let scipy
+do the rest.
 """
 
 from __future__ import annotations
@@ -13,11 +15,11 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from scipy.signal import max_len_seq
-
 from .errors import ConfigError
 
 __all__ = ["DEFAULT_MASKS", "default_mask", "glfsr_bits", "gold", "gold_pair", "mseq"]
+
+_PYTHON_STEPS_MAX = 1 << 16  # up to this many bits, stepping in Python beats importing scipy.signal
 
 # GNU Radio 3.10's glfsr::glfsr_mask(degree) for degrees 2..20 (read from GNU Radio itself;
 # tests/test_sounder_gr_interop.py checks the table against the installed GNU Radio).
@@ -61,15 +63,22 @@ def glfsr_bits(degree: int, mask: int, seed: int, n: int) -> np.ndarray:
     if n < 0:
         raise ConfigError(f"n={n!r}: must be >= 0")
     state = int(seed)
-    head = np.empty(min(n, degree), dtype=np.int8)
-    for i in range(head.size):  # the first `degree` Galois steps, in Python
+    if n <= _PYTHON_STEPS_MAX:
+        out = bytearray(n)
+        for i in range(n):
+            bit = state & 1
+            state >>= 1
+            if bit:
+                state ^= mask
+            out[i] = bit
+        return np.frombuffer(bytes(out), dtype=np.uint8).copy()
+    head = np.empty(degree, dtype=np.int8)
+    for i in range(degree):  # the first `degree` Galois steps, in Python
         bit = state & 1
         state >>= 1
         if bit:
             state ^= mask
         head[i] = bit
-    if n <= degree:
-        return head.astype(np.uint8)
     taps = [j for j in range(1, degree) if (mask >> (degree - 1 - j)) & 1]
     if not head.any():
         return np.zeros(n, dtype=np.uint8)  # the register emptied: zeros from here on
@@ -84,6 +93,8 @@ def glfsr_bits(degree: int, mask: int, seed: int, n: int) -> np.ndarray:
                 state ^= mask
             out[i] = bit
         return out
+    from scipy.signal import max_len_seq
+
     seq, _ = max_len_seq(degree, state=head.copy(), length=n, taps=taps)
     return seq.astype(np.uint8)
 

@@ -103,7 +103,8 @@ class AerpawReceiver:
         self.lock_threshold_db = float(lock_threshold_db)
         fll_bw = 2 * math.pi / config.sps / 100 if fll_bw is None else float(fll_bw)
         if not (math.isfinite(fll_bw) and fll_bw >= 0 and math.isfinite(costas_bw) and costas_bw >= 0):
-            raise ConfigError(f"AerpawReceiver: loop bandwidths must be >= 0 (fll_bw={fll_bw!r}, costas_bw={costas_bw!r})")
+            raise ConfigError(f"AerpawReceiver: loop bandwidths must be >= 0 "
+                              f"(fll_bw={fll_bw!r}, costas_bw={costas_bw!r})")
         proto = band_edge_prototype(config.sps, config.rolloff, fll_filter_size)
         self._be_p = np.ascontiguousarray(proto.real, dtype=np.float32)
         self._be_q = np.ascontiguousarray(proto.imag, dtype=np.float32)

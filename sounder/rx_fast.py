@@ -51,6 +51,8 @@ __all__ = ["FastReceiver", "MatchedFilterDesign", "matched_filter_design"]
 MEAN_LO, MEAN_HI = 2000, 3000  # AERPAW's window of the rolled vector (peak at index 2)
 PEAK_INDEX = 2
 LEAD = 2  # chip-rate samples computed on each side of a period (lags -1, +1 and a spare)
+LOOP_SNR_REF = 10.0 ** 1.5  # post-correlation SNR at which the loops run at half their gains
+RETIME_SNR = 100.0  # a period is re-run on time only when its code error is this clear (or fresh)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -81,8 +83,8 @@ class MatchedFilterDesign:
     cfo_grid_hz, cfo_gain : numpy.ndarray
         The matched filter's peak gain versus carrier offset (it runs before derotation).
     disc_eps, disc_value : numpy.ndarray
-        The early/late discriminator ``Re((c(+1) - c(-1)) c(0)*) / |c(0)|^2`` versus the code
-        phase error in chips, measured on the clean waveform at whole-sample delays.
+        The early/late discriminator ``Re((c(+1/2) - c(-1/2)) c(0)*) / |c(0)|^2`` versus the code
+        phase error in chips (late positive), measured on the clean waveform at whole-sample delays.
     """
 
     d1: int
@@ -165,21 +167,22 @@ def _calibrate(config: SounderConfig, design: MatchedFilterDesign, h: np.ndarray
     kappa = exact / mine
 
     # Discriminator versus code-phase error (whole-sample delays of the periodic waveform).
-    half = sps // 2
-    shifts = np.arange(-half, half + 1)
+    reach = (3 * sps) // 4
+    shifts = np.arange(-reach, reach + 1)
     disc = np.empty(shifts.size)
     for i, k in enumerate(shifts):
         s = base.run(np.roll(tile, int(k)), p, 0.0)
         disc[i] = s.discriminator()
-    # Matched-filter gain versus carrier offset (the filter runs before derotation).
-    grid = np.linspace(-25e3, 25e3, 51)
-    gain = np.empty(grid.size)
-    t = np.arange(tile.size)
-    c0_ref = abs(sums.c0)
-    for i, f in enumerate(grid):
-        rot = np.exp(2j * np.pi * f * t / config.sample_rate_hz).astype(np.complex64)
-        s = base.run(tile * rot, p, f)
-        gain[i] = abs(s.c0) / c0_ref
+    # Matched-filter gain versus carrier offset: the filter runs before derotation, so a chip
+    # pulse p offset by f reaches the chip instant as sum_n h_eff[n] p[n - offset] exp(j 2 pi f n / fs).
+    pulse = rrc_taps(sps, config.sample_rate_hz, config.chip_rate_hz, config.rolloff, config.ntaps)
+    aligned = np.zeros(design.span)
+    take = min(pulse.size, design.span - design.offset)
+    aligned[design.offset: design.offset + take] = pulse[:take]
+    grid = np.linspace(-25e3, 25e3, 101)
+    steer = np.exp(2j * np.pi * np.outer(grid, np.arange(design.span)) / config.sample_rate_hz)
+    resp = steer @ (design.h_eff * aligned)
+    gain = np.abs(resp) / abs(np.sum(design.h_eff * aligned))
     return MatchedFilterDesign(
         d1=design.d1, cic=design.cic, g=design.g, g4=design.g4, offset=design.offset, h_eff=design.h_eff,
         span=design.span, kappa=float(kappa), cfo_grid_hz=grid, cfo_gain=gain,
@@ -200,13 +203,15 @@ class PeriodSums:
     power_sum: float
     c0_first: complex
     c0_second: complex
+    c_late: complex
+    c_early: complex
 
     def discriminator(self) -> float:
-        """Early/late discriminator ``Re((c(+1) - c(-1)) conj(c(0))) / |c(0)|^2``."""
+        """Early/late discriminator ``Re((c(+1/2) - c(-1/2)) conj(c(0))) / |c(0)|^2``."""
         den = abs(self.c0) ** 2
         if not den > 0:
             return 0.0
-        return float(((self.c_p1 - self.c_m1) * self.c0.conjugate()).real / den)
+        return float(((self.c_late - self.c_early) * self.c0.conjugate()).real / den)
 
 
 class FastPeriodEngine:
@@ -224,7 +229,7 @@ class FastPeriodEngine:
         self.n = n
         self.n_y = n + 2 * LEAD
         nq = design.g4.shape[1]
-        self.n_rows = self.n_y + nq - 1
+        self.n_rows = self.n_y + nq  # one spare row for the half-chip-late samples
         self.n_z = 4 * self.n_rows
         self.pre = design.offset + config.sps * LEAD
         # last input sample read: start + d1*(n_z - 1) + len(cic) - 1, start = code_start - pre
@@ -233,6 +238,9 @@ class FastPeriodEngine:
         self._planes = np.empty((2, 4, self.n_rows), dtype=np.float32)
         self._y_re = np.empty(self.n_y, dtype=np.float32)
         self._y_im = np.empty(self.n_y, dtype=np.float32)
+        self._h_re = np.empty(self.n_y, dtype=np.float32)
+        self._h_im = np.empty(self.n_y, dtype=np.float32)
+        self._out_el = np.empty(4, dtype=np.float32)
         self._rot_re = np.empty(self.n_y, dtype=np.float32)
         self._rot_im = np.empty(self.n_y, dtype=np.float32)
         self.d_re = np.empty(self.n_y, dtype=np.float32)
@@ -254,7 +262,7 @@ class FastPeriodEngine:
         else:
             cic_decimate(xf, start, d.d1, d.cic, self.n_z, self._zf)
         deinterleave4(self._zf, self.n_rows, self._planes)
-        fir_poly4(self._planes, d.g4, n_out, self._y_re, self._y_im)
+        fir_poly4(self._planes, d.g4, 0, n_out, self._y_re, self._y_im)
         return self._y_re[:n_out], self._y_im[:n_out]
 
     def run(self, x: np.ndarray, code_start: int, cfo_hz: float, phase_rad: float = 0.0) -> PeriodSums:
@@ -265,12 +273,15 @@ class FastPeriodEngine:
         ph = -phase_rad - LEAD * step  # the phasor of chip -LEAD
         period_kernel(x.view(np.float32), code_start - self.pre, self._fast_cic, d.d1, d.cic, d.g4, LEAD, self.n,
                       self.chips, self.weights, math.cos(ph), math.sin(ph), math.cos(step), math.sin(step),
-                      self._zf, self._planes, self._y_re, self._y_im, self._rot_re, self._rot_im,
-                      self.d_re, self.d_im, self._out)
+                      self._zf, self._planes, self._y_re, self._y_im, self._h_re, self._h_im,
+                      self._rot_re, self._rot_im, self.d_re, self.d_im, self._out, self._out_el)
         o = self._out.astype(np.float64)
+        e = self._out_el.astype(np.float64)
+        half = complex(math.cos(0.5 * step), math.sin(0.5 * step))  # the half chip's carrier phase
         return PeriodSums(c_m1=complex(o[0], o[1]), c0=complex(o[2], o[3]), c_p1=complex(o[4], o[5]),
                           off_sum=complex(o[6], o[7]), power_sum=float(o[8]),
-                          c0_first=complex(o[9], o[10]), c0_second=complex(o[11], o[12]))
+                          c0_first=complex(o[9], o[10]), c0_second=complex(o[11], o[12]),
+                          c_late=complex(e[0], e[1]) * half, c_early=complex(e[2], e[3]) * half)
 
     def despread_samples(self) -> np.ndarray:
         """The last period's derotated chip-rate samples ``d[0:n]`` (complex64 copy)."""
@@ -393,6 +404,7 @@ class FastReceiver:
         self._task = 0
         self._centre_bin = 0
         self.invalid_periods = 0
+        self.acquisitions = 0
         self._reset_track()
 
     # ---- small helpers --------------------------------------------------------------------
@@ -405,6 +417,7 @@ class FastReceiver:
         self._last_c0: complex | None = None
         self._last_cfo = 0.0
         self._misses = 0
+        self._fresh = True       # the first period after an acquisition
 
     @property
     def state(self) -> str:
@@ -487,6 +500,7 @@ class FastReceiver:
             self._cfo = cfo
             self._last_cfo = cfo
             self._task = 0
+            self.acquisitions += 1
             return None
         m = self._unlocked_measurement(block, spec, power_sum)
         self._next_task()
@@ -559,9 +573,9 @@ class FastReceiver:
         rho = abs(sums.c0) ** 2 / sums.power_sum if sums.power_sum > 0 else 0.0
         detected = rho >= self.track_threshold
         eps = self._code_error(sums) if detected else 0.0
-        if detected and abs(eps) * cfg.sps > 1.5:
-            # far from the chip instant (just acquired, or a jump): redo this period on time and
-            # restart the code loop there
+        if detected and abs(eps) * cfg.sps > 2.0 and (self._fresh or rho >= RETIME_SNR):
+            # far from the chip instant (just acquired, or a jump seen clearly): redo this period
+            # on time and restart the code loop there
             new_start = int(round(start + eps * cfg.sps))
             self._phase = math.remainder(self._phase + 2.0 * math.pi * self._cfo * (new_start - start) / self._fs,
                                          2.0 * math.pi)
@@ -573,18 +587,21 @@ class FastReceiver:
             detected = rho >= self.track_threshold
             eps = self._code_error(sums) if detected else 0.0
         cfo_used = self._cfo
+        self._fresh = False
         if detected:
             self._misses = 0
+            # Loop gains shrink with the post-correlation SNR (noisy periods move the loops less).
+            weight = rho / (rho + LOOP_SNR_REF)
             # code loop (second order: phase and rate)
             err = start + eps * cfg.sps - self._t_pred
-            self._t_pred += self.dll_gain * err
-            self._rate += self.dll_rate_gain * err
+            self._t_pred += self.dll_gain * weight * err
+            self._rate += self.dll_rate_gain * weight * err
             # carrier loop: the peak's phase advance since the last detected period
             if self._last_c0 is not None and self._last_start is not None:
                 dt = (start - self._last_start) / self._fs
                 z = sums.c0 * self._last_c0.conjugate()
                 f_hat = 0.5 * (self._last_cfo + cfo_used) + math.atan2(z.imag, z.real) / (2.0 * math.pi * dt)
-                self._cfo = cfo_used + self.fll_gain * (f_hat - cfo_used)
+                self._cfo = cfo_used + self.fll_gain * weight * (f_hat - cfo_used)
             self._last_c0 = sums.c0
         else:
             self._misses += 1
@@ -638,15 +655,20 @@ class FastReceiver:
         if self._state == _TRACK:
             start = int(round(self._t_pred))
             return start - self._pre - sps, start + self._post + sps  # re-timing may move half a chip
-        return self._search_pos - self._pre, self._search_pos + self._p + self._post
+        # an acquisition may put the first tracked period's code start anywhere from search_pos
+        return self._search_pos - self._pre - sps, self._search_pos + self._p + self._post
 
     def _run(self, x: np.ndarray, base: int, out: list[Measurement]) -> None:
         """Process every period whose window lies inside ``x`` (stream indices ``base ..``)."""
         end = base + x.size
         while True:
             first, last = self._window()
-            if first < base or last > end:
+            if last > end:
                 return
+            if first < base:  # cannot happen with the margins kept; never stall on it
+                self._state = _SEARCH
+                self._search_pos = base + self._pre + self.config.sps
+                continue
             if self._state == _TRACK:
                 out.append(self._track(x, base))
             else:

@@ -10,7 +10,6 @@ steady period once and serves any chunk by indexing; output never depends on chu
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import upfirdn
 
 from .config import SounderConfig
 from .convert import fc32_to_sc16
@@ -25,9 +24,16 @@ def _shape(config: SounderConfig) -> tuple[np.ndarray, np.ndarray]:
     taps = rrc_taps(config.sps, config.sample_rate_hz, config.chip_rate_hz, config.rolloff, config.ntaps)
     chips = config.chips().astype(np.float64)
     n_period = config.period_samples
+    sps = config.sps
     # Enough whole periods of chips that the transient has passed before the last period.
     reps = 2 + (taps.size // n_period) + 1
-    y = upfirdn(taps, np.tile(chips, reps), up=config.sps)[: reps * n_period] * config.amplitude
+    tiled = np.tile(chips, reps)
+    # Polyphase upsample-and-filter (what scipy.signal.upfirdn does, without importing
+    # scipy.signal): output phase r at chip m is sum_j taps[r + sps*j] * chips[m - j].
+    y = np.zeros(reps * n_period, dtype=np.float64)
+    for r in range(min(sps, taps.size)):
+        y[r::sps] = np.convolve(tiled, taps[r::sps])[: tiled.size]
+    y *= config.amplitude
     start = y[: taps.size - 1].copy()
     last = (reps - 1) * n_period
     period = np.empty(n_period, dtype=np.float64)

@@ -33,6 +33,8 @@ def ref_noise(seed: int, counter0: int, n: int) -> tuple[np.ndarray, np.ndarray]
 
 def ref_apply(x, state, gre, gim, step, dmu, dphase, sigma, seed, counter0, clip):
     """The obvious per-sample formula of the kernel, vectorised."""
+    if np.ndim(sigma) == 0:
+        sigma = np.full(max(gre.size - 1, 1), float(sigma))
     n = x.size
     i = np.arange(n)
     xx = x.astype(np.complex128)
@@ -43,9 +45,10 @@ def ref_apply(x, state, gre, gim, step, dmu, dphase, sigma, seed, counter0, clip
     frac = (i - k * step) / step
     g = (gre[k] + 1j * gim[k]) + frac * ((gre[k + 1] + 1j * gim[k + 1]) - (gre[k] + 1j * gim[k]))
     y = y * g * np.exp(1j * (state[1] + i * dphase))
-    if sigma > 0:
+    sig = np.asarray(sigma, dtype=np.float64)[k]
+    if np.any(sig > 0):
         nr, ni = ref_noise(seed, counter0, n)
-        y = y + sigma * (nr + 1j * ni)
+        y = y + sig * (nr + 1j * ni)
     if clip > 0:
         y = np.clip(y.real, -clip, clip) + 1j * np.clip(y.imag, -clip, clip)
     return y.astype(np.complex64)
@@ -53,6 +56,8 @@ def ref_apply(x, state, gre, gim, step, dmu, dphase, sigma, seed, counter0, clip
 
 def run_kernel(x, state, gre, gim, step, dmu, dphase, sigma, seed, counter0, clip):
     out = np.empty_like(x)
+    if np.ndim(sigma) == 0:
+        sigma = np.full(max(gre.size - 1, 1), float(sigma))
     K.apply_channel_kernel(x, out, state, gre, gim, step, dmu, dphase, sigma, np.uint64(seed), np.uint64(counter0), clip)
     return out
 

@@ -132,3 +132,18 @@ def test_vector_helpers():
     assert VectorNED(0, 2).heading_deg() == pytest.approx(90.0)
     assert (2 * v - v) == v and -v == VectorNED(-3, -4, -12)
     assert math.isclose((v + VectorNED(1, 1, 1)).down, 13)
+
+
+def test_closed_form_enu_to_geodetic_matches_pymap3d(rng):
+    import pymap3d
+
+    from search.geo import enu_to_geodetic
+
+    for _ in range(200):
+        e, n, u = rng.uniform(-3000, 3000), rng.uniform(-3000, 3000), rng.uniform(-50, 500)
+        lat0, lon0, h0 = rng.uniform(-80, 80), rng.uniform(-180, 180), rng.uniform(-100, 1000)
+        ref = pymap3d.enu2geodetic(e, n, u, lat0, lon0, h0)
+        got = enu_to_geodetic(e, n, u, lat0, lon0, h0)
+        assert got[0] == pytest.approx(float(ref[0]), abs=1e-9)      # 1e-9 deg ~ 0.1 mm
+        assert got[1] == pytest.approx(float(ref[1]), abs=1e-9)
+        assert got[2] == pytest.approx(float(ref[2]), abs=1e-4)

@@ -273,3 +273,22 @@ def test_real_iq_chain_short_mission():
     assert rec["locked_fraction"] > 0.5
     assert {"chain_tx", "chain_channel", "chain_rx"} <= set(a.timing_s)
     assert run_mission(cfg).record == rec
+
+
+def test_a_non_async_run_or_a_failing_constructor_is_refused():
+    class Sync(Strategy):
+        name = "sync"
+
+        def run(self, drone, mission):
+            return None
+
+    class Broken(Strategy):
+        name = "broken"
+
+        def __init__(self, field, rng, **options):
+            raise KeyError("model file")
+
+    with pytest.raises(StrategyError, match="must be an 'async def'"):
+        fly(Sync)
+    with pytest.raises(StrategyError, match="construction failed"):
+        fly(Broken)

@@ -14,6 +14,8 @@ from sounder.cli import rx_main, tx_main
 from sounder.fileio import open_iq, read_iq, write_iq
 from sounder.__main__ import main as module_main
 
+__all__: list[str] = []
+
 P = SounderConfig().period_samples
 FIELDS = {"period", "t_s", "power_db", "quality_db", "snr_db", "cfo_hz", "locked", "sample_index", "delay_chips"}
 

@@ -42,8 +42,9 @@ for degree, mask, seed in cases:
     tb.run()
     out["bits"].append(list(snk.data()))
 from gnuradio import filter
-out["rrc"] = [list(filter.firdes.root_raised_cosine(*a)) for a in
-              [(16, 2e6, 125e3, 0.99, 161), (1, 2e6, 125e3, 0.5, 40), (1, 2e6, 250e3, 1.0, 33), (2.5, 1e6, 1e5, 0.35, 101)]]
+RRC_CASES = [(16, 2e6, 125e3, 0.99, 161), (1, 2e6, 125e3, 0.5, 40), (1, 2e6, 250e3, 1.0, 33),
+             (2.5, 1e6, 1e5, 0.35, 101)]
+out["rrc"] = [list(filter.firdes.root_raised_cosine(*a)) for a in RRC_CASES]
 print(json.dumps(out))
 """
 
@@ -65,6 +66,8 @@ GR_RX = """
 import sys, time
 import numpy as np
 from gnuradio import gr, blocks, digital, filter
+
+__all__: list[str] = []
 tb = gr.top_block()
 g = digital.glfsr_source_b(12, True, 0, 1)
 snk = blocks.vector_sink_b()

@@ -13,6 +13,8 @@ from sounder.convert import fc32_to_sc16, sc16_to_fc32
 from sounder.rrc import rrc_taps
 from sounder.rx_aerpaw import AerpawReceiver, band_edge_prototype, loop_gains
 
+__all__: list[str] = []
+
 TWO_PI = np.float32(2 * math.pi)
 
 

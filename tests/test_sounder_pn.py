@@ -8,6 +8,8 @@ import pytest
 from sounder import ConfigError, SounderConfig, gold, mseq
 from sounder.pn import DEFAULT_MASKS, glfsr_bits, gold_pair
 
+__all__: list[str] = []
+
 
 def galois_reference(degree: int, mask: int, seed: int, n: int) -> np.ndarray:
     """GNU Radio's glfsr::next_bit, step by step: output the low bit, shift right, XOR the mask."""
@@ -54,6 +56,12 @@ def test_any_mask_matches_reference(rng):
         seed = int(rng.integers(1, 1 << degree))
         n = int(rng.integers(0, 3 * (1 << degree)))
         np.testing.assert_array_equal(glfsr_bits(degree, mask, seed, n), galois_reference(degree, mask, seed, n))
+
+
+def test_long_sequences_take_the_scipy_path(rng):
+    # Beyond 2**16 bits the recurrence runs in scipy.signal.max_len_seq; it must equal the register.
+    for mask in (DEFAULT_MASKS[17], int(rng.integers(1 << 16, 1 << 17)), (1 << 16) | 1, 1 << 16):
+        np.testing.assert_array_equal(glfsr_bits(17, mask, 5, 70000), galois_reference(17, mask, 5, 70000))
 
 
 def test_prefix_property_and_periodicity():

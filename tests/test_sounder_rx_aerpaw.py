@@ -13,6 +13,8 @@ import pytest
 from sounder import ConfigError, InputError, Receiver, SounderConfig, Transmitter
 from sounder.rx_aerpaw import AerpawReceiver
 
+__all__: list[str] = []
+
 P = SounderConfig().period_samples
 CLEAN_POWER_DB = 37.786  # the GNU Radio chain on the default waveform at gain_rx_db=30
 CLEAN_QUALITY_DB = 72.221

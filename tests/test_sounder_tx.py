@@ -11,6 +11,8 @@ from sounder import ConfigError, SounderConfig, Transmitter, rrc_taps
 from sounder.convert import fc32_to_sc16
 from sounder.tx import waveform_period
 
+__all__: list[str] = []
+
 
 def reference_chain(config: SounderConfig, n: int) -> np.ndarray:
     """chunks_to_symbols -> upsample ([1]+[0]*(sps-1)) -> RRC(gain sps) -> x amplitude, in numpy."""

@@ -32,7 +32,8 @@ import zmq
 
 from .errors import ConfigError, FrameError
 from .security import CurveKeys, check_bind_address
-from .wire import FORMAT_NAMES, Flag, Format, FrameHeader, Kind, decode_frame, encode_frame, sample_bytes, HEADER_SIZE
+from .wire import (FORMAT_NAMES, HEADER, HEADER_SIZE, MAGIC, VERSION, Flag, Format, FrameHeader, Kind, decode_frame,
+                   encode_frame, sample_bytes)
 
 __all__ = [
     "EndpointOptions",
@@ -47,9 +48,11 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 DEFAULT_SPP = 16384  # samples per data frame
-DEFAULT_WINDOW = 1 << 20  # lockstep credit window in samples (8 MiB of fc32 in flight at most)
+DEFAULT_WINDOW = 1 << 22  # lockstep credit window in samples (32 MiB of fc32 in flight at most)
 DEFAULT_MAX_SAMPS = 1 << 21  # largest frame a receiver accepts (ZMQ_MAXMSGSIZE follows from it)
 _REALTIME_HWM = 8  # frames queued per direction before a realtime sender drops
+_PACK = HEADER.pack
+_DATA, _SOB, _EOB, _GAP = int(Kind.DATA), int(Flag.SOB), int(Flag.EOB), int(Flag.GAP)
 
 
 @dataclass(frozen=True)
@@ -243,7 +246,7 @@ class StreamSender(_Socket):
                 self._bad(str(exc))
                 continue
             if header.kind != Kind.CREDIT:
-                self._bad(f"a sender got a {header.kind.name} frame")
+                self._bad(f"a sender got a {Kind(header.kind).name} frame")
                 continue
             self.credit += header.num_samps
             self.stats.credits += 1
@@ -293,36 +296,35 @@ class StreamSender(_Socket):
             self.next_ticks = int(time_ticks)  # a deliberate time jump, not a loss
         total = samples.shape[0]
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        realtime = self.realtime
+        send = self.socket.send_multipart
+        fmt, sid, rate, freq = int(self.fmt), self.stream_id, self.rate_hz, self.center_freq_hz
+        if total == 0 and not (sob or eob):
+            return 0
         sent = 0
         first = True
-        while sent < total or (total == 0 and first and (sob or eob)):
-            if self.realtime:
-                count = min(self.spp, total - sent)
+        while sent < total or first:
+            want = min(self.spp, total - sent)
+            if realtime:
+                count = want
             else:
-                self._take_credit(0)
-                while self.credit == 0:
-                    remaining = -1 if deadline is None else int(max(0.0, deadline - time.monotonic()) * 1000)
-                    if remaining == 0 and deadline is not None:
-                        return sent
-                    self._take_credit(remaining)
-                count = min(self.spp, total - sent, self.credit)
-            chunk = samples[sent:sent + count]
+                if self.credit < want:
+                    self._take_credit(0)  # only touch the socket when the credit runs short
+                    while self.credit == 0:
+                        remaining = -1 if deadline is None else int(max(0.0, deadline - time.monotonic()) * 1000)
+                        if remaining == 0 and deadline is not None:
+                            return sent
+                        self._take_credit(remaining)
+                count = min(want, self.credit)
             last = sent + count >= total
-            flags = Flag(0)
-            if first and sob:
-                flags |= Flag.SOB
-            if last and eob:
-                flags |= Flag.EOB
-            if self._pending_lost:
-                flags |= Flag.GAP
-            header = FrameHeader(Kind.DATA, self.fmt, flags, self.stream_id, count, self._seq, self.next_ticks,
-                                 self._pending_lost, self.rate_hz, self.center_freq_hz)
-            parts = encode_frame(header, chunk)
-            if self.realtime:
+            flags = (_SOB if first and sob else 0) | (_EOB if last and eob else 0) | (_GAP if self._pending_lost else 0)
+            head = _PACK(MAGIC, VERSION, _DATA, fmt, flags, sid, count, self._seq, self.next_ticks,
+                         self._pending_lost, rate, freq)
+            chunk = samples[sent:sent + count]
+            if realtime:
                 self._pace(self.next_ticks)
-                self._take_credit(0)
                 try:
-                    self.socket.send_multipart(parts, flags=zmq.NOBLOCK, copy=False)
+                    send([head, chunk], flags=zmq.NOBLOCK, copy=False)
                     self._pending_lost = 0
                     self._seq += 1
                     self.stats.frames += 1
@@ -331,7 +333,7 @@ class StreamSender(_Socket):
                     self._pending_lost += count
                     self.stats.lost_samples += count
             else:
-                self.socket.send_multipart(parts, copy=False)
+                send([head, chunk], copy=False)
                 self.credit -= count
                 self._seq += 1
                 self.stats.frames += 1
@@ -339,8 +341,6 @@ class StreamSender(_Socket):
             self.next_ticks += count
             sent += count
             first = False
-            if total == 0:
-                break
         return sent
 
 
@@ -363,6 +363,7 @@ class StreamReceiver(_Socket):
         if window < 1:
             raise ConfigError(f"window={window} must be >= 1")
         self.window = int(window)
+        self._grant_threshold = max(1, self.window // 8)
         self._to_grant = 0
         self._started = False
         self._last_seq: dict[int, int] = {}
@@ -417,22 +418,25 @@ class StreamReceiver(_Socket):
         """
         self.start()
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        recv = self.socket.recv_multipart
         while True:
-            if self._to_grant >= max(1, self.window // 4):
+            if self._to_grant >= self._grant_threshold:
                 self._flush_grants()
-            if not self._poller.poll(0):
+            try:
+                parts = recv(zmq.NOBLOCK, copy=False)
+            except zmq.Again:
                 self._flush_grants()  # about to wait: give back everything consumed
                 remaining = -1 if deadline is None else int(max(0.0, deadline - time.monotonic()) * 1000)
                 if not self._poller.poll(remaining):
                     return None
-            parts = self.socket.recv_multipart(copy=False)
+                continue
             try:
                 header, samples = decode_frame(parts, self.max_samps)
             except FrameError as exc:
                 self._bad(str(exc))
                 continue
             if header.kind != Kind.DATA:
-                self._bad(f"a receiver got a {header.kind.name} frame")
+                self._bad(f"a receiver got a {Kind(header.kind).name} frame")
                 continue
             last = self._last_seq.get(header.stream_id)
             if last is not None and header.seq != last + 1:

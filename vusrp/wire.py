@@ -15,8 +15,7 @@ from __future__ import annotations
 import enum
 import math
 import struct
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -42,6 +41,8 @@ VERSION = 1
 # magic, version, kind, format, flags, stream_id, num_samps, seq, time_ticks, lost_samps, rate_hz, center_freq_hz
 HEADER = struct.Struct("<4sBBBBIIQqQdd")
 HEADER_SIZE = HEADER.size  # 56
+_PACK = HEADER.pack
+_UNPACK = HEADER.unpack
 MAX_SAMPS = 1 << 24  # 16 Mi samples per frame: 128 MiB of fc32, the hard upper bound
 
 
@@ -78,18 +79,20 @@ def sample_bytes(fmt: Format) -> int:
     return _BYTES_PER_SAMPLE[Format(fmt)]
 
 
-@dataclass(frozen=True, slots=True)
-class FrameHeader:
-    """The metadata frame of a vusrp message.
+class FrameHeader(NamedTuple):
+    """The metadata frame of a vusrp message (a named tuple: cheap to build and compare).
+
+    The fields follow the wire order after magic and version; ``kind``, ``fmt`` and
+    ``flags`` compare equal to ``Kind``, ``Format`` and ``Flag`` members.
 
     Attributes
     ----------
-    kind : Kind
-        ``DATA`` or ``CREDIT``.
-    fmt : Format
-        Sample format of the data part.
-    flags : Flag
-        ``SOB``, ``EOB``, ``GAP``.
+    kind : int
+        ``Kind.DATA`` or ``Kind.CREDIT``.
+    fmt : int
+        ``Format`` of the data part.
+    flags : int
+        ``Flag`` bits: ``SOB``, ``EOB``, ``GAP``.
     stream_id : int
         Which stream (uint32) the frame belongs to.
     num_samps : int
@@ -106,9 +109,9 @@ class FrameHeader:
         RF centre frequency the samples are referred to.
     """
 
-    kind: Kind = Kind.DATA
-    fmt: Format = Format.FC32
-    flags: Flag = Flag(0)
+    kind: int = Kind.DATA
+    fmt: int = Format.FC32
+    flags: int = 0
     stream_id: int = 0
     num_samps: int = 0
     seq: int = 0
@@ -119,17 +122,7 @@ class FrameHeader:
 
     def pack(self) -> bytes:
         """The 56 header bytes."""
-        return HEADER.pack(
-            MAGIC, VERSION, int(self.kind), int(self.fmt), int(self.flags), self.stream_id, self.num_samps,
-            self.seq, self.time_ticks, self.lost_samps, self.rate_hz, self.center_freq_hz,
-        )
-
-
-def _buffer(part: Any) -> memoryview:
-    """A read-only byte view of a message part (bytes, zmq.Frame, memoryview)."""
-    buf = getattr(part, "buffer", part)
-    view = memoryview(buf)
-    return view.cast("B") if view.format != "B" or view.ndim != 1 else view
+        return _PACK(MAGIC, VERSION, *self)
 
 
 def encode_frame(header: FrameHeader, samples: np.ndarray | None = None) -> list[Any]:
@@ -154,11 +147,13 @@ def encode_frame(header: FrameHeader, samples: np.ndarray | None = None) -> list
                          f"do not match format {Format(header.fmt).name}")
     if count != header.num_samps:
         raise FrameError(f"encode_frame: header.num_samps={header.num_samps} but {count} samples given")
-    return [header.pack(), np.ascontiguousarray(samples)]
+    return [_PACK(MAGIC, VERSION, *header), np.ascontiguousarray(samples)]
 
 
 def decode_frame(parts: list[Any], max_samps: int = MAX_SAMPS) -> tuple[FrameHeader, np.ndarray]:
     """Decode and validate one message.
+
+    Parts may be ``bytes``, ``zmq.Frame`` or anything with the buffer protocol.
 
     Returns
     -------
@@ -172,44 +167,60 @@ def decode_frame(parts: list[Any], max_samps: int = MAX_SAMPS) -> tuple[FrameHea
         On any malformed field: part count, sizes, magic, version, kind, format, flags,
         sample count above *max_samps*, a non-finite or non-positive rate.
     """
-    if not 1 <= len(parts) <= 2:
-        raise FrameError(f"frame has {len(parts)} parts, expected 1 or 2")
-    head = _buffer(parts[0])
-    if len(head) != HEADER_SIZE:
-        raise FrameError(f"header is {len(head)} bytes, expected {HEADER_SIZE}")
-    (magic, version, kind, fmt, flags, stream_id, num_samps, seq, time_ticks, lost, rate_hz,
-     freq_hz) = HEADER.unpack(head)
+    nparts = len(parts)
+    if not 1 <= nparts <= 2:
+        raise FrameError(f"frame has {nparts} parts, expected 1 or 2")
+    head = parts[0]
+    head_bytes = memoryview(head).nbytes
+    if head_bytes != HEADER_SIZE:
+        raise FrameError(f"header is {head_bytes} bytes, expected {HEADER_SIZE}")
+    values = _UNPACK(head)
+    magic, version, kind, fmt, flags = values[:5]
+    rate_hz, freq_hz = values[10], values[11]
     if magic != MAGIC:
         raise FrameError(f"bad magic {bytes(magic)!r}, expected {MAGIC!r}")
     if version != VERSION:
         raise FrameError(f"unknown wire version {version} (this end speaks {VERSION})")
-    if kind not in Kind._value2member_map_:
+    if kind not in _KINDS:
         raise FrameError(f"unknown frame kind {kind}")
-    if fmt not in Format._value2member_map_:
+    if fmt not in _DTYPES_BY_INT:
         raise FrameError(f"unknown sample format {fmt}")
     if flags & ~_KNOWN_FLAGS:
         raise FrameError(f"unknown flag bits 0x{flags & ~_KNOWN_FLAGS:02x}")
-    if not (math.isfinite(rate_hz) and rate_hz > 0):
+    if not (0.0 < rate_hz < math.inf):
         raise FrameError(f"rate_hz must be finite and > 0, got {rate_hz!r}")
-    if not math.isfinite(freq_hz):
+    if not -math.inf < freq_hz < math.inf:
         raise FrameError(f"center_freq_hz must be finite, got {freq_hz!r}")
-    if lost and not flags & Flag.GAP:
-        raise FrameError(f"lost_samps={lost} without the GAP flag")
-    header = FrameHeader(Kind(kind), Format(fmt), Flag(flags), stream_id, num_samps, seq, time_ticks, lost,
-                         rate_hz, freq_hz)
-    if kind == Kind.CREDIT:
-        if len(parts) != 1:
+    if values[9] and not flags & _GAP:
+        raise FrameError(f"lost_samps={values[9]} without the GAP flag")
+    header = _MAKE(values[2:])
+    num_samps = values[6]
+    if kind == _CREDIT:
+        if nparts != 1:
             raise FrameError("a CREDIT frame has one part")
-        return header, np.empty(0, np.complex64)
+        return header, _EMPTY
     if num_samps > max_samps:
         raise FrameError(f"num_samps={num_samps} exceeds the limit {max_samps}")
-    if len(parts) != 2:
+    if nparts != 2:
         raise FrameError("a DATA frame needs a sample part")
-    body = _buffer(parts[1])
-    expected = num_samps * _BYTES_PER_SAMPLE[Format(fmt)]
-    if len(body) != expected:
-        raise FrameError(f"sample part is {len(body)} bytes, header says {num_samps} samples = {expected} bytes")
-    samples = np.frombuffer(body, dtype=_DTYPES[Format(fmt)])
-    if fmt == Format.SC16:
+    body = memoryview(parts[1])
+    dtype, size = _DTYPES_BY_INT[fmt]
+    expected = num_samps * size
+    if body.nbytes != expected:
+        raise FrameError(f"sample part is {body.nbytes} bytes, header says {num_samps} samples = {expected} bytes")
+    if body.format != "B" or body.ndim != 1:
+        body = body.cast("B")
+    samples = np.frombuffer(body, dtype=dtype)
+    if fmt == _SC16:
         samples = samples.reshape(-1, 2)
     return header, samples
+
+
+_MAKE = FrameHeader._make
+_KINDS = frozenset(int(k) for k in Kind)
+_DTYPES_BY_INT = {int(f): (_DTYPES[f], _BYTES_PER_SAMPLE[f]) for f in Format}
+_CREDIT = int(Kind.CREDIT)
+_SC16 = int(Format.SC16)
+_GAP = int(Flag.GAP)
+_EMPTY = np.empty(0, np.complex64)
+_EMPTY.flags.writeable = False

@@ -1,0 +1,449 @@
+"""The channel emulator process: N transmitters x M receivers between vusrp endpoints.
+
+``foxhunt channel serve --profile P --tx name=rover1,addr=tcp://127.0.0.1:5000,east=100,north=20,up=1.5
+--rx name=uav1,addr=tcp://127.0.0.1:5100,vehicle=uav1 --poses tcp://127.0.0.1:5200 --clock lockstep``
+
+Each transmitter binds its vusrp TX address (as ``foxhunt tx --device type=zmq,addr=...``
+does); the emulator connects a receiver to it. Each receiver connects to an address the
+emulator binds (``foxhunt rx --device type=zmq,addr=...``). Every receiver gets, per block of
+samples, the sum over transmitters of each link's output (``channel.Link.apply_iq``, one
+realisation per link from ``--seed``); only the first link of each receiver adds thermal
+noise, so the noise is counted once.
+
+Clocks (``--clock``):
+
+``lockstep``
+    Deterministic and lossless: a block is processed only when every live transmitter has
+    delivered it and (with ``--poses``) every receiver's vehicle has sent a pose at or after its
+    end; the emulator is as fast as the slowest end. A receiver that grants no credit for
+    ``--rx-timeout`` s is detached (its samples dropped and counted, the GAP reported when it
+    returns), so a dead receiver never stops the transmitters.
+``realtime``
+    Paced by the transmitters (which pace by the wall clock); the latest pose is used; a
+    transmitter late by more than ``--slack`` s contributes silence (counted); the outputs drop
+    at the high-water mark, counted and reported with ``GAP`` and the exact count.
+
+Counters go to ``--stats FILE`` (JSON, rewritten every second and at exit) and to stderr at exit.
+SIGINT/SIGTERM stop it cleanly. Exit status: 0 done, 2 bad configuration, 1 runtime failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import math
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zmq
+
+from sounder.config import SounderConfig
+
+from .emulator_io import RxOutput, TxInput
+from .emulator_poses import PoseInput, PoseTrackBuffer
+from .errors import ChannelError, ConfigError
+from .geometry import Pose
+from .link import Link
+from .profile import Profile, load_profile
+
+__all__ = ["TxSpec", "RxSpec", "EmulatorConfig", "Emulator", "parse_endpoint_spec", "build_parser", "main"]
+
+log = logging.getLogger("channel.emulator")
+
+MAX_BLOCK = 1 << 20
+_SPEC_KEYS_TX = {"name", "addr", "east", "north", "up", "ve", "vn", "vu"}
+_SPEC_KEYS_RX = _SPEC_KEYS_TX | {"vehicle", "roll", "pitch", "yaw"}
+
+
+@dataclass(frozen=True)
+class TxSpec:
+    """One transmitter: its name, the address it binds, its (fixed) antenna pose."""
+
+    name: str
+    addr: str
+    pose: Pose
+
+
+@dataclass(frozen=True)
+class RxSpec:
+    """One receiver: its name, the address the emulator binds for it, its vehicle and initial pose."""
+
+    name: str
+    addr: str
+    pose: Pose
+    vehicle: str = ""
+
+
+@dataclass
+class EmulatorConfig:
+    """Everything the emulator process needs (validated in ``__post_init__``)."""
+
+    profile: Profile
+    txs: list[TxSpec]
+    rxs: list[RxSpec]
+    clock: str = "lockstep"
+    seed: int = 0
+    rate_hz: float = 2e6
+    block: int = 16384
+    poses_addr: str = ""
+    poses_pattern: str = "pull"
+    rx_timeout_s: float = 5.0
+    slack_s: float = 0.2
+    window: int = 1 << 20
+    stats_path: Path | None = None
+    curve_dir: str = ""
+    allow_wildcard: bool = False
+    max_seconds: float = math.inf
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.txs:
+            raise ConfigError("the emulator needs at least one --tx")
+        if not self.rxs:
+            raise ConfigError("the emulator needs at least one --rx")
+        for kind, specs in (("tx", self.txs), ("rx", self.rxs)):
+            names = [s.name for s in specs]
+            if len(set(names)) != len(names):
+                raise ConfigError(f"--{kind}: names must be unique, got {names}")
+        addrs = [s.addr for s in self.txs + self.rxs] + ([self.poses_addr] if self.poses_addr else [])
+        if len(set(addrs)) != len(addrs):
+            raise ConfigError(f"every endpoint needs its own address, got {addrs}")
+        if self.clock not in ("lockstep", "realtime"):
+            raise ConfigError(f"--clock={self.clock!r} must be lockstep or realtime")
+        if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 1e9):
+            raise ConfigError(f"--rate={self.rate_hz!r} must be within [1, 1e9] Hz")
+        if not 1 <= self.block <= MAX_BLOCK:
+            raise ConfigError(f"--block={self.block} must be within [1, {MAX_BLOCK}] samples")
+        if not 0 < self.rx_timeout_s <= 3600:
+            raise ConfigError(f"--rx-timeout={self.rx_timeout_s} must be within (0, 3600] s")
+        if not 0 < self.slack_s <= 60:
+            raise ConfigError(f"--slack={self.slack_s} must be within (0, 60] s")
+        if not self.block <= self.window <= 1 << 26:
+            raise ConfigError(f"--window={self.window} must be within [block, 2**26]")
+        if self.poses_pattern not in ("pull", "sub"):
+            raise ConfigError(f"--poses-pattern={self.poses_pattern!r} must be pull or sub")
+        if not 0 <= self.seed < 2 ** 63:
+            raise ConfigError(f"--seed={self.seed} must be within [0, 2**63)")
+        if not self.max_seconds > 0:
+            raise ConfigError(f"--max-seconds={self.max_seconds} must be > 0")
+
+
+def _num(args, key: str, default: float, where: str) -> float:
+    raw = args.get(key)
+    if raw is None:
+        return default
+    try:
+        value = float(raw)
+    except ValueError as exc:
+        raise ConfigError(f"{where}: {key}={raw!r} is not a number") from exc
+    if not math.isfinite(value) or abs(value) > 1e6:
+        raise ConfigError(f"{where}: {key}={raw!r} must be finite and within +-1e6")
+    return value
+
+
+def parse_endpoint_spec(text: str, kind: str) -> TxSpec | RxSpec:
+    """Parse ``name=rover1,addr=tcp://127.0.0.1:5000,east=1,north=2,up=1.5`` (``--tx``/``--rx``)."""
+    from vusrp.args import parse_args
+    from vusrp.errors import ConfigError as VusrpConfigError
+
+    where = f"--{kind} {text!r}"
+    try:
+        args = parse_args(text)
+    except VusrpConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+    known = _SPEC_KEYS_TX if kind == "tx" else _SPEC_KEYS_RX
+    unknown = set(args) - known
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {sorted(unknown)} (known: {sorted(known)})")
+    if "addr" not in args or "://" not in args["addr"]:
+        raise ConfigError(f"{where}: addr=tcp://HOST:PORT or ipc://PATH is required")
+    name = args.get("name") or args["addr"]
+    pose = Pose(0.0, _num(args, "east", 0.0, where), _num(args, "north", 0.0, where), _num(args, "up", 0.0, where),
+                _num(args, "roll", 0.0, where), _num(args, "pitch", 0.0, where), _num(args, "yaw", 0.0, where),
+                _num(args, "ve", 0.0, where), _num(args, "vn", 0.0, where), _num(args, "vu", 0.0, where))
+    if kind == "tx":
+        return TxSpec(name, args["addr"], pose)
+    return RxSpec(name, args["addr"], pose, args.get("vehicle", ""))
+
+
+class Emulator:
+    """The running emulator: inputs, links, outputs, poses, counters."""
+
+    def __init__(self, config: EmulatorConfig) -> None:
+        from vusrp.endpoint import EndpointOptions
+        from vusrp.security import CurveKeys
+
+        self.config = c = config
+        self.sounder = SounderConfig(sample_rate_hz=c.rate_hz)
+        rngs = np.random.default_rng(c.seed).spawn(len(c.txs) * len(c.rxs))
+        quiet = c.profile.replace(noise={"enabled": False})
+        # links[j][i]: TX i -> RX j; only the first link of a receiver carries its thermal noise
+        self.links = [[Link(c.profile if i == 0 else quiet, tx.pose, rngs[j * len(c.txs) + i], sounder=self.sounder)
+                       for i, tx in enumerate(c.txs)] for j in range(len(c.rxs))]
+        curve = CurveKeys(c.curve_dir) if c.curve_dir else None
+        self._opened: list = []
+        try:
+            in_opts = EndpointOptions(bind=False, clock=c.clock, curve=curve, linger_ms=0,
+                                      max_samps=max(c.block, 1 << 21))
+            for tx in c.txs:
+                self._opened.append(TxInput(tx.name, tx.addr, in_opts, c.rate_hz, c.window))
+            self.inputs: list[TxInput] = list(self._opened)
+            out_opts = EndpointOptions(bind=True, clock=c.clock, curve=curve, allow_wildcard=c.allow_wildcard,
+                                       linger_ms=200)
+            self.outputs: list[RxOutput] = []
+            for rx in c.rxs:
+                out = RxOutput(rx.name, rx.addr, out_opts, c.rate_hz, c.block, c.rx_timeout_s)
+                self._opened.append(out)
+                self.outputs.append(out)
+            self.tracks = {rx.name: PoseTrackBuffer(rx.pose) for rx in c.rxs}
+            self._vehicle_tracks: dict[str, PoseTrackBuffer] = {}
+            for rx in c.rxs:
+                if rx.vehicle:
+                    self._vehicle_tracks.setdefault(rx.vehicle, self.tracks[rx.name])
+                    self.tracks[rx.name] = self._vehicle_tracks[rx.vehicle]
+            self.poses: PoseInput | None = None
+            if c.poses_addr:
+                self.poses = PoseInput(c.poses_addr, c.poses_pattern, self._vehicle_tracks,
+                                       allow_wildcard=c.allow_wildcard, curve=curve)
+                self._opened.append(self.poses)
+        except BaseException:
+            self.close()
+            raise
+        self.poller = zmq.Poller()
+        for inp in self.inputs:
+            self.poller.register(inp.socket, zmq.POLLIN)
+        if self.poses is not None:
+            self.poller.register(self.poses.socket, zmq.POLLIN)
+        self.tick: int | None = None
+        self.start_tick: int | None = None
+        self.blocks = 0
+        self.late_samples = 0
+        self.pose_waits = 0
+        self.stopping = False
+        self.finished = False
+        self._started_wall = time.monotonic()
+        self._last_stats = 0.0
+        self.busy_s = 0.0
+
+    # ---- the loop -------------------------------------------------------------------------
+    def _service(self, timeout_ms: int) -> None:
+        if timeout_ms > 0:
+            self.poller.poll(timeout_ms)
+        for inp in self.inputs:
+            inp.poll()
+        if self.poses is not None:
+            self.poses.drain()
+
+    def _need_poses(self, t_end_s: float) -> bool:
+        if self.poses is None or self.config.clock != "lockstep":
+            return False
+        return any(track.horizon_s < t_end_s for track in self._vehicle_tracks.values())
+
+    def _ready(self, waited_s: float) -> tuple[bool, int, bool]:
+        """(process now?, samples in the block, end of stream?)."""
+        c = self.config
+        live = [i for i in self.inputs if i.end_tick is not None]
+        if self.tick is None:
+            if c.clock == "lockstep" and len(live) < len(self.inputs):
+                return False, 0, False
+            if not live:
+                return False, 0, False
+            # a (re)started emulator joins the streams where they are now
+            self.tick = self.start_tick = max(i.first_tick for i in live)
+        need = self.tick + c.block
+        if all(i.ended for i in self.inputs) and len(live) == len(self.inputs):
+            last = max(i.end_tick for i in self.inputs)
+            n = min(c.block, last - self.tick)
+            if n <= 0:
+                return True, 0, True
+            return not self._need_poses((self.tick + n) / c.rate_hz), n, last <= self.tick + n
+        have = [i.end_tick is not None and (i.end_tick >= need or i.ended) for i in self.inputs]
+        if c.clock == "lockstep":
+            return all(have) and not self._need_poses(need / c.rate_hz), c.block, False
+        if all(have):
+            return True, c.block, False
+        if any(have) and waited_s >= c.slack_s:
+            return True, c.block, False
+        return False, 0, False
+
+    def step(self, n: int, eob: bool) -> None:
+        """Process and send one block of *n* samples at ``self.tick``."""
+        c = self.config
+        t0 = self.tick
+        xs = []
+        for inp in self.inputs:
+            if c.clock == "realtime" and inp.end_tick is not None and inp.end_tick < t0 + n and not inp.ended:
+                self.late_samples += t0 + n - max(inp.end_tick, t0)
+            xs.append(inp.take(t0, n))
+        freq = next((i.center_freq_hz for i in self.inputs if i.center_freq_hz is not None), 0.0)
+        t0_s, t1_s = t0 / c.rate_hz, (t0 + n) / c.rate_hz
+        for j, out in enumerate(self.outputs):
+            track = self.tracks[c.rxs[j].name]
+            p0, p1 = track.at(t0_s), track.at(t1_s)
+            t = time.perf_counter()
+            y = self.links[j][0].apply_iq(xs[0], p0, p1)
+            for i in range(1, len(xs)):
+                y += self.links[j][i].apply_iq(xs[i], p0, p1)
+            self.busy_s += time.perf_counter() - t  # channel work only (not waiting, not pacing)
+            out.send(y, t0, freq, eob=eob)
+        for track in self._vehicle_tracks.values():
+            track.forget_before(t0_s)
+        self.tick = t0 + n
+        self.blocks += 1
+
+    def run(self) -> int:
+        """Run until every transmitter has ended (EOB), ``max_seconds`` of samples, or a stop signal."""
+        c = self.config
+        waiting_since = time.monotonic()
+        last_wait_log = waiting_since
+        while not self.stopping:
+            self._service(0)
+            ready, n, eob = self._ready(time.monotonic() - waiting_since)
+            if ready:
+                if self.start_tick is not None and (self.tick - self.start_tick) / c.rate_hz >= c.max_seconds:
+                    break
+                if n == 0:
+                    self.finished = True
+                    break
+                self.step(n, eob)
+                waiting_since = time.monotonic()
+                if eob:
+                    self.finished = True
+                    break
+            else:
+                self._service(20)
+                now = time.monotonic()
+                if now - last_wait_log > 10.0:
+                    last_wait_log = now
+                    self.pose_waits += 1
+                    log.info("waiting at tick %s: inputs %s, poses %s", self.tick,
+                             {i.name: i.end_tick for i in self.inputs},
+                             {v: t.horizon_s for v, t in self._vehicle_tracks.items()})
+            if time.monotonic() - self._last_stats >= 1.0:
+                self.write_stats()
+        self.write_stats()
+        return 0
+
+    # ---- counters -------------------------------------------------------------------------
+    def stats(self) -> dict:
+        """Every counter, JSON-ready."""
+        c = self.config
+        return {
+            "clock": c.clock, "rate_hz": c.rate_hz, "block": c.block, "seed": c.seed, "profile": c.profile.name,
+            "pid": os.getpid(), "tick": self.tick, "start_tick": self.start_tick, "blocks": self.blocks,
+            "finished": self.finished, "late_samples": self.late_samples, "busy_s": round(self.busy_s, 6),
+            "wall_s": round(time.monotonic() - self._started_wall, 6),
+            "tx": {i.name: {**dataclasses.asdict(i.stats), "bad_frames": i.receiver.stats.bad_frames,
+                            "end_tick": i.end_tick} for i in self.inputs},
+            "rx": {o.name: {**dataclasses.asdict(o.stats), "bad_frames": o.sender.stats.bad_frames,
+                            "detached": o.detached} for o in self.outputs},
+            "poses": dataclasses.asdict(self.poses.stats) if self.poses is not None else None,
+        }
+
+    def write_stats(self) -> None:
+        self._last_stats = time.monotonic()
+        path = self.config.stats_path
+        if path is None:
+            return
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(self.stats(), indent=1))
+        os.replace(tmp, path)
+
+    def close(self) -> None:
+        for thing in reversed(self._opened):
+            try:
+                thing.close()
+            except Exception:  # noqa: BLE001 - closing must not mask the real error
+                log.exception("closing %s", thing)
+        self._opened.clear()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``foxhunt channel serve``."""
+    ap = argparse.ArgumentParser(prog="foxhunt channel serve", description=(
+        "The channel emulator process between vusrp endpoints: N transmitters x M receivers, "
+        "poses over ZeroMQ, lockstep or realtime."))
+    ap.add_argument("--profile", default="free", help="profile name or TOML path (default free)")
+    ap.add_argument("--tx", action="append", default=[], metavar="SPEC", required=True,
+                    help="a transmitter: name=N,addr=ADDR[,east=E,north=N,up=U] (the TX binds ADDR); repeat")
+    ap.add_argument("--rx", action="append", default=[], metavar="SPEC", required=True,
+                    help="a receiver: name=N,addr=ADDR[,vehicle=V,east=..,north=..,up=..] (the emulator "
+                         "binds ADDR); repeat")
+    ap.add_argument("--poses", default="", metavar="ADDR", help="vehicle poses (JSON messages) on this address")
+    ap.add_argument("--poses-pattern", choices=("pull", "sub"), default="pull",
+                    help="pull: bind a PULL socket (default); sub: connect a SUB socket to a vehicle's PUB")
+    ap.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--seed", type=int, default=0, help="seed of every link realisation (default 0)")
+    ap.add_argument("--rate", type=float, default=2e6, help="sample rate in Hz (default 2e6)")
+    ap.add_argument("--block", type=int, default=16384, help="samples per processing block (default 16384)")
+    ap.add_argument("--rx-timeout", type=float, default=5.0,
+                    help="lockstep: seconds without credit before a receiver is detached (default 5)")
+    ap.add_argument("--slack", type=float, default=0.2,
+                    help="realtime: seconds a late transmitter is waited for (default 0.2)")
+    ap.add_argument("--window", type=int, default=1 << 20, help="credit window per transmitter, samples")
+    ap.add_argument("--max-seconds", type=float, default=math.inf, help="stop after this many seconds of samples")
+    ap.add_argument("--stats", type=Path, default=None, metavar="FILE", help="write counters (JSON) here")
+    ap.add_argument("--curve", default="", metavar="DIR", help="CURVE keys (python -m vusrp keys DIR)")
+    ap.add_argument("--allow-wildcard", action="store_true", help="permit binding every interface")
+    ap.add_argument("--json", action="store_true", help="print the final counters as JSON on stdout")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    return ap
+
+
+def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
+    """Validate the command line into an ``EmulatorConfig`` (raises ``ConfigError``)."""
+    txs = [parse_endpoint_spec(s, "tx") for s in args.tx]
+    rxs = [parse_endpoint_spec(s, "rx") for s in args.rx]
+    return EmulatorConfig(profile=load_profile(args.profile), txs=txs, rxs=rxs, clock=args.clock, seed=args.seed,
+                          rate_hz=args.rate, block=args.block, poses_addr=args.poses,
+                          poses_pattern=args.poses_pattern, rx_timeout_s=args.rx_timeout, slack_s=args.slack,
+                          window=args.window, stats_path=args.stats, curve_dir=args.curve,
+                          allow_wildcard=args.allow_wildcard, max_seconds=args.max_seconds)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``foxhunt channel serve``: run the emulator process; return the exit status."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s channel %(levelname)s %(message)s", stream=sys.stderr)
+    from vusrp.errors import VusrpError
+
+    try:
+        emulator = Emulator(config_from_args(args))
+    except (ChannelError, VusrpError, zmq.ZMQError) as exc:
+        print(f"foxhunt channel serve: error: {exc}", file=sys.stderr)
+        return 2
+
+    def stop(signum, frame):  # noqa: ARG001 - signal handler signature
+        emulator.stopping = True
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        status = emulator.run()
+    except (ChannelError, VusrpError) as exc:
+        print(f"foxhunt channel serve: error: {exc}", file=sys.stderr)
+        status = 1
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        final = emulator.stats()
+        emulator.write_stats()
+        emulator.close()
+    if args.json:
+        print(json.dumps(final))
+    drops = sum(r["dropped_samples"] for r in final["rx"].values())
+    lost = sum(t["lost_samples"] for t in final["tx"].values())
+    print(f"foxhunt channel serve: {final['blocks']} blocks, {lost} samples lost upstream, {drops} dropped "
+          f"towards receivers, {final['late_samples']} late", file=sys.stderr)
+    return status
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

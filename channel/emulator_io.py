@@ -1,0 +1,194 @@
+"""The channel emulator's stream ends: one buffered input per transmitter, one output per receiver.
+
+``TxInput`` wraps a vusrp ``StreamReceiver`` (it connects to the transmitter's bound
+address) and keeps the received samples on the transmitter's own timeline (the frames'
+``time_ticks``): a forward time jump without loss is silence (zeros), a loss (``GAP`` or a
+sequence jump) is zeros *and* counted, a step back in time is a new transmitter process.
+
+``RxOutput`` wraps a vusrp ``StreamSender`` (it binds the address the receiver connects to).
+In lockstep a receiver that grants no credit for ``timeout_s`` is *detached*: its samples are
+dropped and counted, so a dead receiver never stops the transmitters; when it grants credit
+again the next frame carries ``GAP`` with the exact number of samples it missed.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import zmq
+
+from vusrp.endpoint import EndpointOptions, StreamReceiver, StreamSender
+from vusrp.frontend import fc32_from_sc16
+from vusrp.wire import Flag, Format
+
+__all__ = ["TxInput", "RxOutput", "TxInputStats", "RxOutputStats"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TxInputStats:
+    """Counters of one transmitter input (samples are exact)."""
+
+    frames: int = 0
+    samples: int = 0
+    lost_samples: int = 0  # announced by the transmitter (GAP) or inferred from a sequence jump
+    silence_samples: int = 0  # time jumps without loss
+    resyncs: int = 0  # time went backwards: a new transmitter process
+    rate_mismatch: int = 0  # frames at another rate than the emulator's, dropped
+
+
+class TxInput:
+    """Samples from one transmitter, addressable by tick."""
+
+    def __init__(self, name: str, addr: str, options: EndpointOptions, rate_hz: float, window: int) -> None:
+        self.name = name
+        self.addr = addr
+        self.rate_hz = float(rate_hz)
+        self.receiver = StreamReceiver(addr, options, window=window)
+        self.receiver.start()
+        self.stats = TxInputStats()
+        self._chunks: collections.deque[tuple[int, np.ndarray]] = collections.deque()
+        self.first_tick: int | None = None
+        self.end_tick: int | None = None  # tick after the last buffered sample
+        self.ended = False  # EOB seen
+        self.center_freq_hz: float | None = None
+        self._last_seq: int | None = None
+
+    @property
+    def socket(self):
+        return self.receiver.socket
+
+    def poll(self) -> int:
+        """Take every frame queued now; return the number of frames taken."""
+        taken = 0
+        while True:
+            got = self.receiver.recv_frame(0.0)
+            if got is None:
+                return taken
+            header, raw = got
+            taken += 1
+            if header.rate_hz != self.rate_hz:
+                self.stats.rate_mismatch += 1
+                log.warning("TX %s: frame at %g Hz, the emulator runs at %g Hz; dropped", self.name,
+                            header.rate_hz, self.rate_hz)
+                continue
+            x = fc32_from_sc16(raw) if header.fmt == Format.SC16 else np.array(raw, dtype=np.complex64)
+            seq_jump = self._last_seq is not None and header.seq != self._last_seq + 1
+            self._last_seq = header.seq
+            tick = header.time_ticks
+            self.center_freq_hz = header.center_freq_hz
+            if self.end_tick is None:
+                self.first_tick = tick
+            elif tick > self.end_tick:
+                jump = tick - self.end_tick
+                if header.flags & Flag.GAP or seq_jump:
+                    self.stats.lost_samples += jump
+                    log.warning("TX %s: %d samples lost upstream before tick %d", self.name, jump, tick)
+                else:
+                    self.stats.silence_samples += jump
+                self._chunks.append((self.end_tick, np.zeros(jump, np.complex64)))
+            elif tick < self.end_tick:
+                skip = self.end_tick - tick
+                if skip >= x.size:
+                    self.stats.resyncs += 1
+                    log.warning("TX %s: time went back to tick %d (a restarted transmitter?); skipping",
+                                self.name, tick)
+                    continue
+                x, tick = x[skip:], self.end_tick
+            if header.flags & Flag.SOB:
+                self.ended = False
+            if header.flags & Flag.EOB:
+                self.ended = True
+            self.stats.frames += 1
+            self.stats.samples += x.size
+            if x.size:
+                self._chunks.append((tick, x))
+            self.end_tick = tick + x.size
+
+    def take(self, t0: int, n: int) -> np.ndarray:
+        """Samples ``[t0, t0 + n)`` (zeros where there are none); forgets everything before ``t0 + n``."""
+        out = np.zeros(n, np.complex64)
+        t1 = t0 + n
+        while self._chunks:
+            tick, x = self._chunks[0]
+            end = tick + x.size
+            lo, hi = max(tick, t0), min(end, t1)
+            if hi > lo:
+                out[lo - t0:hi - t0] = x[lo - tick:hi - tick]
+            if end <= t1:
+                self._chunks.popleft()
+            else:
+                if tick < t1:
+                    self._chunks[0] = (t1, x[t1 - tick:])
+                break
+        return out
+
+    def close(self) -> None:
+        self.receiver.close(0)
+
+
+@dataclass
+class RxOutputStats:
+    """Counters of one receiver output (samples are exact)."""
+
+    frames: int = 0
+    samples: int = 0
+    dropped_samples: int = 0  # lockstep: while the receiver granted no credit; realtime: at the HWM
+    detaches: int = 0
+
+
+class RxOutput:
+    """The summed channel output towards one receiver."""
+
+    def __init__(self, name: str, addr: str, options: EndpointOptions, rate_hz: float, spp: int,
+                 timeout_s: float) -> None:
+        self.name = name
+        self.addr = addr
+        self.timeout_s = float(timeout_s)
+        self.sender = StreamSender(addr, options, rate_hz=rate_hz, spp=spp)
+        # A DEALER with no peer blocks in send: bound it, so a dead receiver cannot stop the emulator.
+        self.sender.socket.sndtimeo = max(1, int(self.timeout_s * 1000))
+        self.stats = RxOutputStats()
+        self.detached = False
+        self._missed = 0
+
+    def send(self, y: np.ndarray, t0: int, center_freq_hz: float, *, eob: bool = False) -> None:
+        """Send one block at tick *t0*; never blocks longer than ``timeout_s``."""
+        s = self.sender
+        s.center_freq_hz = center_freq_hz
+        if s.realtime:
+            before = s.stats.lost_samples
+            s.send(y, time_ticks=t0, eob=eob, owned=True)
+            self.stats.dropped_samples += s.stats.lost_samples - before
+            self.stats.samples += y.size
+            return
+        if self.detached:
+            if s.wait_credit(0.0) == 0:
+                self._missed += y.size
+                self.stats.dropped_samples += y.size
+                return
+            log.warning("RX %s: attached again after %d dropped samples", self.name, self._missed)
+            # the next frame carries GAP with the exact count (vusrp keeps it as _pending_lost)
+            s._pending_lost += self._missed
+            self._missed = 0
+            self.detached = False
+        try:
+            sent = s.send(y, time_ticks=t0, eob=eob, owned=True, timeout_s=self.timeout_s)
+        except zmq.Again:  # credit left over from a receiver that is gone, and no peer to take it
+            s.credit = 0
+            sent = 0
+        self.stats.samples += sent
+        if sent < y.size:
+            self.detached = True
+            self.stats.detaches += 1
+            self._missed = y.size - sent
+            self.stats.dropped_samples += self._missed
+            log.warning("RX %s: no credit for %.1f s; detached (its samples are dropped and counted)", self.name,
+                        self.timeout_s)
+
+    def close(self) -> None:
+        self.sender.close(200)

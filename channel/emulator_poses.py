@@ -1,0 +1,239 @@
+"""Vehicle poses for the channel emulator: bounded JSON messages over ZeroMQ, kept as tracks.
+
+A pose message is one ZeroMQ frame holding a JSON object (UTF-8, at most ``MAX_POSE_BYTES``)::
+
+    {"vehicle": "uav1", "t_s": 12.3, "east_m": 10.0, "north_m": -4.0, "up_m": 40.0,
+     "roll_deg": 0.0, "pitch_deg": -3.0, "yaw_deg": 90.0, "ve_mps": 5.0, "vn_mps": 0.0, "vu_mps": 0.0}
+
+``t_s`` is the vehicle time, the same timeline as the sample streams (ticks / rate). Optional
+``"final": true`` says the vehicle will send nothing more (its last pose holds from then on).
+Every field is validated; a bad message is counted, logged and skipped, never fatal.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import logging
+import math
+from dataclasses import dataclass, field, replace
+
+import zmq
+
+from .errors import InputError
+from .geometry import Pose, interpolate_pose
+
+__all__ = ["MAX_POSE_BYTES", "MAX_TRACK_POSES", "PoseStats", "PoseTrackBuffer", "PoseInput", "parse_pose_message",
+           "pose_message"]
+
+log = logging.getLogger(__name__)
+
+MAX_POSE_BYTES = 4096  # a pose is ~250 bytes of JSON; libzmq drops larger messages (ZMQ_MAXMSGSIZE)
+MAX_TRACK_POSES = 100_000  # per vehicle; the oldest beyond the interpolation point are forgotten first
+_REQUIRED = ("t_s", "east_m", "north_m", "up_m")
+_OPTIONAL = ("roll_deg", "pitch_deg", "yaw_deg", "ve_mps", "vn_mps", "vu_mps")
+_KNOWN = set(_REQUIRED) | set(_OPTIONAL) | {"vehicle", "final"}
+_LIMIT_M = 1e6  # positions beyond 1000 km are not a field
+_LIMIT_DEG = 1e4
+_LIMIT_MPS = 1e3
+
+
+def pose_message(vehicle: str, pose: Pose, final: bool = False) -> bytes:
+    """Encode *pose* of *vehicle* as a pose message (what a vehicle node sends)."""
+    msg = {"vehicle": vehicle, "t_s": pose.t_s, "east_m": pose.east_m, "north_m": pose.north_m, "up_m": pose.up_m,
+           "roll_deg": pose.roll_deg, "pitch_deg": pose.pitch_deg, "yaw_deg": pose.yaw_deg,
+           "ve_mps": pose.ve_mps, "vn_mps": pose.vn_mps, "vu_mps": pose.vu_mps}
+    if final:
+        msg["final"] = True
+    return json.dumps(msg, allow_nan=False).encode()
+
+
+def parse_pose_message(raw: bytes) -> tuple[str, Pose, bool]:
+    """Decode and validate one pose message; return ``(vehicle, pose, final)``.
+
+    Raises
+    ------
+    InputError
+        Naming the field: too large, not JSON, not an object, unknown or missing keys, a
+        non-finite or out-of-range number.
+    """
+    if len(raw) > MAX_POSE_BYTES:
+        raise InputError(f"pose message of {len(raw)} bytes exceeds {MAX_POSE_BYTES}")
+    try:
+        msg = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise InputError(f"pose message is not JSON: {exc}") from exc
+    if not isinstance(msg, dict):
+        raise InputError(f"pose message must be a JSON object, got {type(msg).__name__}")
+    unknown = set(msg) - _KNOWN
+    if unknown:
+        raise InputError(f"pose message: unknown keys {sorted(unknown)}")
+    vehicle = msg.get("vehicle")
+    if not isinstance(vehicle, str) or not 0 < len(vehicle) <= 64:
+        raise InputError("pose message: 'vehicle' must be a name of 1-64 characters")
+    values = {}
+    for key in _REQUIRED + _OPTIONAL:
+        if key not in msg:
+            if key in _REQUIRED:
+                raise InputError(f"pose message: '{key}' is missing")
+            continue
+        v = msg[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(f"pose message: '{key}'={v!r} must be a finite number")
+        limit = _LIMIT_M if key.endswith("_m") or key == "t_s" else _LIMIT_DEG if key.endswith("_deg") else _LIMIT_MPS
+        if key == "t_s" and not 0.0 <= v <= 1e7:
+            raise InputError(f"pose message: 't_s'={v!r} must be within [0, 1e7]")
+        if abs(v) > limit:
+            raise InputError(f"pose message: '{key}'={v!r} is out of range (|x| <= {limit:g})")
+        values[key] = float(v)
+    final = msg.get("final", False)
+    if not isinstance(final, bool):
+        raise InputError("pose message: 'final' must be true or false")
+    return vehicle, Pose(**values), final
+
+
+@dataclass
+class PoseTrackBuffer:
+    """The received poses of one vehicle, interpolated in time (held beyond both ends)."""
+
+    initial: Pose
+    final: bool = False
+    times: list[float] = field(default_factory=list)
+    poses: list[Pose] = field(default_factory=list)
+
+    def add(self, pose: Pose) -> bool:
+        """Append a pose; False (ignored) when it is older than the last one."""
+        if self.times and pose.t_s < self.times[-1]:
+            return False
+        self.times.append(pose.t_s)
+        self.poses.append(pose)
+        if len(self.times) > MAX_TRACK_POSES:
+            del self.times[: MAX_TRACK_POSES // 2]
+            del self.poses[: MAX_TRACK_POSES // 2]
+        return True
+
+    @property
+    def horizon_s(self) -> float:
+        """Latest time the track covers (infinite once final or never moving)."""
+        if self.final:
+            return math.inf
+        return self.times[-1] if self.times else -math.inf
+
+    def at(self, t_s: float) -> Pose:
+        """The pose at *t_s* (linear interpolation, angles the short way)."""
+        if not self.times:
+            return replace(self.initial, t_s=t_s)
+        i = bisect.bisect_right(self.times, t_s)
+        if i == 0:
+            p = self.poses[0]
+        elif i == len(self.times):
+            p = self.poses[-1]
+        else:
+            return interpolate_pose(self.poses[i - 1], self.poses[i], t_s)
+        return replace(p, t_s=t_s)  # held, not dead-reckoned: a lockstep run must not guess
+
+    def forget_before(self, t_s: float) -> None:
+        """Drop poses no longer needed for interpolation at times >= *t_s*."""
+        i = bisect.bisect_right(self.times, t_s) - 1
+        if i > 0:
+            del self.times[:i]
+            del self.poses[:i]
+
+
+@dataclass
+class PoseStats:
+    """Counters of the pose input."""
+
+    received: int = 0
+    bad: int = 0
+    stale: int = 0
+    unknown_vehicle: int = 0
+    last_error: str = ""
+
+
+class PoseInput:
+    """A PULL (bind) or SUB (connect) socket that feeds ``PoseTrackBuffer`` per vehicle.
+
+    Parameters
+    ----------
+    addr : str
+        ZeroMQ endpoint; ``pull`` binds it (loopback unless *allow_wildcard*), ``sub`` connects.
+    pattern : str
+        ``pull`` or ``sub``.
+    tracks : dict
+        Vehicle name -> its track buffer (messages for other vehicles are counted and skipped).
+    """
+
+    def __init__(self, addr: str, pattern: str, tracks: dict[str, PoseTrackBuffer], *,
+                 allow_wildcard: bool = False, curve=None) -> None:
+        from vusrp.security import check_bind_address
+
+        if pattern not in ("pull", "sub"):
+            raise InputError(f"pose pattern {pattern!r} must be pull or sub")
+        self.tracks = tracks
+        self.stats = PoseStats()
+        self.addr = addr
+        self._auth = None
+        self.context = zmq.Context()
+        sock = self.context.socket(zmq.PULL if pattern == "pull" else zmq.SUB)
+        sock.linger = 0
+        sock.setsockopt(zmq.MAXMSGSIZE, MAX_POSE_BYTES)
+        sock.rcvhwm = 10000
+        try:
+            if pattern == "pull":
+                if curve is not None:
+                    self._auth = curve.configure_server(sock)
+                check_bind_address(addr, allow_wildcard)
+                sock.bind(addr)
+            else:
+                if curve is not None:
+                    curve.configure_client(sock)
+                sock.setsockopt(zmq.SUBSCRIBE, b"")
+                sock.connect(addr)
+        except (zmq.ZMQError, Exception):
+            sock.close(0)
+            if self._auth is not None:
+                self._auth.stop()
+            self.context.term()
+            raise
+        self.socket = sock
+
+    def _bad(self, what: str) -> None:
+        self.stats.bad += 1
+        self.stats.last_error = what
+        log.warning("poses %s: dropped a bad message (%s); %d so far", self.addr, what, self.stats.bad)
+
+    def drain(self) -> int:
+        """Read every queued message; return how many were accepted."""
+        accepted = 0
+        while True:
+            try:
+                parts = self.socket.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                return accepted
+            if len(parts) != 1:
+                self._bad(f"{len(parts)} parts, expected 1")
+                continue
+            try:
+                vehicle, pose, final = parse_pose_message(parts[0])
+            except InputError as exc:
+                self._bad(str(exc))
+                continue
+            track = self.tracks.get(vehicle)
+            if track is None:
+                self.stats.unknown_vehicle += 1
+                continue
+            if not track.add(pose):
+                self.stats.stale += 1
+                continue
+            track.final = track.final or final
+            self.stats.received += 1
+            accepted += 1
+
+    def close(self) -> None:
+        """Close the socket."""
+        if not self.socket.closed:
+            self.socket.close(0)
+            if self._auth is not None:
+                self._auth.stop()
+            self.context.term()

@@ -1,0 +1,322 @@
+"""``foxhunt bench``: sounder throughput against baselines measured in the same run, on the same input.
+
+What is measured (million complex samples per second of 2 MS/s input, best of ``--repeats``):
+
+* ``rx_fast_msps``: :class:`sounder.rx_fast.FastReceiver` while tracking (steady state: the
+  receiver acquires on the first periods, untimed, then the rest is fed in ``--chunk`` chunks).
+* ``rx_fast_search_ms_per_period``: the same receiver acquiring on noise alone (one search task
+  per period), in milliseconds per 32.76 ms period.
+* ``rx_aerpaw_msps``: :class:`sounder.rx_aerpaw.AerpawReceiver` (the faithful chain).
+* ``tx_msps``: :class:`sounder.tx.Transmitter` producing the waveform.
+* ``scipy_baseline_msps``: the textbook receiver written with ``scipy.signal.oaconvolve``: RRC
+  matched filter, keep one sample in 16, correlate with the sequence, per-period peak.
+* ``gr_aerpaw_msps`` (when Debian's GNU Radio is installed, unless ``--no-gr``): AERPAW's GNU Radio
+  receiver flowgraph (FLL band-edge, RRC, keep-one-in-16, Costas, FFT correlator) run as a
+  separate process on the same samples, timed around ``top_block.run()`` only. The per-period
+  Python roll/formula block of the original is left out, which can only flatter GNU Radio.
+
+The input is the default waveform with a 1.5 kHz carrier offset and AWGN at Es/N0 = 20 dB (every
+receiver locks on it), seeded. The machine's load average is recorded with the numbers: on a
+shared 2-core machine, run it a few times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .config import SounderConfig
+
+__all__ = ["BenchInput", "main", "make_input", "run_benchmarks", "scipy_baseline"]
+
+GR_PYTHON = os.environ.get("FOXHUNT_GR_PYTHON", "/usr/bin/python3")
+
+_GR_SCRIPT = textwrap.dedent('''
+    import os, sys, time
+    import numpy as np
+    from gnuradio import gr, blocks, digital, filter as grfilter
+    from gnuradio.filter import firdes
+    path, chips_path, sps, fs, rolloff, ntaps = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), \\
+        float(sys.argv[5]), int(sys.argv[6])
+    chips = np.fromfile(chips_path, dtype=np.float32)
+    tb = gr.top_block()
+    src = blocks.file_source(gr.sizeof_gr_complex, path, False)
+    fll = digital.fll_band_edge_cc(sps, rolloff, 33, 2 * np.pi / sps / 100)
+    rrc = grfilter.fir_filter_ccf(1, firdes.root_raised_cosine(1.0, fs, fs / sps, rolloff, ntaps))
+    keep = blocks.keep_one_in_n(gr.sizeof_gr_complex, sps)
+    costas = digital.costas_loop_cc(0.5, 2)
+    corr = grfilter.fft_filter_ccc(1, [complex(c) for c in chips[::-1]])
+    s2v = blocks.stream_to_vector(gr.sizeof_gr_complex, len(chips))
+    sink = blocks.null_sink(gr.sizeof_gr_complex * len(chips))
+    tb.connect(src, fll, rrc, keep, costas, corr, s2v, sink)
+    t0 = time.perf_counter()
+    tb.run()
+    dt = time.perf_counter() - t0
+    print(os.path.getsize(path) // 8, dt)
+''')
+
+
+class BenchInput:
+    """The shared input: ``iq`` (complex64), its ``config``, and ``warm`` (samples acquired untimed)."""
+
+    def __init__(self, config: SounderConfig, iq: np.ndarray, warm: int) -> None:
+        self.config = config
+        self.iq = iq
+        self.warm = warm
+
+
+def make_input(seconds: float, *, config: SounderConfig = SounderConfig(), cfo_hz: float = 1500.0,
+               esn0_db: float = 20.0, seed: int = 2023) -> BenchInput:
+    """*seconds* of the received waveform (carrier offset, AWGN at *esn0_db*), whole periods."""
+    from .tx import waveform_period
+
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"seconds={seconds!r} must be positive")
+    p = config.period_samples
+    warm_periods = 4
+    n_periods = max(int(round(seconds * config.sample_rate_hz / p)), 2) + warm_periods
+    wave = waveform_period(config)
+    x = np.tile(wave, n_periods)
+    rng = np.random.default_rng(seed)
+    n = np.arange(x.size)
+    x = x * np.exp(2j * np.pi * cfo_hz * n / config.sample_rate_hz)
+    sigma2 = float(np.mean(np.abs(wave) ** 2)) * config.sps / 10 ** (esn0_db / 10)
+    x = x + np.sqrt(sigma2 / 2) * (rng.standard_normal(x.size) + 1j * rng.standard_normal(x.size))
+    iq = np.ascontiguousarray(x, dtype=np.complex64)
+    iq.sum()  # touch every page before anything is timed
+    return BenchInput(config, iq, warm_periods * p)
+
+
+def _best(fn: Callable[[], float], repeats: int) -> float:
+    """The smallest of *repeats* timings (``fn`` returns seconds)."""
+    return min(fn() for _ in range(max(1, repeats)))
+
+
+def _time_rx_fast(inp: BenchInput, chunk: int) -> float:
+    from .rx_fast import FastReceiver
+
+    rx = FastReceiver(inp.config)
+    rx.process(inp.iq[: inp.warm])
+    if rx.state != "track":
+        raise RuntimeError("benchmark input did not acquire: check the input generator")
+    body = inp.iq[inp.warm:]
+    t0 = time.perf_counter()
+    for i in range(0, body.size, chunk):
+        rx.process(body[i: i + chunk])
+    return time.perf_counter() - t0
+
+
+def _time_search(config: SounderConfig, periods: int) -> float:
+    """Seconds per period of acquisition on noise alone."""
+    from .rx_fast import FastReceiver
+
+    rng = np.random.default_rng(7)
+    n = (periods + 2) * config.period_samples
+    noise = (0.05 * (rng.standard_normal(n) + 1j * rng.standard_normal(n))).astype(np.complex64)
+    rx = FastReceiver(config)
+    rx.process(noise[: config.period_samples * 2])
+    t0 = time.perf_counter()
+    ms = rx.process(noise[config.period_samples * 2:])
+    dt = time.perf_counter() - t0
+    return dt / max(1, len(ms))
+
+
+def _time_rx_aerpaw(inp: BenchInput, chunk: int) -> float:
+    from .rx_aerpaw import AerpawReceiver
+
+    rx = AerpawReceiver(inp.config)
+    rx.process(inp.iq[: inp.config.period_samples])
+    body = inp.iq[inp.warm:]
+    t0 = time.perf_counter()
+    for i in range(0, body.size, chunk):
+        rx.process(body[i: i + chunk])
+    return time.perf_counter() - t0
+
+
+def _time_tx(config: SounderConfig, n: int, chunk: int) -> float:
+    from .tx import Transmitter
+
+    tx = Transmitter(config)
+    tx.generate(chunk)
+    t0 = time.perf_counter()
+    done = 0
+    while done < n:
+        tx.generate(min(chunk, n - done))
+        done += chunk
+    return time.perf_counter() - t0
+
+
+def scipy_baseline(iq: np.ndarray, config: SounderConfig = SounderConfig()) -> np.ndarray:
+    """The textbook correlating receiver with ``scipy.signal.oaconvolve``: per-period peak |c|.
+
+    RRC matched filter at the full rate, keep one sample per chip, correlate with the sequence,
+    take each period's largest magnitude. No carrier or timing recovery: a throughput baseline.
+    """
+    from scipy.signal import oaconvolve
+
+    from .rrc import rrc_taps
+
+    taps = rrc_taps(1.0, config.sample_rate_hz, config.chip_rate_hz, config.rolloff, config.ntaps).astype(np.float32)
+    y = oaconvolve(iq, taps, mode="full")[taps.size - 1:: config.sps]
+    chips = config.chips().astype(np.float32)
+    c = oaconvolve(y, chips[::-1], mode="full")[chips.size - 1:]
+    n = (c.size // chips.size) * chips.size
+    return np.abs(c[:n]).reshape(-1, chips.size).max(axis=1)
+
+
+def _time_scipy(inp: BenchInput) -> float:
+    body = inp.iq[inp.warm:]
+    t0 = time.perf_counter()
+    scipy_baseline(body, inp.config)
+    return time.perf_counter() - t0
+
+
+def gr_available() -> bool:
+    """Whether Debian's GNU Radio can be run as the benchmark peer."""
+    if not Path(GR_PYTHON).exists():
+        return False
+    proc = subprocess.run([GR_PYTHON, "-c", "from gnuradio import gr, blocks, digital, filter"],
+                          capture_output=True, text=True, timeout=120, env=_gr_env())
+    return proc.returncode == 0
+
+
+def _gr_env() -> dict:
+    return {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
+
+
+def _time_gr(inp: BenchInput) -> float:
+    """Seconds GNU Radio's AERPAW flowgraph takes over the input (inside the flowgraph only)."""
+    cfg = inp.config
+    tmp = Path(tempfile.mkdtemp(prefix="foxhunt-bench-"))
+    try:
+        data = tmp / "in.cf32"
+        chips = tmp / "chips.f32"
+        inp.iq[inp.warm:].tofile(data)
+        cfg.chips().astype(np.float32).tofile(chips)
+        proc = subprocess.run(
+            [GR_PYTHON, "-c", _GR_SCRIPT, str(data), str(chips), str(cfg.sps), repr(cfg.sample_rate_hz),
+             repr(cfg.rolloff), str(cfg.ntaps)],
+            capture_output=True, text=True, timeout=600, env=_gr_env())
+        if proc.returncode != 0:
+            raise RuntimeError(f"GNU Radio flowgraph failed: {proc.stderr.strip()[-500:]}")
+        _, seconds = proc.stdout.split()[-2:]
+        return float(seconds)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def run_benchmarks(*, quick: bool = False, seconds: float | None = None, repeats: int | None = None,
+                   chunk: int = 1 << 20, with_gr: bool = True, progress: bool = False) -> dict:
+    """Measure everything and return the results (what ``foxhunt bench --json`` prints)."""
+    seconds = (2.0 if quick else 8.0) if seconds is None else float(seconds)
+    repeats = (2 if quick else 4) if repeats is None else int(repeats)
+    inp = make_input(seconds)
+    n = inp.iq.size - inp.warm
+    cfg = inp.config
+    steps: list[tuple[str, Callable[[], float]]] = [
+        ("rx_fast", lambda: _best(lambda: _time_rx_fast(inp, chunk), repeats)),
+        ("rx_fast_search", lambda: _time_search(cfg, 4 if quick else 8)),
+        ("rx_aerpaw", lambda: _best(lambda: _time_rx_aerpaw(inp, chunk), max(1, repeats // 2))),
+        ("tx", lambda: _best(lambda: _time_tx(cfg, n, chunk), repeats)),
+        ("scipy_baseline", lambda: _best(lambda: _time_scipy(inp), max(1, repeats // 2))),
+    ]
+    gr_ok = with_gr and gr_available()
+    if gr_ok:
+        steps.append(("gr_aerpaw", lambda: _best(lambda: _time_gr(inp), max(1, repeats // 2))))
+    load_before = os.getloadavg()[0]
+    secs: dict[str, float] = {}
+    from rich.progress import Progress
+
+    with Progress(transient=True, disable=not progress) as bar:
+        task = bar.add_task("foxhunt bench", total=len(steps))
+        for name, fn in steps:
+            bar.update(task, description=f"bench {name}")
+            secs[name] = fn()
+            bar.advance(task)
+    msps = {name: n / s / 1e6 for name, s in secs.items() if name != "rx_fast_search"}
+    realtime = cfg.sample_rate_hz / 1e6
+    out: dict = {
+        "rx_fast_msps": msps["rx_fast"],
+        "rx_aerpaw_msps": msps["rx_aerpaw"],
+        "tx_msps": msps["tx"],
+        "scipy_baseline_msps": msps["scipy_baseline"],
+        "gr_aerpaw_msps": msps.get("gr_aerpaw"),
+        "rx_fast_search_ms_per_period": secs["rx_fast_search"] * 1e3,
+        "rx_fast_over_rx_aerpaw": msps["rx_fast"] / msps["rx_aerpaw"],
+        "rx_fast_over_scipy": msps["rx_fast"] / msps["scipy_baseline"],
+        "rx_aerpaw_over_scipy": msps["rx_aerpaw"] / msps["scipy_baseline"],
+        "rx_fast_over_gr": msps["rx_fast"] / msps["gr_aerpaw"] if gr_ok else None,
+        "rx_aerpaw_over_gr": msps["rx_aerpaw"] / msps["gr_aerpaw"] if gr_ok else None,
+        "rx_fast_realtime_factor": msps["rx_fast"] / realtime,
+        "input_seconds": n / cfg.sample_rate_hz,
+        "input_samples": n,
+        "repeats": repeats,
+        "chunk_samples": chunk,
+        "cpu_count": os.cpu_count(),
+        "load_avg_1min_before": load_before,
+        "load_avg_1min_after": os.getloadavg()[0],
+        "gnuradio": gr_ok,
+    }
+    return out
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="foxhunt bench", description=(
+        "Measure the sounder's throughput (fast receiver, faithful receiver, transmitter) against a "
+        "scipy.signal.oaconvolve baseline and, when installed, GNU Radio's AERPAW receiver, on the same input."))
+    p.add_argument("--quick", action="store_true", help="2 s of input and fewer repeats (about half a minute)")
+    p.add_argument("--seconds", type=float, default=None, help="seconds of 2 MS/s input (default 8, quick 2)")
+    p.add_argument("--repeats", type=int, default=None, help="timings per item, the best is kept (default 4)")
+    p.add_argument("--chunk", type=int, default=1 << 20, help="samples per process() call (default 2^20)")
+    p.add_argument("--no-gr", action="store_true", help="skip the GNU Radio flowgraph even if installed")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``foxhunt bench [--quick] [--json]``."""
+    args = _parser().parse_args(argv)
+    if args.chunk < 1 or (args.repeats is not None and args.repeats < 1) or \
+            (args.seconds is not None and not args.seconds > 0):
+        print("foxhunt bench: error: --chunk, --repeats and --seconds must be positive", file=sys.stderr)
+        return 2
+    res = run_benchmarks(quick=args.quick, seconds=args.seconds, repeats=args.repeats, chunk=args.chunk,
+                         with_gr=not args.no_gr, progress=sys.stderr.isatty() and not args.json)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"foxhunt sounder throughput ({res['input_seconds']:.1f} s of 2 MS/s input, "
+                        f"best of {res['repeats']}, load {res['load_avg_1min_before']:.1f})")
+    table.add_column("item")
+    table.add_column("MS/s", justify="right")
+    table.add_column("x real time", justify="right")
+    for key, label in [("rx_fast_msps", "fast receiver (tracking)"), ("rx_aerpaw_msps", "faithful receiver"),
+                       ("gr_aerpaw_msps", "GNU Radio AERPAW chain"), ("scipy_baseline_msps", "scipy oaconvolve"),
+                       ("tx_msps", "transmitter")]:
+        if res[key] is not None:
+            table.add_row(label, f"{res[key]:.1f}", f"{res[key] / 2.0:.1f}")
+    Console().print(table)
+    print(f"fast / faithful {res['rx_fast_over_rx_aerpaw']:.1f}x, fast / scipy {res['rx_fast_over_scipy']:.1f}x"
+          + (f", fast / GNU Radio {res['rx_fast_over_gr']:.1f}x, faithful / GNU Radio {res['rx_aerpaw_over_gr']:.1f}x"
+             if res["gnuradio"] else "")
+          + f"; acquisition {res['rx_fast_search_ms_per_period']:.1f} ms per 32.76 ms period")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,91 @@
+"""The two fidelities agree, and the estimator model is calibrated against the real receivers.
+
+Measurement fidelity (``Link.measure``) models the sounder's estimator; IQ fidelity
+(``Link.apply_iq``) feeds the real ``sounder.Receiver``. Tolerances are stated per test.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from channel import Link, Pose, load_profile
+from channel.estimator import REF_POWER_DB, estimate, iq_noise_to_bin_db
+
+sounder = pytest.importorskip("sounder")
+
+
+def _receiver(mode):
+    try:
+        return sounder.Receiver(mode=mode)
+    except (AttributeError, ImportError) as exc:  # pragma: no cover - while sounder is being written
+        pytest.skip(f"sounder.Receiver(mode={mode!r}) unavailable: {exc}")
+
+
+@pytest.mark.parametrize("mode", ["fast", "aerpaw"])
+def test_unattenuated_waveform_reads_37_8(mode):
+    x = sounder.Transmitter().generate(65520 * 4)
+    ms = _receiver(mode).process(x)[1:]
+    assert [round(m.power_db, 1) for m in ms] == [REF_POWER_DB] * len(ms)
+
+
+@pytest.mark.parametrize("mode", ["fast", "aerpaw"])
+def test_estimator_model_matches_receiver(mode):
+    """Median power within 1.0 dB and median quality within 2.5 dB of the real receiver, from a
+    clean signal to noise only (30 periods per level: the medians' sampling spread is ~0.3 dB)."""
+    rng = np.random.default_rng(5)
+    n = 65520 * 32
+    x = sounder.Transmitter().generate(n)
+    s2_db = -40.0
+    sigma = np.sqrt(10 ** (s2_db / 10) / 2)
+    for att_db in (20.0, 50.0, 60.0, 70.0, np.inf):
+        noise = sigma * (rng.standard_normal(n) + 1j * rng.standard_normal(n))
+        y = (x * (10 ** (-att_db / 20)) + noise).astype(np.complex64)
+        ms = _receiver(mode).process(y)[2:]
+        p = np.median([m.power_db for m in ms])
+        q = np.median([m.quality_db for m in ms])
+        mp, mq = estimate(np.full(4000, REF_POWER_DB - att_db), iq_noise_to_bin_db(s2_db), rng)
+        assert abs(np.median(mp) - p) < 1.0, (att_db, p, np.median(mp))
+        assert abs(np.median(mq) - q) < 2.5, (att_db, q, np.median(mq))
+
+
+def _flight(n_periods, period_s):
+    # 35 m up, passing 60-90 m east of the rover at 5 m/s, slightly pitched forward
+    return [Pose(t_s=(k + 1) * period_s, east_m=60.0 + 5.0 * (k + 1) * period_s, north_m=20.0, up_m=35.0,
+                 roll_deg=1.0, pitch_deg=-4.0, yaw_deg=90.0, ve_mps=5.0) for k in range(n_periods)]
+
+
+@pytest.mark.parametrize("level_db,mode", [(0.0, "fast"), (-38.0, "fast"), (0.0, "aerpaw")])
+def test_iq_and_measurement_fidelity_agree(level_db, mode):
+    """Same profile, same seed: median power within 0.5 dB, median quality within 1.5 dB and
+    quality distributions within a KS distance of 0.25 (160 periods; the 5 % critical value for
+    two samples of 160 is 0.15: the model's locked quality is a little narrower than the
+    receivers' when fading moves the correlation sidelobes within a period).
+
+    The weak case runs with the fast receiver only: AERPAW's flowgraph has no AGC, so its FLL and
+    Costas loop gains scale with the signal amplitude and a weak signal with tens of hertz of
+    Doppler loses lock inside the receiver, which the estimator model does not describe.
+    """
+    base = load_profile("testbed")
+    prof = base.replace(link={"tx_power_dbm": base.link.tx_power_dbm + level_db})
+    cfg = sounder.SounderConfig()
+    tx_pose = Pose(0.0, 0.0, 0.0, 1.5)
+    poses = _flight(160, cfg.period_s)
+    meas_link = Link(prof, tx_pose, np.random.default_rng(11))
+    iq_link = Link(prof, tx_pose, np.random.default_rng(11))
+    m = meas_link.measure_many(poses)
+    tx = sounder.Transmitter(cfg)
+    rx = _receiver(mode)
+    got = []
+    start = Pose(0.0, 60.0, 20.0, 35.0, 1.0, -4.0, 90.0, 5.0)
+    for pose in poses:
+        got.append(iq_link.apply_iq(tx.generate(cfg.period_samples), start, pose))
+        start = pose
+    got = rx.process(np.concatenate(got))  # the channel streams per period; the receiver gets it at once
+    p_iq = np.array([g.power_db for g in got[2:]])
+    q_iq = np.array([g.quality_db for g in got[2:]])
+    p_m, q_m = m["power_db"][2:], m["quality_db"][2:]
+    assert abs(np.median(p_iq) - np.median(p_m)) < 0.5
+    assert abs(np.median(q_iq) - np.median(q_m)) < 1.5
+    assert stats.ks_2samp(q_iq, q_m).statistic < 0.25

@@ -1,0 +1,90 @@
+"""Link: the realisation, measurement fidelity and IQ fidelity (public behaviour)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from channel import ConfigError, InputError, Link, Pose, load_profile
+from channel.estimator import REF_POWER_DB
+from channel.propagation import free_space_gain_db
+
+ROVER = Pose(0.0, 0.0, 0.0, 1.5)
+
+
+def test_free_profile_reads_free_space_exactly():
+    link = Link(load_profile("free"), ROVER, np.random.default_rng(0))
+    pose = Pose(1.0, 60.0, 80.0, 41.5)
+    st = link.state(pose)
+    assert st.distance_m == pytest.approx(np.sqrt(60 ** 2 + 80 ** 2 + 40 ** 2))
+    assert st.signal_db == pytest.approx(REF_POWER_DB + free_space_gain_db(st.distance_m, 3.4e9))
+    m = link.measure(pose)
+    assert m["power_db"] == pytest.approx(st.signal_db, abs=1e-6)
+    assert m["quality_db"] == pytest.approx(20 * np.log10(4095), abs=1e-6) and m["locked"]
+    # IQ: the gain is exactly the free-space amplitude
+    y = link.apply_iq(np.ones(1000, np.complex64), pose, pose.at(1.0 + 1000 / 2e6))
+    assert np.abs(y).mean() == pytest.approx(10 ** (free_space_gain_db(st.distance_m, 3.4e9) / 20), rel=1e-4)
+
+
+def test_seed_reproduces_and_seeds_differ():
+    prof = load_profile("testbed")
+    poses = [Pose(0.0328 * k, 50.0 + 0.3 * k, 30.0, 30.0, ve_mps=9.0) for k in range(1, 300)]
+    a = Link(prof, ROVER, np.random.default_rng(42)).measure_many(poses)
+    b = Link(prof, ROVER, np.random.default_rng(42)).measure_many(poses)
+    c = Link(prof, ROVER, np.random.default_rng(43)).measure_many(poses)
+    assert np.array_equal(a["power_db"], b["power_db"]) and np.array_equal(a["quality_db"], b["quality_db"])
+    assert not np.array_equal(a["power_db"], c["power_db"])
+    # measure() one period at a time gives the same geometry and signal as the batch
+    link = Link(prof, ROVER, np.random.default_rng(42))
+    singles = [link.state(p).signal_db for p in poses[:20]]
+    np.testing.assert_allclose(singles, a["signal_db"][:20], atol=1e-9)
+
+
+def test_testbed_overhead_null_and_low_elevation_loss():
+    """The fitted testbed has its strongest median signal at mid elevations (noiseless signal, 30 seeds)."""
+    prof = load_profile("testbed").replace(fading={"enabled": False}, dropout={"rate_hz": 0.0, "rate_per_mps": 0.0})
+
+    def median_signal(east, up):
+        vals = [Link(prof, ROVER, np.random.default_rng(s)).state(Pose(1.0, east, 0.0, up)).signal_db for s in range(30)]
+        return float(np.median(vals))
+
+    # same 3-D distance (~60 m) at 5, 40 and 88 degrees
+    low, mid, top = median_signal(59.8, 6.7), median_signal(46.0, 40.0), median_signal(2.1, 61.4)
+    assert mid > low + 5 and mid > top + 5
+
+
+def test_iq_chunked_equals_one_shot():
+    prof = load_profile("testbed").replace(impairments={"clock_ppm": 2.0, "cfo_hz": 150.0, "clip_level": 0.5})
+    rng = np.random.default_rng(9)
+    x = (0.3 * (rng.standard_normal(4 * 65536) + 1j * rng.standard_normal(4 * 65536))).astype(np.complex64)
+    start, end = Pose(0.0, 50.0, 0.0, 30.0, ve_mps=8.0), None
+    end = start.at(x.size / 2e6)
+    one = Link(prof, ROVER, np.random.default_rng(1)).apply_iq(x, start, end)
+    link = Link(prof, ROVER, np.random.default_rng(1))
+    parts, t = [], 0
+    for cut in (65536, 2 * 65536, 3 * 65536, 4 * 65536):  # chunk edges on the gain grid
+        parts.append(link.apply_iq(x[t:cut], start.at(t / 2e6), start.at(cut / 2e6)))
+        t = cut
+    np.testing.assert_allclose(np.concatenate(parts), one, atol=1e-6 * np.abs(one).max() + 1e-9)
+    assert one.dtype == np.complex64
+
+
+def test_iq_input_validation():
+    link = Link(load_profile("free"), ROVER, np.random.default_rng(0))
+    p = Pose(0.0, 10.0, 0.0, 10.0)
+    with pytest.raises(InputError, match="1-D"):
+        link.apply_iq(np.ones((2, 2), np.complex64), p, p)
+    with pytest.raises(InputError, match="complex"):
+        link.apply_iq(np.ones(4), p, p)
+    assert link.apply_iq(np.zeros(0, np.complex64), p, p).size == 0
+    with pytest.raises(ConfigError, match="Generator"):
+        Link(load_profile("free"), ROVER, 42)
+
+
+def test_thermal_noise_is_ktb_plus_nf():
+    prof = load_profile("free").replace(noise={"enabled": True, "noise_figure_db": 7.0}, link={"iq_scale_db": 100.0})
+    link = Link(prof, ROVER, np.random.default_rng(0))
+    expected = -173.98 + 10 * np.log10(2e6) + 7.0 + 100.0
+    assert link.iq_noise_db == pytest.approx(expected, abs=0.02)
+    y = link.apply_iq(np.zeros(200_000, np.complex64), Pose(0, 1e4, 0, 1), Pose(0.1, 1e4, 0, 1))
+    assert 10 * np.log10(np.mean(np.abs(y) ** 2)) == pytest.approx(expected, abs=0.05)  # 2e5 samples: +-0.02 dB
