@@ -7,6 +7,10 @@ A pose message is one ZeroMQ frame holding a JSON object (UTF-8, at most ``MAX_P
 
 ``t_s`` is the vehicle time, the same timeline as the sample streams (ticks / rate). Optional
 ``"final": true`` says the vehicle will send nothing more (its last pose holds from then on).
+Optional ``"seq": k`` numbers the poses of a vehicle from 0: numbered poses may arrive in any
+order and more than once (a vehicle re-sends its trajectory for a restarted emulator), and
+the track only covers up to the last pose before the first missing number, so a lockstep run
+never interpolates across a pose it has not seen yet.
 Every field is validated; a bad message is counted, logged and skipped, never fatal.
 """
 
@@ -32,24 +36,27 @@ MAX_POSE_BYTES = 4096  # a pose is ~250 bytes of JSON; libzmq drops larger messa
 MAX_TRACK_POSES = 100_000  # per vehicle; the oldest beyond the interpolation point are forgotten first
 _REQUIRED = ("t_s", "east_m", "north_m", "up_m")
 _OPTIONAL = ("roll_deg", "pitch_deg", "yaw_deg", "ve_mps", "vn_mps", "vu_mps")
-_KNOWN = set(_REQUIRED) | set(_OPTIONAL) | {"vehicle", "final"}
+_KNOWN = set(_REQUIRED) | set(_OPTIONAL) | {"vehicle", "final", "seq"}
+_MAX_SEQ = 1 << 31
 _LIMIT_M = 1e6  # positions beyond 1000 km are not a field
 _LIMIT_DEG = 1e4
 _LIMIT_MPS = 1e3
 
 
-def pose_message(vehicle: str, pose: Pose, final: bool = False) -> bytes:
+def pose_message(vehicle: str, pose: Pose, final: bool = False, seq: int | None = None) -> bytes:
     """Encode *pose* of *vehicle* as a pose message (what a vehicle node sends)."""
     msg = {"vehicle": vehicle, "t_s": pose.t_s, "east_m": pose.east_m, "north_m": pose.north_m, "up_m": pose.up_m,
            "roll_deg": pose.roll_deg, "pitch_deg": pose.pitch_deg, "yaw_deg": pose.yaw_deg,
            "ve_mps": pose.ve_mps, "vn_mps": pose.vn_mps, "vu_mps": pose.vu_mps}
     if final:
         msg["final"] = True
+    if seq is not None:
+        msg["seq"] = int(seq)
     return json.dumps(msg, allow_nan=False).encode()
 
 
-def parse_pose_message(raw: bytes) -> tuple[str, Pose, bool]:
-    """Decode and validate one pose message; return ``(vehicle, pose, final)``.
+def parse_pose_message(raw: bytes) -> tuple[str, Pose, bool, int | None]:
+    """Decode and validate one pose message; return ``(vehicle, pose, final, seq)``.
 
     Raises
     ------
@@ -89,7 +96,10 @@ def parse_pose_message(raw: bytes) -> tuple[str, Pose, bool]:
     final = msg.get("final", False)
     if not isinstance(final, bool):
         raise InputError("pose message: 'final' must be true or false")
-    return vehicle, Pose(**values), final
+    seq = msg.get("seq")
+    if seq is not None and (isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq < _MAX_SEQ):
+        raise InputError(f"pose message: 'seq'={seq!r} must be an integer within [0, 2**31)")
+    return vehicle, Pose(**values), final, seq
 
 
 @dataclass
@@ -100,21 +110,44 @@ class PoseTrackBuffer:
     final: bool = False
     times: list[float] = field(default_factory=list)
     poses: list[Pose] = field(default_factory=list)
+    next_seq: int = 0  # numbered poses: the first number not seen yet
+    final_seq: int | None = None
+    _pending: dict = field(default_factory=dict)  # numbered poses that arrived ahead of a gap
 
-    def add(self, pose: Pose) -> bool:
-        """Append a pose; False (ignored) when it is older than the last one."""
-        if self.times and pose.t_s < self.times[-1]:
-            return False
+    def _append(self, pose: Pose) -> None:
         self.times.append(pose.t_s)
         self.poses.append(pose)
         if len(self.times) > MAX_TRACK_POSES:
             del self.times[: MAX_TRACK_POSES // 2]
             del self.poses[: MAX_TRACK_POSES // 2]
+
+    def add(self, pose: Pose, seq: int | None = None, final: bool = False) -> bool:
+        """Add a pose; False (ignored) when it is older than the last one or already seen."""
+        if seq is None:
+            if self.times and pose.t_s < self.times[-1]:
+                return False
+            self._append(pose)
+            self.final = self.final or final
+            return True
+        if seq < self.next_seq or seq in self._pending:
+            return False
+        if final:
+            self.final_seq = seq
+        if len(self._pending) >= MAX_TRACK_POSES:
+            return False
+        self._pending[seq] = pose
+        while self.next_seq in self._pending:
+            p = self._pending.pop(self.next_seq)
+            if not self.times or p.t_s >= self.times[-1]:
+                self._append(p)
+            if self.next_seq == self.final_seq:
+                self.final = True
+            self.next_seq += 1
         return True
 
     @property
     def horizon_s(self) -> float:
-        """Latest time the track covers (infinite once final or never moving)."""
+        """Latest time the track covers without a hole (infinite once final)."""
         if self.final:
             return math.inf
         return self.times[-1] if self.times else -math.inf
@@ -215,7 +248,7 @@ class PoseInput:
                 self._bad(f"{len(parts)} parts, expected 1")
                 continue
             try:
-                vehicle, pose, final = parse_pose_message(parts[0])
+                vehicle, pose, final, seq = parse_pose_message(parts[0])
             except InputError as exc:
                 self._bad(str(exc))
                 continue
@@ -223,10 +256,9 @@ class PoseInput:
             if track is None:
                 self.stats.unknown_vehicle += 1
                 continue
-            if not track.add(pose):
+            if not track.add(pose, seq, final):
                 self.stats.stale += 1
                 continue
-            track.final = track.final or final
             self.stats.received += 1
             accepted += 1
 

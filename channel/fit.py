@@ -41,9 +41,12 @@ from .validate import LOST_QUALITY_DB, MIN_ALT_M, fluctuation_1s_db
 __all__ = ["fit_profile", "TEMPLATE", "NODES_DEG", "DISTANCE_NODES_M"]
 
 NODES_DEG = tuple(float(x) for x in range(0, 95, 5))
+AZIMUTH_NODES_DEG = tuple(float(x) for x in range(0, 360, 45))
+BLEND_DEG = (10.0, 40.0)
 DISTANCE_NODES_M = tuple(float(x) for x in range(0, 376, 25))
 EXCESS_FREE_M = 75.0  # no clutter loss this close to the rover
-FIT_SUBSAMPLE = 3
+FIT_SUBSAMPLE = 2
+TRACK_WIDTHS_DB = (1.5, 3.0, 5.0)
 LEVEL_MATCH = "quantile"  # or "lock": match lock fractions where the signal is often lost
 LOCKED_QUALITY_DB = 62.0
 CLEARLY_LOST_QUALITY_DB = 45.0
@@ -95,7 +98,8 @@ def _deterministic_signal(flight: Flight, prof_dict: dict) -> dict:
     """Physical-model signal_db without airframe, shadowing, fading, dropouts or level spread."""
     d = _update(prof_dict, shadowing={"sigma_db": 0.0}, fading={"enabled": False},
                 dropout={"rate_hz": 0.0, "rate_per_mps": 0.0}, link={"tx_level_sigma_db": 0.0},
-                antenna={"airframe_elevation_deg": [], "airframe_gain_db": []})
+                antenna={"airframe_elevation_deg": [], "airframe_gain_db": [], "airframe_azimuth_deg": [],
+                         "airframe_azimuth_low_db": [], "airframe_azimuth_high_db": []})
     link = Link(profile_from_dict(d, "<fit>"), flight.rover_pose, np.random.default_rng(0))
     return link._evaluate({"t_s": flight.t_s, **{f: getattr(flight.track, f) for f in flight.track.FIELDS}},
                           period_s=link.sounder.period_s)
@@ -142,44 +146,67 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
     prof = _update(prof, link={"iq_scale_db": iq_noise_db - (ktb + nf)})
     say(f"noise: floor median {np.median(floor):.1f} dB -> per-bin noise {noise_bin_db:.1f} dB")
 
-    # 2. level + elevation gain on locked 1-s bins
+    # 2. level + elevation gain + airframe azimuth gain on locked 1-s bins
     nodes = np.asarray(NODES_DEG)
-    rows_el, rows_res, rows_f = [], [], []
+    az_nodes = np.asarray(AZIMUTH_NODES_DEG)
+    rows_el, rows_res, rows_f, rows_c, rows_s = [], [], [], [], []
     preds = []
     for k, (f, a) in enumerate(zip(flights, air)):
         det = _deterministic_signal(f, prof)
         preds.append(det)
         lock = a & (f.quality_db >= LOCKED_QUALITY_DB)
         geo = f.geometry()
-        _, (p_med, s_med, el_med) = _bins_1s(f.t_s, lock, f.power_db, det["signal_db"], geo["elevation_deg"])
+        phi = np.radians(_body_azimuth(f))
+        _, (p_med, s_med, el_med, c_med, s_phi) = _bins_1s(f.t_s, lock, f.power_db, det["signal_db"],
+                                                           geo["elevation_deg"], np.cos(phi), np.sin(phi))
         rows_el.append(el_med)
         rows_res.append(p_med - s_med)
         rows_f.append(np.full(p_med.size, k))
+        rows_c.append(c_med)
+        rows_s.append(s_phi)
     el = np.concatenate(rows_el)
     res = np.concatenate(rows_res)
     fid = np.concatenate(rows_f)
+    phi_deg = np.degrees(np.arctan2(np.concatenate(rows_s), np.concatenate(rows_c))) % 360.0
     basis = _hat_basis(el, nodes)
+    w_high = np.clip((el - BLEND_DEG[0]) / (BLEND_DEG[1] - BLEND_DEG[0]), 0.0, 1.0)
+    az_basis = _circular_hat_basis(phi_deg, az_nodes)
+    b_low = az_basis * (1.0 - w_high)[:, None]
+    b_high = az_basis * w_high[:, None]
     nf_ = len(flights)
+    na = az_nodes.size
     counts = basis.sum(axis=0)
+    c_low, c_high = b_low.sum(axis=0), b_high.sum(axis=0)
     smooth = 2.0
 
-    def resid(x):
-        lvl, gain = x[:nf_], x[nf_:]
-        r = res - lvl[fid] - basis @ gain
-        curv = smooth * np.diff(gain, 2)
-        anchor = 10.0 * np.array([np.sum(gain * counts) / max(counts.sum(), 1.0)])  # gain has zero mean
-        return np.concatenate([r, curv, anchor])
+    def split(x):
+        return x[:nf_], x[nf_:nf_ + nodes.size], x[nf_ + nodes.size:nf_ + nodes.size + na], x[nf_ + nodes.size + na:]
 
-    x0 = np.concatenate([np.full(nf_, np.median(res)), np.zeros(nodes.size)])
+    def resid(x):
+        lvl, gain, low, high = split(x)
+        r = res - lvl[fid] - basis @ gain - b_low @ low - b_high @ high
+        curv = smooth * np.diff(gain, 2)
+        ridge = 0.3 * np.concatenate([low, high])
+        anchor = 10.0 * np.array([np.sum(gain * counts) / max(counts.sum(), 1.0),  # tables have zero mean
+                                  np.sum(low * c_low) / max(c_low.sum(), 1.0),
+                                  np.sum(high * c_high) / max(c_high.sum(), 1.0)])
+        return np.concatenate([r, curv, ridge, anchor])
+
+    x0 = np.concatenate([np.full(nf_, np.median(res)), np.zeros(nodes.size + 2 * na)])
     sol = least_squares(resid, x0, loss="soft_l1", f_scale=5.0)
-    level, gain = sol.x[:nf_], sol.x[nf_:]
-    r = res - level[fid] - basis @ gain
+    level, gain, az_low, az_high = split(sol.x)
+    r = res - level[fid] - basis @ gain - b_low @ az_low - b_high @ az_high
     sigma_res = float(1.4826 * np.median(np.abs(r - np.median(r))))
     level_sigma = float(np.std(level, ddof=1)) if nf_ > 1 else 2.5
     prof = _update(prof, link={"tx_power_dbm": prof["link"]["tx_power_dbm"] + float(np.mean(level)),
                                "tx_level_sigma_db": round(level_sigma, 3)},
-                   antenna={"airframe_gain_db": [round(float(g), 3) for g in gain]})
-    say(f"level: per-flight sigma {level_sigma:.2f} dB; 1-s residual sigma {sigma_res:.2f} dB")
+                   antenna={"airframe_gain_db": [round(float(g), 3) for g in gain],
+                            "airframe_azimuth_deg": list(AZIMUTH_NODES_DEG),
+                            "airframe_azimuth_low_db": [round(float(v), 3) for v in az_low],
+                            "airframe_azimuth_high_db": [round(float(v), 3) for v in az_high],
+                            "airframe_blend_deg": list(BLEND_DEG)})
+    say(f"level: per-flight sigma {level_sigma:.2f} dB; 1-s residual sigma {sigma_res:.2f} dB; "
+        f"azimuth gain low {np.round(az_low, 1).tolist()} high {np.round(az_high, 1).tolist()}")
 
     # 3. shadowing: residual spread and correlation distance along the tracks
     corr_m = _correlation_distance(flights, air, preds, level, prof)
@@ -189,6 +216,10 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
     # 4. dropouts where the model predicts a strong signal
     prof = _update(prof, dropout=_fit_dropouts(flights, air, preds, level, gain, nodes, noise_bin_db))
     say(f"dropout: {prof['dropout']}")
+
+    # 4b. the receiver's level-driven loss of lock (AERPAW's loops have no AGC)
+    prof = _update(prof, receiver=_fit_tracking(flights, air, preds, level, prof, noise_bin_db, sigma_res))
+    say(f"tracking: {prof['receiver']}")
 
     # 5. censoring correction: backfit the elevation gain and the distance excess loss on replays
     light = [f.subsample(FIT_SUBSAMPLE) for f in flights]
@@ -207,12 +238,33 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
         loss[dnodes <= EXCESS_FREE_M] = 0.0
         prof = _update(prof, link={"excess_loss_db": [round(float(v), 3) for v in loss]})
         say(f"censoring correction {it + 1}/{iterations}")
-    prof = _update(prof, fading={"k_factor_db": _fit_k_factor(flights, air, prof, seed)})
+    # 5b. tracking level and width: the pooled lost fraction (secant on the level) and the 1-s
+    #     fluctuation (a small grid on the width), by replays
+    if prof["receiver"].get("track_level_db", -200.0) > -200.0:
+        prof = _fit_tracking_by_replay(light, light_air, prof, seed, say)
+    prof = _update(prof, fading={"k_factor_db": _fit_k_factor(light, light_air, prof, seed)})
     say(f"fading: K = {prof['fading']['k_factor_db']} dB")
     prof["fit"] = {"flights": [f.name for f in flights], "seed": seed, "iterations": iterations,
                    "noise_bin_db": round(noise_bin_db, 3), "residual_sigma_1s_db": round(sigma_res, 3),
                    "level_per_flight_db": [round(float(v - np.mean(level)), 3) for v in level]}
     return profile_from_dict(prof, "<fit>")
+
+
+def _body_azimuth(flight: Flight) -> np.ndarray:
+    """Body-frame azimuth (deg, 0 = ahead) of the rover seen from the UAV, per row."""
+    from .geometry import ray_angles_in_body
+
+    tr = flight.track
+    ray = np.stack([flight.rover_pose.east_m - tr.east_m, flight.rover_pose.north_m - tr.north_m,
+                    flight.rover_pose.up_m - tr.up_m], axis=1)
+    return ray_angles_in_body(ray, tr.roll_deg, tr.pitch_deg, tr.yaw_deg)[1]
+
+
+def _circular_hat_basis(phi_deg: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """Periodic piecewise-linear interpolation weights over [0, 360)."""
+    ext = np.r_[nodes, nodes[0] + 360.0]
+    eye = np.eye(nodes.size)
+    return np.stack([np.interp(phi_deg, ext, np.r_[eye[j], eye[j][0]], period=360.0) for j in range(nodes.size)], axis=1)
 
 
 def _correlation_distance(flights, air, preds, level, prof) -> float:
@@ -246,6 +298,74 @@ def _correlation_distance(flights, air, preds, level, prof) -> float:
         if sel.sum() > 50 and np.mean(pr[sel]) / var < math.exp(-1):
             return float(max(5.0, 0.5 * (lo + hi)))
     return 200.0
+
+
+def _fit_tracking(flights, air, preds, level, prof, noise_bin_db, sigma_res) -> dict:
+    """Logistic fit of the real lock fraction against the model's expected level (airframe tables
+    included), widened by the shadowing, then deconvolved."""
+    from scipy.optimize import minimize
+
+    nodes = np.asarray(prof["antenna"]["airframe_elevation_deg"])
+    gain = np.asarray(prof["antenna"]["airframe_gain_db"])
+    xs, ys = [], []
+    for k, (f, a, det) in enumerate(zip(flights, air, preds)):
+        el = f.geometry()["elevation_deg"]
+        expected = det["signal_db"] + level[k] + np.interp(el, nodes, gain)
+        xs.append(expected[a])
+        ys.append((f.quality_db >= LOST_QUALITY_DB)[a])
+    x, y = np.concatenate(xs), np.concatenate(ys).astype(float)
+    strong = noise_bin_db + 45.0  # above this the dropout process explains the losses
+    sel = x < strong
+    if sel.sum() < 200:
+        return {"track_level_db": -200.0}
+    x, y = x[sel], y[sel]
+
+    def nll(theta):
+        t, logw = theta
+        p = 1.0 / (1.0 + np.exp(-(x - t) / np.exp(logw)))
+        p = np.clip(p, 1e-6, 1 - 1e-6)
+        return -np.mean(y * np.log(p) + (1 - y) * np.log(1 - p))
+
+    res = minimize(nll, x0=[float(np.median(x)), math.log(5.0)], method="Nelder-Mead")
+    t, w = float(res.x[0]), float(math.exp(res.x[1]))
+    spread = (w * math.pi / math.sqrt(3.0)) ** 2 - sigma_res ** 2
+    w_true = math.sqrt(max(spread, 1.0)) * math.sqrt(3.0) / math.pi
+    return {"track_level_db": round(t, 3), "track_width_db": round(max(w_true, 0.5), 3), "track_hold_s": 0.3}
+
+
+def _fluct(flights, air, quality_and_power) -> float:
+    vals = [fluctuation_1s_db(f.t_s[a], p[a], q[a] >= LOST_QUALITY_DB, min_rows=8)
+            for f, a, (q, p) in zip(flights, air, quality_and_power)]
+    return float(np.nanmedian(vals))
+
+
+def _fit_tracking_by_replay(light, light_air, prof, seed, say) -> dict:
+    target_lost = float(np.mean(np.concatenate([(f.quality_db < LOST_QUALITY_DB)[a] for f, a in zip(light, light_air)])))
+    target_fl = _fluct(light, light_air, [(f.quality_db, f.power_db) for f in light])
+    best = None
+    for width in TRACK_WIDTHS_DB:
+        trial = _update(prof, receiver={"track_width_db": width})
+
+        def run(t_db: float):
+            sims = _replay(light, _update(trial, receiver={"track_level_db": t_db}), seed + 900)
+            lost = float(np.mean(np.concatenate([(s["quality_db"] < LOST_QUALITY_DB)[a] for s, a in zip(sims, light_air)])))
+            return lost, sims
+
+        t0 = prof["receiver"]["track_level_db"]
+        t1 = t0 - 3.0
+        (l0, _), (l1, sims) = run(t0), run(t1)
+        for _ in range(3):
+            if abs(l1 - target_lost) < 0.005 or l1 == l0:
+                break
+            t0, t1 = t1, float(np.clip(t1 + (target_lost - l1) * (t1 - t0) / (l1 - l0), t1 - 10.0, t1 + 10.0))
+            l0, (l1, sims) = l1, run(t1)
+        fl = _fluct(light, light_air, [(s["quality_db"], s["power_db"]) for s in sims])
+        err = abs(fl - target_fl) + 20.0 * abs(l1 - target_lost)
+        say(f"tracking width {width} dB: level {t1:.2f} dB, lost {l1:.3f} (real {target_lost:.3f}), "
+            f"1-s fluctuation {fl:.2f} dB (real {target_fl:.2f})")
+        if best is None or err < best[0]:
+            best = (err, width, t1)
+    return _update(prof, receiver={"track_width_db": best[1], "track_level_db": round(best[2], 3)})
 
 
 def _runs(mask: np.ndarray) -> np.ndarray:
@@ -318,12 +438,12 @@ def _censoring_step(flights, air, sims, key, nodes, values, sign: float, damping
 def _fit_k_factor(flights, air, prof, seed) -> float:
     real = []
     for f, a in zip(flights, air):
-        real.append(fluctuation_1s_db(f.t_s[a], f.power_db[a], f.quality_db[a] >= LOST_QUALITY_DB))
+        real.append(fluctuation_1s_db(f.t_s[a], f.power_db[a], f.quality_db[a] >= LOST_QUALITY_DB, min_rows=8))
     target = float(np.nanmedian(real))
     best, best_err = prof["fading"]["k_factor_db"], math.inf
-    for k_db in (0.0, 3.0, 6.0, 9.0, 12.0, 15.0, 20.0, 30.0):
+    for k_db in (6.0, 10.0, 15.0, 20.0, 30.0):
         sims = _replay(flights, _update(prof, fading={"k_factor_db": k_db}), seed + 7)
-        vals = [fluctuation_1s_db(f.t_s[a], s["power_db"][a], s["quality_db"][a] >= LOST_QUALITY_DB)
+        vals = [fluctuation_1s_db(f.t_s[a], s["power_db"][a], s["quality_db"][a] >= LOST_QUALITY_DB, min_rows=8)
                 for f, a, s in zip(flights, air, sims)]
         err = abs(float(np.nanmedian(vals)) - target)
         if err < best_err:

@@ -106,16 +106,20 @@ class Link:
         self.tx_pose = tx_pose
         self.sounder = sounder
         p = self.profile
-        level_rng, shadow_rng, fading_rng, dropout_rng, noise_rng, est_rng = rng.spawn(6)
+        level_rng, shadow_rng, fading_rng, dropout_rng, noise_rng, est_rng, track_rng = rng.spawn(7)
         self.tx_level_db = float(level_rng.normal(0.0, p.link.tx_level_sigma_db)) if p.link.tx_level_sigma_db else 0.0
         self.cfo_hz = p.impairments.cfo_hz + (float(level_rng.normal(0.0, p.impairments.cfo_sigma_hz))
                                               if p.impairments.cfo_sigma_hz else 0.0)
-        self.shadow = ShadowField(p.shadowing.sigma_db, p.shadowing.correlation_m, shadow_rng, p.shadowing.n_components)
+        self.shadow = ShadowField(p.shadowing.sigma_db, p.shadowing.correlation_m, shadow_rng, p.shadowing.n_components,
+                                  p.shadowing.kernel)
         self.fading = RicianFading(p.fading.k_factor_db, p.fading.n_sinusoids, fading_rng) if p.fading.enabled else None
         d = p.dropout
         self.dropout = DropoutProcess(d.rate_hz, d.rate_per_mps, d.rate_per_dps, d.mean_duration_s, dropout_rng)
         self.noise_seed = np.uint64(noise_rng.integers(0, 2 ** 63))
         self._est_rng = est_rng
+        self._track_rng = track_rng
+        self._tracking = True
+        self._track_t: float | None = None
         self.wavelength_m = wavelength_m(p.link.carrier_hz)
         if p.noise.enabled:
             bw = p.noise.bandwidth_hz or sounder.sample_rate_hz
@@ -241,6 +245,31 @@ class Link:
                  signal_db=REF_POWER_DB + iq_gain)
         return c
 
+    def _track(self, t_s: np.ndarray, signal_db: np.ndarray) -> np.ndarray:
+        """The receiver's loop state per period (True: tracking), a level-driven two-state process.
+
+        Every period the state is redrawn with probability ``dt / track_hold_s`` from
+        ``P(track) = 1 / (1 + exp(-(signal - track_level) / track_width))``: the marginal lock
+        fraction follows the level, with the persistence of a loop that has to reacquire.
+        """
+        rx = self.profile.receiver
+        if rx.track_level_db <= -200.0:
+            return np.ones(t_s.size, dtype=bool)
+        p_track = 1.0 / (1.0 + np.exp(-(signal_db - rx.track_level_db) / rx.track_width_db))
+        u_redraw = self._track_rng.uniform(size=t_s.size)
+        u_state = self._track_rng.uniform(size=t_s.size)
+        out = np.empty(t_s.size, dtype=bool)
+        state = self._tracking
+        last = self._track_t
+        for i in range(t_s.size):
+            dt = self.sounder.period_s if last is None else max(float(t_s[i]) - last, 0.0)
+            last = float(t_s[i])
+            if rx.track_hold_s <= 0.0 or u_redraw[i] < dt / rx.track_hold_s:
+                state = bool(u_state[i] < p_track[i])
+            out[i] = state
+        self._tracking, self._track_t = state, last
+        return out
+
     def noise_jitter_db(self, t_s) -> np.ndarray:
         """The noise-level jitter (dB) of the sounder periods containing times ``t_s``."""
         t = np.asarray(t_s, dtype=np.float64)
@@ -268,7 +297,11 @@ class Link:
             raise InputError("Link.measure_many: no poses")
         c = self._evaluate(a, period_s=self.sounder.period_s)
         noise = self.noise_bin_db + self.noise_jitter_db(a["t_s"] - 0.5 * self.sounder.period_s)
-        power, quality = estimate(c["signal_db"], noise, self._est_rng, self.sounder.n_chips)
+        off = ~self._track(a["t_s"], c["signal_db"])
+        # off lock the loops still pull in part of the peak: a loss spread evenly up to the depth
+        depth = self.profile.receiver.track_depth_db * self._track_rng.uniform(size=off.size)
+        seen = c["signal_db"] - np.where(off, depth, 0.0)
+        power, quality = estimate(seen, noise, self._est_rng, self.sounder.n_chips)
         return {"t_s": a["t_s"], "power_db": power, "quality_db": quality,
                 "snr_db": snr_chip_db(c["signal_db"], self.noise_bin_db, self.sounder),
                 "locked": quality >= self.profile.receiver.lock_quality_db,

@@ -103,8 +103,9 @@ class ShadowingModel:
     """Spatially correlated log-normal shadowing over the field (frozen per realisation)."""
 
     sigma_db: float = _p(0.0, 0.0, 30.0)
-    correlation_m: float = _p(20.0, 0.1, 10000.0, "exponential-like correlation distance")
+    correlation_m: float = _p(20.0, 0.1, 10000.0, "distance where the correlation falls to 1/e")
     n_components: int = _p(256, 8, 4096, "random Fourier features of the field")
+    kernel: str = _p("gaussian", doc="covariance shape: gaussian (smooth) | exponential (rough)")
 
 
 @dataclass(frozen=True)
@@ -143,7 +144,11 @@ class ReceiverModel:
     """What the sounder reports: its gain setting and the lock decision."""
 
     gain_rx_db: float = _p(30.0, -100.0, 200.0)
-    lock_quality_db: float = _p(60.0, 0.0, 200.0, "quality above which a period counts as locked")
+    lock_quality_db: float = _p(55.0, 0.0, 200.0, "quality above which a period counts as locked")
+    track_level_db: float = _p(-200.0, -200.0, 200.0, "signal level (power_db scale) where the receiver's loops keep lock half the time; -200 = an ideal receiver")
+    track_width_db: float = _p(3.0, 0.1, 50.0, "logistic width of the tracking-loss probability")
+    track_hold_s: float = _p(0.3, 0.0, 100.0, "mean time the receiver stays in one tracking state")
+    track_depth_db: float = _p(40.0, 0.0, 200.0, "largest loss of the correlation peak while the loops are off lock (uniform up to it)")
 
 
 _SECTIONS: dict[str, type] = {
@@ -164,6 +169,7 @@ _CHOICES = {
     ("antenna", "tx_axis"): ("up", "down"),
     ("antenna", "rx_axis"): ("up", "down"),
     ("ground", "polarization"): ("vertical", "horizontal"),
+    ("shadowing", "kernel"): ("gaussian", "exponential"),
 }
 
 

@@ -8,9 +8,10 @@ measurements completed in them, each tagged with its period:
   ``channel.Link.measure_many`` over the batch (one measurement per period, at ``pose_end``;
   batching is what makes a 10-minute mission take about a second);
 * :class:`IqChain` (``--fidelity iq``): the real chain on every sample: ``sounder.Transmitter``
-  (the rover) -> ``channel.Link.apply_iq`` -> the UAV radio's front end (vusrp's in-process
-  ``RxFrontEnd``: clipping and the 12-bit ADC; ``front_end="adc"|"float"|"none"``) ->
-  ``sounder.Receiver`` -> measurements. Time is split by stage
+  on the rover's radio (vusrp's ``TxFrontEnd``, sc16 from the host) -> ``channel.Link.apply_iq``
+  -> the UAV radio's front end (vusrp's in-process ``RxFrontEnd``: clipping and the 12-bit ADC)
+  -> ``sounder.Receiver`` -> measurements. ``front_end="adc"`` (default) is that chain,
+  ``"float"`` keeps both radios but skips the sample quantisation, ``"none"`` bypasses vusrp. Time is split by stage
   in :attr:`IqChain.timing_s`.
 
 Both are deterministic given the link's generator.
@@ -93,11 +94,34 @@ class _VusrpRx:
         self._tick = 0
 
     def process(self, iq: np.ndarray) -> np.ndarray:
-        y = self._fe.process(iq, self._tick, 0.0)
+        tick = self._tick
         self._tick += iq.shape[0]
         if self._quantise:
-            y = self._to_fc32(self._fe.to_cpu(y, "sc16"))
-        return y
+            # at the reference gain, with no tuning offset and no added noise, process() is only
+            # the full-scale clip, which the ADC conversion applies too: skip the extra pass
+            return self._to_fc32(self._fe.to_cpu(iq, "sc16"))
+        return self._fe.process(iq, tick, 0.0)
+
+
+class _VusrpTx:
+    """The rover radio's transmit side through vusrp's ``TxFrontEnd`` (unity gain, clipping).
+
+    ``quantise=True`` sends sc16 as a host does to a USRP (16-bit I/Q), then reads it back as
+    the analogue signal; otherwise the complex64 samples pass through the front end.
+    """
+
+    def __init__(self, transmitter, quantise: bool) -> None:
+        from vusrp.frontend import TxFrontEnd, fc32_from_sc16
+
+        self._tx = transmitter
+        self._fe = TxFrontEnd()
+        self._to_fc32 = fc32_from_sc16
+        self._quantise = quantise
+
+    def generate(self, n: int) -> np.ndarray:
+        if self._quantise:
+            return self._to_fc32(self._fe.process(self._tx.generate_sc16(n), "sc16"))
+        return self._fe.process(self._tx.generate(n), "fc32")
 
 
 class IqChain:
@@ -136,6 +160,7 @@ class IqChain:
         if front_end not in FRONT_ENDS:
             raise ConfigError(f"front_end={front_end!r}: choose one of {', '.join(FRONT_ENDS)}")
         self.front_end = None if front_end == "none" else _VusrpRx(sounder, quantise=front_end == "adc")
+        self._source = self.tx if front_end == "none" else _VusrpTx(self.tx, quantise=front_end == "adc")
         self.timing_s: dict[str, float] = {"tx": 0.0, "channel": 0.0, "front_end": 0.0, "rx": 0.0}
 
     def process(self, periods: list[tuple[int, Pose, Pose]]) -> list[ChainMeasurement]:
@@ -144,7 +169,7 @@ class IqChain:
         results: list[ChainMeasurement] = []
         for _, pose_start, pose_end in periods:
             t0 = clock()
-            tx_iq = self.tx.generate(self.sounder.period_samples)
+            tx_iq = self._source.generate(self.sounder.period_samples)
             t1 = clock()
             rx_iq = self.link.apply_iq(tx_iq, pose_start, pose_end)
             t2 = clock()

@@ -30,7 +30,7 @@ from ._jit import JIT
 
 __all__ = [
     "argmax_abs2", "cic4_decimate", "cic_decimate", "deinterleave4", "despread_period", "early_late",
-    "fir_poly4", "period_kernel", "rotate_chips", "shifted_products",
+    "fir_poly4", "period_kernel", "rotate_chips", "shifted_products", "track_periods",
 ]
 
 
@@ -278,9 +278,10 @@ def early_late(h_re, h_im, lead, n, chips, rot_re, rot_im, out):
 
 @njit(**JIT)
 def period_kernel(xf, start, fast_cic, d1, cic, g4, lead, n, chips, weights, ph_re, ph_im, step_re, step_im,
-                  zf, planes, y_re, y_im, h_re, h_im, rot_re, rot_im, d_re, d_im, out, out_el):
-    """One tracked period in one call: stage 1, stage 2 (on time and half a chip late), the
-    derotation phasor, :func:`despread_period` and :func:`early_late`.
+                  with_early_late, zf, planes, y_re, y_im, h_re, h_im, rot_re, rot_im, d_re, d_im, out, out_el):
+    """One tracked period in one call: stage 1, stage 2, the derotation phasor and
+    :func:`despread_period`; with ``with_early_late`` also stage 2 half a chip late and
+    :func:`early_late` (else ``out_el`` is NaN).
 
     ``start`` is the first input sample (complex index into ``xf``'s samples) of the window;
     ``fast_cic`` selects :func:`cic4_decimate` (``d1 = 4``, the default waveform). The scratch
@@ -295,10 +296,14 @@ def period_kernel(xf, start, fast_cic, d1, cic, g4, lead, n, chips, weights, ph_
         cic_decimate(xf, start, d1, cic, n_z, zf)
     deinterleave4(zf, n_rows, planes)
     fir_poly4(planes, g4, 0, n_y, y_re, y_im)
-    fir_poly4(planes, g4, 2, n_y, h_re, h_im)
     rotate_chips(n_y, ph_re, ph_im, step_re, step_im, rot_re, rot_im)
     despread_period(y_re, y_im, lead, n, chips, weights, rot_re, rot_im, d_re, d_im, out)
-    early_late(h_re, h_im, lead, n, chips, rot_re, rot_im, out_el)
+    if with_early_late:
+        fir_poly4(planes, g4, 2, n_y, h_re, h_im)
+        early_late(h_re, h_im, lead, n, chips, rot_re, rot_im, out_el)
+    else:
+        for k in range(4):
+            out_el[k] = np.nan
 
 
 @njit(**JIT)
@@ -339,3 +344,253 @@ def argmax_abs2(corr, n_rows):
                 br = r
                 bc = c
     return br, bc, best
+
+
+# ---------------------------------------------------------------------------------------------
+# the tracking loop, many periods per call
+# ---------------------------------------------------------------------------------------------
+# state vector (float64) of track_periods, read and updated in place
+ST_T_PRED, ST_RATE, ST_CFO, ST_PHASE, ST_LAST_START, ST_LAST_C0_RE, ST_LAST_C0_IM, ST_LAST_CFO, ST_MISSES, \
+    ST_FRESH, ST_LAST_RHO, ST_INVALID = range(12)
+ST_SIZE = 12
+# parameter vector (float64)
+PR_DLL, PR_DLL_RATE, PR_FLL, PR_TRACK_THR, PR_LOST_AFTER, PR_LOOP_SNR_REF, PR_RETIME_SNR, PR_CHIP_DISC_SNR, \
+    PR_KAPPA, PR_FS, PR_SPS, PR_PRE, PR_POST, PR_GAIN_RX_DB, PR_MEAN_LEN = range(15)
+PR_SIZE = 15
+# result columns (float64)
+RES_START, RES_POWER_DB, RES_QUALITY_DB, RES_SNR_DB, RES_CFO_HZ, RES_DELAY_CHIPS, RES_LOCKED, RES_VALID, \
+    RES_SLOT = range(9)
+RES_SIZE = 9
+
+
+@njit(**JIT)
+def _mf_into(xf, start, fast_cic, d1, cic, g4, n_y, zf, planes, y_re, y_im):
+    """Stages 1 and 2 (on time) for the window starting at input sample *start*."""
+    n_rows = planes.shape[2]
+    if fast_cic:
+        cic4_decimate(xf, start, 4 * n_rows, zf)
+    else:
+        cic_decimate(xf, start, d1, cic, 4 * n_rows, zf)
+    deinterleave4(zf, n_rows, planes)
+    fir_poly4(planes, g4, 0, n_y, y_re, y_im)
+
+
+@njit(**JIT)
+def _interp1(x, xp, fp):
+    """``numpy.interp`` for one value (clamped at the ends)."""
+    m = xp.shape[0]
+    if not x > xp[0]:
+        return fp[0]
+    if not x < xp[m - 1]:
+        return fp[m - 1]
+    lo = 0
+    hi = m - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    t = (x - xp[lo]) / (xp[hi] - xp[lo])
+    return fp[lo] + t * (fp[hi] - fp[lo])
+
+
+@njit(**JIT)
+def _wrap(phase):
+    return phase - 2.0 * np.pi * np.floor((phase + np.pi) / (2.0 * np.pi))
+
+
+@njit(**JIT)
+def _db20(v):
+    return 20.0 * np.log10(v) if v > 0 else -np.inf
+
+
+@njit(**JIT)
+def _measure_slot(k, start, cfo, phase, need_el, pr, fast_cic, d1, cic, g4, lead, n, chips, weights,
+                  zf, planes, y_re, y_im, h_re, h_im, have_h, rot_re, rot_im, d_re, d_im, out, out_el):
+    """Derotate and despread slot *k* (its stage-2 output is current); fills out/out_el."""
+    sps = pr[PR_SPS]
+    fs = pr[PR_FS]
+    n_y = n + 2 * lead
+    step = -2.0 * np.pi * cfo * sps / fs
+    ph = -phase - lead * step
+    rotate_chips(n_y, np.cos(ph), np.sin(ph), np.cos(step), np.sin(step), rot_re, rot_im)
+    despread_period(y_re[k], y_im[k], lead, n, chips, weights, rot_re, rot_im, d_re[k], d_im[k], out)
+    if need_el:
+        if not have_h[k]:
+            fir_poly4(planes[k], g4, 2, n_y, h_re[k], h_im[k])
+            have_h[k] = True
+        early_late(h_re[k], h_im[k], lead, n, chips, rot_re, rot_im, out_el)
+        # the half chip's own carrier phase
+        c = np.cos(0.5 * step)
+        s = np.sin(0.5 * step)
+        for i in range(2):
+            re = out_el[2 * i] * c - out_el[2 * i + 1] * s
+            im = out_el[2 * i] * s + out_el[2 * i + 1] * c
+            out_el[2 * i] = re
+            out_el[2 * i + 1] = im
+
+
+@njit(**JIT)
+def track_periods(xf, base, end, st, pr, fast_cic, d1, cic, g4, lead, n, chips, weights,
+                  cfo_grid, cfo_gain, disc_value, disc_eps, disc1_value, disc1_eps,
+                  zf, planes, y_re, y_im, h_re, h_im, rot_re, rot_im, d_re, d_im, res):
+    """Track consecutive periods of ``xf`` (stream indices ``base .. end``) until the data run out,
+    ``res`` is full, or lock is lost; return the number of periods written to ``res``.
+
+    Per period: filter at the code start the loops predict, despread, update the loops (all of
+    the receiver's per-period work, so Python is entered once per ``len(res)`` periods). It is
+    single-threaded on purpose: on a shared 2-core machine a parallel region waits for its
+    slowest thread (measured: 10x slower under load), and the pipeline's other stages own the
+    other core. ``st`` (state) and ``pr`` (parameters) use the ``ST_*``/``PR_*`` layouts of this module;
+    row ``k`` of ``res`` uses the ``RES_*`` columns (``RES_SLOT``: the scratch row that holds the
+    period's despread samples ``d``, for its CIR).
+    """
+    slots = res.shape[0]
+    sps = pr[PR_SPS]
+    fs = pr[PR_FS]
+    pre = int(pr[PR_PRE])
+    post = int(pr[PR_POST])
+    margin = int(sps)
+    n_y = n + 2 * lead
+    have_h = np.zeros(slots, dtype=np.bool_)
+    out = np.empty(13, dtype=np.float32)
+    out_el = np.empty(4, dtype=np.float32)
+    count = 0
+    for k in range(slots):
+        start = int(np.floor(st[ST_T_PRED] + 0.5))
+        if start - pre - margin < base or start + post + margin > end:
+            break
+        _mf_into(xf, start - pre - base, fast_cic, d1, cic, g4, n_y, zf[k], planes[k], y_re[k], y_im[k])
+        have_h[k] = False
+        # carrier phase reference at this code start, continuous from the last one
+        if not np.isnan(st[ST_LAST_START]):
+            st[ST_PHASE] = _wrap(st[ST_PHASE] + 2.0 * np.pi * st[ST_CFO] * (start - st[ST_LAST_START]) / fs)
+        need_el = not st[ST_LAST_RHO] >= pr[PR_CHIP_DISC_SNR]
+        _measure_slot(k, start, st[ST_CFO], st[ST_PHASE], need_el, pr, fast_cic, d1, cic, g4, lead, n, chips,
+                      weights, zf, planes, y_re, y_im, h_re, h_im, have_h, rot_re, rot_im, d_re, d_im, out, out_el)
+        row = res[count]
+        row[RES_SLOT] = k
+        c0r = np.float64(out[2])
+        c0i = np.float64(out[3])
+        pw = np.float64(out[8])
+        if not (np.isfinite(c0r) and np.isfinite(c0i) and np.isfinite(pw)):
+            st[ST_INVALID] += 1
+            st[ST_MISSES] += 1
+            st[ST_LAST_C0_RE] = np.nan
+            st[ST_LAST_RHO] = 0.0
+            st[ST_LAST_START] = start
+            st[ST_T_PRED] += st[ST_RATE]
+            row[RES_START] = start
+            for c in range(RES_POWER_DB, RES_LOCKED):
+                row[c] = np.nan
+            row[RES_LOCKED] = 0.0
+            row[RES_VALID] = 0.0
+            count += 1
+            if st[ST_MISSES] >= pr[PR_LOST_AFTER]:
+                break
+            continue
+        c0_abs2 = c0r * c0r + c0i * c0i
+        rho = c0_abs2 / pw if pw > 0 else 0.0
+        detected = rho >= pr[PR_TRACK_THR]
+        eps = 0.0
+        if detected:
+            eps = _code_error(out, out_el, need_el, disc_value, disc_eps, disc1_value, disc1_eps)
+            if abs(eps) * sps > 2.0 and (st[ST_FRESH] > 0 or rho >= pr[PR_RETIME_SNR]):
+                # far from the chip instant (just acquired, or a jump seen clearly): redo this
+                # period on time and restart the code loop there
+                new_start = int(np.floor(start + eps * sps + 0.5))
+                if new_start - pre - margin >= base and new_start + post + margin <= end:
+                    st[ST_PHASE] = _wrap(st[ST_PHASE] + 2.0 * np.pi * st[ST_CFO] * (new_start - start) / fs)
+                    start = new_start
+                    st[ST_T_PRED] = float(start)
+                    _mf_into(xf, start - pre - base, fast_cic, d1, cic, g4, n_y, zf[k], planes[k],
+                             y_re[k], y_im[k])
+                    have_h[k] = False
+                    _measure_slot(k, start, st[ST_CFO], st[ST_PHASE], need_el, pr, fast_cic, d1, cic, g4, lead,
+                                  n, chips, weights, zf, planes, y_re, y_im, h_re, h_im, have_h, rot_re, rot_im,
+                                  d_re, d_im, out, out_el)
+                    c0r = np.float64(out[2])
+                    c0i = np.float64(out[3])
+                    pw = np.float64(out[8])
+                    c0_abs2 = c0r * c0r + c0i * c0i
+                    rho = c0_abs2 / pw if pw > 0 else 0.0
+                    detected = rho >= pr[PR_TRACK_THR]
+                    eps = _code_error(out, out_el, need_el, disc_value, disc_eps, disc1_value, disc1_eps) \
+                        if detected else 0.0
+        cfo_used = st[ST_CFO]
+        st[ST_FRESH] = 0.0
+        snr_db = _snr_db(c0_abs2, pw, n)
+        if np.isfinite(snr_db):
+            st[ST_LAST_RHO] = n * 10.0 ** (snr_db / 10.0)
+        else:
+            st[ST_LAST_RHO] = np.inf if snr_db > 0 else 0.0
+        if detected:
+            st[ST_MISSES] = 0.0
+            weight = rho / (rho + pr[PR_LOOP_SNR_REF])  # noisy periods move the loops less
+            err = start + eps * sps - st[ST_T_PRED]
+            st[ST_T_PRED] += pr[PR_DLL] * weight * err
+            st[ST_RATE] += pr[PR_DLL_RATE] * weight * err
+            if not np.isnan(st[ST_LAST_C0_RE]) and not np.isnan(st[ST_LAST_START]):
+                dt = (start - st[ST_LAST_START]) / fs
+                zr = c0r * st[ST_LAST_C0_RE] + c0i * st[ST_LAST_C0_IM]
+                zi = c0i * st[ST_LAST_C0_RE] - c0r * st[ST_LAST_C0_IM]
+                f_hat = 0.5 * (st[ST_LAST_CFO] + cfo_used) + np.arctan2(zi, zr) / (2.0 * np.pi * dt)
+                st[ST_CFO] = cfo_used + pr[PR_FLL] * weight * (f_hat - cfo_used)
+            st[ST_LAST_C0_RE] = c0r
+            st[ST_LAST_C0_IM] = c0i
+        else:
+            st[ST_MISSES] += 1
+            st[ST_LAST_C0_RE] = np.nan
+        st[ST_LAST_CFO] = cfo_used
+        st[ST_LAST_START] = start
+        locked = st[ST_MISSES] < pr[PR_LOST_AFTER]
+        kappa = pr[PR_KAPPA] / _interp1(cfo_used, cfo_grid, cfo_gain)
+        sr = np.float64(out[0]) + c0r + np.float64(out[4])
+        si = np.float64(out[1]) + c0i + np.float64(out[5])
+        peak = np.sqrt(sr * sr + si * si) * kappa
+        mean = np.sqrt(np.float64(out[6]) ** 2 + np.float64(out[7]) ** 2) * kappa / pr[PR_MEAN_LEN]
+        row[RES_START] = start
+        row[RES_POWER_DB] = _db20(peak) - pr[PR_GAIN_RX_DB]
+        row[RES_QUALITY_DB] = _db20(peak) - _db20(mean)
+        row[RES_SNR_DB] = snr_db
+        row[RES_CFO_HZ] = cfo_used
+        delay = (start + eps * sps) / sps
+        row[RES_DELAY_CHIPS] = delay - n * np.floor(delay / n)
+        row[RES_LOCKED] = 1.0 if locked else 0.0
+        row[RES_VALID] = 1.0
+        count += 1
+        st[ST_T_PRED] += st[ST_RATE]
+        if not locked:
+            break
+    return count
+
+
+@njit(**JIT)
+def _code_error(out, out_el, early_late_on, disc_value, disc_eps, disc1_value, disc1_eps):
+    """Code-phase error (chips, late positive) from the half-chip or the chip-spaced discriminator."""
+    c0r = np.float64(out[2])
+    c0i = np.float64(out[3])
+    den = c0r * c0r + c0i * c0i
+    if not den > 0:
+        return 0.0
+    if early_late_on:
+        dr = np.float64(out_el[0]) - np.float64(out_el[2])
+        di = np.float64(out_el[1]) - np.float64(out_el[3])
+        return _interp1((dr * c0r + di * c0i) / den, disc_value, disc_eps)
+    dr = np.float64(out[4]) - np.float64(out[0])
+    di = np.float64(out[5]) - np.float64(out[1])
+    return _interp1((dr * c0r + di * c0i) / den, disc1_value, disc1_eps)
+
+
+@njit(**JIT)
+def _snr_db(c0_abs2, power_sum, n):
+    """Es/N0 (dB) from the peak and the sample power of one period."""
+    p_y = power_sum / n
+    signal = (c0_abs2 / (n * n) - p_y / n) / (1.0 - 1.0 / n)
+    noise = p_y - signal
+    if not noise > 0:
+        return np.inf if signal > 0 else np.nan
+    if not signal > 0:
+        return -np.inf
+    return 10.0 * np.log10(signal / noise)

@@ -48,23 +48,28 @@ _GR_SCRIPT = textwrap.dedent('''
     import numpy as np
     from gnuradio import gr, blocks, digital, filter as grfilter
     from gnuradio.filter import firdes
-    path, chips_path, sps, fs, rolloff, ntaps = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), \\
-        float(sys.argv[5]), int(sys.argv[6])
+    path, chips_path, sps, fs, rolloff, ntaps, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3]), \\
+        float(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7])
     chips = np.fromfile(chips_path, dtype=np.float32)
-    tb = gr.top_block()
-    src = blocks.file_source(gr.sizeof_gr_complex, path, False)
-    fll = digital.fll_band_edge_cc(sps, rolloff, 33, 2 * np.pi / sps / 100)
-    rrc = grfilter.fir_filter_ccf(1, firdes.root_raised_cosine(1.0, fs, fs / sps, rolloff, ntaps))
-    keep = blocks.keep_one_in_n(gr.sizeof_gr_complex, sps)
-    costas = digital.costas_loop_cc(0.5, 2)
-    corr = grfilter.fft_filter_ccc(1, [complex(c) for c in chips[::-1]])
-    s2v = blocks.stream_to_vector(gr.sizeof_gr_complex, len(chips))
-    sink = blocks.null_sink(gr.sizeof_gr_complex * len(chips))
-    tb.connect(src, fll, rrc, keep, costas, corr, s2v, sink)
-    t0 = time.perf_counter()
-    tb.run()
-    dt = time.perf_counter() - t0
-    print(os.path.getsize(path) // 8, dt)
+    n = os.path.getsize(path) // 8
+
+    def run_once():
+        tb = gr.top_block()
+        src = blocks.file_source(gr.sizeof_gr_complex, path, False)
+        fll = digital.fll_band_edge_cc(sps, rolloff, 33, 2 * np.pi / sps / 100)
+        rrc = grfilter.fir_filter_ccf(1, firdes.root_raised_cosine(1.0, fs, fs / sps, rolloff, ntaps))
+        keep = blocks.keep_one_in_n(gr.sizeof_gr_complex, sps)
+        costas = digital.costas_loop_cc(0.5, 2)
+        corr = grfilter.fft_filter_ccc(1, [complex(c) for c in chips[::-1]])
+        s2v = blocks.stream_to_vector(gr.sizeof_gr_complex, len(chips))
+        sink = blocks.null_sink(gr.sizeof_gr_complex * len(chips))
+        tb.connect(src, fll, rrc, keep, costas, corr, s2v, sink)
+        t0 = time.perf_counter()
+        tb.run()
+        return time.perf_counter() - t0
+
+    for _ in range(repeats):
+        print("FOXHUNT_BENCH", n, run_once(), flush=True)
 ''')
 
 
@@ -99,9 +104,9 @@ def make_input(seconds: float, *, config: SounderConfig = SounderConfig(), cfo_h
     return BenchInput(config, iq, warm_periods * p)
 
 
-def _best(fn: Callable[[], float], repeats: int) -> float:
-    """The smallest of *repeats* timings (``fn`` returns seconds)."""
-    return min(fn() for _ in range(max(1, repeats)))
+def _timings(fn: Callable[[], float], repeats: int) -> list[float]:
+    """*repeats* timings in seconds (``fn`` returns one)."""
+    return [fn() for _ in range(max(1, repeats))]
 
 
 def _time_rx_fast(inp: BenchInput, chunk: int) -> float:
@@ -196,8 +201,8 @@ def _gr_env() -> dict:
     return {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
 
 
-def _time_gr(inp: BenchInput) -> float:
-    """Seconds GNU Radio's AERPAW flowgraph takes over the input (inside the flowgraph only)."""
+def _time_gr(inp: BenchInput, repeats: int) -> list[float]:
+    """Seconds GNU Radio's AERPAW flowgraph takes over the input, per run (inside ``run()`` only)."""
     cfg = inp.config
     tmp = Path(tempfile.mkdtemp(prefix="foxhunt-bench-"))
     try:
@@ -207,36 +212,44 @@ def _time_gr(inp: BenchInput) -> float:
         cfg.chips().astype(np.float32).tofile(chips)
         proc = subprocess.run(
             [GR_PYTHON, "-c", _GR_SCRIPT, str(data), str(chips), str(cfg.sps), repr(cfg.sample_rate_hz),
-             repr(cfg.rolloff), str(cfg.ntaps)],
+             repr(cfg.rolloff), str(cfg.ntaps), str(repeats)],
             capture_output=True, text=True, timeout=600, env=_gr_env())
         if proc.returncode != 0:
             raise RuntimeError(f"GNU Radio flowgraph failed: {proc.stderr.strip()[-500:]}")
-        _, seconds = proc.stdout.split()[-2:]
-        return float(seconds)
+        runs = [float(line.split()[2]) for line in proc.stdout.splitlines() if line.startswith("FOXHUNT_BENCH ")]
+        if not runs:
+            raise RuntimeError(f"GNU Radio flowgraph printed no timing: {proc.stdout.strip()[-500:]}")
+        return runs
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
 def run_benchmarks(*, quick: bool = False, seconds: float | None = None, repeats: int | None = None,
                    chunk: int = 1 << 20, with_gr: bool = True, progress: bool = False) -> dict:
-    """Measure everything and return the results (what ``foxhunt bench --json`` prints)."""
-    seconds = (2.0 if quick else 8.0) if seconds is None else float(seconds)
-    repeats = (2 if quick else 4) if repeats is None else int(repeats)
+    """Measure everything and return the results (what ``foxhunt bench --json`` prints).
+
+    Each item is timed *repeats* times over the same input; ``*_msps`` is the best run (the one
+    least disturbed by other processes on a shared machine), ``*_msps_median`` the median.
+    """
+    seconds = (1.0 if quick else 2.0) if seconds is None else float(seconds)
+    repeats = (3 if quick else 7) if repeats is None else int(repeats)
     inp = make_input(seconds)
+    low = make_input(seconds, esn0_db=-15.0)
     n = inp.iq.size - inp.warm
     cfg = inp.config
-    steps: list[tuple[str, Callable[[], float]]] = [
-        ("rx_fast", lambda: _best(lambda: _time_rx_fast(inp, chunk), repeats)),
-        ("rx_fast_search", lambda: _time_search(cfg, 4 if quick else 8)),
-        ("rx_aerpaw", lambda: _best(lambda: _time_rx_aerpaw(inp, chunk), max(1, repeats // 2))),
-        ("tx", lambda: _best(lambda: _time_tx(cfg, n, chunk), repeats)),
-        ("scipy_baseline", lambda: _best(lambda: _time_scipy(inp), max(1, repeats // 2))),
+    steps: list[tuple[str, Callable[[], list[float]]]] = [
+        ("rx_fast", lambda: _timings(lambda: _time_rx_fast(inp, chunk), repeats)),
+        ("rx_fast_low_snr", lambda: _timings(lambda: _time_rx_fast(low, chunk), repeats)),
+        ("rx_fast_search", lambda: [_time_search(cfg, 4 if quick else 8)]),
+        ("rx_aerpaw", lambda: _timings(lambda: _time_rx_aerpaw(inp, chunk), repeats)),
+        ("tx", lambda: _timings(lambda: _time_tx(cfg, n, chunk), repeats)),
+        ("scipy_baseline", lambda: _timings(lambda: _time_scipy(inp), repeats)),
     ]
     gr_ok = with_gr and gr_available()
     if gr_ok:
-        steps.append(("gr_aerpaw", lambda: _best(lambda: _time_gr(inp), max(1, repeats // 2))))
+        steps.append(("gr_aerpaw", lambda: _time_gr(inp, repeats)))
     load_before = os.getloadavg()[0]
-    secs: dict[str, float] = {}
+    secs: dict[str, list[float]] = {}
     from rich.progress import Progress
 
     with Progress(transient=True, disable=not progress) as bar:
@@ -245,30 +258,38 @@ def run_benchmarks(*, quick: bool = False, seconds: float | None = None, repeats
             bar.update(task, description=f"bench {name}")
             secs[name] = fn()
             bar.advance(task)
-    msps = {name: n / s / 1e6 for name, s in secs.items() if name != "rx_fast_search"}
-    realtime = cfg.sample_rate_hz / 1e6
-    out: dict = {
-        "rx_fast_msps": msps["rx_fast"],
-        "rx_aerpaw_msps": msps["rx_aerpaw"],
-        "tx_msps": msps["tx"],
-        "scipy_baseline_msps": msps["scipy_baseline"],
-        "gr_aerpaw_msps": msps.get("gr_aerpaw"),
-        "rx_fast_search_ms_per_period": secs["rx_fast_search"] * 1e3,
-        "rx_fast_over_rx_aerpaw": msps["rx_fast"] / msps["rx_aerpaw"],
-        "rx_fast_over_scipy": msps["rx_fast"] / msps["scipy_baseline"],
-        "rx_aerpaw_over_scipy": msps["rx_aerpaw"] / msps["scipy_baseline"],
-        "rx_fast_over_gr": msps["rx_fast"] / msps["gr_aerpaw"] if gr_ok else None,
-        "rx_aerpaw_over_gr": msps["rx_aerpaw"] / msps["gr_aerpaw"] if gr_ok else None,
-        "rx_fast_realtime_factor": msps["rx_fast"] / realtime,
+    out: dict = {}
+    for name, runs in secs.items():
+        if name == "rx_fast_search":
+            out["rx_fast_search_ms_per_period"] = runs[0] * 1e3
+            continue
+        out[f"{name}_msps"] = n / min(runs) / 1e6
+        out[f"{name}_msps_median"] = n / float(np.median(runs)) / 1e6
+    out.setdefault("gr_aerpaw_msps", None)
+    out.setdefault("gr_aerpaw_msps_median", None)
+
+    def ratio(a: str, b: str) -> float | None:
+        return out[a] / out[b] if out.get(a) and out.get(b) else None
+
+    out.update({
+        "rx_fast_over_rx_aerpaw": ratio("rx_fast_msps", "rx_aerpaw_msps"),
+        "rx_fast_over_scipy": ratio("rx_fast_msps", "scipy_baseline_msps"),
+        "rx_aerpaw_over_scipy": ratio("rx_aerpaw_msps", "scipy_baseline_msps"),
+        "rx_fast_over_gr": ratio("rx_fast_msps", "gr_aerpaw_msps"),
+        "rx_fast_low_snr_over_gr": ratio("rx_fast_low_snr_msps", "gr_aerpaw_msps"),
+        "rx_aerpaw_over_gr": ratio("rx_aerpaw_msps", "gr_aerpaw_msps"),
+        "rx_fast_median_over_gr_median": ratio("rx_fast_msps_median", "gr_aerpaw_msps_median"),
+        "rx_fast_realtime_factor": out["rx_fast_msps"] / (cfg.sample_rate_hz / 1e6),
         "input_seconds": n / cfg.sample_rate_hz,
         "input_samples": n,
+        "input": "default waveform, +1.5 kHz carrier offset, Es/N0 20 dB (low_snr: -15 dB)",
         "repeats": repeats,
         "chunk_samples": chunk,
         "cpu_count": os.cpu_count(),
         "load_avg_1min_before": load_before,
         "load_avg_1min_after": os.getloadavg()[0],
         "gnuradio": gr_ok,
-    }
+    })
     return out
 
 
@@ -276,9 +297,10 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="foxhunt bench", description=(
         "Measure the sounder's throughput (fast receiver, faithful receiver, transmitter) against a "
         "scipy.signal.oaconvolve baseline and, when installed, GNU Radio's AERPAW receiver, on the same input."))
-    p.add_argument("--quick", action="store_true", help="2 s of input and fewer repeats (about half a minute)")
-    p.add_argument("--seconds", type=float, default=None, help="seconds of 2 MS/s input (default 8, quick 2)")
-    p.add_argument("--repeats", type=int, default=None, help="timings per item, the best is kept (default 4)")
+    p.add_argument("--quick", action="store_true", help="1 s of input and 3 repeats (about 15 s)")
+    p.add_argument("--seconds", type=float, default=None, help="seconds of 2 MS/s input (default 2, quick 1)")
+    p.add_argument("--repeats", type=int, default=None,
+                   help="timings per item; the best and the median are reported (default 7, quick 3)")
     p.add_argument("--chunk", type=int, default=1 << 20, help="samples per process() call (default 2^20)")
     p.add_argument("--no-gr", action="store_true", help="skip the GNU Radio flowgraph even if installed")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -303,13 +325,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     table = Table(title=f"foxhunt sounder throughput ({res['input_seconds']:.1f} s of 2 MS/s input, "
                         f"best of {res['repeats']}, load {res['load_avg_1min_before']:.1f})")
     table.add_column("item")
-    table.add_column("MS/s", justify="right")
+    table.add_column("best MS/s", justify="right")
+    table.add_column("median MS/s", justify="right")
     table.add_column("x real time", justify="right")
-    for key, label in [("rx_fast_msps", "fast receiver (tracking)"), ("rx_aerpaw_msps", "faithful receiver"),
-                       ("gr_aerpaw_msps", "GNU Radio AERPAW chain"), ("scipy_baseline_msps", "scipy oaconvolve"),
-                       ("tx_msps", "transmitter")]:
-        if res[key] is not None:
-            table.add_row(label, f"{res[key]:.1f}", f"{res[key] / 2.0:.1f}")
+    for key, label in [("rx_fast", "fast receiver (tracking, Es/N0 20 dB)"),
+                       ("rx_fast_low_snr", "fast receiver (tracking, Es/N0 -15 dB)"),
+                       ("rx_aerpaw", "faithful receiver"), ("gr_aerpaw", "GNU Radio AERPAW chain"),
+                       ("scipy_baseline", "scipy oaconvolve"), ("tx", "transmitter")]:
+        if res[f"{key}_msps"] is not None:
+            table.add_row(label, f"{res[key + '_msps']:.1f}", f"{res[key + '_msps_median']:.1f}",
+                          f"{res[key + '_msps'] / 2.0:.1f}")
     Console().print(table)
     print(f"fast / faithful {res['rx_fast_over_rx_aerpaw']:.1f}x, fast / scipy {res['rx_fast_over_scipy']:.1f}x"
           + (f", fast / GNU Radio {res['rx_fast_over_gr']:.1f}x, faithful / GNU Radio {res['rx_aerpaw_over_gr']:.1f}x"

@@ -38,8 +38,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft
 
+from . import _kernels_fast as K
 from ._kernels_fast import (
     argmax_abs2, cic4_decimate, cic_decimate, deinterleave4, fir_poly4, period_kernel, shifted_products,
+    track_periods,
 )
 from .config import SounderConfig
 from .errors import ConfigError, InputError
@@ -52,7 +54,9 @@ MEAN_LO, MEAN_HI = 2000, 3000  # AERPAW's window of the rolled vector (peak at i
 PEAK_INDEX = 2
 LEAD = 2  # chip-rate samples computed on each side of a period (lags -1, +1 and a spare)
 LOOP_SNR_REF = 10.0 ** 1.5  # post-correlation SNR at which the loops run at half their gains
-RETIME_SNR = 100.0  # a period is re-run on time only when its code error is this clear (or fresh)
+CHIP_DISC_SNR = 1e4  # above this despread SNR (n * Es/N0) the chip-spaced discriminator is as good
+RETIME_SNR = 100.0
+TRACK_BATCH = 16  # periods per call of the tracking kernel (rows of its scratch and results)  # a period is re-run on time only when its code error is this clear (or fresh)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -85,6 +89,9 @@ class MatchedFilterDesign:
     disc_eps, disc_value : numpy.ndarray
         The early/late discriminator ``Re((c(+1/2) - c(-1/2)) c(0)*) / |c(0)|^2`` versus the code
         phase error in chips (late positive), measured on the clean waveform at whole-sample delays.
+    disc1_eps, disc1_value : numpy.ndarray
+        The same with the chip-spaced lags ``c(+1) - c(-1)`` (used at high SNR, where it is as good
+        and the half-chip filter pass can be skipped), over its monotonic range.
     """
 
     d1: int
@@ -99,6 +106,8 @@ class MatchedFilterDesign:
     cfo_gain: np.ndarray
     disc_eps: np.ndarray
     disc_value: np.ndarray
+    disc1_eps: np.ndarray
+    disc1_value: np.ndarray
 
 
 def _fit_stage2(h: np.ndarray, cic: np.ndarray, d1: int) -> tuple[np.ndarray, int, np.ndarray]:
@@ -139,7 +148,8 @@ def matched_filter_design(config: SounderConfig) -> MatchedFilterDesign:
     g4 = np.ascontiguousarray(g32.reshape(-1, 4).T)
     design = MatchedFilterDesign(
         d1=d1, cic=cic.astype(np.float32), g=g32, g4=g4, offset=offset, h_eff=h_eff, span=h_eff.size,
-        kappa=1.0, cfo_grid_hz=np.zeros(1), cfo_gain=np.ones(1), disc_eps=np.zeros(1), disc_value=np.zeros(1))
+        kappa=1.0, cfo_grid_hz=np.zeros(1), cfo_gain=np.ones(1), disc_eps=np.zeros(1), disc_value=np.zeros(1),
+        disc1_eps=np.zeros(1), disc1_value=np.zeros(1))
     return _calibrate(config, design, h)
 
 
@@ -170,9 +180,14 @@ def _calibrate(config: SounderConfig, design: MatchedFilterDesign, h: np.ndarray
     reach = (3 * sps) // 4
     shifts = np.arange(-reach, reach + 1)
     disc = np.empty(shifts.size)
+    disc1 = np.empty(shifts.size)
     for i, k in enumerate(shifts):
         s = base.run(np.roll(tile, int(k)), p, 0.0)
         disc[i] = s.discriminator()
+        disc1[i] = s.discriminator_chip()
+    if not np.all(np.diff(disc) > 0):
+        raise ConfigError("FastReceiver: the early/late discriminator is not monotonic for this waveform")
+    mono = _monotonic_core(disc1)
     # Matched-filter gain versus carrier offset: the filter runs before derotation, so a chip
     # pulse p offset by f reaches the chip instant as sum_n h_eff[n] p[n - offset] exp(j 2 pi f n / fs).
     pulse = rrc_taps(sps, config.sample_rate_hz, config.chip_rate_hz, config.rolloff, config.ntaps)
@@ -186,7 +201,19 @@ def _calibrate(config: SounderConfig, design: MatchedFilterDesign, h: np.ndarray
     return MatchedFilterDesign(
         d1=design.d1, cic=design.cic, g=design.g, g4=design.g4, offset=design.offset, h_eff=design.h_eff,
         span=design.span, kappa=float(kappa), cfo_grid_hz=grid, cfo_gain=gain,
-        disc_eps=shifts / sps, disc_value=disc)
+        disc_eps=shifts / sps, disc_value=disc, disc1_eps=shifts[mono] / sps, disc1_value=disc1[mono])
+
+
+def _monotonic_core(values: np.ndarray) -> np.ndarray:
+    """Indices of the longest strictly increasing run of *values* through its middle."""
+    mid = values.size // 2
+    lo = mid
+    while lo > 0 and values[lo - 1] < values[lo]:
+        lo -= 1
+    hi = mid
+    while hi < values.size - 1 and values[hi + 1] > values[hi]:
+        hi += 1
+    return np.arange(lo, hi + 1)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -212,6 +239,13 @@ class PeriodSums:
         if not den > 0:
             return 0.0
         return float(((self.c_late - self.c_early) * self.c0.conjugate()).real / den)
+
+    def discriminator_chip(self) -> float:
+        """The chip-spaced discriminator ``Re((c(+1) - c(-1)) conj(c(0))) / |c(0)|^2``."""
+        den = abs(self.c0) ** 2
+        if not den > 0:
+            return 0.0
+        return float(((self.c_p1 - self.c_m1) * self.c0.conjugate()).real / den)
 
 
 class FastPeriodEngine:
@@ -265,15 +299,18 @@ class FastPeriodEngine:
         fir_poly4(self._planes, d.g4, 0, n_out, self._y_re, self._y_im)
         return self._y_re[:n_out], self._y_im[:n_out]
 
-    def run(self, x: np.ndarray, code_start: int, cfo_hz: float, phase_rad: float = 0.0) -> PeriodSums:
-        """Filter, derotate and despread the period starting at sample index *code_start* of *x*."""
+    def run(self, x: np.ndarray, code_start: int, cfo_hz: float, phase_rad: float = 0.0,
+            early_late: bool = True) -> PeriodSums:
+        """Filter, derotate and despread the period starting at sample index *code_start* of *x*.
+
+        Without *early_late* the half-chip correlations are NaN (and cost nothing)."""
         cfg = self.config
         d = self.design
         step = -2.0 * math.pi * cfo_hz * cfg.sps / cfg.sample_rate_hz
         ph = -phase_rad - LEAD * step  # the phasor of chip -LEAD
         period_kernel(x.view(np.float32), code_start - self.pre, self._fast_cic, d.d1, d.cic, d.g4, LEAD, self.n,
                       self.chips, self.weights, math.cos(ph), math.sin(ph), math.cos(step), math.sin(step),
-                      self._zf, self._planes, self._y_re, self._y_im, self._h_re, self._h_im,
+                      bool(early_late), self._zf, self._planes, self._y_re, self._y_im, self._h_re, self._h_im,
                       self._rot_re, self._rot_im, self.d_re, self.d_im, self._out, self._out_el)
         o = self._out.astype(np.float64)
         e = self._out_el.astype(np.float64)
@@ -405,19 +442,42 @@ class FastReceiver:
         self._centre_bin = 0
         self.invalid_periods = 0
         self.acquisitions = 0
+        self._st = np.zeros(K.ST_SIZE)
+        self._params = np.zeros(K.PR_SIZE)
+        pr = self._params
+        pr[K.PR_DLL], pr[K.PR_DLL_RATE], pr[K.PR_FLL] = self.dll_gain, self.dll_rate_gain, self.fll_gain
+        pr[K.PR_TRACK_THR], pr[K.PR_LOST_AFTER] = self.track_threshold, self.lost_after
+        pr[K.PR_LOOP_SNR_REF], pr[K.PR_RETIME_SNR], pr[K.PR_CHIP_DISC_SNR] = LOOP_SNR_REF, RETIME_SNR, CHIP_DISC_SNR
+        pr[K.PR_KAPPA], pr[K.PR_FS], pr[K.PR_SPS] = self.design.kappa, self._fs, config.sps
+        pr[K.PR_PRE], pr[K.PR_POST] = self._engine.pre, self._engine.post
+        pr[K.PR_GAIN_RX_DB], pr[K.PR_MEAN_LEN] = self.gain_rx_db, MEAN_HI - MEAN_LO
+        # scratch of the tracking kernel: one row per period of a call (a row keeps its period's
+        # despread samples for the CIR)
+        slots = TRACK_BATCH
+        eng = self._engine
+        self._zf = np.zeros((slots, 2 * eng.n_z), dtype=np.float32)
+        self._planes = np.zeros((slots, 2, 4, eng.n_rows), dtype=np.float32)
+        self._y_re, self._y_im, self._h_re, self._h_im, self._d_re, self._d_im = (
+            np.zeros((slots, eng.n_y), dtype=np.float32) for _ in range(6))
+        self._rot_re = np.zeros(eng.n_y, dtype=np.float32)
+        self._rot_im = np.zeros(eng.n_y, dtype=np.float32)
+        self._res = np.zeros((slots, K.RES_SIZE))
         self._reset_track()
 
     # ---- small helpers --------------------------------------------------------------------
-    def _reset_track(self) -> None:
-        self._t_pred = 0.0       # predicted code start (samples, float)
-        self._rate = float(self._p)  # samples per code period (tracks the sample-clock offset)
-        self._cfo = 0.0          # carrier estimate (Hz)
-        self._phase = 0.0        # carrier phase reference at the last code start (rad)
-        self._last_start: int | None = None
-        self._last_c0: complex | None = None
-        self._last_cfo = 0.0
-        self._misses = 0
-        self._fresh = True       # the first period after an acquisition
+    def _reset_track(self, code_start: float = 0.0, cfo_hz: float = 0.0) -> None:
+        """Start the loops at *code_start* (samples) and *cfo_hz* (after an acquisition)."""
+        st = self._st
+        st[:] = 0.0
+        st[K.ST_T_PRED] = code_start       # predicted code start (samples)
+        st[K.ST_RATE] = float(self._p)     # samples per code period (follows the sample clock)
+        st[K.ST_CFO] = cfo_hz              # carrier estimate (Hz)
+        st[K.ST_LAST_CFO] = cfo_hz
+        st[K.ST_LAST_START] = np.nan       # no tracked period yet
+        st[K.ST_LAST_C0_RE] = np.nan
+        st[K.ST_LAST_C0_IM] = np.nan
+        st[K.ST_FRESH] = 1.0               # the first period after an acquisition may be re-timed
+        st[K.ST_INVALID] = self.invalid_periods
 
     @property
     def state(self) -> str:
@@ -432,7 +492,7 @@ class FastReceiver:
     @property
     def cfo_hz(self) -> float:
         """The current carrier-offset estimate (Hz)."""
-        return self._cfo
+        return float(self._st[K.ST_CFO])
 
     def _mf_gain(self, cfo_hz: float) -> float:
         d = self.design
@@ -495,10 +555,7 @@ class FastReceiver:
         if stat >= self.acq_threshold:
             cfo = self._refine_cfo(y, best_bin, best_lag)
             self._state = _TRACK
-            self._reset_track()
-            self._t_pred = float(block + phase + self.config.sps * best_lag)
-            self._cfo = cfo
-            self._last_cfo = cfo
+            self._reset_track(float(block + phase + self.config.sps * best_lag), cfo)
             self._task = 0
             self.acquisitions += 1
             return None
@@ -557,94 +614,41 @@ class FastReceiver:
         return m
 
     # ---- tracking ---------------------------------------------------------------------------
-    def _track(self, x: np.ndarray, base: int) -> Measurement:
-        """Process the period at the predicted code start (``x[0]`` is stream index *base*)."""
-        cfg = self.config
+    def _track(self, x: np.ndarray, base: int) -> list[Measurement]:
+        """Track as many periods as the data in ``x`` (``x[0]`` is stream index *base*) allow."""
         eng = self._engine
-        start = int(round(self._t_pred))
-        i0 = start - base
-        # carrier phase reference at this code start, continuous from the last one
-        if self._last_start is not None:
-            self._phase += 2.0 * math.pi * self._cfo * (start - self._last_start) / self._fs
-            self._phase = math.remainder(self._phase, 2.0 * math.pi)
-        sums = eng.run(x, i0, self._cfo, self._phase)
-        if not all(math.isfinite(v) for v in (sums.c0.real, sums.c0.imag, sums.power_sum)):
-            return self._track_invalid(start)
-        rho = abs(sums.c0) ** 2 / sums.power_sum if sums.power_sum > 0 else 0.0
-        detected = rho >= self.track_threshold
-        eps = self._code_error(sums) if detected else 0.0
-        if detected and abs(eps) * cfg.sps > 2.0 and (self._fresh or rho >= RETIME_SNR):
-            # far from the chip instant (just acquired, or a jump seen clearly): redo this period
-            # on time and restart the code loop there
-            new_start = int(round(start + eps * cfg.sps))
-            self._phase = math.remainder(self._phase + 2.0 * math.pi * self._cfo * (new_start - start) / self._fs,
-                                         2.0 * math.pi)
-            start = new_start
-            i0 = start - base
-            self._t_pred = float(start)
-            sums = eng.run(x, i0, self._cfo, self._phase)
-            rho = abs(sums.c0) ** 2 / sums.power_sum if sums.power_sum > 0 else 0.0
-            detected = rho >= self.track_threshold
-            eps = self._code_error(sums) if detected else 0.0
-        cfo_used = self._cfo
-        self._fresh = False
-        if detected:
-            self._misses = 0
-            # Loop gains shrink with the post-correlation SNR (noisy periods move the loops less).
-            weight = rho / (rho + LOOP_SNR_REF)
-            # code loop (second order: phase and rate)
-            err = start + eps * cfg.sps - self._t_pred
-            self._t_pred += self.dll_gain * weight * err
-            self._rate += self.dll_rate_gain * weight * err
-            # carrier loop: the peak's phase advance since the last detected period
-            if self._last_c0 is not None and self._last_start is not None:
-                dt = (start - self._last_start) / self._fs
-                z = sums.c0 * self._last_c0.conjugate()
-                f_hat = 0.5 * (self._last_cfo + cfo_used) + math.atan2(z.imag, z.real) / (2.0 * math.pi * dt)
-                self._cfo = cfo_used + self.fll_gain * weight * (f_hat - cfo_used)
-            self._last_c0 = sums.c0
-        else:
-            self._misses += 1
-            self._last_c0 = None
-        self._last_cfo = cfo_used
-        self._last_start = start
-        locked = self._misses < self.lost_after
-        kappa = self.design.kappa / self._mf_gain(cfo_used)
-        peak = abs(sums.c_m1 + sums.c0 + sums.c_p1) * kappa
-        mean = abs(sums.off_sum) * kappa / (MEAN_HI - MEAN_LO)
-        cir = self._cir(kappa) if self.return_cir else None
-        delay = ((start + eps * cfg.sps) / cfg.sps) % self._n
-        m = self._emit(start, self._db(peak) - self.gain_rx_db, self._db(peak) - self._db(mean),
-                       self._snr_db(abs(sums.c0) ** 2, sums.power_sum), cfo_used, delay, locked, cir)
-        self._t_pred += self._rate
-        if not locked:
-            self._lose(start)
-        return m
-
-    def _track_invalid(self, start: int) -> Measurement:
-        self.invalid_periods += 1
-        self._misses += 1
-        self._last_c0 = None
-        self._last_start = start
-        m = self._invalid_measurement(start)
-        self._t_pred += self._rate
-        if self._misses >= self.lost_after:
-            self._lose(start)
-        return m
+        d = self.design
+        res = self._res
+        count = track_periods(
+            x.view(np.float32), base, base + x.size, self._st, self._params, eng._fast_cic, d.d1, d.cic, d.g4,
+            LEAD, self._n, eng.chips, eng.weights, d.cfo_grid_hz, d.cfo_gain, d.disc_value, d.disc_eps,
+            d.disc1_value, d.disc1_eps, self._zf, self._planes, self._y_re, self._y_im, self._h_re, self._h_im,
+            self._rot_re, self._rot_im, self._d_re, self._d_im, res)
+        out = []
+        for k in range(count):
+            row = res[k]
+            start = int(row[K.RES_START])
+            cir = None
+            if self.return_cir and row[K.RES_VALID]:
+                slot = int(row[K.RES_SLOT])
+                kappa = d.kappa / self._mf_gain(row[K.RES_CFO_HZ])
+                cir = self._cir(self._d_re[slot, LEAD: LEAD + self._n], self._d_im[slot, LEAD: LEAD + self._n],
+                                kappa)
+            out.append(self._emit(start, row[K.RES_POWER_DB], row[K.RES_QUALITY_DB], row[K.RES_SNR_DB],
+                                  row[K.RES_CFO_HZ], row[K.RES_DELAY_CHIPS], bool(row[K.RES_LOCKED]), cir))
+            if not row[K.RES_LOCKED]:
+                self._lose(start)
+        self.invalid_periods = int(self._st[K.ST_INVALID])
+        return out
 
     def _lose(self, start: int) -> None:
         self._state = _SEARCH
         self._search_pos = start + self._p
-        self._centre_bin = int(round(self._cfo / self._bin_hz))
+        self._centre_bin = int(round(self._st[K.ST_CFO] / self._bin_hz))
         self._task = 0
 
-    def _code_error(self, sums: PeriodSums) -> float:
-        """Code-phase error in chips (late is positive) from the early/late discriminator."""
-        d = self.design
-        return _interp(sums.discriminator(), d.disc_value, d.disc_eps)
-
-    def _cir(self, kappa: float) -> np.ndarray:
-        d = self._engine.despread_samples()
+    def _cir(self, d_re: np.ndarray, d_im: np.ndarray, kappa: float) -> np.ndarray:
+        d = (d_re + 1j * d_im).astype(np.complex64)
         corr = scipy.fft.ifft(scipy.fft.fft(d) * self._chips_spec)
         return (np.roll(corr, PEAK_INDEX) * kappa).astype(np.complex64)
 
@@ -653,7 +657,7 @@ class FastReceiver:
         """Stream indices ``[first, end)`` the next period needs."""
         sps = self.config.sps
         if self._state == _TRACK:
-            start = int(round(self._t_pred))
+            start = int(math.floor(self._st[K.ST_T_PRED] + 0.5))
             return start - self._pre - sps, start + self._post + sps  # re-timing may move half a chip
         # an acquisition may put the first tracked period's code start anywhere from search_pos
         return self._search_pos - self._pre - sps, self._search_pos + self._p + self._post
@@ -670,7 +674,7 @@ class FastReceiver:
                 self._search_pos = base + self._pre + self.config.sps
                 continue
             if self._state == _TRACK:
-                out.append(self._track(x, base))
+                out.extend(self._track(x, base))
             else:
                 m = self._search(x, base, self._search_pos)
                 if m is not None:

@@ -65,12 +65,14 @@ def test_shipped_pattern_table_is_derived_from_the_chamber_files(shared_data):
         np.testing.assert_allclose(rows[:, col], gain, atol=0.006)  # rounded to 0.01 dB
 
 
-def test_shadowing_statistics_and_revisits():
-    """Pooled over 200 realisations: std within 5 % of sigma, correlation at the correlation
-    distance within 0.08 of 1/e, and a revisited point sees exactly the same value."""
+@pytest.mark.parametrize("kernel", ["gaussian", "exponential"])
+def test_shadowing_statistics_and_revisits(kernel):
+    """Pooled over 400 realisations: std within 10 % of sigma, correlation at the correlation
+    distance within 0.12 of 1/e (the sampling spread of 400 pairs is ~0.05), and a revisited
+    point sees exactly the same value."""
     rng = np.random.default_rng(3)
     pts = np.array([[0.0, 0.0, 30.0], [20.0, 0.0, 30.0], [0.0, 0.0, 30.0]])
-    vals = np.array([ShadowField(6.0, 20.0, rng, 256)(pts) for _ in range(400)])
+    vals = np.array([ShadowField(6.0, 20.0, rng, 256, kernel)(pts) for _ in range(400)])
     assert np.all(vals[:, 0] == vals[:, 2])
     assert vals[:, 0].std() == pytest.approx(6.0, rel=0.1)
     corr = np.corrcoef(vals[:, 0], vals[:, 1])[0, 1]

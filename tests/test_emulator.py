@@ -111,8 +111,8 @@ def test_wildcard_bind_is_refused_by_default(capsys):
 # ---- pose messages ------------------------------------------------------------------------------
 def test_pose_messages_round_trip_and_bad_ones_name_the_field():
     pose = Pose(1.5, 10.0, -20.0, 40.0, 1.0, -2.0, 90.0, 5.0, 0.0, 0.5)
-    vehicle, got, final = parse_pose_message(pose_message("uav1", pose, final=True))
-    assert (vehicle, got, final) == ("uav1", pose, True)
+    vehicle, got, final, seq = parse_pose_message(pose_message("uav1", pose, final=True, seq=3))
+    assert (vehicle, got, final, seq) == ("uav1", pose, True, 3)
     bad = {
         b"[1, 2]": "JSON object",
         b'{"vehicle": "u", "t_s": 0, "east_m": 0, "north_m": 0}': "'up_m' is missing",
@@ -123,9 +123,24 @@ def test_pose_messages_round_trip_and_bad_ones_name_the_field():
         b"\xff\xfe": "not JSON",
         b" " * (MAX_POSE_BYTES + 1): "exceeds",
     }
+    bad[b'{"vehicle": "u", "t_s": 0, "east_m": 0, "north_m": 0, "up_m": 0, "seq": -1}'] = "'seq'"
     for raw, message in bad.items():
         with pytest.raises(InputError, match=message):
             parse_pose_message(raw)
+
+
+def test_numbered_poses_in_any_order_cover_only_up_to_the_first_hole():
+    from channel.emulator_poses import PoseTrackBuffer
+
+    track = PoseTrackBuffer(Pose(0.0, 0.0, 0.0, 0.0))
+    poses = [Pose(0.1 * k, 10.0 * k, 0.0, 40.0) for k in range(5)]
+    assert track.add(poses[2], 2) and track.horizon_s == -math.inf  # 0 and 1 missing
+    assert track.add(poses[0], 0) and track.horizon_s == 0.0
+    assert not track.add(poses[0], 0)  # a re-sent pose is ignored
+    assert track.add(poses[1], 1) and track.horizon_s == pytest.approx(0.2)
+    assert track.at(0.15).east_m == pytest.approx(15.0)
+    assert track.add(poses[4], 4, final=True) and not track.final
+    assert track.add(poses[3], 3) and track.final and track.horizon_s == math.inf
 
 
 # ---- in-process emulator on real sockets -----------------------------------------------------

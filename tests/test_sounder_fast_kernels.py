@@ -263,7 +263,7 @@ def test_period_kernel_equals_stage_by_stage(rng):
     out = np.zeros(13, dtype=np.float32)
     out_el = np.zeros(4, dtype=np.float32)
     period_kernel(x.view(np.float32), 5, True, 4, d.cic, d.g4, LEAD, eng.n, eng.chips, eng.weights,
-                  ph.real, ph.imag, math.cos(angle), math.sin(angle), eng._zf, eng._planes, eng._y_re, eng._y_im,
+                  ph.real, ph.imag, math.cos(angle), math.sin(angle), True, eng._zf, eng._planes, eng._y_re, eng._y_im,
                   eng._h_re, eng._h_im, eng._rot_re, eng._rot_im, eng.d_re, eng.d_im, out, out_el)
     np.testing.assert_allclose(eng._y_re + 1j * eng._y_im, y, rtol=1e-4, atol=1e-3)
     ref = ref_despread(y, LEAD, eng.n, eng.chips, eng.weights, rot)
@@ -272,3 +272,9 @@ def test_period_kernel_equals_stage_by_stage(rng):
     assert abs(out[6] + 1j * out[7] - ref["off"]) < 1e-4 * scale * 40
     late = np.dot(eng.chips, (h * rot)[LEAD: LEAD + eng.n])
     assert abs(out_el[0] + 1j * out_el[1] - late) < 1e-4 * scale
+    # without the early/late pass the rest is unchanged and out_el is NaN
+    c0 = out[2] + 1j * out[3]
+    period_kernel(x.view(np.float32), 5, True, 4, d.cic, d.g4, LEAD, eng.n, eng.chips, eng.weights,
+                  ph.real, ph.imag, math.cos(angle), math.sin(angle), False, eng._zf, eng._planes, eng._y_re,
+                  eng._y_im, eng._h_re, eng._h_im, eng._rot_re, eng._rot_im, eng.d_re, eng.d_im, out, out_el)
+    assert out[2] + 1j * out[3] == c0 and np.isnan(out_el).all()

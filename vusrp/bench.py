@@ -24,7 +24,7 @@ import zmq
 from .endpoint import EndpointOptions, StreamReceiver, StreamSender
 from .wire import HEADER_SIZE
 
-__all__ = ["BenchResult", "throughput", "latency", "run_suite", "TRANSPORTS"]
+__all__ = ["BenchResult", "throughput", "compare", "latency", "run_suite", "TRANSPORTS"]
 
 TRANSPORTS = ("inproc", "ipc", "tcp")
 _counter = itertools.count()
@@ -92,8 +92,11 @@ def _raw(addr: str, payload: np.ndarray, frames: int) -> tuple[float, int]:
 
 def _vusrp(addr: str, payload: np.ndarray, frames: int) -> tuple[float, int]:
     spp = payload.size
-    sender = StreamSender(addr, EndpointOptions(bind=True, linger_ms=0), rate_hz=1e6, spp=spp)
-    receiver = StreamReceiver(addr, EndpointOptions(bind=False, linger_ms=0), window=max(1 << 20, 8 * spp))
+    # one context for both ends, exactly as the raw baseline has (one IO thread)
+    ctx = zmq.Context.instance() if addr.startswith("inproc") else zmq.Context()
+    sender = StreamSender(addr, EndpointOptions(bind=True, linger_ms=0), rate_hz=1e6, spp=spp, context=ctx)
+    receiver = StreamReceiver(addr, EndpointOptions(bind=False, linger_ms=0), window=max(1 << 22, 16 * spp),
+                              context=ctx)
     receiver.start()
     sender.wait_credit(5.0)
 
@@ -114,6 +117,8 @@ def _vusrp(addr: str, payload: np.ndarray, frames: int) -> tuple[float, int]:
     thread.join()
     sender.close(0)
     receiver.close(0)
+    if ctx is not zmq.Context.instance():
+        ctx.term()
     return elapsed, received
 
 
@@ -128,9 +133,24 @@ def throughput(transport: str, spp: int, total_samples: int = 1 << 24, impl: str
         elapsed, received = (_raw if impl == "raw" else _vusrp)(addr, payload, frames)
         if best is None or elapsed < best[0]:
             best = (elapsed, received)
+        if received != frames * spp:  # a loss is reported, never hidden by a better run
+            best = (elapsed, received)
+            break
     elapsed, received = best
     return BenchResult(transport, spp, impl, received / elapsed / 1e6, received * 8 / elapsed / 1e9,
                        frames * spp, received)
+
+
+def compare(transport: str, spp: int, total_samples: int = 1 << 24, rounds: int = 5) -> tuple[BenchResult, BenchResult]:
+    """Raw and vusrp throughput, interleaved run by run (shared-machine noise hits both), best of *rounds*."""
+    raw = ours = None
+    for _ in range(rounds):
+        r = throughput(transport, spp, total_samples, "raw", repeats=1)
+        v = throughput(transport, spp, total_samples, "vusrp", repeats=1)
+        raw = r if raw is None or r.msps > raw.msps else raw
+        if ours is None or v.received != v.samples or (ours.received == ours.samples and v.msps > ours.msps):
+            ours = v
+    return raw, ours
 
 
 def latency(transport: str, spp: int = 1024, trips: int = 200, impl: str = "vusrp") -> float:
@@ -204,8 +224,7 @@ def run_suite(transports=TRANSPORTS, sizes=(1024, 16384, 65536), total_samples: 
     rows = []
     for transport in transports:
         for spp in sizes:
-            raw = throughput(transport, spp, total_samples, "raw")
-            ours = throughput(transport, spp, total_samples, "vusrp")
+            raw, ours = compare(transport, spp, total_samples)
             rows.append({
                 "transport": transport, "spp": spp, "frame_bytes": HEADER_SIZE + 8 * spp,
                 "raw_msps": raw.msps, "vusrp_msps": ours.msps, "ratio": ours.msps / raw.msps,

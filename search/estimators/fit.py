@@ -25,7 +25,7 @@ from search.estimators.geo import flight_enu
 from search.estimators.model import MeasurementModel, antenna_elevation_deg, two_piece_t_logpdf
 from search.flightlogs import FlightLog
 
-__all__ = ["FlightBins", "prepare_flight", "fit_model", "calibrate_tempering", "CHECKPOINTS_S"]
+__all__ = ["FlightBins", "prepare_flight", "prepare_arrays", "fit_model", "calibrate_tempering", "CHECKPOINTS_S"]
 
 CHECKPOINTS_S = (60.0, 120.0, 180.0, 240.0, 300.0, 360.0, 420.0, 480.0, 540.0, 600.0)
 
@@ -51,10 +51,17 @@ def prepare_flight(log: FlightLog, frame, model: MeasurementModel) -> FlightBins
     if not log.has_truth:
         raise InputError(f"flight {log.name}: fitting needs the true rover position (sidecar)")
     e, n, u = flight_enu(frame, log.lat_deg, log.lon_deg, log.alt_m)
-    bins = bin_samples(log.t_s, e, n, u, log.roll_deg, log.pitch_deg, log.yaw_deg, log.power_db,
-                       log.quality_db, bin_s=model.bin_s, lock_quality_db=model.lock_quality_db)
     re_, rn_, _ = frame.to_enu(log.rover_lat_deg, log.rover_lon_deg, 0.0)
-    re_, rn_ = float(re_), float(rn_)
+    return prepare_arrays(log.name, log.t_s, e, n, u, log.roll_deg, log.pitch_deg, log.yaw_deg,
+                          log.power_db, log.quality_db, float(re_), float(rn_), model)
+
+
+def prepare_arrays(name, t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, power_db, quality_db,
+                   rover_east_m: float, rover_north_m: float, model: MeasurementModel) -> FlightBins:
+    """:func:`prepare_flight` for a series already in the field's ENU frame."""
+    bins = bin_samples(t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, power_db,
+                       quality_db, bin_s=model.bin_s, lock_quality_db=model.lock_quality_db)
+    re_, rn_ = rover_east_m, rover_north_m
     k = len(bins)
     dist, el = np.zeros(k), np.zeros(k)
     locked, power, weight, valid = np.zeros(k, bool), np.full(k, np.nan), np.zeros(k), np.zeros(k, bool)
@@ -70,7 +77,7 @@ def prepare_flight(log: FlightLog, frame, model: MeasurementModel) -> FlightBins
         locked[i] = b.n_locked > 0 and b.locked_fraction >= model.min_locked_fraction and np.isfinite(b.power_db)
         power[i] = b.power_db
         weight[i] = min(1.0, b.n_locked / model.full_weight_locked)
-    return FlightBins(log.name, bins, re_, rn_, dist, el, locked, power, weight, valid)
+    return FlightBins(name, bins, re_, rn_, dist, el, locked, power, weight, valid)
 
 
 def _fit_gain_and_noise(flights: list[FlightBins], model: MeasurementModel, smooth: float

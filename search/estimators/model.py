@@ -50,7 +50,7 @@ class MeasurementModel:
     path_loss_exponent: float = 2.0
     level_mean_db: float = 60.0
     level_sd_db: float = 3.0
-    level_span_db: float = 30.0
+    level_span_db: float = 15.0
     level_step_db: float = 1.0
     sigma_below_db: float = 8.0
     sigma_above_db: float = 4.0

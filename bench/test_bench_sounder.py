@@ -1,0 +1,110 @@
+"""Sounder throughput with pytest-benchmark, and the targets as ratios measured in the same run.
+
+Targets (issue #2): the fast receiver sustains >= 30x the GNU Radio AERPAW chain's throughput on
+the same input (and >= 170 MS/s on the 2-core reference machine); the faithful receiver >= 3x it.
+The ratio tests time both sides here, best of ``ROUNDS`` short runs each, so a busy machine slows
+both alike.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sounder.benchmark import (
+    _time_gr, _time_rx_aerpaw, _time_rx_fast, _time_scipy, _time_search, _time_tx, scipy_baseline,
+)
+from sounder.rx_aerpaw import AerpawReceiver
+from sounder.rx_fast import FastReceiver
+from sounder.tx import Transmitter
+
+CHUNK = 1 << 20
+ROUNDS = 5  # timed runs per item; the best is compared (the machine is shared)
+
+
+def _msps(inp, seconds: float) -> float:
+    return (inp.iq.size - inp.warm) / seconds / 1e6
+
+
+def _feed(rx, iq) -> int:
+    count = 0
+    for i in range(0, iq.size, CHUNK):
+        count += len(rx.process(iq[i: i + CHUNK]))
+    return count
+
+
+# ---- pytest-benchmark records ---------------------------------------------------------------------------
+def test_bench_rx_fast_tracking(benchmark, bench_input):
+    def setup():
+        rx = FastReceiver(bench_input.config)
+        rx.process(bench_input.iq[: bench_input.warm])
+        return (rx, bench_input.iq[bench_input.warm:]), {}
+
+    periods = benchmark.pedantic(_feed, setup=setup, rounds=ROUNDS)
+    assert periods >= 25
+
+
+def test_bench_rx_fast_tracking_low_snr(benchmark, low_snr_input):
+    def setup():
+        rx = FastReceiver(low_snr_input.config)
+        rx.process(low_snr_input.iq[: low_snr_input.warm])
+        return (rx, low_snr_input.iq[low_snr_input.warm:]), {}
+
+    periods = benchmark.pedantic(_feed, setup=setup, rounds=ROUNDS)
+    assert periods >= 25
+
+
+def test_bench_rx_aerpaw(benchmark, bench_input):
+    def setup():
+        return (AerpawReceiver(bench_input.config), bench_input.iq[bench_input.warm:]), {}
+
+    periods = benchmark.pedantic(_feed, setup=setup, rounds=3)
+    assert periods >= 25
+
+
+def test_bench_tx(benchmark, bench_input):
+    tx = Transmitter(bench_input.config)
+    out = benchmark(tx.generate, bench_input.iq.size)
+    assert out.size == bench_input.iq.size
+
+
+def test_bench_scipy_baseline(benchmark, bench_input):
+    peaks = benchmark.pedantic(scipy_baseline, args=(bench_input.iq[bench_input.warm:], bench_input.config),
+                               rounds=3)
+    assert np.all(peaks > 0)
+
+
+# ---- targets as same-run ratios -----------------------------------------------------------------------
+def test_fast_over_faithful_and_scipy(bench_input):
+    fast = _msps(bench_input, min(_time_rx_fast(bench_input, CHUNK) for _ in range(ROUNDS)))
+    faithful = _msps(bench_input, min(_time_rx_aerpaw(bench_input, CHUNK) for _ in range(3)))
+    scipy = _msps(bench_input, min(_time_scipy(bench_input) for _ in range(3)))
+    print(f"fast {fast:.1f} MS/s, faithful {faithful:.1f} MS/s, scipy {scipy:.1f} MS/s")
+    assert fast >= 5 * faithful
+    assert fast >= 3 * scipy
+
+
+def test_fast_over_gnuradio(bench_input, low_snr_input, gnuradio):
+    gr = _msps(bench_input, min(_time_gr(bench_input, ROUNDS)))
+    fast = _msps(bench_input, min(_time_rx_fast(bench_input, CHUNK) for _ in range(ROUNDS)))
+    fast_low = _msps(low_snr_input, min(_time_rx_fast(low_snr_input, CHUNK) for _ in range(ROUNDS)))
+    print(f"fast {fast:.1f} MS/s (low SNR {fast_low:.1f}), GNU Radio {gr:.1f} MS/s: {fast / gr:.1f}x")
+    assert fast >= 30 * gr
+    assert fast_low >= 20 * gr
+
+
+def test_faithful_over_gnuradio(bench_input, gnuradio):
+    gr = _msps(bench_input, min(_time_gr(bench_input, 3)))
+    faithful = _msps(bench_input, min(_time_rx_aerpaw(bench_input, CHUNK) for _ in range(3)))
+    print(f"faithful {faithful:.1f} MS/s, GNU Radio {gr:.1f} MS/s: {faithful / gr:.1f}x")
+    assert faithful >= 3 * gr
+
+
+def test_tx_is_far_faster_than_real_time(bench_input):
+    seconds = min(_time_tx(bench_input.config, bench_input.iq.size, CHUNK) for _ in range(3))
+    assert bench_input.iq.size / seconds / 1e6 >= 50 * 2.0  # >= 50x real time at 2 MS/s
+
+
+def test_acquisition_keeps_up_with_real_time(bench_input):
+    """Searching on noise alone costs less than a period's duration (32.76 ms) per period."""
+    per_period = min(_time_search(bench_input.config, 4) for _ in range(2))
+    assert per_period < bench_input.config.period_s

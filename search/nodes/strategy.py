@@ -1,0 +1,207 @@
+"""The strategy node: merges the UAVs' measurements in time order, estimates the rovers, writes the record.
+
+``python -m search.nodes.strategy --pull ipc://.../strategy --poses ipc://.../strategy-poses
+--uav uav1 --uav uav2 --rover rover1 --rover rover2 --record run/record.jsonl [--name raise --raise-at 2]``
+
+Determinism across processes: measurements of different UAVs arrive interleaved by chance, so
+the node merges them (``MergedStreams``) by ``(t_s, uav)`` and releases a measurement only once
+every other UAV has reached that time (or finished) and the UAV's own pose track covers it;
+each UAV's stream is in period order already. The record is one JSON object per line, sorted
+keys, flushed per line: what was written stays written if the node dies.
+
+Strategies: ``centroid`` (a power-weighted centroid of the UAV positions of the locked
+measurements, per rover: a simple, real estimator) and ``raise`` (fault injection: raises
+``RuntimeError`` at ``--raise-at`` seconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import logging
+import math
+import sys
+
+import zmq
+
+from channel.emulator_poses import MAX_POSE_BYTES, PoseTrackBuffer, parse_pose_message
+from channel.errors import InputError
+from channel.geometry import Pose
+
+__all__ = ["main", "MergedStreams", "CentroidEstimator"]
+
+log = logging.getLogger("search.nodes.strategy")
+MAX_MESSAGE_BYTES = 4096
+ESTIMATE_EVERY_S = 1.0
+
+
+class CentroidEstimator:
+    """Per rover: the centroid of the UAV positions weighted by linear received power (locked only)."""
+
+    def __init__(self, rovers: list[str]) -> None:
+        self.sums = {r: [0.0, 0.0, 0.0, 0] for r in rovers}
+
+    def add(self, rover: str, pose: Pose, power_db: float | None, locked: bool) -> None:
+        if not locked or power_db is None:
+            return
+        w = 10.0 ** (power_db / 10.0)
+        s = self.sums[rover]
+        s[0] += w * pose.east_m
+        s[1] += w * pose.north_m
+        s[2] += w
+        s[3] += 1
+
+    def estimate(self, rover: str) -> dict | None:
+        e, n, w, count = self.sums[rover]
+        if not w > 0:
+            return None
+        return {"east_m": round(e / w, 6), "north_m": round(n / w, 6), "used": count}
+
+
+class MergedStreams:
+    """Per-UAV FIFO queues released in ``(t_s, uav)`` order once every UAV is past that time."""
+
+    def __init__(self, uavs: list[str]) -> None:
+        self.queues = {u: collections.deque() for u in uavs}
+        self.done = {u: False for u in uavs}
+
+    def put(self, uav: str, item: dict) -> None:
+        self.queues[uav].append(item)
+
+    def pop_ready(self, covered) -> list[dict]:
+        """Items every UAV has passed; *covered(uav, t_s)* says whether the pose track covers t."""
+        out = []
+        while True:
+            heads = {u: q[0] for u, q in self.queues.items() if q}
+            if not heads:
+                return out
+            if any(not q and not self.done[u] for u, q in self.queues.items()):
+                return out  # a UAV that is still running might yet send something earlier
+            uav = min(heads, key=lambda u: (heads[u]["t_s"], u))
+            if heads[uav].get("type") != "done" and not covered(uav, heads[uav]["t_s"]):
+                return out
+            out.append(self.queues[uav].popleft())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m search.nodes.strategy", description=__doc__.splitlines()[0])
+    p.add_argument("--pull", required=True, help="bind: measurements from the UAV nodes")
+    p.add_argument("--poses", required=True, help="bind: poses from the vehicle nodes")
+    p.add_argument("--uav", action="append", required=True)
+    p.add_argument("--rover", action="append", required=True)
+    p.add_argument("--record", required=True, help="mission record (JSON lines)")
+    p.add_argument("--name", choices=("centroid", "raise"), default="centroid")
+    p.add_argument("--raise-at", type=float, default=math.inf)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s strategy %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    from vusrp.security import check_bind_address
+
+    ctx = zmq.Context()
+    pull = ctx.socket(zmq.PULL)
+    poses = ctx.socket(zmq.PULL)
+    for sock, addr, limit in ((pull, args.pull, MAX_MESSAGE_BYTES), (poses, args.poses, MAX_POSE_BYTES)):
+        sock.linger = 0
+        sock.setsockopt(zmq.MAXMSGSIZE, limit)
+        check_bind_address(addr)
+        sock.bind(addr)
+    tracks = {u: PoseTrackBuffer(Pose(0.0, 0.0, 0.0, 0.0)) for u in args.uav}
+    merged = MergedStreams(args.uav)
+    estimator = CentroidEstimator(args.rover)
+    counts = {"measurements": 0, "gaps": 0, "lost_samples": 0, "bad_messages": 0}
+    next_estimate = ESTIMATE_EVERY_S
+    poller = zmq.Poller()
+    poller.register(pull, zmq.POLLIN)
+    poller.register(poses, zmq.POLLIN)
+    record = open(args.record, "w", encoding="utf-8")  # noqa: SIM115 - closed in finally
+
+    def write(obj: dict) -> None:
+        record.write(json.dumps(obj, sort_keys=True, allow_nan=False) + "\n")
+        record.flush()
+
+    def covered(uav: str, t_s: float) -> bool:
+        return tracks[uav].horizon_s >= t_s
+
+    try:
+        while True:
+            poller.poll(200)
+            while True:
+                try:
+                    raw = poses.recv(zmq.NOBLOCK)
+                except zmq.Again:
+                    break
+                try:
+                    vehicle, pose, final, seq = parse_pose_message(raw)
+                except InputError as exc:
+                    counts["bad_messages"] += 1
+                    log.warning("bad pose message: %s", exc)
+                    continue
+                if vehicle in tracks:
+                    tracks[vehicle].add(pose, seq, final)
+            while True:
+                try:
+                    raw = pull.recv(zmq.NOBLOCK)
+                except zmq.Again:
+                    break
+                try:
+                    msg = json.loads(raw)
+                    if not isinstance(msg, dict) or msg.get("uav") not in merged.queues:
+                        raise ValueError("not a message of a known UAV")
+                except ValueError as exc:
+                    counts["bad_messages"] += 1
+                    log.warning("bad message: %s", exc)
+                    continue
+                if msg.get("type") == "done":  # queued too: it is written in merged order, after the UAV's last
+                    merged.put(msg["uav"], {**msg, "t_s": math.inf})
+                    merged.done[msg["uav"]] = True
+                else:
+                    merged.put(msg["uav"], msg)
+            for item in merged.pop_ready(covered):
+                if item.get("type") == "done":
+                    write({"type": "uav_done", **{k: item[k] for k in ("uav", "samples", "lost_samples", "overflows")
+                                                  if k in item}})
+                    continue
+                t = float(item["t_s"])
+                while t >= next_estimate:
+                    for rover in args.rover:
+                        est = estimator.estimate(rover)
+                        if est is not None:
+                            write({"type": "estimate", "t_s": next_estimate, "rover": rover, **est})
+                    next_estimate += ESTIMATE_EVERY_S
+                if args.name == "raise" and t >= args.raise_at:
+                    raise RuntimeError(f"strategy 'raise' raised at t={t:.3f} s, as asked (--raise-at {args.raise_at})")
+                if item.get("type") == "gap":
+                    counts["gaps"] += 1
+                    counts["lost_samples"] += int(item["lost_samples"])
+                    write({"type": "gap", "uav": item["uav"], "t_s": t, "lost_samples": int(item["lost_samples"])})
+                    continue
+                if item.get("rover") not in estimator.sums:
+                    counts["bad_messages"] += 1
+                    continue
+                pose = tracks[item["uav"]].at(t)
+                estimator.add(item["rover"], pose, item.get("power_db"), bool(item.get("locked")))
+                counts["measurements"] += 1
+                write({"type": "measurement", "t_s": t, "uav": item["uav"], "rover": item["rover"],
+                       "period": item.get("period"), "power_db": item.get("power_db"),
+                       "quality_db": item.get("quality_db"), "locked": bool(item.get("locked")),
+                       "east_m": round(pose.east_m, 6), "north_m": round(pose.north_m, 6), "up_m": round(pose.up_m, 6)})
+            if all(merged.done.values()) and not any(merged.queues.values()):
+                break
+        final = {r: estimator.estimate(r) for r in args.rover}
+        write({"type": "summary", **counts, "estimates": final})
+        log.info("done: %s", counts)
+        return 0
+    finally:
+        record.close()
+        pull.close()
+        poses.close()
+        ctx.term()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

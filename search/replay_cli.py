@@ -1,0 +1,76 @@
+"""``foxhunt replay``: run an estimator causally over a recorded real flight.
+
+Reads the shared flight CSV (with its JSON sidecar), an MPACT-Lab AFAR ``.mat`` file, or an
+AERPAW power log (``*_power_log.txt`` with its ``_quality_log.txt`` and ``_vehicle_log.txt``
+siblings). At each deadline (180 s and 600 s after the file's first row by default) the
+estimator has seen only the data recorded so far; with a sidecar giving the true rover the
+errors are reported too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from search.errors import SearchError
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    from search.estimators import ESTIMATORS
+
+    p = argparse.ArgumentParser(prog="foxhunt replay", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--flight", type=Path, required=True, action="append",
+                   help="flight file (.csv, .mat or *_power_log.txt); repeat for several")
+    p.add_argument("--estimator", default="bayes", choices=ESTIMATORS, help="estimator (default: bayes)")
+    p.add_argument("--model", type=Path, default=None, help="measurement model TOML (default: shipped)")
+    p.add_argument("--field", type=Path, default=None, help="field GeoJSON (default: AFAR 2023)")
+    p.add_argument("--deadlines", default="180,600", help="comma-separated seconds after the first row")
+    p.add_argument("--cell-m", type=float, default=4.0, help="posterior grid spacing (m)")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``foxhunt replay`` with *argv*; return the exit status."""
+    args = _parser().parse_args(argv)
+    from search.estimators.model import load_model
+    from search.estimators.replay import replay_flight
+    from search.field import Field
+    from search.flightlogs import read_flight
+
+    try:
+        deadlines = tuple(float(x) for x in args.deadlines.split(",") if x.strip())
+        if not deadlines or min(deadlines) <= 0:
+            raise SearchError(f"--deadlines {args.deadlines!r}: need positive seconds")
+        field = Field.load(args.field)
+        model = load_model(args.model)
+        records = [replay_flight(read_flight(f), field, args.estimator, model, deadlines, args.cell_m)
+                   for f in args.flight]
+    except (SearchError, ValueError) as exc:
+        print(f"foxhunt replay: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        doc = records[0] if len(records) == 1 else {"flights": records}
+        json.dump(doc, sys.stdout, indent=2)
+        print()
+        return 0
+    for r in records:
+        print(f"{r['flight']}: {r['samples']} samples, {r['duration_s']:.0f} s, estimator {r['estimator']}")
+        for e in r["estimates"]:
+            line = f"  t={e['deadline_s']:.0f} s: {e['lat_deg']:.7f}, {e['lon_deg']:.7f}"
+            if e["radius90_m"] is not None:
+                line += f"  (90% within {e['radius90_m']:.0f} m)"
+            if "error_m" in e:
+                line += f"  error {e['error_m']:.1f} m"
+            print(line)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

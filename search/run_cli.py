@@ -1,0 +1,171 @@
+"""``foxhunt run SCENARIO.toml``: every node of a scenario as its own supervised OS process.
+
+Nodes (see ``search/scenario.py`` for the file and ``search/nodes/`` for the node programs):
+one ``tx-ROVER`` per rover (``python -m search tx --device type=zmq,...`` with its Gold code),
+``channel`` (``python -m channel serve``), one ``vehicle-UAV`` and one ``rx-UAV`` per UAV, and
+``strategy``, whose clean exit completes the run. They talk over ZeroMQ: ``ipc://`` sockets in a
+private folder, or loopback ``tcp://`` ports (``transport``).
+
+Outputs in ``--out`` (default ``./foxhunt-runs/NAME``): ``record.jsonl`` (the mission record),
+``logs/NODE.log``, ``status.json`` (pids, states, restarts), ``channel-stats.json``, ``run.json``.
+
+Exit status: 0 complete, 1 a node failed for good (the message names it) or the run timed
+out, 2 a bad scenario (refused before anything starts), 130 interrupted (Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shutil
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from .errors import SearchError
+from .scenario import Scenario, load_scenario
+from .supervisor import NodeSpec, RunFailed, Supervisor
+
+__all__ = ["main", "build_nodes", "build_parser"]
+
+TX_EXTRA_S = 1.0  # transmitters run a little longer than the receivers need
+
+
+def _free_tcp() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp://127.0.0.1:{s.getsockname()[1]}"
+
+
+class _Addresses:
+    def __init__(self, transport: str) -> None:
+        self.transport = transport
+        # ipc paths must stay short (about 100 bytes): a private folder under the temp dir
+        self.folder = Path(tempfile.mkdtemp(prefix="fh-")) if transport == "ipc" else None
+
+    def __call__(self, name: str) -> str:
+        if self.transport == "ipc":
+            return f"ipc://{self.folder}/{name}"
+        return _free_tcp()
+
+    def cleanup(self) -> None:
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def build_nodes(sc: Scenario, run_dir: Path, addr, *, python: str = sys.executable) -> list[NodeSpec]:
+    """The node command lines of scenario *sc* (addresses from *addr(name)*)."""
+    sv = sc.supervise
+    clock = sc.clock
+    strategy_addr, strategy_poses, poses_addr = addr("strategy"), addr("strategy-poses"), addr("poses")
+    tx_addrs = {r.name: addr(f"tx-{r.name}") for r in sc.rovers}
+    rx_addrs = {u.name: addr(f"rx-{u.name}") for u in sc.uavs}
+
+    def spec(name: str, argv: list[str], **kw) -> NodeSpec:
+        return NodeSpec(name, tuple(argv), policy=sv.policy(name), max_restarts=sv.max_restarts,
+                        backoff_s=sv.backoff_s, **kw)
+
+    nodes = [spec("strategy", [python, "-m", "search.nodes.strategy", "--pull", strategy_addr, "--poses",
+                               strategy_poses, *sum((["--uav", u.name] for u in sc.uavs), []),
+                               *sum((["--rover", r.name] for r in sc.rovers), []),
+                               "--record", str(run_dir / "record.jsonl"), "--name", sc.strategy.name,
+                               *(["--raise-at", repr(sc.strategy.raise_at_s)]
+                                 if sc.strategy.raise_at_s != float("inf") else [])], final=True)]
+    for r in sc.rovers:
+        nodes.append(spec(f"tx-{r.name}", [
+            python, "-m", "search", "tx", "--device", f"type=zmq,addr={tx_addrs[r.name]},clock={clock}",
+            "--seconds", repr(sc.seconds + TX_EXTRA_S), "--gold", str(r.gold), "--sample-rate", repr(sc.rate_hz),
+            "--timeout", "3600"]))
+    channel = [python, "-m", "channel", "serve", "--profile", sc.profile, "--clock", clock, "--seed", str(sc.seed),
+               "--rate", repr(sc.rate_hz), "--poses", poses_addr, "--rx-timeout", "3",
+               "--stats", str(run_dir / "channel-stats.json")]
+    for r in sc.rovers:
+        channel += ["--tx", f"name={r.name},addr={tx_addrs[r.name]},east={r.east_m!r},north={r.north_m!r},"
+                            f"up={r.up_m!r}"]
+    for u in sc.uavs:
+        e, n = u.waypoints[0]
+        channel += ["--rx", f"name={u.name},addr={rx_addrs[u.name]},vehicle={u.name},east={e!r},north={n!r},"
+                            f"up={u.alt_m!r}"]
+    nodes.append(spec("channel", channel, heartbeat=run_dir / "channel-stats.json", heartbeat_timeout_s=30.0))
+    for j, u in enumerate(sc.uavs):
+        nodes.append(spec(f"vehicle-{u.name}", [
+            python, "-m", "search.nodes.vehicle", "--name", u.name,
+            "--waypoints=" + ";".join(f"{e!r},{n!r}" for e, n in u.waypoints), "--alt", repr(u.alt_m),
+            "--speed", repr(u.speed_mps), "--seconds", repr(sc.seconds + TX_EXTRA_S), "--push", poses_addr,
+            "--push", strategy_poses, "--clock", clock]))
+        nodes.append(spec(f"rx-{u.name}", [
+            python, "-m", "search.nodes.rx", "--device",
+            f"type=zmq,addr={rx_addrs[u.name]},clock={clock},seed={sc.seed * 1000 + j}", "--uav", u.name,
+            *sum((["--rover", f"{r.name}:{r.gold}"] for r in sc.rovers), []), "--seconds", repr(sc.seconds),
+            "--rate", repr(sc.rate_hz), "--mode", sc.rx_mode, "--push", strategy_addr]))
+    return nodes
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="foxhunt run", description=(
+        "Run a scenario (TOML) as supervised separate processes: rover transmitters, the channel emulator, "
+        "UAV vehicles and receivers, the strategy."))
+    p.add_argument("scenario", type=Path, help="scenario TOML (see docs/scenarios/)")
+    p.add_argument("--out", type=Path, default=None, help="run folder (default ./foxhunt-runs/NAME)")
+    p.add_argument("--timeout", type=float, default=None, help="fail the run after this many wall seconds")
+    p.add_argument("--check", action="store_true", help="validate the scenario, print the nodes, start nothing")
+    p.add_argument("--json", action="store_true", help="print the run summary as JSON")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``foxhunt run``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s run %(levelname)s %(message)s", stream=sys.stderr)
+    try:
+        sc = load_scenario(args.scenario)
+        if args.timeout is not None and not args.timeout > 0:
+            raise SearchError(f"--timeout={args.timeout} must be > 0")
+    except SearchError as exc:
+        print(f"foxhunt run: error: {exc}", file=sys.stderr)
+        return 2
+    run_dir = (args.out or Path("foxhunt-runs") / sc.name).resolve()
+    addresses = _Addresses(sc.transport)
+    try:
+        nodes = build_nodes(sc, run_dir, addresses)
+        if args.check:
+            for n in nodes:
+                print(f"{n.name}: {' '.join(n.argv)}")
+            return 0
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "run.json").write_text(json.dumps({"scenario": str(sc.path), "nodes": {
+            n.name: {"argv": list(n.argv), "policy": n.policy} for n in nodes}}, indent=1))
+        supervisor = Supervisor(nodes, run_dir)
+        started = time.monotonic()
+        try:
+            status = supervisor.run(args.timeout)
+        except RunFailed as exc:
+            print(f"foxhunt run: error: {exc}", file=sys.stderr)
+            status = 1
+        summary = {"scenario": str(sc.path), "run_dir": str(run_dir), "status": status,
+                   "wall_s": round(time.monotonic() - started, 3), "nodes": supervisor.status()["nodes"]}
+        stats_path = run_dir / "channel-stats.json"
+        if stats_path.exists():
+            try:
+                summary["channel"] = json.loads(stats_path.read_text())
+            except ValueError:
+                pass
+        if args.json:
+            print(json.dumps(summary))
+        elif status == 0:
+            print(f"foxhunt run: {sc.name} complete in {summary['wall_s']:.1f} s; record {run_dir / 'record.jsonl'}",
+                  file=sys.stderr)
+        elif status == 130:
+            print("foxhunt run: interrupted; every node stopped", file=sys.stderr)
+        return status
+    finally:
+        addresses.cleanup()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

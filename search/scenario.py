@@ -1,0 +1,287 @@
+"""Scenario files for ``foxhunt run``: which nodes, where, how they are wired, how they are supervised.
+
+A scenario is a TOML file::
+
+    [run]
+    name = "two-rovers"
+    clock = "lockstep"          # lockstep (deterministic, lossless) | realtime
+    seed = 1
+    seconds = 6.0               # mission length, seconds of samples
+    rate_hz = 2e6
+    profile = "twin2023"        # channel profile name or TOML path (relative to the scenario)
+    transport = "ipc"           # ipc | tcp (loopback ports picked at start)
+    rx_mode = "aerpaw"          # sounder receiver of the UAV nodes: aerpaw | fast
+
+    [[rover]]                   # one or more; each sends its own Gold code
+    name = "rover1"
+    gold = 0
+    east_m = 120.0
+    north_m = 60.0
+    up_m = 1.5
+
+    [[uav]]                     # one or more
+    name = "uav1"
+    alt_m = 40.0
+    speed_mps = 8.0
+    waypoints = [[0.0, 0.0], [150.0, 0.0], [150.0, 100.0]]   # east, north (m); the first is the start
+
+    [strategy]
+    name = "centroid"           # centroid | raise (fault injection: raises at raise_at_s)
+    raise_at_s = 2.0
+
+    [supervise]
+    restart = "on-failure"      # default policy: never | on-failure | always
+    max_restarts = 3
+    backoff_s = 0.5
+    [supervise.nodes]           # per-node policy overrides, by node name
+    strategy = "never"
+
+Every error names the file, the line (when the key is in the file) and the field; out-of-range
+values (negative rates, altitudes outside the field's limits, waypoints outside the UAV area, an
+unknown strategy) are refused here, before any process starts.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import ConfigError
+
+__all__ = ["RoverSpec", "UavSpec", "StrategySpec", "SuperviseSpec", "Scenario", "load_scenario",
+           "STRATEGIES", "POLICIES"]
+
+STRATEGIES = ("centroid", "raise")
+POLICIES = ("never", "on-failure", "always")
+MAX_ROVERS = 16
+MAX_UAVS = 8
+_NAME = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+
+
+@dataclass(frozen=True)
+class RoverSpec:
+    name: str
+    gold: int
+    east_m: float
+    north_m: float
+    up_m: float = 1.5
+
+
+@dataclass(frozen=True)
+class UavSpec:
+    name: str
+    waypoints: tuple[tuple[float, float], ...]
+    alt_m: float = 40.0
+    speed_mps: float = 8.0
+
+
+@dataclass(frozen=True)
+class StrategySpec:
+    name: str = "centroid"
+    raise_at_s: float = math.inf
+
+
+@dataclass(frozen=True)
+class SuperviseSpec:
+    restart: str = "on-failure"
+    max_restarts: int = 3
+    backoff_s: float = 0.5
+    nodes: dict = field(default_factory=dict)
+
+    def policy(self, node: str) -> str:
+        return self.nodes.get(node, "never" if node == "strategy" else self.restart)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    path: Path
+    name: str
+    clock: str
+    seed: int
+    seconds: float
+    rate_hz: float
+    profile: str
+    transport: str
+    rx_mode: str
+    rovers: tuple[RoverSpec, ...]
+    uavs: tuple[UavSpec, ...]
+    strategy: StrategySpec
+    supervise: SuperviseSpec
+
+
+class _Where:
+    """Finds the line of a key in the TOML text, for error messages."""
+
+    def __init__(self, path: Path, text: str) -> None:
+        self.path = path
+        self.lines = text.splitlines()
+
+    def line(self, table: str, index: int | None, key: str | None) -> int | None:
+        current, count = None, {}
+        for no, raw in enumerate(self.lines, 1):
+            line = raw.strip()
+            m = re.match(r"^\[\[\s*([\w.]+)\s*\]\]", line) or re.match(r"^\[\s*([\w.]+)\s*\]", line)
+            if m:
+                current = m.group(1)
+                count[current] = count.get(current, -1) + 1
+                if key is None and current == table and (index is None or count[current] == index):
+                    return no
+                continue
+            if current == table and (index is None or count.get(table) == index) and key is not None \
+                    and re.match(rf"^{re.escape(key)}\s*=", line):
+                return no
+        return None
+
+    def error(self, table: str, index: int | None, key: str | None, message: str) -> ConfigError:
+        line = self.line(table, index, key)
+        where = f"{self.path}" + (f":{line}" if line else "")
+        name = table + (f"[{index}]" if index is not None else "") + (f".{key}" if key else "")
+        return ConfigError(f"{where}: {name}: {message}")
+
+
+def _get(where: _Where, table: dict, tname: str, index, key, kind, default=None, *, lo=None, hi=None,
+         choices=None, required=False):
+    if key not in table:
+        if required:
+            raise where.error(tname, index, None, f"'{key}' is required")
+        return default
+    value = table[key]
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise where.error(tname, index, key, f"{value!r} must be a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise where.error(tname, index, key, f"{value!r} must be finite")
+    elif kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise where.error(tname, index, key, f"{value!r} must be an integer")
+    elif kind is str:
+        if not isinstance(value, str):
+            raise where.error(tname, index, key, f"{value!r} must be a string")
+    if lo is not None and value < lo or hi is not None and value > hi:
+        raise where.error(tname, index, key, f"{value!r} is out of range [{lo}, {hi}]")
+    if choices is not None and value not in choices:
+        raise where.error(tname, index, key, f"{value!r} must be one of {', '.join(choices)}")
+    return value
+
+
+def _known(where: _Where, table: dict, tname: str, index, keys: set[str]) -> None:
+    unknown = sorted(set(table) - keys)
+    if unknown:
+        raise where.error(tname, index, unknown[0], f"unknown key (known: {', '.join(sorted(keys))})")
+
+
+def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> Scenario:
+    """Read and validate a scenario file.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file, the line and the field.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read scenario: {exc}") from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    where = _Where(path, text)
+    unknown = sorted(set(data) - {"run", "rover", "uav", "strategy", "supervise"})
+    if unknown:
+        raise where.error(unknown[0], None, None, "unknown table (known: run, rover, uav, strategy, supervise)")
+    run = data.get("run")
+    if not isinstance(run, dict):
+        raise ConfigError(f"{path}: [run] table is required")
+    _known(where, run, "run", None, {"name", "clock", "seed", "seconds", "rate_hz", "profile", "transport",
+                                     "rx_mode"})
+    name = _get(where, run, "run", None, "name", str, path.stem)
+    clock = _get(where, run, "run", None, "clock", str, "lockstep", choices=("lockstep", "realtime"))
+    seed = _get(where, run, "run", None, "seed", int, 0, lo=0, hi=2 ** 63 - 1)
+    seconds = _get(where, run, "run", None, "seconds", float, required=True, lo=0.1, hi=3600.0)
+    rate_hz = _get(where, run, "run", None, "rate_hz", float, 2e6, lo=1e5, hi=61.44e6)
+    profile = _get(where, run, "run", None, "profile", str, "twin2023")
+    if profile.endswith(".toml") and not Path(profile).is_absolute():
+        profile = str((path.parent / profile).resolve())
+    transport = _get(where, run, "run", None, "transport", str, "ipc", choices=("ipc", "tcp"))
+    rx_mode = _get(where, run, "run", None, "rx_mode", str, "aerpaw", choices=("aerpaw", "fast"))
+    from channel.errors import ChannelError
+    from channel.profile import load_profile
+
+    try:
+        load_profile(profile)
+    except ChannelError as exc:
+        raise where.error("run", None, "profile", str(exc)) from exc
+
+    from .field import Field
+    from shapely.geometry import Point
+
+    fld = Field.load(field_path) if field_path else Field.load()
+    rovers_raw = data.get("rover", [])
+    if not isinstance(rovers_raw, list) or not 1 <= len(rovers_raw) <= MAX_ROVERS:
+        raise ConfigError(f"{path}: [[rover]]: 1 to {MAX_ROVERS} rovers are required")
+    rovers = []
+    for i, r in enumerate(rovers_raw):
+        _known(where, r, "rover", i, {"name", "gold", "east_m", "north_m", "up_m"})
+        rname = _get(where, r, "rover", i, "name", str, f"rover{i + 1}")
+        if not _NAME.match(rname):
+            raise where.error("rover", i, "name", f"{rname!r} must match {_NAME.pattern}")
+        rovers.append(RoverSpec(
+            rname, _get(where, r, "rover", i, "gold", int, i, lo=0, hi=4094),
+            _get(where, r, "rover", i, "east_m", float, required=True, lo=-1e5, hi=1e5),
+            _get(where, r, "rover", i, "north_m", float, required=True, lo=-1e5, hi=1e5),
+            _get(where, r, "rover", i, "up_m", float, 1.5, lo=0.0, hi=100.0)))
+    golds = [r.gold for r in rovers]
+    if len(set(golds)) != len(golds):
+        raise where.error("rover", None, None, f"every rover needs its own Gold code, got {golds}")
+    uavs_raw = data.get("uav", [])
+    if not isinstance(uavs_raw, list) or not 1 <= len(uavs_raw) <= MAX_UAVS:
+        raise ConfigError(f"{path}: [[uav]]: 1 to {MAX_UAVS} UAVs are required")
+    uavs = []
+    for i, u in enumerate(uavs_raw):
+        _known(where, u, "uav", i, {"name", "alt_m", "speed_mps", "waypoints"})
+        uname = _get(where, u, "uav", i, "name", str, f"uav{i + 1}")
+        if not _NAME.match(uname):
+            raise where.error("uav", i, "name", f"{uname!r} must match {_NAME.pattern}")
+        alt = _get(where, u, "uav", i, "alt_m", float, 40.0, lo=fld.min_alt_m, hi=fld.max_alt_m)
+        speed = _get(where, u, "uav", i, "speed_mps", float, 8.0, lo=0.1, hi=fld.max_speed_mps)
+        wps = u.get("waypoints")
+        if not isinstance(wps, list) or not wps:
+            raise where.error("uav", i, "waypoints" if "waypoints" in u else None,
+                              "a list of [east_m, north_m] pairs is required")
+        points = []
+        for k, wp in enumerate(wps):
+            if (not isinstance(wp, list) or len(wp) != 2
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                               for v in wp)):
+                raise where.error("uav", i, "waypoints", f"waypoint {k} {wp!r} must be [east_m, north_m]")
+            if not fld.uav_area.buffer(1e-6).contains(Point(wp)):
+                raise where.error("uav", i, "waypoints", f"waypoint {k} {wp!r} is outside the UAV area")
+            points.append((float(wp[0]), float(wp[1])))
+        uavs.append(UavSpec(uname, tuple(points), alt, speed))
+    names = [r.name for r in rovers] + [u.name for u in uavs]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{path}: rover and UAV names must be unique, got {names}")
+    st = data.get("strategy", {})
+    _known(where, st, "strategy", None, {"name", "raise_at_s"})
+    strategy = StrategySpec(_get(where, st, "strategy", None, "name", str, "centroid", choices=STRATEGIES),
+                            _get(where, st, "strategy", None, "raise_at_s", float, math.inf, lo=0.0))
+    sv = data.get("supervise", {})
+    _known(where, sv, "supervise", None, {"restart", "max_restarts", "backoff_s", "nodes"})
+    nodes = sv.get("nodes", {})
+    if not isinstance(nodes, dict):
+        raise where.error("supervise", None, "nodes", "must be a table of node = policy")
+    for node, pol in nodes.items():
+        if pol not in POLICIES:
+            raise where.error("supervise.nodes", None, node, f"{pol!r} must be one of {', '.join(POLICIES)}")
+    supervise = SuperviseSpec(_get(where, sv, "supervise", None, "restart", str, "on-failure", choices=POLICIES),
+                              _get(where, sv, "supervise", None, "max_restarts", int, 3, lo=0, hi=100),
+                              _get(where, sv, "supervise", None, "backoff_s", float, 0.5, lo=0.0, hi=60.0),
+                              dict(nodes))
+    return Scenario(path, name, clock, seed, seconds, rate_hz, profile, transport, rx_mode, tuple(rovers),
+                    tuple(uavs), strategy, supervise)

@@ -1,0 +1,223 @@
+"""Start, watch and stop the OS processes of a run: restart policies, health, one log per node.
+
+Each node is a command line run as its own process (its own session, so a Ctrl-C at the
+terminal reaches the supervisor only and the supervisor shuts the nodes down in order), with
+stdout and stderr appended to ``logs/NAME.log``. The supervisor polls the processes:
+
+* a node that exits 0 is done; when it is the *final* node (the strategy), the run is complete
+  and the others are stopped;
+* a node that exits non-zero (or is killed) is restarted after ``backoff_s`` if its policy
+  allows (``on-failure``, ``always``) and it has restarts left; otherwise the run fails: every
+  node is stopped and the error names the node, its exit status and the end of its log;
+* a node with a heartbeat file (the channel emulator rewrites its stats every second) that
+  goes stale for ``heartbeat_timeout_s`` is hung: it is killed and handled as a failure.
+
+``status.json`` in the run folder always holds every node's pid, state, restarts and exit
+codes (tests and people read it to find a process). Stopping sends SIGTERM, waits
+``grace_s``, then SIGKILL.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import SearchError
+
+__all__ = ["NodeSpec", "NodeState", "Supervisor", "RunFailed"]
+
+log = logging.getLogger("search.supervisor")
+
+
+class RunFailed(SearchError):
+    """A node failed for good (the message names it)."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """How to run and supervise one node."""
+
+    name: str
+    argv: tuple[str, ...]
+    policy: str = "on-failure"  # never | on-failure | always
+    max_restarts: int = 3
+    backoff_s: float = 0.5
+    final: bool = False  # its clean exit completes the run
+    heartbeat: Path | None = None
+    heartbeat_timeout_s: float = 30.0
+
+
+@dataclass
+class NodeState:
+    spec: NodeSpec
+    proc: subprocess.Popen | None = None
+    state: str = "pending"  # pending | running | done | restarting | failed | stopped
+    restarts: int = 0
+    exit_codes: list[int] = field(default_factory=list)
+    restart_at: float = 0.0
+    started_at: float = 0.0
+
+
+def _tail(path: Path, lines: int = 8) -> str:
+    try:
+        text = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    return "\n".join("    " + line for line in text[-lines:])
+
+
+class Supervisor:
+    """Runs a set of nodes until the final one completes, one fails for good, or a stop signal."""
+
+    def __init__(self, nodes: list[NodeSpec], run_dir: Path, *, env: dict | None = None, grace_s: float = 5.0,
+                 poll_s: float = 0.1) -> None:
+        names = [n.name for n in nodes]
+        if len(set(names)) != len(names):
+            raise SearchError(f"node names must be unique: {names}")
+        self.nodes = [NodeState(n) for n in nodes]
+        self.run_dir = Path(run_dir)
+        self.log_dir = self.run_dir / "logs"
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.env = env
+        self.grace_s = grace_s
+        self.poll_s = poll_s
+        self.stop_requested = False
+        self.events: list[dict] = []
+
+    # ---- processes ------------------------------------------------------------------------
+    def _spawn(self, node: NodeState) -> None:
+        logfile = self.log_dir / f"{node.spec.name}.log"
+        with open(logfile, "a", encoding="utf-8") as out:
+            out.write(f"--- start {node.restarts} at {time.strftime('%H:%M:%S')}: {' '.join(node.spec.argv)}\n")
+            out.flush()
+            node.proc = subprocess.Popen(list(node.spec.argv), stdout=out, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
+        node.state = "running"
+        node.started_at = time.monotonic()
+        self._event(node, "started", pid=node.proc.pid)
+
+    def _event(self, node: NodeState, what: str, **extra) -> None:
+        entry = {"t_wall": round(time.time(), 3), "node": node.spec.name, "event": what, **extra}
+        self.events.append(entry)
+        log.info("%s: %s %s", node.spec.name, what, extra or "")
+
+    def status(self) -> dict:
+        return {"nodes": {n.spec.name: {"pid": n.proc.pid if n.proc else None, "state": n.state,
+                                        "restarts": n.restarts, "exit_codes": n.exit_codes}
+                          for n in self.nodes},
+                "events": self.events[-200:]}
+
+    def write_status(self) -> None:
+        path = self.run_dir / "status.json"
+        tmp = path.with_name("status.json.tmp")
+        tmp.write_text(json.dumps(self.status(), indent=1))
+        os.replace(tmp, path)
+
+    def _stale(self, node: NodeState) -> bool:
+        hb = node.spec.heartbeat
+        if hb is None or time.monotonic() - node.started_at < node.spec.heartbeat_timeout_s:
+            return False
+        try:
+            age = time.time() - hb.stat().st_mtime
+        except OSError:
+            age = time.monotonic() - node.started_at
+        return age > node.spec.heartbeat_timeout_s
+
+    def stop_all(self) -> None:
+        """SIGTERM every live node (in reverse start order), SIGKILL what is left after the grace time."""
+        live = [n for n in reversed(self.nodes) if n.proc is not None and n.proc.poll() is None]
+        for n in live:
+            try:
+                os.killpg(n.proc.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + self.grace_s
+        for n in live:
+            try:
+                n.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(n.proc.pid, signal.SIGKILL)
+                n.proc.wait()
+            if n.state == "running":
+                n.state = "stopped"
+                n.exit_codes.append(n.proc.returncode)
+        self.write_status()
+
+    # ---- the loop -------------------------------------------------------------------------
+    def run(self, timeout_s: float | None = None) -> int:
+        """Start every node and supervise; return 0 (complete), 1 (failed) or 130 (stopped).
+
+        Raises
+        ------
+        RunFailed
+            When a node failed for good or the run timed out (after stopping every node).
+        """
+        def on_signal(signum, frame):  # noqa: ARG001
+            self.stop_requested = True
+
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        try:
+            for node in self.nodes:
+                self._spawn(node)
+            self.write_status()
+            while True:
+                if self.stop_requested:
+                    log.warning("stop requested: shutting the nodes down")
+                    self.stop_all()
+                    return 130
+                if deadline is not None and time.monotonic() > deadline:
+                    self.stop_all()
+                    raise RunFailed(f"the run did not complete within {timeout_s:g} s")
+                now = time.monotonic()
+                for node in self.nodes:
+                    if node.state == "restarting" and now >= node.restart_at:
+                        self._spawn(node)
+                        continue
+                    if node.state != "running":
+                        continue
+                    if self._stale(node):
+                        self._event(node, "hung", heartbeat=str(node.spec.heartbeat))
+                        os.killpg(node.proc.pid, signal.SIGKILL)
+                        node.proc.wait()
+                    rc = node.proc.poll()
+                    if rc is None:
+                        continue
+                    node.exit_codes.append(rc)
+                    self._event(node, "exited", code=rc)
+                    if rc == 0 and node.spec.final:
+                        node.state = "done"
+                        self.write_status()
+                        self.stop_all()
+                        return 0
+                    if rc == 0 and node.spec.policy != "always":
+                        node.state = "done"
+                        continue
+                    allowed = node.spec.policy == "always" or (node.spec.policy == "on-failure" and rc != 0)
+                    if allowed and node.restarts < node.spec.max_restarts:
+                        node.restarts += 1
+                        node.state = "restarting"
+                        node.restart_at = now + node.spec.backoff_s
+                        self._event(node, "restarting", attempt=node.restarts)
+                        continue
+                    node.state = "failed"
+                    self.write_status()
+                    self.stop_all()
+                    why = f"exit status {rc}" if rc >= 0 else f"killed by signal {-rc}"
+                    more = "" if node.restarts == 0 else f" after {node.restarts} restarts"
+                    raise RunFailed(f"node {node.spec.name!r} failed for good ({why}{more}); the end of "
+                                    f"{self.log_dir / (node.spec.name + '.log')}:\n"
+                                    f"{_tail(self.log_dir / (node.spec.name + '.log'))}")
+                self.write_status()
+                time.sleep(self.poll_s)
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+            if any(n.proc is not None and n.proc.poll() is None for n in self.nodes):
+                self.stop_all()
