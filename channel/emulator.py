@@ -216,11 +216,6 @@ class Emulator:
         except BaseException:
             self.close()
             raise
-        self.poller = zmq.Poller()
-        for inp in self.inputs:
-            self.poller.register(inp.socket, zmq.POLLIN)
-        if self.poses is not None:
-            self.poller.register(self.poses.socket, zmq.POLLIN)
         self.tick: int | None = None
         self.start_tick: int | None = None
         self.blocks = 0
@@ -234,10 +229,17 @@ class Emulator:
 
     # ---- the loop -------------------------------------------------------------------------
     def _service(self, timeout_ms: int) -> None:
+        limit = self.config.window
         if timeout_ms > 0:
-            self.poller.poll(timeout_ms)
+            poller = zmq.Poller()  # wait only on what can be taken now (full inputs would spin)
+            for inp in self.inputs:
+                if inp.buffered() < limit:
+                    poller.register(inp.socket, zmq.POLLIN)
+            if self.poses is not None:
+                poller.register(self.poses.socket, zmq.POLLIN)
+            poller.poll(timeout_ms)
         for inp in self.inputs:
-            inp.poll()
+            inp.poll(limit)
         if self.poses is not None:
             self.poses.drain()
 

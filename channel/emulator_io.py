@@ -57,15 +57,26 @@ class TxInput:
         self.ended = False  # EOB seen
         self.center_freq_hz: float | None = None
         self._last_seq: int | None = None
+        self.consumed_tick: int | None = None  # everything before it has been taken
 
     @property
     def socket(self):
         return self.receiver.socket
 
-    def poll(self) -> int:
-        """Take every frame queued now; return the number of frames taken."""
+    def buffered(self) -> int:
+        """Samples held and not taken yet."""
+        if self.end_tick is None:
+            return 0
+        return self.end_tick - (self.consumed_tick if self.consumed_tick is not None else self.first_tick)
+
+    def poll(self, max_buffered: int) -> int:
+        """Take the frames queued now while fewer than *max_buffered* samples are held.
+
+        The vusrp receiver returns a frame's credit when the next one is asked for, so not
+        asking while the buffer is full is what bounds the transmitter (lockstep) and memory.
+        """
         taken = 0
-        while True:
+        while self.buffered() < max_buffered:
             got = self.receiver.recv_frame(0.0)
             if got is None:
                 return taken
@@ -113,6 +124,7 @@ class TxInput:
         """Samples ``[t0, t0 + n)`` (zeros where there are none); forgets everything before ``t0 + n``."""
         out = np.zeros(n, np.complex64)
         t1 = t0 + n
+        self.consumed_tick = t1
         while self._chunks:
             tick, x = self._chunks[0]
             end = tick + x.size
@@ -155,6 +167,7 @@ class RxOutput:
         self.stats = RxOutputStats()
         self.detached = False
         self._missed = 0
+        self._credits_at_detach = 0
 
     def send(self, y: np.ndarray, t0: int, center_freq_hz: float, *, eob: bool = False) -> None:
         """Send one block at tick *t0*; never blocks longer than ``timeout_s``."""
@@ -167,7 +180,8 @@ class RxOutput:
             self.stats.samples += y.size
             return
         if self.detached:
-            if s.wait_credit(0.0) == 0:
+            s.wait_credit(0.0)
+            if s.stats.credits == self._credits_at_detach:  # no new grant: nobody is taking samples
                 self._missed += y.size
                 self.stats.dropped_samples += y.size
                 return
@@ -184,6 +198,9 @@ class RxOutput:
         self.stats.samples += sent
         if sent < y.size:
             self.detached = True
+            s.wait_credit(0.0)  # drain grants already queued (a dead receiver's last ones)
+            self._credits_at_detach = s.stats.credits
+            s.credit = 0  # what is left was granted by a receiver that stopped taking samples
             self.stats.detaches += 1
             self._missed = y.size - sent
             self.stats.dropped_samples += self._missed

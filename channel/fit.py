@@ -64,6 +64,8 @@ TEMPLATE: dict = {
     "fading": {"enabled": True, "k_factor_db": 10.0, "n_sinusoids": 16},
     "dropout": {"rate_hz": 0.0, "rate_per_mps": 0.0, "mean_duration_s": 0.5},
     "receiver": {"gain_rx_db": 30.0, "lock_quality_db": LOST_QUALITY_DB},
+    # not identifiable from power/quality logs: typical values of two B205mini TCXOs and a full-scale ADC
+    "impairments": {"cfo_sigma_hz": 1000.0, "clock_ppm": 0.5, "clip_level": 1.0},
 }
 
 

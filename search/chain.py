@@ -8,7 +8,7 @@ measurements completed in them, each tagged with its period:
   ``channel.Link.measure_many`` over the batch (one measurement per period, at ``pose_end``;
   batching is what makes a 10-minute mission take about a second);
 * :class:`IqChain` (``--fidelity iq``): the real chain on every sample: ``sounder.Transmitter``
-  on the rover's radio (vusrp's ``TxFrontEnd``, sc16 from the host) -> ``channel.Link.apply_iq``
+  on the rover's radio (vusrp's ``TxFrontEnd``) -> ``channel.Link.apply_iq``
   -> the UAV radio's front end (vusrp's in-process ``RxFrontEnd``: clipping and the 12-bit ADC)
   -> ``sounder.Receiver`` -> measurements. ``front_end="adc"`` (default) is that chain,
   ``"float"`` keeps both radios but skips the sample quantisation, ``"none"`` bypasses vusrp. Time is split by stage
@@ -104,23 +104,19 @@ class _VusrpRx:
 
 
 class _VusrpTx:
-    """The rover radio's transmit side through vusrp's ``TxFrontEnd`` (unity gain, clipping).
+    """The rover radio's transmit side through vusrp's ``TxFrontEnd`` (unity gain, full-scale clip).
 
-    ``quantise=True`` sends sc16 as a host does to a USRP (16-bit I/Q), then reads it back as
-    the analogue signal; otherwise the complex64 samples pass through the front end.
+    The host's samples go as complex64 (a 16-bit sc16 round trip would add quantisation near
+    -98 dBFS, far below the channel's noise, at 40x the cost).
     """
 
-    def __init__(self, transmitter, quantise: bool) -> None:
-        from vusrp.frontend import TxFrontEnd, fc32_from_sc16
+    def __init__(self, transmitter) -> None:
+        from vusrp.frontend import TxFrontEnd
 
         self._tx = transmitter
         self._fe = TxFrontEnd()
-        self._to_fc32 = fc32_from_sc16
-        self._quantise = quantise
 
     def generate(self, n: int) -> np.ndarray:
-        if self._quantise:
-            return self._to_fc32(self._fe.process(self._tx.generate_sc16(n), "sc16"))
         return self._fe.process(self._tx.generate(n), "fc32")
 
 
@@ -160,7 +156,7 @@ class IqChain:
         if front_end not in FRONT_ENDS:
             raise ConfigError(f"front_end={front_end!r}: choose one of {', '.join(FRONT_ENDS)}")
         self.front_end = None if front_end == "none" else _VusrpRx(sounder, quantise=front_end == "adc")
-        self._source = self.tx if front_end == "none" else _VusrpTx(self.tx, quantise=front_end == "adc")
+        self._source = self.tx if front_end == "none" else _VusrpTx(self.tx)
         self.timing_s: dict[str, float] = {"tx": 0.0, "channel": 0.0, "front_end": 0.0, "rx": 0.0}
 
     def process(self, periods: list[tuple[int, Pose, Pose]]) -> list[ChainMeasurement]:

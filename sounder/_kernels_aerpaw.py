@@ -10,7 +10,8 @@ GNU Radio, so the loops see the same rounding regime as the reference chain.
   second-order ``control_loop`` update (``freq += beta*e; phase += freq + alpha*e``), phase wrap
   to +-2pi and frequency limit. The band-edge taps are ``t`` and ``conj(t)`` (real prototype), so
   with ``A = p.a, B = q.b, C = q.a, D = p.b`` (``t = p + jq``, window ``a + jb``) the error is
-  ``4*(A*B - C*D)``: four real dot products per sample.
+  ``4*(A*B - C*D)``: four real dot products per sample (the kernel's notes say how the serial
+  dependency chain is kept short).
 * ``fir_filter_ccf`` with the RX RRC, evaluated only where ``keep_one_in_n`` keeps a sample.
 * ``keep_one_in_n(n)``, which keeps the *last* sample of every ``n`` (indices ``n-1, 2n-1, ...``).
 
@@ -31,6 +32,7 @@ __all__ = ["costas_kernel", "fll_rrc_decimate_kernel", "roll_measure_kernel", "s
 _TWO_PI = np.float32(2.0 * math.pi)
 _HALF_PI = math.pi / 2.0
 _TWO_OVER_PI = 2.0 / math.pi
+_DELTA_MAX = np.float32(0.1)  # the NCO's series step (see fll_rrc_decimate_kernel)
 
 
 @njit(**JIT, inline="always")
@@ -68,13 +70,16 @@ def fll_rrc_decimate_kernel(x, wr, wi, hist, be_p, be_q, rrc, loop, count, decim
         Work buffers for the derotated samples; the first *hist* entries hold the previous
         chunk's last *hist* derotated samples on entry and are updated for the next chunk on exit.
     hist : int
-        History length, ``max(len(rrc), len(be_p)) - 1``.
+        History length, at least ``max(len(rrc) - 1, len(be_p) + 1)``.
     be_p, be_q : float32[filter_size]
-        Real and imaginary parts of the band-edge prototype ``t`` in window order (oldest first).
+        Real and imaginary parts of the band-edge prototype ``t`` in window order (oldest first),
+        ``filter_size >= 3``.
     rrc : float32[ntaps]
         RRC taps reversed (window order, oldest first).
-    loop : float32[6]
-        ``phase, freq, alpha, beta, max_freq, min_freq`` (phase and freq updated in place).
+    loop : float32[8]
+        ``phase, freq, alpha, beta, max_freq, min_freq, nco_cos, nco_sin``: the loop state
+        (phase, freq) and the NCO phasor ``exp(j*phase)`` that derotates the next sample are
+        updated in place. A new loop starts with ``nco = (cos(phase), sin(phase))``.
     count : int
         Samples since the last kept one (0..decim-1) on entry.
     decim : int
@@ -87,48 +92,93 @@ def fll_rrc_decimate_kernel(x, wr, wi, hist, be_p, be_q, rrc, loop, count, decim
     Returns
     -------
     (n_out, count) : the number of samples written to *out* and the updated counter.
+
+    Notes
+    -----
+    The loop is serial: the phase of sample ``i+1`` depends on the error of sample ``i``. Three
+    rewrites, exact in real arithmetic, keep the slow work off that dependency chain:
+
+    * The error's dependence on the newest sample is linear: with the window sums ``A..D``
+      taken over the older samples and ``w = x*exp(j*phase)``, the quadratic term of
+      ``4*(A*B - C*D)`` cancels (its coefficient is ``p*q - q*p``), so
+      ``error = E + cos(phase)*U + sin(phase)*V`` with ``E, U, V`` known before the NCO.
+    * The two newest older samples enter the sums as scalars held in registers, so the
+      33-tap dot products read only samples at least three steps old.
+    * The NCO: GNU Radio computes ``sincos(phase)`` each sample. Since ``phase_new =
+      phase + freq + (alpha+beta)*error`` (up to float32 rounding of the same order as
+      ``sincosf``'s own error), ``exp(j*phase_new) = exp(j*(phase+freq)) * exp(j*delta)``
+      with ``delta = (alpha+beta)*error``: the full ``sincos`` of ``phase+freq`` runs in
+      parallel with the error, and only a degree-5 series in the small ``delta`` waits for it
+      (truncation < 2e-9 for ``|delta| <= 0.1``; larger steps fall back to ``sincos`` of the
+      updated phase). The phasor is rebuilt from the float32 ``phase`` every sample, so no
+      error accumulates: it stays within a few 1e-7 of ``exp(j*phase)``.
     """
     n = x.shape[0]
     nb = be_p.shape[0]
     nr = rrc.shape[0]
+    last = nb - 1
     phase = loop[0]
     freq = loop[1]
     alpha = loop[2]
     beta = loop[3]
     fmax = loop[4]
     fmin = loop[5]
+    c = loop[6]
+    s = loop[7]
+    kappa = alpha + beta
+    four = np.float32(4.0)
+    # Taps of the samples at least three steps old, in a window of `last` padded with two
+    # leading zeros (so the vectorised loop has the same length as the prototype minus one).
+    pp = np.zeros(last, np.float32)
+    qq = np.zeros(last, np.float32)
+    for k in range(last - 2):
+        pp[k + 2] = be_p[k]
+        qq[k + 2] = be_q[k]
+    p2 = be_p[last - 2]
+    q2 = be_q[last - 2]
+    p1 = be_p[last - 1]
+    q1 = be_q[last - 1]
+    p4 = four * be_p[last]
+    q4 = four * be_q[last]
+    wr1 = wr[hist - 1]
+    wi1 = wi[hist - 1]
+    wr2 = wr[hist - 2]
+    wi2 = wi[hist - 2]
     n_out = 0
-    last = nb - 1
     for i in range(n):
         p = hist + i
-        # The band-edge dot products over the older samples do not depend on this sample's
-        # phase, so they are summed first and only the newest tap waits for the NCO.
         a_ = np.float32(0.0)
         b_ = np.float32(0.0)
         c_ = np.float32(0.0)
         d_ = np.float32(0.0)
-        base = p - last
+        # Unsigned indices: numba then emits no negative-index wrap-around, and the loop
+        # vectorises into contiguous loads (with signed ones it becomes gathers).
+        ub = np.uint64(p - last - 2)
         for k in range(last):
-            ar = wr[base + k]
-            ai = wi[base + k]
-            a_ += be_p[k] * ar
-            b_ += be_q[k] * ai
-            c_ += be_q[k] * ar
-            d_ += be_p[k] * ai
-        sn, cs = sincos_kernel(np.float64(phase))
-        c = np.float32(cs)
-        s = np.float32(sn)
+            uk = ub + np.uint64(k)
+            ar = wr[uk]
+            ai = wi[uk]
+            a_ += pp[k] * ar
+            b_ += qq[k] * ai
+            c_ += qq[k] * ar
+            d_ += pp[k] * ai
+        a_ += p2 * wr2 + p1 * wr1
+        b_ += q2 * wi2 + q1 * wi1
+        c_ += q2 * wr2 + q1 * wr1
+        d_ += p2 * wi2 + p1 * wi1
         xr = x[i].real
         xi = x[i].imag
-        ar = xr * c - xi * s
-        ai = xr * s + xi * c
-        wr[p] = ar
-        wi[p] = ai
-        a_ += be_p[last] * ar
-        b_ += be_q[last] * ai
-        c_ += be_q[last] * ar
-        d_ += be_p[last] * ai
-        err = np.float32(4.0) * (a_ * b_ - c_ * d_)
+        f_ = p4 * b_ - q4 * d_
+        g_ = q4 * a_ - p4 * c_
+        u_ = xr * f_ + xi * g_
+        v_ = xr * g_ - xi * f_
+        e_ = four * (a_ * b_ - c_ * d_)
+        sp, cp = sincos_kernel(np.float64(phase) + np.float64(freq))
+        err = e_ + (c * u_ + s * v_)
+        wr0 = xr * c - xi * s
+        wi0 = xr * s + xi * c
+        wr[p] = wr0
+        wi[p] = wi0
         freq = freq + beta * err
         phase = phase + freq + alpha * err
         while phase > _TWO_PI:
@@ -139,15 +189,33 @@ def fll_rrc_decimate_kernel(x, wr, wi, hist, be_p, be_q, rrc, loop, count, decim
             freq = fmax
         elif freq < fmin:
             freq = fmin
+        dl = kappa * err
+        if abs(dl) <= _DELTA_MAX:
+            cpf = np.float32(cp)
+            spf = np.float32(sp)
+            z = dl * dl
+            cd = np.float32(1.0) - z * (np.float32(0.5) - z * np.float32(1.0 / 24.0))
+            sd = dl - dl * z * (np.float32(1.0 / 6.0) - z * np.float32(1.0 / 120.0))
+            c = cpf * cd - spf * sd
+            s = spf * cd + cpf * sd
+        else:
+            sn, cs = sincos_kernel(np.float64(phase))
+            c = np.float32(cs)
+            s = np.float32(sn)
+        wr2 = wr1
+        wi2 = wi1
+        wr1 = wr0
+        wi1 = wi0
         count += 1
         if count == decim:
             count = 0
             yr = np.float32(0.0)
             yi = np.float32(0.0)
-            base = p - nr + 1
+            ub = np.uint64(p - nr + 1)
             for k in range(nr):
-                yr += rrc[k] * wr[base + k]
-                yi += rrc[k] * wi[base + k]
+                uk = ub + np.uint64(k)
+                yr += rrc[k] * wr[uk]
+                yi += rrc[k] * wi[uk]
             out[n_out] = complex(yr, yi)
             out_freq[n_out] = freq
             n_out += 1
@@ -157,6 +225,8 @@ def fll_rrc_decimate_kernel(x, wr, wi, hist, be_p, be_q, rrc, loop, count, decim
         wi[k] = wi[n + k]
     loop[0] = phase
     loop[1] = freq
+    loop[6] = c
+    loop[7] = s
     return n_out, count
 
 

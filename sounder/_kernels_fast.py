@@ -408,19 +408,20 @@ def _db20(v):
 @njit(**JIT)
 def _measure_slot(k, start, cfo, phase, need_el, pr, fast_cic, d1, cic, g4, lead, n, chips, weights,
                   zf, planes, y_re, y_im, h_re, h_im, have_h, rot_re, rot_im, d_re, d_im, out, out_el):
-    """Derotate and despread slot *k* (its stage-2 output is current); fills out/out_el."""
+    """Derotate and despread the current period (stage-2 output in ``y``; ``h`` is computed here
+    when needed and not yet done, ``have_h[0]``) into row *k* of ``d``; fills out/out_el."""
     sps = pr[PR_SPS]
     fs = pr[PR_FS]
     n_y = n + 2 * lead
     step = -2.0 * np.pi * cfo * sps / fs
     ph = -phase - lead * step
     rotate_chips(n_y, np.cos(ph), np.sin(ph), np.cos(step), np.sin(step), rot_re, rot_im)
-    despread_period(y_re[k], y_im[k], lead, n, chips, weights, rot_re, rot_im, d_re[k], d_im[k], out)
+    despread_period(y_re, y_im, lead, n, chips, weights, rot_re, rot_im, d_re[k], d_im[k], out)
     if need_el:
-        if not have_h[k]:
-            fir_poly4(planes[k], g4, 2, n_y, h_re[k], h_im[k])
-            have_h[k] = True
-        early_late(h_re[k], h_im[k], lead, n, chips, rot_re, rot_im, out_el)
+        if not have_h[0]:
+            fir_poly4(planes, g4, 2, n_y, h_re, h_im)
+            have_h[0] = True
+        early_late(h_re, h_im, lead, n, chips, rot_re, rot_im, out_el)
         # the half chip's own carrier phase
         c = np.cos(0.5 * step)
         s = np.sin(0.5 * step)
@@ -443,8 +444,9 @@ def track_periods(xf, base, end, st, pr, fast_cic, d1, cic, g4, lead, n, chips, 
     single-threaded on purpose: on a shared 2-core machine a parallel region waits for its
     slowest thread (measured: 10x slower under load), and the pipeline's other stages own the
     other core. ``st`` (state) and ``pr`` (parameters) use the ``ST_*``/``PR_*`` layouts of this module;
-    row ``k`` of ``res`` uses the ``RES_*`` columns (``RES_SLOT``: the scratch row that holds the
-    period's despread samples ``d``, for its CIR).
+    row ``k`` of ``res`` uses the ``RES_*`` columns (``RES_SLOT``: the row of ``d`` that holds the
+    period's despread samples, for its CIR). The filter scratch (``zf``, ``planes``, ``y``, ``h``)
+    is one period's, reused so that it stays in cache.
     """
     slots = res.shape[0]
     sps = pr[PR_SPS]
@@ -453,7 +455,7 @@ def track_periods(xf, base, end, st, pr, fast_cic, d1, cic, g4, lead, n, chips, 
     post = int(pr[PR_POST])
     margin = int(sps)
     n_y = n + 2 * lead
-    have_h = np.zeros(slots, dtype=np.bool_)
+    have_h = np.zeros(1, dtype=np.bool_)
     out = np.empty(13, dtype=np.float32)
     out_el = np.empty(4, dtype=np.float32)
     count = 0
@@ -461,8 +463,8 @@ def track_periods(xf, base, end, st, pr, fast_cic, d1, cic, g4, lead, n, chips, 
         start = int(np.floor(st[ST_T_PRED] + 0.5))
         if start - pre - margin < base or start + post + margin > end:
             break
-        _mf_into(xf, start - pre - base, fast_cic, d1, cic, g4, n_y, zf[k], planes[k], y_re[k], y_im[k])
-        have_h[k] = False
+        _mf_into(xf, start - pre - base, fast_cic, d1, cic, g4, n_y, zf, planes, y_re, y_im)
+        have_h[0] = False
         # carrier phase reference at this code start, continuous from the last one
         if not np.isnan(st[ST_LAST_START]):
             st[ST_PHASE] = _wrap(st[ST_PHASE] + 2.0 * np.pi * st[ST_CFO] * (start - st[ST_LAST_START]) / fs)
@@ -504,9 +506,8 @@ def track_periods(xf, base, end, st, pr, fast_cic, d1, cic, g4, lead, n, chips, 
                     st[ST_PHASE] = _wrap(st[ST_PHASE] + 2.0 * np.pi * st[ST_CFO] * (new_start - start) / fs)
                     start = new_start
                     st[ST_T_PRED] = float(start)
-                    _mf_into(xf, start - pre - base, fast_cic, d1, cic, g4, n_y, zf[k], planes[k],
-                             y_re[k], y_im[k])
-                    have_h[k] = False
+                    _mf_into(xf, start - pre - base, fast_cic, d1, cic, g4, n_y, zf, planes, y_re, y_im)
+                    have_h[0] = False
                     _measure_slot(k, start, st[ST_CFO], st[ST_PHASE], need_el, pr, fast_cic, d1, cic, g4, lead,
                                   n, chips, weights, zf, planes, y_re, y_im, h_re, h_im, have_h, rot_re, rot_im,
                                   d_re, d_im, out, out_el)

@@ -1,11 +1,14 @@
 """``foxhunt bench``: sounder throughput against baselines measured in the same run, on the same input.
 
-What is measured (million complex samples per second of 2 MS/s input, best of ``--repeats``):
+What is measured (million complex samples per second of 2 MS/s input; ``*_msps`` the best of
+``--repeats`` runs by the wall clock, ``*_msps_median`` their median, ``*_cpu_msps`` per CPU-second
+of the process, all threads):
 
 * ``rx_fast_msps``: :class:`sounder.rx_fast.FastReceiver` while tracking (steady state: the
   receiver acquires on the first periods, untimed, then the rest is fed in ``--chunk`` chunks).
-* ``rx_fast_search_ms_per_period``: the same receiver acquiring on noise alone (one search task
-  per period), in milliseconds per 32.76 ms period.
+* ``rx_fast_low_snr_msps``: the same at Es/N0 = -15 dB (the early/late filter pass runs).
+* ``rx_fast_search_ms_per_period`` (and ``_cpu_ms_``): the same receiver acquiring on noise alone
+  (one search task per period), in milliseconds per 32.76 ms period.
 * ``rx_aerpaw_msps``: :class:`sounder.rx_aerpaw.AerpawReceiver` (the faithful chain).
 * ``tx_msps``: :class:`sounder.tx.Transmitter` producing the waveform.
 * ``scipy_baseline_msps``: the textbook receiver written with ``scipy.signal.oaconvolve``: RRC
@@ -34,12 +37,13 @@ import textwrap
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from .config import SounderConfig
 
-__all__ = ["BenchInput", "main", "make_input", "run_benchmarks", "scipy_baseline"]
+__all__ = ["BenchInput", "Timing", "main", "make_input", "run_benchmarks", "scipy_baseline"]
 
 GR_PYTHON = os.environ.get("FOXHUNT_GR_PYTHON", "/usr/bin/python3")
 
@@ -65,11 +69,13 @@ _GR_SCRIPT = textwrap.dedent('''
         sink = blocks.null_sink(gr.sizeof_gr_complex * len(chips))
         tb.connect(src, fll, rrc, keep, costas, corr, s2v, sink)
         t0 = time.perf_counter()
+        c0 = time.process_time()  # all of the flowgraph's threads
         tb.run()
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - c0
 
     for _ in range(repeats):
-        print("FOXHUNT_BENCH", n, run_once(), flush=True)
+        wall, cpu = run_once()
+        print("FOXHUNT_BENCH", n, wall, cpu, flush=True)
 ''')
 
 
@@ -104,12 +110,27 @@ def make_input(seconds: float, *, config: SounderConfig = SounderConfig(), cfo_h
     return BenchInput(config, iq, warm_periods * p)
 
 
-def _timings(fn: Callable[[], float], repeats: int) -> list[float]:
-    """*repeats* timings in seconds (``fn`` returns one)."""
+class Timing(NamedTuple):
+    """One timed run: wall-clock seconds and the process's CPU seconds (all its threads)."""
+
+    wall_s: float
+    cpu_s: float
+
+
+def _clock() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def _since(t0: tuple[float, float]) -> Timing:
+    return Timing(time.perf_counter() - t0[0], time.process_time() - t0[1])
+
+
+def _timings(fn: Callable[[], Timing], repeats: int) -> list[Timing]:
+    """*repeats* timings (``fn`` returns one)."""
     return [fn() for _ in range(max(1, repeats))]
 
 
-def _time_rx_fast(inp: BenchInput, chunk: int) -> float:
+def _time_rx_fast(inp: BenchInput, chunk: int) -> Timing:
     from .rx_fast import FastReceiver
 
     rx = FastReceiver(inp.config)
@@ -117,14 +138,14 @@ def _time_rx_fast(inp: BenchInput, chunk: int) -> float:
     if rx.state != "track":
         raise RuntimeError("benchmark input did not acquire: check the input generator")
     body = inp.iq[inp.warm:]
-    t0 = time.perf_counter()
+    t0 = _clock()
     for i in range(0, body.size, chunk):
         rx.process(body[i: i + chunk])
-    return time.perf_counter() - t0
+    return _since(t0)
 
 
-def _time_search(config: SounderConfig, periods: int) -> float:
-    """Seconds per period of acquisition on noise alone."""
+def _time_search(config: SounderConfig, periods: int) -> Timing:
+    """Acquisition on noise alone, per period (wall-clock and CPU seconds)."""
     from .rx_fast import FastReceiver
 
     rng = np.random.default_rng(7)
@@ -132,35 +153,35 @@ def _time_search(config: SounderConfig, periods: int) -> float:
     noise = (0.05 * (rng.standard_normal(n) + 1j * rng.standard_normal(n))).astype(np.complex64)
     rx = FastReceiver(config)
     rx.process(noise[: config.period_samples * 2])
-    t0 = time.perf_counter()
+    t0 = _clock()
     ms = rx.process(noise[config.period_samples * 2:])
-    dt = time.perf_counter() - t0
-    return dt / max(1, len(ms))
+    t = _since(t0)
+    return Timing(t.wall_s / max(1, len(ms)), t.cpu_s / max(1, len(ms)))
 
 
-def _time_rx_aerpaw(inp: BenchInput, chunk: int) -> float:
+def _time_rx_aerpaw(inp: BenchInput, chunk: int) -> Timing:
     from .rx_aerpaw import AerpawReceiver
 
     rx = AerpawReceiver(inp.config)
     rx.process(inp.iq[: inp.config.period_samples])
     body = inp.iq[inp.warm:]
-    t0 = time.perf_counter()
+    t0 = _clock()
     for i in range(0, body.size, chunk):
         rx.process(body[i: i + chunk])
-    return time.perf_counter() - t0
+    return _since(t0)
 
 
-def _time_tx(config: SounderConfig, n: int, chunk: int) -> float:
+def _time_tx(config: SounderConfig, n: int, chunk: int) -> Timing:
     from .tx import Transmitter
 
     tx = Transmitter(config)
     tx.generate(chunk)
-    t0 = time.perf_counter()
+    t0 = _clock()
     done = 0
     while done < n:
         tx.generate(min(chunk, n - done))
         done += chunk
-    return time.perf_counter() - t0
+    return _since(t0)
 
 
 def scipy_baseline(iq: np.ndarray, config: SounderConfig = SounderConfig()) -> np.ndarray:
@@ -181,11 +202,11 @@ def scipy_baseline(iq: np.ndarray, config: SounderConfig = SounderConfig()) -> n
     return np.abs(c[:n]).reshape(-1, chips.size).max(axis=1)
 
 
-def _time_scipy(inp: BenchInput) -> float:
+def _time_scipy(inp: BenchInput) -> Timing:
     body = inp.iq[inp.warm:]
-    t0 = time.perf_counter()
+    t0 = _clock()
     scipy_baseline(body, inp.config)
-    return time.perf_counter() - t0
+    return _since(t0)
 
 
 def gr_available() -> bool:
@@ -201,8 +222,8 @@ def _gr_env() -> dict:
     return {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
 
 
-def _time_gr(inp: BenchInput, repeats: int) -> list[float]:
-    """Seconds GNU Radio's AERPAW flowgraph takes over the input, per run (inside ``run()`` only)."""
+def _time_gr(inp: BenchInput, repeats: int) -> list[Timing]:
+    """GNU Radio's AERPAW flowgraph over the input, per run (timed inside ``run()`` only)."""
     cfg = inp.config
     tmp = Path(tempfile.mkdtemp(prefix="foxhunt-bench-"))
     try:
@@ -216,7 +237,8 @@ def _time_gr(inp: BenchInput, repeats: int) -> list[float]:
             capture_output=True, text=True, timeout=600, env=_gr_env())
         if proc.returncode != 0:
             raise RuntimeError(f"GNU Radio flowgraph failed: {proc.stderr.strip()[-500:]}")
-        runs = [float(line.split()[2]) for line in proc.stdout.splitlines() if line.startswith("FOXHUNT_BENCH ")]
+        runs = [Timing(float(line.split()[2]), float(line.split()[3])) for line in proc.stdout.splitlines()
+                if line.startswith("FOXHUNT_BENCH ")]
         if not runs:
             raise RuntimeError(f"GNU Radio flowgraph printed no timing: {proc.stdout.strip()[-500:]}")
         return runs
@@ -228,8 +250,10 @@ def run_benchmarks(*, quick: bool = False, seconds: float | None = None, repeats
                    chunk: int = 1 << 20, with_gr: bool = True, progress: bool = False) -> dict:
     """Measure everything and return the results (what ``foxhunt bench --json`` prints).
 
-    Each item is timed *repeats* times over the same input; ``*_msps`` is the best run (the one
-    least disturbed by other processes on a shared machine), ``*_msps_median`` the median.
+    Each item is timed *repeats* times over the same input; ``*_msps`` is the best run by the
+    wall clock (the one least disturbed by other processes on a shared machine), ``*_msps_median``
+    the median, ``*_cpu_msps`` samples per CPU-second of the process (all its threads: GNU Radio
+    runs a thread per block), which a busy machine disturbs least.
     """
     seconds = (1.0 if quick else 2.0) if seconds is None else float(seconds)
     repeats = (3 if quick else 7) if repeats is None else int(repeats)
@@ -237,10 +261,10 @@ def run_benchmarks(*, quick: bool = False, seconds: float | None = None, repeats
     low = make_input(seconds, esn0_db=-15.0)
     n = inp.iq.size - inp.warm
     cfg = inp.config
-    steps: list[tuple[str, Callable[[], list[float]]]] = [
+    steps: list[tuple[str, Callable[[], list]]] = [
         ("rx_fast", lambda: _timings(lambda: _time_rx_fast(inp, chunk), repeats)),
         ("rx_fast_low_snr", lambda: _timings(lambda: _time_rx_fast(low, chunk), repeats)),
-        ("rx_fast_search", lambda: [_time_search(cfg, 4 if quick else 8)]),
+        ("rx_fast_search", lambda: _timings(lambda: _time_search(cfg, 4), 2 if quick else 3)),
         ("rx_aerpaw", lambda: _timings(lambda: _time_rx_aerpaw(inp, chunk), repeats)),
         ("tx", lambda: _timings(lambda: _time_tx(cfg, n, chunk), repeats)),
         ("scipy_baseline", lambda: _timings(lambda: _time_scipy(inp), repeats)),
@@ -249,7 +273,7 @@ def run_benchmarks(*, quick: bool = False, seconds: float | None = None, repeats
     if gr_ok:
         steps.append(("gr_aerpaw", lambda: _time_gr(inp, repeats)))
     load_before = os.getloadavg()[0]
-    secs: dict[str, list[float]] = {}
+    secs: dict[str, list] = {}
     from rich.progress import Progress
 
     with Progress(transient=True, disable=not progress) as bar:
@@ -261,12 +285,14 @@ def run_benchmarks(*, quick: bool = False, seconds: float | None = None, repeats
     out: dict = {}
     for name, runs in secs.items():
         if name == "rx_fast_search":
-            out["rx_fast_search_ms_per_period"] = runs[0] * 1e3
+            out["rx_fast_search_ms_per_period"] = min(r.wall_s for r in runs) * 1e3
+            out["rx_fast_search_cpu_ms_per_period"] = min(r.cpu_s for r in runs) * 1e3
             continue
-        out[f"{name}_msps"] = n / min(runs) / 1e6
-        out[f"{name}_msps_median"] = n / float(np.median(runs)) / 1e6
-    out.setdefault("gr_aerpaw_msps", None)
-    out.setdefault("gr_aerpaw_msps_median", None)
+        out[f"{name}_msps"] = n / min(r.wall_s for r in runs) / 1e6
+        out[f"{name}_msps_median"] = n / float(np.median([r.wall_s for r in runs])) / 1e6
+        out[f"{name}_cpu_msps"] = n / min(r.cpu_s for r in runs) / 1e6
+    for key in ("gr_aerpaw_msps", "gr_aerpaw_msps_median", "gr_aerpaw_cpu_msps"):
+        out.setdefault(key, None)
 
     def ratio(a: str, b: str) -> float | None:
         return out[a] / out[b] if out.get(a) and out.get(b) else None
@@ -279,6 +305,9 @@ def run_benchmarks(*, quick: bool = False, seconds: float | None = None, repeats
         "rx_fast_low_snr_over_gr": ratio("rx_fast_low_snr_msps", "gr_aerpaw_msps"),
         "rx_aerpaw_over_gr": ratio("rx_aerpaw_msps", "gr_aerpaw_msps"),
         "rx_fast_median_over_gr_median": ratio("rx_fast_msps_median", "gr_aerpaw_msps_median"),
+        "rx_fast_cpu_over_gr_cpu": ratio("rx_fast_cpu_msps", "gr_aerpaw_cpu_msps"),
+        "rx_fast_low_snr_cpu_over_gr_cpu": ratio("rx_fast_low_snr_cpu_msps", "gr_aerpaw_cpu_msps"),
+        "rx_aerpaw_cpu_over_gr_cpu": ratio("rx_aerpaw_cpu_msps", "gr_aerpaw_cpu_msps"),
         "rx_fast_realtime_factor": out["rx_fast_msps"] / (cfg.sample_rate_hz / 1e6),
         "input_seconds": n / cfg.sample_rate_hz,
         "input_samples": n,
@@ -327,6 +356,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     table.add_column("item")
     table.add_column("best MS/s", justify="right")
     table.add_column("median MS/s", justify="right")
+    table.add_column("per CPU-second", justify="right")
     table.add_column("x real time", justify="right")
     for key, label in [("rx_fast", "fast receiver (tracking, Es/N0 20 dB)"),
                        ("rx_fast_low_snr", "fast receiver (tracking, Es/N0 -15 dB)"),
@@ -334,12 +364,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                        ("scipy_baseline", "scipy oaconvolve"), ("tx", "transmitter")]:
         if res[f"{key}_msps"] is not None:
             table.add_row(label, f"{res[key + '_msps']:.1f}", f"{res[key + '_msps_median']:.1f}",
-                          f"{res[key + '_msps'] / 2.0:.1f}")
+                          f"{res[key + '_cpu_msps']:.1f}", f"{res[key + '_msps'] / 2.0:.1f}")
     Console().print(table)
     print(f"fast / faithful {res['rx_fast_over_rx_aerpaw']:.1f}x, fast / scipy {res['rx_fast_over_scipy']:.1f}x"
-          + (f", fast / GNU Radio {res['rx_fast_over_gr']:.1f}x, faithful / GNU Radio {res['rx_aerpaw_over_gr']:.1f}x"
-             if res["gnuradio"] else "")
-          + f"; acquisition {res['rx_fast_search_ms_per_period']:.1f} ms per 32.76 ms period")
+          + (f", fast / GNU Radio {res['rx_fast_over_gr']:.1f}x "
+             f"(per CPU-second {res['rx_fast_cpu_over_gr_cpu']:.1f}x), "
+             f"faithful / GNU Radio {res['rx_aerpaw_over_gr']:.1f}x" if res["gnuradio"] else "")
+          + f"; acquisition {res['rx_fast_search_ms_per_period']:.1f} ms per 32.76 ms period "
+            f"({res['rx_fast_search_cpu_ms_per_period']:.1f} ms of CPU)")
     return 0
 
 

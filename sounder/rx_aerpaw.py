@@ -92,8 +92,8 @@ class AerpawReceiver:
             raise ConfigError(f"AerpawReceiver: config must be a SounderConfig, got {type(config).__name__}")
         if not math.isfinite(gain_rx_db):
             raise ConfigError(f"AerpawReceiver: gain_rx_db={gain_rx_db!r} must be finite")
-        if not (isinstance(fll_filter_size, int) and fll_filter_size >= 1):
-            raise ConfigError(f"AerpawReceiver: fll_filter_size={fll_filter_size!r} must be a positive integer")
+        if not (isinstance(fll_filter_size, int) and fll_filter_size >= 3):
+            raise ConfigError(f"AerpawReceiver: fll_filter_size={fll_filter_size!r} must be an integer >= 3")
         if config.n_chips <= MEAN_HI:
             raise ConfigError(f"AerpawReceiver: AERPAW's quality window c[{MEAN_LO}:{MEAN_HI}] needs more than "
                               f"{MEAN_HI} chips per period, got {config.n_chips} (pn_degree={config.pn_degree})")
@@ -110,10 +110,11 @@ class AerpawReceiver:
         self._be_q = np.ascontiguousarray(proto.imag, dtype=np.float32)
         taps = rrc_taps(1.0, config.sample_rate_hz, config.chip_rate_hz, config.rolloff, config.ntaps)
         self._rrc = np.ascontiguousarray(taps[::-1], dtype=np.float32)
-        self._hist = max(self._rrc.size, self._be_p.size) - 1
+        self._hist = max(self._rrc.size - 1, self._be_p.size + 1)  # the kernel's minimum
         a, b = loop_gains(fll_bw)
         fmax = 2 * math.pi * (2.0 / config.sps)
-        self._fll = np.array([0.0, 0.0, a, b, fmax, -fmax], dtype=np.float32)
+        # phase, freq, alpha, beta, max, min, and the NCO phasor exp(j*phase) = (1, 0)
+        self._fll = np.array([0.0, 0.0, a, b, fmax, -fmax, 1.0, 0.0], dtype=np.float32)
         a, b = loop_gains(costas_bw)
         self._costas = np.array([0.0, 0.0, a, b, 1.0, -1.0], dtype=np.float32)
         self._tail = np.zeros(self._hist, dtype=np.float32), np.zeros(self._hist, dtype=np.float32)

@@ -17,12 +17,15 @@ Design (see ``docs/README-sounder-fast.md`` for the formulas and measurements):
   tasks, one task per period, so a sweep costs a bounded time per period. A cell whose
   ``|c|^2 / sum|y|^2`` exceeds ``ln(cells / pfa)`` is a detection; the carrier is then refined to
   a fraction of a Hz on the despread period.
-* **Tracking** (state ``track``): period-synchronous. Each period's window starts at the tracked
-  code start; the chip-rate samples are derotated by the carrier estimate and despread at lags
-  -1, 0, +1. A delay-locked loop (second order: code phase and code rate, so sample-clock offsets
-  are followed) steers the window from the early/late discriminator, a frequency-locked loop
-  updates the carrier from the phase advance of the peak between periods. ``lost_after``
-  consecutive periods under ``track_threshold_db`` send the receiver back to ``search``.
+* **Tracking** (state ``track``): period-synchronous, one numba call for up to 16 periods
+  (``_kernels_fast.track_periods``). Each period's window starts at the tracked code start; the
+  chip-rate samples are derotated by the carrier estimate and despread at lags -1, 0, +1 (and at
+  +-1/2 chip from a second stage-2 pass, the early/late pair, unless the SNR is so high that the
+  chip-spaced pair is as good). A delay-locked loop (second order: code phase and code rate, so
+  sample-clock offsets are followed) steers the window, a frequency-locked loop updates the
+  carrier from the phase advance of the peak between periods; both gains shrink with the
+  period's SNR. ``lost_after`` consecutive periods under ``track_threshold_db`` send the receiver
+  back to ``search``.
 * **Measurements**: ``c(-1) + c(0) + c(+1)`` and the mean of AERPAW's off-peak window
   ``c[2000:3000]`` of the rolled vector (one dot product with precomputed weights), scaled so the
   numbers are AERPAW's; ``snr_db`` from the peak and the sample power (Es/N0: SNR in a noise
@@ -55,8 +58,8 @@ PEAK_INDEX = 2
 LEAD = 2  # chip-rate samples computed on each side of a period (lags -1, +1 and a spare)
 LOOP_SNR_REF = 10.0 ** 1.5  # post-correlation SNR at which the loops run at half their gains
 CHIP_DISC_SNR = 1e4  # above this despread SNR (n * Es/N0) the chip-spaced discriminator is as good
-RETIME_SNR = 100.0
-TRACK_BATCH = 16  # periods per call of the tracking kernel (rows of its scratch and results)  # a period is re-run on time only when its code error is this clear (or fresh)
+RETIME_SNR = 100.0  # a period is re-run on time only when its code error is this clear (or fresh)
+TRACK_BATCH = 16  # periods per call of the tracking kernel (rows of its scratch and results)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -320,12 +323,9 @@ class FastPeriodEngine:
                           c0_first=complex(o[9], o[10]), c0_second=complex(o[11], o[12]),
                           c_late=complex(e[0], e[1]) * half, c_early=complex(e[2], e[3]) * half)
 
-    def despread_samples(self) -> np.ndarray:
-        """The last period's derotated chip-rate samples ``d[0:n]`` (complex64 copy)."""
-        return (self.d_re[LEAD: LEAD + self.n] + 1j * self.d_im[LEAD: LEAD + self.n]).astype(np.complex64)
 
-
-def off_peak_weights(chips: np.ndarray, lo: int = MEAN_LO, hi: int = MEAN_HI, peak_index: int = PEAK_INDEX) -> np.ndarray:
+def off_peak_weights(chips: np.ndarray, lo: int = MEAN_LO, hi: int = MEAN_HI,
+                     peak_index: int = PEAK_INDEX) -> np.ndarray:
     """Weights ``w`` with ``sum_d c(d) = sum_i w[i] y[i]`` over AERPAW's off-peak window.
 
     The rolled vector's index ``k`` is lag ``k - peak_index`` from the peak, so ``c[lo:hi]`` are
@@ -451,14 +451,14 @@ class FastReceiver:
         pr[K.PR_KAPPA], pr[K.PR_FS], pr[K.PR_SPS] = self.design.kappa, self._fs, config.sps
         pr[K.PR_PRE], pr[K.PR_POST] = self._engine.pre, self._engine.post
         pr[K.PR_GAIN_RX_DB], pr[K.PR_MEAN_LEN] = self.gain_rx_db, MEAN_HI - MEAN_LO
-        # scratch of the tracking kernel: one row per period of a call (a row keeps its period's
-        # despread samples for the CIR)
+        # scratch of the tracking kernel: one period's filter buffers, and a row of despread
+        # samples per period of a call (for the CIR)
         slots = TRACK_BATCH
         eng = self._engine
-        self._zf = np.zeros((slots, 2 * eng.n_z), dtype=np.float32)
-        self._planes = np.zeros((slots, 2, 4, eng.n_rows), dtype=np.float32)
-        self._y_re, self._y_im, self._h_re, self._h_im, self._d_re, self._d_im = (
-            np.zeros((slots, eng.n_y), dtype=np.float32) for _ in range(6))
+        self._zf = np.zeros(2 * eng.n_z, dtype=np.float32)
+        self._planes = np.zeros((2, 4, eng.n_rows), dtype=np.float32)
+        self._y_re, self._y_im, self._h_re, self._h_im = (np.zeros(eng.n_y, dtype=np.float32) for _ in range(4))
+        self._d_re, self._d_im = (np.zeros((slots, eng.n_y), dtype=np.float32) for _ in range(2))
         self._rot_re = np.zeros(eng.n_y, dtype=np.float32)
         self._rot_im = np.zeros(eng.n_y, dtype=np.float32)
         self._res = np.zeros((slots, K.RES_SIZE))
@@ -500,16 +500,6 @@ class FastReceiver:
 
     def _db(self, value: float) -> float:
         return 20.0 * math.log10(value) if value > 0 else -math.inf
-
-    def _snr_db(self, c0_abs2: float, power_sum: float) -> float:
-        """Es/N0 from the peak and the sample power (both of the same period)."""
-        n = self._n
-        p_y = power_sum / n
-        signal = (c0_abs2 / (n * n) - p_y / n) / (1.0 - 1.0 / n)
-        noise = p_y - signal
-        if not (noise > 0):
-            return math.inf if signal > 0 else math.nan
-        return 10.0 * math.log10(max(signal, 1e-30) / noise) if signal > 0 else -math.inf
 
     # ---- acquisition ------------------------------------------------------------------------
     def _search_bins(self) -> np.ndarray:

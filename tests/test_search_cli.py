@@ -124,3 +124,14 @@ def test_realtime_paces_a_short_mission():
                         fast_deadline_s=0.5, final_deadline_s=1.0)
     rec = run_mission(cfg, link_factory=free_space).record
     assert rec["realtime"] and rec["measurements"] == rec["periods"] == 31
+
+
+def test_foxhunt_dispatches_to_the_mission_cli(capsys):
+    from search.cli import main as foxhunt
+
+    assert foxhunt(["mission", "--list-strategies"]) == 0
+    assert "aerpaw" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as info:
+        foxhunt(["mission", "--help"])
+    assert info.value.code == 0
+    assert "--fidelity" in capsys.readouterr().out

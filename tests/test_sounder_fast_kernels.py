@@ -82,7 +82,8 @@ def test_cic4_equals_generic_and_reference(rng, n_out):
     cic_decimate(x.view(np.float32), 3, 4, cic, n_out, b)
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-5)
     if n_out:
-        np.testing.assert_allclose(a[: 2 * n_out].view(np.complex64), ref_cic(x, 3, 4, cic, n_out), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(a[: 2 * n_out].view(np.complex64), ref_cic(x, 3, 4, cic, n_out),
+                                   rtol=1e-5, atol=1e-5)
 
 
 def test_cic_chunked_equals_one_shot(rng):

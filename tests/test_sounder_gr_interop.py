@@ -7,6 +7,8 @@
   CFO, AWGN applied in numpy, written to a file): stage by stage on a clean input, and the
   per-period medians (power within 0.3 dB, quality within 1 dB) where GNU Radio is locked; both
   lose lock at 30 dB attenuation with a -5 kHz offset (AWGN sigma 0.03, i.e. -4 dB per sample).
+* RX timing (neither chain has timing recovery): fractional sample delays and a +-20 ppm
+  sample-clock offset, per period against GNU Radio on the same IQ.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from sounder import SounderConfig, Transmitter, mseq, rrc_taps
 from sounder.pn import DEFAULT_MASKS
 from sounder.rx_aerpaw import AerpawReceiver
 from tests.peers import run_gr
+from tests.test_sounder_rx_aerpaw import periodic_waveform_at
 
 pytestmark = pytest.mark.gnuradio
 
@@ -94,13 +97,15 @@ for path in sys.argv[2:]:
 """
 
 
-def aerpaw_formulas(vectors: np.ndarray, gain_rx_db: float = 30.0) -> np.ndarray:
-    """AERPAW's per-vector formulas in plain numpy: rows of (power_db, quality_db)."""
+def aerpaw_formulas(vectors: np.ndarray, gain_rx_db: float = 30.0, with_peak: bool = False) -> np.ndarray:
+    """AERPAW's per-vector formulas in plain numpy: rows of (power_db, quality_db[, peak index])."""
     out = []
     for v in vectors:
-        c = np.roll(v, 2 - int(np.argmax(np.abs(v))))
+        arg = int(np.argmax(np.abs(v)))
+        c = np.roll(v, 2 - arg)
         s = abs(c[1] + c[2] + c[3])
-        out.append((20 * np.log10(s) - gain_rx_db, 20 * np.log10(s) - 20 * np.log10(abs(np.mean(c[2000:3000])))))
+        row = (20 * np.log10(s) - gain_rx_db, 20 * np.log10(s) - 20 * np.log10(abs(np.mean(c[2000:3000]))))
+        out.append(row + (arg,) if with_peak else row)
     return np.array(out)
 
 
@@ -191,3 +196,35 @@ def test_rx_chain_matches_gnuradio_and_loses_lock_where_it_does(tmp_path, rng):
         assert abs(np.median(mine[:, 0]) - np.median(gr_meas[:, 0])) < 0.3
         assert abs(np.median(mine[:, 1]) - np.median(gr_meas[:, 1])) < 1.0
         assert abs(np.median(mine[:, 0]) - (37.786 - atten_db)) < 0.5
+
+
+def test_rx_timing_offsets_match_gnuradio(tmp_path):
+    # Fractional delays (in 2 MS/s samples) and the receiver's sample clock 20 ppm fast or slow
+    # (its sample n is the TX waveform at n / (1 + ppm*1e-6)): 14 periods drift 18.3 samples.
+    n_periods = 14
+    cases = {"delay_4.75": np.arange(n_periods * P) - 4.75, "delay_11.25": np.arange(n_periods * P) - 11.25,
+             "ppm_+20": np.arange(n_periods * P) / (1 + 20e-6), "ppm_-20": np.arange(n_periods * P) / (1 - 20e-6)}
+    paths = []
+    for name, t in cases.items():
+        path = tmp_path / f"{name}.cf32"
+        periodic_waveform_at(t).tofile(path)
+        paths.append(path)
+    run_gr(GR_RX, "vectors", *map(str, paths))
+    for name, path in zip(cases, paths):
+        gr_meas = aerpaw_formulas(np.fromfile(str(path) + ".vec", np.complex64).reshape(-1, 4095), with_peak=True)
+        ours = AerpawReceiver().process(np.fromfile(path, np.complex64))
+        k = min(len(ours), gr_meas.shape[0])
+        assert k >= n_periods - 1, name
+        for m, (p_db, q_db, arg) in zip(ours[1:k], gr_meas[1:k]):
+            assert m.locked, name
+            assert m.power_db == pytest.approx(p_db, abs=0.01), name  # clean input: measured < 1e-3 dB
+            assert m.quality_db == pytest.approx(q_db, abs=0.1), name
+            assert m.power_db == pytest.approx(37.786, abs=0.06), name  # no loss without timing recovery
+        peaks_ours = np.array([m.delay_chips for m in ours[1:k]])
+        if name.startswith("ppm"):
+            # the peak walks one chip, later for a fast receiver clock, in both chains
+            sign = 1.0 if "+" in name else -1.0
+            assert peaks_ours[-1] - peaks_ours[0] == sign, name
+            assert gr_meas[k - 1, 2] - gr_meas[1, 2] == sign, name
+        else:
+            np.testing.assert_array_equal(peaks_ours, gr_meas[1:k, 2])

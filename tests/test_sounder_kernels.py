@@ -38,9 +38,10 @@ def _loop_step(phase, freq, err, alpha, beta, fmax, fmin):
     return phase, np.float32(min(max(freq, fmin), fmax))
 
 
-def ref_fll_rrc_decimate(x, proto, rrc, alpha, beta, fmax, decim):
-    """GNU Radio's fll_band_edge_cc (both filters as written, |lower|^2 - |upper|^2), then the RRC
-    and keep_one_in_n, one sample at a time with numpy dot products."""
+def ref_fll_rrc_decimate(x, proto, rrc, alpha, beta, fmax, decim, errors=None):
+    """GNU Radio's fll_band_edge_cc (both filters as written, |lower|^2 - |upper|^2, the NCO as
+    ``exp(j*phase)`` of the float32 phase every sample), then the RRC and keep_one_in_n, one
+    sample at a time with numpy dot products. Each sample's loop error is appended to *errors*."""
     nb, nr = proto.size, rrc.size
     hist = max(nb, nr) - 1
     w = np.zeros(hist + x.size, np.complex64)
@@ -52,6 +53,8 @@ def ref_fll_rrc_decimate(x, proto, rrc, alpha, beta, fmax, decim):
         upper = np.dot(proto, win)          # GNU Radio's d_filter_lower output ("out_upper")
         lower = np.dot(np.conj(proto), win)  # d_filter_upper output ("out_lower")
         err = np.float32(abs(lower) ** 2 - abs(upper) ** 2)
+        if errors is not None:
+            errors.append(err)
         phase, freq = _loop_step(phase, freq, err, alpha, beta, fmax, -fmax)
         count += 1
         if count == decim:
@@ -123,9 +126,9 @@ def _front_args(config=SounderConfig(), bw=2 * math.pi / 16 / 100):
 
 
 def _run_front_kernel(x, proto, rrc, a, b, fmax, decim, chunks):
-    hist = max(rrc.size, proto.size) - 1
+    hist = max(rrc.size - 1, proto.size + 1)
     tail = np.zeros(hist, np.float32), np.zeros(hist, np.float32)
-    loop = np.array([0, 0, a, b, fmax, -fmax], np.float32)
+    loop = np.array([0, 0, a, b, fmax, -fmax, 1, 0], np.float32)
     count, outs = 0, []
     for part in np.array_split(x, chunks) if isinstance(chunks, list) else [x]:
         part = np.ascontiguousarray(part)
@@ -160,6 +163,43 @@ def test_fll_rrc_decimate_matches_reference(rng):
     assert np.abs(got - ref).max() <= 2e-3 * np.abs(ref).max()
     assert loop[1] == pytest.approx(freq, rel=1e-2, abs=1e-5)
     assert abs(loop[1]) > 1e-4  # the loop did move
+
+
+def test_fll_nco_phasor_follows_the_phase(rng):
+    # The kernel carries exp(j*phase) as a phasor rebuilt each sample from sincos(phase + freq)
+    # and a series in (alpha+beta)*error; it must stay on exp(j*phase) with no drift, and the
+    # output must stay on GNU Radio's (sincos every sample) over many loop time constants.
+    x = _test_signal(rng, 40000, cfo_hz=-3000.0, snr_amp=0.05)
+    proto, rrc, a, b, fmax = _front_args()
+    a, b = (np.float32(v) for v in loop_gains(0.02))
+    loops = []
+    for chunks in (None, [7, 1000, 20000]):
+        got, loop = _run_front_kernel(x, proto, rrc, a, b, fmax, 16, chunks)
+        assert abs(complex(loop[6], loop[7]) - np.exp(1j * np.float64(loop[0]))) < 2e-6
+        loops.append(loop)
+    np.testing.assert_array_equal(loops[0], loops[1])
+    ref, phase, freq = ref_fll_rrc_decimate(x, proto, rrc, a, b, fmax, 16)
+    assert np.abs(got - ref).max() <= 2e-3 * np.abs(ref).max()  # measured 1.3e-5 (float32 rounding)
+    assert loops[0][1] == pytest.approx(freq, rel=1e-3)
+    assert loops[0][1] == pytest.approx(2 * np.pi * 3000 / 2e6, rel=0.05)  # derotates the -3 kHz offset
+
+
+def test_fll_nco_large_steps_fall_back_to_sincos(rng):
+    # A strong input makes (alpha+beta)*error exceed the series' range (0.1 rad), so the kernel
+    # takes the sincos(phase) path on those samples; it must agree with the reference there too.
+    # (at amplitude 3 the loop still converges; much stronger inputs make it chaotic, and then
+    # any float32 rounding difference, GNU Radio's own included, changes the trajectory)
+    x = _test_signal(rng, 3000, cfo_hz=20000.0, snr_amp=0.05) * np.complex64(3.0)
+    proto, rrc, a, b, fmax = _front_args()
+    a, b = (np.float32(v) for v in loop_gains(0.05))
+    errors: list = []
+    ref, phase, freq = ref_fll_rrc_decimate(x, proto, rrc, a, b, fmax, 16, errors)
+    steps = (a + b) * np.abs(np.array(errors))
+    assert 0.01 < np.mean(steps > 0.1) < 0.5  # both NCO paths are exercised (measured 6.5%)
+    got, loop = _run_front_kernel(x, proto, rrc, a, b, fmax, 16, None)
+    assert np.abs(got - ref).max() <= 2e-3 * np.abs(ref).max()  # measured 3e-5
+    assert loop[1] == pytest.approx(freq, rel=1e-2, abs=1e-5)
+    assert abs(complex(loop[6], loop[7]) - np.exp(1j * np.float64(loop[0]))) < 2e-6
 
 
 def test_fll_rrc_decimate_edge_inputs():

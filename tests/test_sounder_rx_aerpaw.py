@@ -3,6 +3,14 @@
 Tolerances: with no noise the chain is deterministic, so levels are checked to 0.05 dB; with
 AWGN the medians over >= 10 periods are checked to 0.3 dB (the spread per period at the
 SNRs used is < 0.2 dB).
+
+Timing: the chain has no timing recovery (``keep_one_in_n`` keeps a fixed sample phase). For
+fractional delays and a +-20 ppm sample-clock offset the per-period readings are pinned to a
+loop-free numpy model of the same blocks (delay 33, RRC by convolution, keep 15 mod 16, causal
+correlator, AERPAW's formulas). On a real-valued (zero-CFO) input the FLL and Costas errors are
+zero, so that model is exact, and the physical fact it shows is that ``c[1]+c[2]+c[3]``
+gathers nearly all of a Nyquist pulse's energy at any sampling phase: measured -0.023 to +0.046
+dB against the aligned reading over all delays.
 """
 
 from __future__ import annotations
@@ -10,8 +18,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sounder import ConfigError, InputError, Receiver, SounderConfig, Transmitter
+from sounder import ConfigError, InputError, Receiver, SounderConfig, Transmitter, rrc_taps
 from sounder.rx_aerpaw import AerpawReceiver
+from sounder.tx import waveform_period
 
 __all__: list[str] = []
 
@@ -109,6 +118,91 @@ def test_integer_sample_delays_keep_power(tx12, rng, delay):
     for m in ms[2:]:
         assert m.power_db == pytest.approx(CLEAN_POWER_DB, abs=0.4)
         assert m.locked
+
+
+def periodic_waveform_at(t: np.ndarray, config: SounderConfig = SounderConfig(), up: int = 16) -> np.ndarray:
+    """The steady-state (periodic, band-limited) TX waveform at arbitrary TX-sample times *t*.
+
+    Exact band-limited interpolation by FFT to ``up`` times the rate, then cubic Lagrange on that
+    grid: 1.6e-8 relative error against an exact FFT delay of the period.
+    """
+    wave = waveform_period(config).astype(np.complex128)
+    p = wave.size
+    spec = np.zeros(p * up, np.complex128)
+    h = p // 2
+    w = np.fft.fft(wave)
+    spec[:h], spec[-h:] = w[:h], w[-h:]
+    fine = np.fft.ifft(spec) * up
+    u = np.asarray(t, np.float64) * up
+    j = np.floor(u).astype(np.int64)
+    m = u - j
+
+    def g(k):
+        return fine[(j + k) % fine.size]
+
+    y = (-m * (m - 1) * (m - 2) / 6 * g(-1) + (m + 1) * (m - 1) * (m - 2) / 2 * g(0)
+         - (m + 1) * m * (m - 2) / 2 * g(1) + (m + 1) * m * (m - 1) / 6 * g(2))
+    return y.astype(np.complex64)
+
+
+def _fftconv(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    n = a.size + b.size - 1
+    nfft = 1 << (n - 1).bit_length()
+    return np.fft.ifft(np.fft.fft(a, nfft) * np.fft.fft(b, nfft))[:n]
+
+
+def loop_free_chain(x: np.ndarray, config: SounderConfig = SounderConfig(), gain_rx_db: float = 30.0):
+    """AERPAW's RX blocks without the loops, in float64 numpy: rows of (power_db, quality_db, peak index)."""
+    n = x.size
+    u = np.concatenate([np.zeros(33), x.astype(np.complex128)])[:n]  # the FLL's history delay
+    taps = rrc_taps(1.0, config.sample_rate_hz, config.chip_rate_hz, config.rolloff, config.ntaps)
+    d = _fftconv(u, taps.astype(np.float64))[:n][config.sps - 1:: config.sps]
+    chips = config.chips().astype(np.float64)
+    c = _fftconv(d, chips[::-1])[: d.size]  # fft_filter_ccc with the reversed chips: causal
+    rows = []
+    for v in c[: (c.size // chips.size) * chips.size].reshape(-1, chips.size):
+        arg = int(np.argmax(np.abs(v)))
+        r = np.roll(v, 2 - arg)
+        s3 = abs(r[1] + r[2] + r[3])
+        rows.append((20 * np.log10(s3) - gain_rx_db, 20 * np.log10(s3) - 20 * np.log10(abs(np.mean(r[2000:3000]))), arg))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("delay", [0.25, 2.5, 4.75, 7.5, 11.25, 15.5])
+def test_fractional_sample_delays_match_the_loop_free_model(delay):
+    # A fractional delay (in 2 MS/s samples; 16 per chip) moves the fixed decimation phase off the
+    # pulse centre. The loops stay at rest (real input), so the readings equal the numpy model's.
+    x = periodic_waveform_at(np.arange(5 * P) - delay)
+    ms = AerpawReceiver().process(x)
+    ref = loop_free_chain(x)
+    assert len(ms) == ref.shape[0] == 5
+    for m, (p_db, q_db, _) in zip(ms[1:], ref[1:]):
+        assert m.locked and abs(m.cfo_hz) < 1e-3
+        assert m.power_db == pytest.approx(p_db, abs=2e-3)   # float32 chain vs float64 model
+        assert m.quality_db == pytest.approx(q_db, abs=0.05)
+        assert m.power_db == pytest.approx(CLEAN_POWER_DB, abs=0.06)  # the 3-chip sum: no loss
+
+
+@pytest.mark.parametrize("ppm", [20.0, -20.0])
+def test_sample_clock_offset_drifts_the_peak_without_loss(ppm):
+    # The receiver's clock runs `ppm` fast: its sample n is the TX waveform at n / (1 + ppm*1e-6).
+    # Over 14 periods (0.46 s) that slides the sampling instant by 18.3 samples (1.15 chips):
+    # with no timing recovery the correlation peak walks one chip (later for +ppm), and the
+    # level follows the loop-free model of the same IQ through every sampling phase.
+    n_periods = 14
+    x = periodic_waveform_at(np.arange(n_periods * P) / (1.0 + ppm * 1e-6))
+    ms = AerpawReceiver().process(x)
+    ref = loop_free_chain(x)
+    assert len(ms) == ref.shape[0] == n_periods
+    for m, (p_db, q_db, _) in zip(ms[1:], ref[1:]):
+        assert m.locked
+        assert m.power_db == pytest.approx(p_db, abs=2e-3)
+        assert m.quality_db == pytest.approx(q_db, abs=0.05)
+        assert m.power_db == pytest.approx(CLEAN_POWER_DB, abs=0.06)
+    delays = np.array([m.delay_chips for m in ms[1:]])
+    steps = np.diff(delays)
+    assert set(steps) <= {0.0, np.sign(ppm)}  # monotone, one chip at a time
+    assert delays[-1] - delays[0] == np.sign(ppm)  # 1.15 chips of drift: exactly one step
 
 
 def test_return_cir(tx12):

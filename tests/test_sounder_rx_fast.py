@@ -129,8 +129,8 @@ def test_sample_clock_offset(ppm):
     """+-20 ppm: stays locked, period spacing follows P/(1+ppm) (within 0.2 sample), power 0.02 dB."""
     _, ms = receive(with_clock_offset(periodic(16), ppm))
     assert all(m.locked for m in ms)
-    spacing = np.diff([m.sample_index + m.delay_chips * 0 for m in ms])
-    # sample indices are whole samples; the fitted slope of the fractional delay is exact
+    spacing = np.diff([m.sample_index for m in ms])  # whole samples
+    # the fractional code phase, unwrapped, drifts by exactly P/(1+ppm) - P samples per period
     delays = np.unwrap(np.array([m.delay_chips for m in ms]) * 2 * np.pi / CFG.n_chips) * CFG.n_chips / (2 * np.pi)
     slope = np.polyfit(np.arange(len(ms)), delays * CFG.sps, 1)[0]  # samples per period
     expected = P / (1 + ppm * 1e-6) - P

@@ -122,23 +122,98 @@ def _vusrp(addr: str, payload: np.ndarray, frames: int) -> tuple[float, int]:
     return elapsed, received
 
 
+def _sender_main(impl: str, addr: str, spp: int, frames: int) -> None:
+    """The sending process: raw DEALER or a vusrp StreamSender, binding *addr*."""
+    payload = (np.arange(spp) % 1000).astype(np.complex64)
+    ctx = zmq.Context()
+    if impl == "raw":
+        sock = ctx.socket(zmq.DEALER)
+        sock.linger = 5000
+        sock.bind(addr)
+        sock.recv()  # the receiver says hello: start
+        for _ in range(frames):
+            sock.send(payload, copy=False)
+        sock.recv()  # the receiver has everything
+        sock.close()
+    else:
+        sender = StreamSender(addr, EndpointOptions(bind=True, linger_ms=5000), rate_hz=1e6, spp=spp, context=ctx)
+        sender.wait_credit(30.0)
+        for _ in range(frames):
+            sender.send(payload, owned=True, timeout_s=30.0)
+        sender.close()
+    ctx.term()
+
+
+def _receive_from_process(impl: str, addr: str, spp: int, frames: int) -> tuple[float, int]:
+    import multiprocessing
+
+    proc = multiprocessing.get_context("spawn").Process(target=_sender_main, args=(impl, addr, spp, frames))
+    proc.start()
+    ctx = zmq.Context()
+    received = 0
+    try:
+        if impl == "raw":
+            sock = ctx.socket(zmq.DEALER)
+            sock.linger = 0
+            sock.connect(addr)
+            sock.send(b"go")
+            sock.recv(copy=False)
+            start = time.perf_counter()
+            received = spp
+            for _ in range(frames - 1):
+                received += len(sock.recv(copy=False).buffer) // 8
+            elapsed = time.perf_counter() - start
+            sock.send(b"done")
+            sock.close()
+        else:
+            receiver = StreamReceiver(addr, EndpointOptions(bind=False, linger_ms=0), window=max(1 << 22, 16 * spp),
+                                      context=ctx)
+            got = receiver.recv_frame(60.0)
+            start = time.perf_counter()
+            received = got[1].shape[0] if got else 0
+            while received < frames * spp:
+                got = receiver.recv_frame(10.0)
+                if got is None:
+                    break
+                received += got[1].shape[0]
+            elapsed = time.perf_counter() - start
+            receiver.close(0)
+    finally:
+        proc.join(60)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+        ctx.term()
+    # the first frame only starts the clock
+    return elapsed, received - spp
+
+
 def throughput(transport: str, spp: int, total_samples: int = 1 << 24, impl: str = "vusrp",
                repeats: int = 3) -> BenchResult:
-    """Best of *repeats* runs moving *total_samples* fc32 samples in frames of *spp*."""
-    frames = max(1, total_samples // spp)
+    """Best of *repeats* runs moving *total_samples* fc32 samples in frames of *spp*.
+
+    ``ipc`` and ``tcp`` run the sender in another process (as TX and RX run in practice);
+    ``inproc`` runs it in a thread of this process.
+    """
+    frames = max(2, total_samples // spp)
     payload = (np.arange(spp) % 1000).astype(np.complex64)
     best = None
     for _ in range(repeats):
         addr = _address(transport)
-        elapsed, received = (_raw if impl == "raw" else _vusrp)(addr, payload, frames)
+        if transport == "inproc":
+            elapsed, received = (_raw if impl == "raw" else _vusrp)(addr, payload, frames)
+            expected = frames * spp
+        else:
+            elapsed, received = _receive_from_process(impl, addr, spp, frames)
+            expected = (frames - 1) * spp
         if best is None or elapsed < best[0]:
-            best = (elapsed, received)
-        if received != frames * spp:  # a loss is reported, never hidden by a better run
-            best = (elapsed, received)
+            best = (elapsed, received, expected)
+        if received != expected:  # a loss is reported, never hidden by a better run
+            best = (elapsed, received, expected)
             break
-    elapsed, received = best
+    elapsed, received, expected = best
     return BenchResult(transport, spp, impl, received / elapsed / 1e6, received * 8 / elapsed / 1e9,
-                       frames * spp, received)
+                       expected, received)
 
 
 def compare(transport: str, spp: int, total_samples: int = 1 << 24, rounds: int = 5) -> tuple[BenchResult, BenchResult]:

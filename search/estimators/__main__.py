@@ -6,6 +6,10 @@ Commands
     Fit the model on the flights (sidecars give the truth), calibrate the tempering on them
     (leave-one-flight-out posteriors) and write the TOML (default: the shipped
     ``search/estimators/data/testbed2023.toml``).
+``fit --profile NAME [--n-flights 12] [--seed 1] [--out PATH]``
+    Fit on synthetic survey flights flown through the mission engine on a simulated channel
+    profile (the tempering calibrated on 6 further flights); default output
+    ``search/estimators/data/sim-NAME.toml``.
 ``lofo --flights F.csv ... [--estimator NAME] [--json]``
     For each flight: fit on the others, replay causally on it; print the table of errors.
 """
@@ -23,7 +27,7 @@ import numpy as np
 
 from search.errors import SearchError
 
-__all__ = ["main", "fit_flights", "lofo"]
+__all__ = ["main", "fit_flights", "fit_profile", "lofo"]
 
 DEFAULT_FLIGHTS = "../shared/data/afar2023/flights/testbed_*.csv"
 SMOOTH = 2.0
@@ -56,6 +60,26 @@ def fit_flights(paths: list[Path], field, *, calibrate: bool = True, source: str
             items.append((post, lls, (fb.rover_east_m, fb.rover_north_m)))
             if progress:
                 progress(i + 1, len(fbs))
+        t, cov = calibrate_tempering(items)
+        model = replace(model, tempering=t)
+    return model, cov
+
+
+def fit_profile(profile: str, field, n_flights: int = 12, seed: int = 1, *, calibrate: bool = True):
+    """Fit a model on synthetic survey flights of a simulated *profile* (see :mod:`.simfit`)."""
+    from search.estimators.fit import calibrate_tempering, checkpoint_logliks, fit_model
+    from search.estimators.model import MeasurementModel
+    from search.estimators.simfit import simulate_flights
+
+    base = MeasurementModel(**BASE)
+    cmd = f"python -m search.estimators fit --profile {profile} --n-flights {n_flights} --seed {seed}"
+    model = fit_model(simulate_flights(profile, n_flights, seed, base), base, smooth=SMOOTH, source=cmd)
+    cov = {}
+    if calibrate:
+        items = []
+        for fb in simulate_flights(profile, 6, seed + 1000, base):
+            post, lls = checkpoint_logliks(fb, model, field.rover_area)
+            items.append((post, lls, (fb.rover_east_m, fb.rover_north_m)))
         t, cov = calibrate_tempering(items)
         model = replace(model, tempering=t)
     return model, cov
@@ -121,6 +145,9 @@ def main(argv=None) -> int:
     pf.add_argument("--leave-out", action="append", default=[], help="flight stem to exclude (repeatable)")
     pf.add_argument("--out", type=Path, default=None, help="output TOML (default: the shipped model)")
     pf.add_argument("--no-calibrate", action="store_true", help="keep tempering = 1")
+    pf.add_argument("--profile", default=None, help="fit on synthetic flights of this channel profile instead")
+    pf.add_argument("--n-flights", type=int, default=12, help="synthetic training flights (with --profile)")
+    pf.add_argument("--seed", type=int, default=1, help="seed of the synthetic flights (with --profile)")
     pl = sub.add_parser("lofo", help="leave-one-flight-out replay of the flights")
     pl.add_argument("--flights", nargs="+", default=[DEFAULT_FLIGHTS])
     pl.add_argument("--estimator", default="bayes")
@@ -135,6 +162,15 @@ def main(argv=None) -> int:
         paths = [p for p in _expand(args.flights) if p.stem not in set(getattr(args, "leave_out", []))]
         if not paths:
             raise SearchError("no flight files matched")
+        if args.cmd == "fit" and args.profile:
+            from search.estimators.model import DATA_DIR
+
+            model, cov = fit_profile(args.profile, field, args.n_flights, args.seed,
+                                     calibrate=not args.no_calibrate)
+            out = args.out or DATA_DIR / f"sim-{args.profile}.toml"
+            model.save(out)
+            print(f"wrote {out} (tempering {model.tempering}, coverage by tempering {cov})")
+            return 0
         if args.cmd == "fit":
             from search.estimators.model import DEFAULT_MODEL
 

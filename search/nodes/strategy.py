@@ -100,15 +100,21 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s strategy %(levelname)s %(message)s",
                         stream=sys.stderr)
+    from vusrp.errors import SecurityError
     from vusrp.security import check_bind_address
 
+    try:
+        for addr in (args.pull, args.poses):
+            check_bind_address(addr)  # loopback (or ipc) unless the operator allows more
+    except SecurityError as exc:
+        print(f"strategy: error: {exc}", file=sys.stderr)
+        return 2
     ctx = zmq.Context()
     pull = ctx.socket(zmq.PULL)
     poses = ctx.socket(zmq.PULL)
     for sock, addr, limit in ((pull, args.pull, MAX_MESSAGE_BYTES), (poses, args.poses, MAX_POSE_BYTES)):
         sock.linger = 0
         sock.setsockopt(zmq.MAXMSGSIZE, limit)
-        check_bind_address(addr)
         sock.bind(addr)
     tracks = {u: PoseTrackBuffer(Pose(0.0, 0.0, 0.0, 0.0)) for u in args.uav}
     merged = MergedStreams(args.uav)
