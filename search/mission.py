@@ -25,6 +25,7 @@ from __future__ import annotations
 import inspect
 import math
 import time
+from pathlib import Path
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -94,6 +95,9 @@ class MissionConfig:
     front_end: str = "adc"
     fast_deadline_s: float = FAST_DEADLINE_S
     final_deadline_s: float = FINAL_DEADLINE_S
+    processes: bool = False
+    transport: str = "ipc"
+    log_dir: str | None = None
 
     def validate(self) -> None:
         """Refuse out-of-range settings before anything starts (raises ConfigError)."""
@@ -107,6 +111,10 @@ class MissionConfig:
             raise ConfigError(f"front_end={self.front_end!r}: choose one of {', '.join(FRONT_ENDS)}")
         if not (0 < self.fast_deadline_s <= self.final_deadline_s) or not math.isfinite(self.final_deadline_s):
             raise ConfigError(f"deadlines: need 0 < fast ({self.fast_deadline_s}) <= final ({self.final_deadline_s})")
+        if self.processes and self.fidelity != "iq":
+            raise ConfigError("processes=True runs the IQ chain as processes: it needs fidelity='iq'")
+        if self.transport not in ("ipc", "tcp"):
+            raise ConfigError(f"transport={self.transport!r}: choose 'ipc' or 'tcp'")
 
 
 @dataclass
@@ -306,10 +314,30 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
         chain_kwargs["front_end"] = config.front_end
         if gain_rx_db is not None:
             chain_kwargs["gain_rx_db"] = gain_rx_db
-    chain = make_chain(config.fidelity, link, sounder, **chain_kwargs)
-
     clock = _Clock()
     vehicle = Vehicle(VehicleLimits())
+    if config.processes:
+        from .process_chain import ProcessChain
+
+        chain = ProcessChain(profile=config.profile, seed=int(config.seed), rover_pose=rover_pose,
+                             uav_pose=vehicle.pose(), sounder=sounder, receiver_mode=config.receiver_mode,
+                             gain_rx_db=30.0 if gain_rx_db is None else gain_rx_db, transport=config.transport,
+                             seconds=MissionContext.max_pre_takeoff_s + config.final_deadline_s + 1.0,
+                             log_dir=None if config.log_dir is None else Path(config.log_dir))
+    else:
+        chain = make_chain(config.fidelity, link, sounder, **chain_kwargs)
+    try:
+        return _fly(config, field_, rover, rover_label, cls, strategy_name, strategy_cls, ss_strategy, sounder,
+                    chain, clock, vehicle, raise_strategy_errors, progress, wall0, re_, rn)
+    finally:
+        close = getattr(chain, "close", None)
+        if close is not None:
+            close()
+
+
+def _fly(config, field_, rover, rover_label, cls, strategy_name, strategy_cls, ss_strategy, sounder, chain, clock,
+         vehicle, raise_strategy_errors, progress, wall0, re_, rn) -> MissionResult:
+    """The mission loop of :func:`run_mission` (which owns the chain and closes it)."""
     safety = SafetyChecker(field_)
     drone = Drone(field_, vehicle, safety, clock.search, on_takeoff=clock.start_search, elapsed=clock.elapsed)
     mission = MissionContext(field_, clock.search, clock.elapsed, fast_deadline_s=config.fast_deadline_s,
@@ -445,6 +473,8 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
         "periods": period,
         "estimates": [e.to_dict() for e in mission.estimates],
         "strategy_error": driver.error,
+        "processes": bool(config.processes),
+        "lost_samples": int(getattr(chain, "lost_samples", 0)),
     }
     timing.update({f"chain_{k}": v for k, v in chain.timing_s.items()})
     timing["total"] = time.perf_counter() - wall0

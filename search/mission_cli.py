@@ -12,8 +12,9 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
-from .errors import SearchError
+from .errors import ConfigError, SearchError
 
 __all__ = ["main", "build_parser", "parse_options"]
 
@@ -33,6 +34,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--receiver", choices=("fast", "aerpaw"), default="fast", help="IQ fidelity's receiver")
     p.add_argument("--front-end", choices=("adc", "float", "none"), default="adc",
                    help="IQ fidelity's UAV radio front end: vusrp's with the 12-bit ADC (default), without it, or none")
+    p.add_argument("--processes", action="store_true",
+                   help="run the IQ chain's TX, channel emulator and RX as separate processes over ZeroMQ")
+    p.add_argument("--transport", choices=("ipc", "tcp"), default="ipc",
+                   help="--processes: the nodes' sockets (default ipc; tcp binds loopback ports)")
+    p.add_argument("--max-seconds", type=float, default=None, metavar="S",
+                   help="end the search at S s instead of 600 (the fast deadline moves to min(180, S))")
     p.add_argument("--realtime", action="store_true", help="pace at the wall clock instead of lockstep")
     p.add_argument("--field", default=None, help="GeoJSON field file (default: the AFAR 2023 field)")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
@@ -44,6 +51,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--list-strategies", action="store_true", help="list the registered strategies and exit")
     return p
+
+
+def _deadlines(max_seconds: float | None) -> dict:
+    """The deadlines for ``--max-seconds`` (a shortened search, for quick looks and tests)."""
+    if max_seconds is None:
+        return {}
+    if not (max_seconds > 0 and max_seconds < float("inf")):
+        raise ConfigError(f"--max-seconds={max_seconds}: must be > 0 and finite")
+    from .strategy import FAST_DEADLINE_S
+
+    return {"fast_deadline_s": min(FAST_DEADLINE_S, max_seconds), "final_deadline_s": float(max_seconds)}
 
 
 def parse_options(items: Sequence[str]) -> dict[str, str]:
@@ -106,7 +124,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = MissionConfig(strategy=strategy, rover=args.rover, profile=args.profile, seed=args.seed,
                                fidelity=args.fidelity, realtime=args.realtime, field_path=args.field,
                                options=parse_options(args.option), receiver_mode=args.receiver,
-                               front_end=args.front_end)
+                               front_end=args.front_end, processes=args.processes, transport=args.transport,
+                               log_dir=(str(Path(args.out) / "logs") if args.out and args.processes else None),
+                               **_deadlines(args.max_seconds))
         config.validate()
         show_progress = not args.no_progress and err.is_terminal
         if show_progress:

@@ -7,7 +7,9 @@ Messages (one JSON object per ZeroMQ message, PUSH, lossless):
 ``{"type": "m", "uav", "rover", "period", "t_s", "power_db", "quality_db", "locked"}`` per PN period and
 rover; ``{"type": "gap", "uav", "t_s", "lost_samples"}`` when the stream lost samples (an overflow:
 the exact count from the vusrp metadata; the receiver's timeline goes on through the gap, heard
-as nothing); ``{"type": "done", "uav", "samples", "lost_samples", "overflows"}`` at the end.
+as nothing); ``{"type": "done", "uav", "samples", "lost_samples", "overflows"}`` at the end; with
+``--progress``, ``{"type": "progress", "uav", "samples"}`` after each block measured (the samples
+consumed so far: a lockstep consumer knows every measurement of those samples has been sent).
 
 When the upstream sender reconnects (a restarted channel emulator), the credit granted to the
 old one is gone with it, so the node grants a fresh window (lockstep would stall otherwise).
@@ -76,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("aerpaw", "fast"), default="aerpaw")
     p.add_argument("--gain-rx", type=float, default=30.0)
     p.add_argument("--push", required=True, help="the strategy's PULL address")
+    p.add_argument("--progress", action="store_true",
+                   help='after each block, send {"type": "progress", "samples": N} (lockstep batching)')
     p.add_argument("--timeout", type=float, default=60.0, help="give up after this long without samples")
     return p
 
@@ -110,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         for name, receiver in receivers:
             for m in receiver.process(x):
                 send({"type": "m", "uav": args.uav, "rover": name, "period": m.period, "t_s": m.t_s,
-                      "power_db": _finite(m.power_db), "quality_db": _finite(m.quality_db), "locked": bool(m.locked)})
+                      "power_db": _finite(m.power_db), "quality_db": _finite(m.quality_db),
+                      "snr_db": _finite(m.snr_db), "locked": bool(m.locked)})
 
     try:
         device.set_rx_rate(args.rate)
@@ -135,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
                 for start in range(0, fill, buffer.size):  # the receivers' timeline goes on through the gap
                     measure(np.zeros(min(buffer.size, fill - start), np.complex64))
                 got += fill
+                if args.progress:
+                    send({"type": "progress", "uav": args.uav, "samples": got})
                 idle_since = time.monotonic()
                 continue
             if n == 0:
@@ -145,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
             idle_since = time.monotonic()
             measure(buffer[:n])
             got += n
+            if args.progress:
+                send({"type": "progress", "uav": args.uav, "samples": got})
         send({"type": "done", "uav": args.uav, "samples": got, "lost_samples": lost_total, "overflows": overflows})
         log.info("%d samples, %d overflows, %d lost", got, overflows, lost_total)
         reconnects.close()
