@@ -44,7 +44,7 @@ def _draw_map(ax, result: MissionResult) -> None:
     if post is not None:
         mesh = ax.pcolormesh(post.east_m, post.north_m, post.values, shading="auto", cmap="Greys", alpha=0.55,
                              zorder=0)
-        plt.colorbar(mesh, ax=ax, fraction=0.04, pad=0.01).set_label(post.label)
+        plt.colorbar(mesh, ax=ax, fraction=0.04, pad=0.12).set_label(post.label)
     for poly, colour, label in ((f.rover_area, "tab:orange", "rover area"), (f.uav_area, "tab:blue", "UAV area")):
         ax.add_patch(PolygonPatch(np.asarray(poly.exterior.coords), closed=True, fill=False, edgecolor=colour,
                                   linewidth=1.5, linestyle="--" if label == "rover area" else "-", label=label))
