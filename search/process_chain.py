@@ -25,7 +25,6 @@ import math
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -40,6 +39,8 @@ from sounder import SounderConfig
 
 from .chain import ChainMeasurement
 from .errors import ConfigError, SearchError
+from .run_cli import NodeAddresses
+from .supervisor import log_tail
 
 __all__ = ["ProcessChain", "NodeFailed", "TRANSPORTS"]
 
@@ -50,19 +51,6 @@ _UAV, _ROVER = "uav1", "rover1"
 
 class NodeFailed(SearchError):
     """A node of the process chain exited or stopped answering."""
-
-
-def _free_tcp() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp://127.0.0.1:{s.getsockname()[1]}"
-
-
-def _tail(path: Path, lines: int = 6) -> str:
-    try:
-        return " | ".join(path.read_text(errors="replace").strip().splitlines()[-lines:])
-    except OSError:
-        return "(no log)"
 
 
 class ProcessChain:
@@ -115,13 +103,11 @@ class ProcessChain:
         self._seq = 0
         self._held: list[ChainMeasurement] = []
         self._closed = False
-        self._folder = Path(tempfile.mkdtemp(prefix="fh-m-"))
-        self.log_dir = Path(log_dir) if log_dir is not None else self._folder / "logs"
+        self._addresses = NodeAddresses(transport)
+        self._folder = Path(tempfile.mkdtemp(prefix="fh-m-")) if log_dir is None else None
+        self.log_dir = Path(log_dir) if log_dir is not None else self._folder
         self.log_dir.mkdir(parents=True, exist_ok=True)
-
-        def addr(name: str) -> str:
-            return f"ipc://{self._folder}/{name}" if transport == "ipc" else _free_tcp()
-
+        addr = self._addresses
         tx_addr, rx_addr, poses_addr, meas_addr = addr("tx"), addr("rx"), addr("poses"), addr("meas")
         rate = repr(sounder.sample_rate_hz)
         self._ctx = zmq.Context()
@@ -188,7 +174,7 @@ class ProcessChain:
             if time.monotonic() - waited_since > self.timeout_s:
                 raise NodeFailed(f"process chain: the receiver node sent nothing for {self.timeout_s:.0f} s "
                                  f"(consumed {self._consumed} of {need} samples); rx log: "
-                                 f"{_tail(self.log_dir / 'rx.log')}")
+                                 f"{log_tail(self.log_dir / 'rx.log')}")
         self.timing_s["wait_nodes"] += time.perf_counter() - t0
         return out
 
@@ -224,11 +210,11 @@ class ProcessChain:
             rc = proc.poll()
             if rc is not None:
                 raise NodeFailed(f"process chain: node {name!r} exited with status {rc}; its log "
-                                 f"({self.log_dir / (name + '.log')}): {_tail(self.log_dir / (name + '.log'))}")
+                                 f"({self.log_dir / (name + '.log')}): {log_tail(self.log_dir / (name + '.log'))}")
 
     # ---- shutting down ------------------------------------------------------------------------
     def close(self) -> None:
-        """Stop every node (SIGTERM, then SIGKILL after 5 s) and remove the sockets' folder."""
+        """Stop every node (SIGTERM, then SIGKILL after 5 s) and remove the sockets (and temporary logs)."""
         if self._closed:
             return
         self._closed = True
@@ -255,7 +241,9 @@ class ProcessChain:
         self._meas.close(0)
         self._poses.close(0)
         self._ctx.term()
-        shutil.rmtree(self._folder, ignore_errors=True)   # the sockets (and the logs unless log_dir was given)
+        self._addresses.cleanup()
+        if self._folder is not None:   # the logs' temporary folder (log_dir not given)
+            shutil.rmtree(self._folder, ignore_errors=True)
 
     def _send_pose_final(self) -> None:
         # a final pose lets the emulator finish its last block instead of waiting for a vehicle

@@ -29,7 +29,7 @@ from .errors import SearchError
 from .scenario import Scenario, load_scenario
 from .supervisor import NodeSpec, RunFailed, Supervisor
 
-__all__ = ["main", "build_nodes", "build_parser"]
+__all__ = ["main", "build_nodes", "build_parser", "NodeAddresses"]
 
 TX_EXTRA_S = 1.0  # transmitters run a little longer than the receivers need
 
@@ -40,7 +40,9 @@ def _free_tcp() -> str:
         return f"tcp://127.0.0.1:{s.getsockname()[1]}"
 
 
-class _Addresses:
+class NodeAddresses:
+    """Socket addresses for nodes: ``ipc://`` paths in a private folder, or free loopback tcp ports."""
+
     def __init__(self, transport: str) -> None:
         self.transport = transport
         # ipc paths must stay short (about 100 bytes): a private folder under the temp dir
@@ -130,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"foxhunt run: error: {exc}", file=sys.stderr)
         return 2
     run_dir = (args.out or Path("foxhunt-runs") / sc.name).resolve()
-    addresses = _Addresses(sc.transport)
+    addresses = NodeAddresses(sc.transport)
     try:
         nodes = build_nodes(sc, run_dir, addresses)
         if args.check:

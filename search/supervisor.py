@@ -64,7 +64,7 @@ class NodeState:
     started_at: float = 0.0
 
 
-def _tail(path: Path, lines: int = 8) -> str:
+def log_tail(path: Path, lines: int = 8) -> str:
     try:
         text = path.read_text(errors="replace").splitlines()
     except OSError:
@@ -213,7 +213,7 @@ class Supervisor:
                     more = "" if node.restarts == 0 else f" after {node.restarts} restarts"
                     raise RunFailed(f"node {node.spec.name!r} failed for good ({why}{more}); the end of "
                                     f"{self.log_dir / (node.spec.name + '.log')}:\n"
-                                    f"{_tail(self.log_dir / (node.spec.name + '.log'))}")
+                                    f"{log_tail(self.log_dir / (node.spec.name + '.log'))}")
                 self.write_status()
                 time.sleep(self.poll_s)
         finally:
