@@ -30,7 +30,7 @@ from pathlib import Path
 
 from .errors import SearchError
 
-__all__ = ["NodeSpec", "NodeState", "Supervisor", "RunFailed"]
+__all__ = ["NodeSpec", "NodeState", "RunFailed", "Supervisor", "log_tail"]
 
 log = logging.getLogger("search.supervisor")
 
