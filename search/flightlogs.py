@@ -126,19 +126,36 @@ def read_flight_csv(path: str | Path) -> FlightLog:
             missing = [c for c in ("t_s", "lat_deg", "lon_deg", "alt_m", "power_db", "quality_db") if c not in idx]
             if missing:
                 raise InputError(f"{path}: missing columns {missing}")
-            rows = [r for r in reader if r]
-    except (OSError, StopIteration, UnicodeDecodeError) as exc:
+            rows, lines = [], []
+            for r in reader:
+                if r:
+                    rows.append(r)
+                    lines.append(reader.line_num)
+    except (OSError, StopIteration, UnicodeDecodeError, csv.Error) as exc:
         raise InputError(f"{path}: cannot read flight CSV ({exc})") from exc
+    if not rows:
+        raise InputError(f"{path}: no data rows after the header")
     cols: dict[str, np.ndarray] = {}
     for name in _COLUMNS:
         if name not in idx:
             cols[name] = np.zeros(len(rows))
             continue
         j = idx[name]
-        try:
-            cols[name] = np.array([float(r[j]) for r in rows], dtype=np.float64)
-        except (ValueError, IndexError) as exc:
-            raise InputError(f"{path}: bad value in column {name} ({exc})") from exc
+        vals = np.empty(len(rows))
+        for k, r in enumerate(rows):
+            try:
+                vals[k] = float(r[j])
+            except IndexError:
+                raise InputError(f"{path}:{lines[k]}: row has {len(r)} fields, column {name} is field "
+                                 f"{j + 1}") from None
+            except ValueError:
+                raise InputError(f"{path}:{lines[k]}: column {name}: bad value {r[j]!r}") from None
+        cols[name] = vals
+    back = np.flatnonzero(np.diff(cols["t_s"]) < 0)
+    if len(back):
+        k = int(back[0]) + 1
+        raise InputError(f"{path}:{lines[k]}: column t_s goes back in time ({cols['t_s'][k]} after "
+                         f"{cols['t_s'][k - 1]})")
     log = FlightLog(name=path.stem, **cols)
     return _with_truth(log, read_sidecar(path))
 
@@ -199,10 +216,17 @@ def _parse_ts(text: str, where: str) -> float:
         raise InputError(f"{where}: bad timestamp {text!r}") from exc
 
 
+def _read_text(path: Path, what: str) -> str:
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read {what} ({exc})") from exc
+
+
 def _read_value_log(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """AERPAW radio log: ``[YYYY-mm-dd HH:MM:SS.ffffff] COUNTER VALUE`` per line."""
     ts, vals = [], []
-    for k, line in enumerate(path.read_text().splitlines(), 1):
+    for k, line in enumerate(_read_text(path, "AERPAW radio log").splitlines(), 1):
         if not line.strip():
             continue
         m = _TS_LINE.match(line)
@@ -222,7 +246,8 @@ def _read_vehicle_log(path: Path) -> dict[str, np.ndarray]:
 
     The time column is ``timestamp`` (ISO 8601 or UNIX seconds) or a ``[timestamp]`` line prefix.
     """
-    lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+    numbered = [(k, ln) for k, ln in enumerate(_read_text(path, "AERPAW vehicle log").splitlines(), 1) if ln.strip()]
+    lines = [ln for _, ln in numbered]
     if not lines:
         raise InputError(f"{path}: empty vehicle log")
 
@@ -242,7 +267,7 @@ def _read_vehicle_log(path: Path) -> dict[str, np.ndarray]:
         if need not in names:
             raise InputError(f"{path}: vehicle log header lacks {need!r} (has {header})")
     out: dict[str, list[float]] = {n: [] for n in ("t", "lat", "lon", "alt", "roll", "pitch", "yaw")}
-    for k, line in enumerate(lines[1:], 2):
+    for k, line in numbered[1:]:
         ts, parts = split(line)
         if len(parts) != len(names):
             raise InputError(f"{path}:{k}: {len(parts)} fields, header has {len(names)}")

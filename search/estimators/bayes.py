@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-from scipy.special import logsumexp
+from search.estimators._logsum import logsumexp
 
 from search.errors import ConfigError
 from search.estimators.binning import Bin

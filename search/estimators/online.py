@@ -15,7 +15,7 @@ with predictions below the lock threshold clipped there (an unlocked bin says li
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import logsumexp
+from search.estimators._logsum import logsumexp
 
 from search.errors import ConfigError
 from search.estimators.bayes import Estimate, GridPosterior
@@ -59,6 +59,7 @@ class OnlineEstimator:
         self.binner = Binner(models[0].bin_s, models[0].lock_quality_db)
         self.bins: list[Bin] = []
         self.chosen: str | None = names[0] if len(names) == 1 else None
+        self._evidence: np.ndarray | None = None   # cached until the next bin
 
     # -- evidence ------------------------------------------------------------------------
     @property
@@ -66,7 +67,9 @@ class OnlineEstimator:
         """The posterior in use (the best by evidence while several are kept)."""
         if len(self.posteriors) == 1:
             return self.posteriors[0]
-        return self.posteriors[int(np.argmax(self.log_evidence()))]
+        if self._evidence is None:
+            self._evidence = self.log_evidence()
+        return self.posteriors[int(np.argmax(self._evidence))]
 
     @property
     def model(self) -> MeasurementModel:
@@ -90,6 +93,7 @@ class OnlineEstimator:
     def add_bin(self, b: Bin) -> None:
         self.bins.append(b)
         used = [p.update(b) for p in self.posteriors]
+        self._evidence = None
         if len(self.posteriors) > 1 and any(used) and self.posteriors[0].n_bins >= self.select_after_bins:
             k = int(np.argmax(self.log_evidence()))
             self.posteriors = [self.posteriors[k]]
