@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -132,6 +133,7 @@ class _Outputs:
 
     def __init__(self, args) -> None:
         self.json = args.json
+        self.stdout_closed = False  # the reader went away (``foxhunt rx ... | head``)
         self._pub = None
         self._logs: list = []
         if args.pub:
@@ -155,17 +157,28 @@ class _Outputs:
     def emit(self, m) -> None:
         record = _finite(m.to_dict())
         line = json.dumps(record, allow_nan=False)
-        if self.json:
-            print(line, flush=True)
-        else:
-            print(f"{m.period:6d} t={m.t_s:9.4f}s power={m.power_db:7.2f} dB quality={m.quality_db:6.2f} dB "
-                  f"{'locked' if m.locked else 'lost'}", flush=True)
+        if not self.stdout_closed:
+            text = line if self.json else (f"{m.period:6d} t={m.t_s:9.4f}s power={m.power_db:7.2f} dB "
+                                           f"quality={m.quality_db:6.2f} dB {'locked' if m.locked else 'lost'}")
+            try:
+                print(text, flush=True)
+            except BrokenPipeError:
+                # stop printing, and keep the interpreter's final flush from failing too
+                self.stdout_closed = True
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, sys.stdout.fileno())
+                os.close(devnull)
         if self._pub is not None:
             self._pub.send_string(line)
         if self._logs:
             stamp = time.time()
             self._power.write(f"{stamp:.6f},{m.t_s:.6f},{m.period},{m.power_db:.3f},{int(m.locked)}\n")
             self._quality.write(f"{stamp:.6f},{m.t_s:.6f},{m.period},{m.quality_db:.3f},{int(m.locked)}\n")
+
+    @property
+    def has_sinks(self) -> bool:
+        """Whether measurements still go somewhere besides stdout (PUB socket, log files)."""
+        return self._pub is not None or bool(self._logs)
 
     def close(self) -> None:
         if self._pub is not None:
@@ -227,6 +240,8 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
                 outputs.emit(m)
                 measurements += 1
             got += n
+            if outputs.stdout_closed and not outputs.has_sinks:
+                break  # nobody is listening any more
         streamer.issue_stream_cmd(vusrp.StreamCMD(vusrp.StreamMode.stop_cont))
     except (vusrp.VusrpError, SounderError) as exc:
         print(f"foxhunt rx: error: {exc}", file=sys.stderr)

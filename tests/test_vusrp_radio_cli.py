@@ -170,3 +170,25 @@ def test_tx_feeds_a_gnuradio_pull_source_exactly(free_port, tmp_path):
     want = np.fromfile(reference, dtype=np.complex64)
     assert want.size == total
     np.testing.assert_array_equal(got, want)
+
+
+def test_rx_from_a_sigmf_recording_stops_quietly_when_its_reader_goes(tmp_path):
+    recording = tmp_path / "wave.sigmf-meta"
+    made = subprocess.run([*FOXHUNT, "tx", "--seconds", "0.5", "--out", str(recording)], capture_output=True,
+                          text=True, timeout=60)
+    assert made.returncode == 0, made.stderr
+    rx = subprocess.Popen([*FOXHUNT, "rx", "--device", f"type=file,path={recording},noise_dbfs=off", "--seconds",
+                           "0.5", "--mode", "aerpaw", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True)
+    try:
+        first = json.loads(rx.stdout.readline())  # like `| head -1`: read one line, then go away
+        rx.stdout.close()
+        err = rx.stderr.read()
+        assert rx.wait(60) == 0, err
+    finally:
+        if rx.poll() is None:
+            rx.kill()
+            rx.wait()
+        rx.stderr.close()
+    assert first["period"] == 0
+    assert "Traceback" not in err and "BrokenPipe" not in err

@@ -94,3 +94,45 @@ def _mixed_keys(tmp_path):
     shutil.copy(tmp_path / "other" / "client.key", mixed / "client.key")
     shutil.copy(tmp_path / "other" / "client.key_secret", mixed / "client.key_secret")
     return CurveKeys(mixed)
+
+
+def test_no_pickle_on_the_wire():
+    """Nothing in vusrp deserialises Python objects from a socket (no pickle, no *_pyobj)."""
+    import re
+    from pathlib import Path
+
+    import vusrp
+
+    package = Path(vusrp.__file__).parent
+    pattern = re.compile(r"\bpickle\b|recv_pyobj|send_pyobj|\bmarshal\b|\bshelve\b")
+    offenders = [f"{path.name}:{n}" for path in sorted(package.glob("*.py"))
+                 for n, line in enumerate(path.read_text().splitlines(), 1) if pattern.search(line)]
+    assert offenders == []
+
+
+def test_devices_stream_over_curve_and_a_device_with_the_wrong_keys_gets_nothing(tmp_path, free_port):
+    import vusrp
+    from vusrp import RXMetadata, StreamArgs, StreamCMD, StreamMode, TXMetadata
+
+    keys = create_keys(tmp_path / "keys")
+    create_keys(tmp_path / "other")
+    addr = f"tcp://127.0.0.1:{free_port}"
+    tx = vusrp.open(f"type=zmq,addr={addr},curve={keys}")
+    rx = vusrp.open(f"type=zmq,addr={addr},curve={keys},noise_dbfs=off")
+    rogue = vusrp.open(f"type=zmq,addr={addr},curve={_mixed_keys(tmp_path).directory},noise_dbfs=off")
+    try:
+        ts = tx.get_tx_stream(StreamArgs("fc32"))
+        rs, rr = rx.get_rx_stream(StreamArgs("fc32")), rogue.get_rx_stream(StreamArgs("fc32"))
+        for s in (rs, rr):
+            s.issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+        x = np.full(1000, 0.25 - 0.5j, np.complex64)
+        assert ts.send(x, TXMetadata(start_of_burst=True, end_of_burst=True), 5.0) == 1000
+        buf, md = np.zeros(1000, np.complex64), RXMetadata()
+        assert rs.recv(buf, md, 5.0) == 1000 and md.end_of_burst
+        np.testing.assert_array_equal(buf, x)
+        assert rr.recv(buf, md, 0.2) == 0 and md.strerror() == "ERROR_CODE_TIMEOUT"
+    finally:
+        for dev in (tx, rx, rogue):
+            dev.close()
+    with pytest.raises(SecurityError, match="does not exist"):
+        vusrp.open(f"type=zmq,addr={addr},curve={tmp_path / 'nowhere'}")

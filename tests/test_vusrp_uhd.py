@@ -84,3 +84,50 @@ def test_opening_a_b200_without_hardware_is_device_not_found(uhd):
         vusrp.open("type=b200,serial=NOSUCHSERIAL")
     assert isinstance(info.value, LookupError)
     assert "No devices found" in str(info.value)
+
+
+def test_numpy_abi_detection_agrees_with_numpy_in_a_fresh_interpreter(uhd):
+    import subprocess
+    import sys
+
+    fresh = subprocess.run([sys.executable, "-c", "import uhd"], capture_output=True, text=True, timeout=60)
+    numpy_says_incompatible = "compiled using NumPy 1.x" in fresh.stderr
+    problem = b200.numpy_abi_problem()
+    assert (problem is not None) == numpy_says_incompatible, (problem, fresh.stderr[-500:])
+    if problem is None:
+        b200.check_streaming()
+        return
+    with pytest.raises(vusrp.UHDCompatError, match=r"compiled against NumPy 1\.x") as info:
+        b200.check_streaming()
+    assert "Fix:" in str(info.value) and "numpy<2" in str(info.value)
+    # a streamer request is refused before the bindings are touched (no hardware needed to see it)
+    device = b200.B200USRP.__new__(b200.B200USRP)
+    device._usrp = None
+    for request in (device.get_rx_stream, device.get_tx_stream):
+        with pytest.raises(vusrp.UHDCompatError):
+            request(StreamArgs("fc32"))
+
+
+def test_loading_uhd_through_vusrp_keeps_numpys_complaint_off_stderr(uhd):
+    import subprocess
+    import sys
+
+    code = "import vusrp.b200 as b; b.load_uhd(); print(len(b._import_note))"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "NumPy 1.x" not in proc.stderr
+
+
+@pytest.mark.parametrize("image, numpy_version, bad", [
+    (b"..numpy.core._multiarray_umath..", "2.1.0", True),  # built against 1.x headers, run on 2.x
+    (b"..numpy._core._multiarray_umath..numpy.core._multiarray_umath..", "2.1.0", False),  # 2.x headers
+    (b"..numpy.core._multiarray_umath..", "1.26.4", False),  # 1.x on 1.x
+    (b"no numpy at all", "2.1.0", False),
+])
+def test_numpy_abi_detection_reads_the_binary(tmp_path, image, numpy_version, bad):
+    library = tmp_path / "libpyuhd.so"
+    library.write_bytes(b"\x7fELF" + image)
+    problem = b200.numpy_abi_problem(library, numpy_version)
+    assert (problem is not None) == bad
+    if bad:
+        assert str(library) in problem and numpy_version in problem

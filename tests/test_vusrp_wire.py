@@ -22,6 +22,7 @@ EXPECTED = [
     (FrameHeader(Kind.DATA, Format.SC16, Flag.EOB | Flag.GAP, 1, 1, 42, 123456789, 5000, 1e6, 915e6),
      np.array([[32767, -32768]], np.int16)),
     (FrameHeader(kind=Kind.CREDIT, num_samps=1 << 20), None),
+    (FrameHeader(kind=Kind.CREDIT, flags=Flag.EOB, num_samps=4096), None),
 ]
 
 

@@ -16,7 +16,8 @@ import numpy as np
 from .args import DeviceArgs, parse_args
 from .device import VirtualUSRP
 from .endpoint import EndpointOptions, StreamReceiver, StreamSender
-from .errors import ConfigError, DeviceNotFound, FrameError, InputError, SecurityError, StreamTimeout, VusrpError
+from .errors import (ConfigError, DeviceNotFound, FrameError, InputError, SecurityError, StreamTimeout,
+                     UHDCompatError, VusrpError)
 from .types import (RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode, TimeSpec, TuneRequest,
                     TuneRequestPolicy, TuneResult, TXAsyncMetadata, TXMetadata, TXMetadataEventCode)
 from .wire import FrameHeader, decode_frame, encode_frame
@@ -51,6 +52,7 @@ __all__ = [
     "DeviceNotFound",
     "SecurityError",
     "StreamTimeout",
+    "UHDCompatError",
 ]
 
 

@@ -3,22 +3,38 @@
 The adapter converts vusrp's UHD-shaped types to and from the real ``uhd`` module's
 types (``to_uhd_*`` / ``from_uhd_*``), so application code is the same for a virtual and
 a real radio. Without hardware, opening raises ``DeviceNotFound`` with UHD's reason.
+
+NumPy ABI: Debian 12's ``python3-uhd`` (``libpyuhd``) is compiled against NumPy 1.x. Imported
+into an interpreter running NumPy 2, NumPy prints "A module that was compiled using NumPy 1.x
+cannot be run in NumPy 2..." and the module's NumPy C API stays uninitialised: the plain types
+(``TimeSpec``, ``TuneRequest``, metadata) work, but ``recv``/``send`` on numpy buffers would
+crash the interpreter. ``numpy_abi_problem`` detects this from the binary itself (a module
+built against NumPy 2 headers names ``numpy._core``; one built against 1.x only ``numpy.core``)
+and ``get_rx_stream``/``get_tx_stream`` refuse with ``UHDCompatError`` naming cause and fix.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
+import logging
+import mmap
+import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .args import DeviceArgs
-from .errors import DeviceNotFound, InputError
+from .errors import DeviceNotFound, InputError, UHDCompatError
 from .types import (RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode, TimeSpec, TuneRequest,
                     TuneRequestPolicy, TuneResult, TXAsyncMetadata, TXMetadata, TXMetadataEventCode)
 
 __all__ = [
     "B200USRP",
     "load_uhd",
+    "numpy_abi_problem",
+    "check_streaming",
     "to_uhd_time_spec",
     "from_uhd_time_spec",
     "to_uhd_tune_request",
@@ -31,13 +47,73 @@ __all__ = [
 ]
 
 
+log = logging.getLogger(__name__)
+_NUMPY1_NOTE = "compiled using NumPy 1.x"
+_import_note = ""  # what NumPy printed while we imported uhd (empty if someone imported it first)
+
+
 def load_uhd():
-    """The real ``uhd`` module, or ``DeviceNotFound`` saying how to get it."""
+    """The real ``uhd`` module, or ``DeviceNotFound`` saying how to get it.
+
+    NumPy's ABI complaint during the import is captured (logged at debug level) rather than
+    printed: ``check_streaming`` turns it into a clear error where it matters.
+    """
+    global _import_note
+    if "uhd" in sys.modules:
+        return sys.modules["uhd"]
+    captured = io.StringIO()
     try:
-        import uhd
+        with contextlib.redirect_stderr(captured):
+            import uhd
     except Exception as exc:  # ImportError, or a broken binary module
         raise DeviceNotFound(f"type=b200 needs the uhd python module (Debian's python3-uhd): {exc}") from exc
+    _import_note = captured.getvalue()
+    if _import_note:
+        log.debug("importing uhd printed: %s", _import_note)
     return uhd
+
+
+def _libpyuhd_path(uhd) -> Path | None:
+    lib = sys.modules.get("uhd.libpyuhd") or getattr(uhd, "libpyuhd", None)
+    path = getattr(lib, "__file__", None)
+    return Path(path) if path else None
+
+
+def numpy_abi_problem(library: str | Path | None = None, numpy_version: str | None = None) -> str | None:
+    """Why the uhd binary cannot stream numpy buffers in this interpreter, or None if it can.
+
+    Parameters
+    ----------
+    library : path, optional
+        The compiled bindings (default: the loaded ``uhd.libpyuhd``).
+    numpy_version : str, optional
+        The running NumPy's version (default: ``numpy.__version__``).
+    """
+    numpy_version = numpy_version or np.__version__
+    if int(numpy_version.split(".")[0]) < 2:
+        return None  # NumPy 1.x runs modules built against 1.x and against 2.x headers
+    if library is None:
+        library = _libpyuhd_path(load_uhd())
+        if library is None:
+            return None
+    library = Path(library)
+    with open(library, "rb") as handle, mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as image:
+        built_for_numpy2 = image.find(b"numpy._core") >= 0
+        uses_numpy = image.find(b"numpy.core") >= 0
+    if built_for_numpy2 or not uses_numpy:
+        return None
+    return (f"the uhd python bindings {library.resolve()} were compiled against NumPy 1.x, but this interpreter runs "
+            f"NumPy {numpy_version}: their NumPy C API is not initialised, so recv/send on numpy buffers would "
+            f"crash. Fix: run under an interpreter with NumPy < 2 (e.g. Debian's /usr/bin/python3 with "
+            f"python3-numpy, or a virtual environment with 'numpy<2'), or rebuild UHD's python bindings "
+            f"(libpyuhd) against NumPy >= 2.")
+
+
+def check_streaming(library: str | Path | None = None, numpy_version: str | None = None) -> None:
+    """Raise ``UHDCompatError`` if the uhd bindings cannot stream here (see ``numpy_abi_problem``)."""
+    problem = numpy_abi_problem(library, numpy_version)
+    if problem is not None:
+        raise UHDCompatError(problem)
 
 
 def to_uhd_time_spec(ts: TimeSpec):
@@ -197,9 +273,11 @@ class B200USRP:
         self._usrp.set_time_now(to_uhd_time_spec(time_spec), mboard)
 
     def get_rx_stream(self, stream_args: StreamArgs) -> _RxStreamer:
+        check_streaming()
         return _RxStreamer(self._usrp.get_rx_stream(to_uhd_stream_args(stream_args)))
 
     def get_tx_stream(self, stream_args: StreamArgs) -> _TxStreamer:
+        check_streaming()
         return _TxStreamer(self._usrp.get_tx_stream(to_uhd_stream_args(stream_args)))
 
     def issue_stream_cmd(self, cmd: StreamCMD, chan: int = 0) -> None:

@@ -1,16 +1,27 @@
 """Transport benchmark: vusrp endpoints against raw pyzmq moving the same bytes, same run.
 
-``throughput(transport, spp, ...)`` streams fc32 frames of *spp* samples from a sender
-thread to a receiver in this thread, through either raw pyzmq ``DEALER`` sockets (one part
-per message, zero-copy, no header, no flow control: the upper bound) or vusrp's
-``StreamSender``/``StreamReceiver`` in lockstep (header, validation, credit). Every
-received sample is counted, so "lossless" is checked, not assumed. ``latency`` times
-one frame's trip, ping-pong style, for both.
+``throughput(transport, spp, ...)`` streams fc32 frames of *spp* samples from a sender to a
+receiver through either raw pyzmq ``DEALER`` sockets (one zero-copy part per message, no
+header, no flow control, no validation: the upper bound) or vusrp's ``StreamSender`` /
+``StreamReceiver`` in lockstep (header, validation, credit). ``ipc`` and ``tcp`` run the sender
+in another process, as TX and RX run in practice; ``inproc`` runs it in a thread. Every
+received sample is counted, so "lossless" is checked, not assumed.
+
+Two figures per run: wall-clock MS/s, and MS per CPU-second (samples over the CPU time of
+both ends, their ZeroMQ I/O threads included). On a shared machine the second is the stable
+one: waiting for a core costs wall time, not CPU time. ``compare`` interleaves raw and vusrp
+run by run so both meet the same load. ``latency`` times one frame's trip, ping-pong style.
+
+The vusrp receiver here grants a credit window of ``BENCH_WINDOW`` samples: lockstep
+throughput is bounded by window / (credit loop latency), and on a loaded 2-core machine
+that loop takes tens of milliseconds, so the default window (2**22) would measure the
+scheduler. Transfers are several windows long, so flow control is exercised throughout.
 """
 
 from __future__ import annotations
 
 import itertools
+import multiprocessing
 import os
 import statistics
 import tempfile
@@ -24,29 +35,36 @@ import zmq
 from .endpoint import EndpointOptions, StreamReceiver, StreamSender
 from .wire import HEADER_SIZE
 
-__all__ = ["BenchResult", "throughput", "compare", "latency", "run_suite", "TRANSPORTS"]
+__all__ = ["BenchResult", "throughput", "compare", "latency", "run_suite", "TRANSPORTS", "BENCH_WINDOW"]
 
 TRANSPORTS = ("inproc", "ipc", "tcp")
+BENCH_WINDOW = 1 << 23  # samples in flight at most (64 MiB of fc32)
 _counter = itertools.count()
 
 
 @dataclass
 class BenchResult:
-    """One measurement."""
+    """One measurement (or the best of several)."""
 
     transport: str
     spp: int
     impl: str  # "raw" or "vusrp"
-    msps: float  # million fc32 samples per second
-    gbytes_per_s: float
-    samples: int
+    msps: float  # million fc32 samples per wall-clock second
+    msps_per_cpu_s: float  # million samples per CPU-second of both ends
+    wall_s: float
+    cpu_s: float
+    samples: int  # expected
     received: int
+
+    @property
+    def lossless(self) -> bool:
+        return self.received == self.samples
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-def _address(transport: str, port_hint: int | None = None) -> str:
+def _address(transport: str) -> str:
     n = next(_counter)
     if transport == "inproc":
         return f"inproc://vusrp-bench-{os.getpid()}-{n}"
@@ -59,52 +77,56 @@ def _address(transport: str, port_hint: int | None = None) -> str:
         return f"tcp://127.0.0.1:{s.getsockname()[1]}"
 
 
-def _raw(addr: str, payload: np.ndarray, frames: int) -> tuple[float, int]:
-    ctx = zmq.Context.instance() if addr.startswith("inproc") else zmq.Context()
+def _payload(spp: int) -> np.ndarray:
+    return (np.arange(spp) % 1000).astype(np.complex64)
+
+
+def _window(spp: int) -> int:
+    return max(BENCH_WINDOW, 16 * spp)
+
+
+# ---- inproc: both ends in this process --------------------------------------------------------------
+def _raw_threads(addr: str, spp: int, frames: int) -> tuple[float, float, int]:
+    payload = _payload(spp)
+    ctx = zmq.Context.instance()
     tx, rx = ctx.socket(zmq.DEALER), ctx.socket(zmq.DEALER)
     for s in (tx, rx):
         s.linger = 0
     tx.bind(addr)
     rx.connect(addr)
+    tx.send(b"x")  # connection set-up is not timed
+    rx.recv()
 
     def send():
         for _ in range(frames):
             tx.send(payload, copy=False)
 
-    # handshake so connection set-up is not timed
-    tx.send(b"x")
-    rx.recv()
-    start = time.perf_counter()
+    cpu0, start = time.process_time(), time.perf_counter()
     thread = threading.Thread(target=send)
     thread.start()
     received = 0
     for _ in range(frames):
-        frame = rx.recv(copy=False)
-        received += len(frame.buffer) // 8
-    elapsed = time.perf_counter() - start
+        received += len(rx.recv(copy=False).buffer) // 8
     thread.join()
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
     tx.close()
     rx.close()
-    if ctx is not zmq.Context.instance():
-        ctx.term()
-    return elapsed, received
+    return wall, cpu, received
 
 
-def _vusrp(addr: str, payload: np.ndarray, frames: int) -> tuple[float, int]:
-    spp = payload.size
-    # one context for both ends, exactly as the raw baseline has (one IO thread)
-    ctx = zmq.Context.instance() if addr.startswith("inproc") else zmq.Context()
+def _vusrp_threads(addr: str, spp: int, frames: int) -> tuple[float, float, int]:
+    payload = _payload(spp)
+    ctx = zmq.Context.instance()
     sender = StreamSender(addr, EndpointOptions(bind=True, linger_ms=0), rate_hz=1e6, spp=spp, context=ctx)
-    receiver = StreamReceiver(addr, EndpointOptions(bind=False, linger_ms=0), window=max(1 << 22, 16 * spp),
-                              context=ctx)
+    receiver = StreamReceiver(addr, EndpointOptions(bind=False, linger_ms=0), window=_window(spp), context=ctx)
     receiver.start()
     sender.wait_credit(5.0)
 
     def send():
-        for _ in range(frames):
-            sender.send(payload, owned=True)
+        for i in range(frames):
+            sender.send(payload, owned=True, timeout_s=30.0, eob=i == frames - 1)
 
-    start = time.perf_counter()
+    cpu0, start = time.process_time(), time.perf_counter()
     thread = threading.Thread(target=send)
     thread.start()
     received = 0
@@ -113,119 +135,130 @@ def _vusrp(addr: str, payload: np.ndarray, frames: int) -> tuple[float, int]:
         if got is None:
             break
         received += got[1].shape[0]
-    elapsed = time.perf_counter() - start
     thread.join()
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
     sender.close(0)
     receiver.close(0)
-    if ctx is not zmq.Context.instance():
-        ctx.term()
-    return elapsed, received
+    return wall, cpu, received
 
 
-def _sender_main(impl: str, addr: str, spp: int, frames: int) -> None:
-    """The sending process: raw DEALER or a vusrp StreamSender, binding *addr*."""
-    payload = (np.arange(spp) % 1000).astype(np.complex64)
+# ---- ipc/tcp: the sender in another process ----------------------------------------------------------
+def _sender_main(impl: str, addr: str, spp: int, frames: int, report) -> None:
+    """The sending process: raw DEALER or a vusrp StreamSender binding *addr*; reports its CPU time."""
+    payload = _payload(spp)
     ctx = zmq.Context()
     if impl == "raw":
         sock = ctx.socket(zmq.DEALER)
         sock.linger = 5000
         sock.bind(addr)
         sock.recv()  # the receiver says hello: start
+        cpu0 = time.process_time()
         for _ in range(frames):
             sock.send(payload, copy=False)
         sock.recv()  # the receiver has everything
+        cpu = time.process_time() - cpu0
         sock.close()
     else:
         sender = StreamSender(addr, EndpointOptions(bind=True, linger_ms=5000), rate_hz=1e6, spp=spp, context=ctx)
         sender.wait_credit(30.0)
-        for _ in range(frames):
-            sender.send(payload, owned=True, timeout_s=30.0)
+        cpu0 = time.process_time()
+        for i in range(frames):
+            sender.send(payload, owned=True, timeout_s=30.0, eob=i == frames - 1)
+        sender.wait_acknowledged(30.0)  # the receiver has everything
+        cpu = time.process_time() - cpu0
         sender.close()
     ctx.term()
+    report.send(cpu)
+    report.close()
 
 
-def _receive_from_process(impl: str, addr: str, spp: int, frames: int) -> tuple[float, int]:
-    import multiprocessing
-
-    proc = multiprocessing.get_context("spawn").Process(target=_sender_main, args=(impl, addr, spp, frames))
+def _from_process(impl: str, addr: str, spp: int, frames: int) -> tuple[float, float, int]:
+    mp = multiprocessing.get_context("spawn")
+    parent_end, child_end = mp.Pipe(duplex=False)
+    proc = mp.Process(target=_sender_main, args=(impl, addr, spp, frames, child_end))
     proc.start()
+    child_end.close()
     ctx = zmq.Context()
     received = 0
+    wall = cpu = 0.0
     try:
         if impl == "raw":
             sock = ctx.socket(zmq.DEALER)
-            sock.linger = 0
+            sock.linger = 1000
             sock.connect(addr)
             sock.send(b"go")
-            sock.recv(copy=False)
-            start = time.perf_counter()
-            received = spp
+            sock.recv(copy=False)  # the first frame starts the clocks (process start-up is not timed)
+            cpu0, start = time.process_time(), time.perf_counter()
             for _ in range(frames - 1):
                 received += len(sock.recv(copy=False).buffer) // 8
-            elapsed = time.perf_counter() - start
+            wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
             sock.send(b"done")
             sock.close()
         else:
-            receiver = StreamReceiver(addr, EndpointOptions(bind=False, linger_ms=0), window=max(1 << 22, 16 * spp),
+            receiver = StreamReceiver(addr, EndpointOptions(bind=False, linger_ms=1000), window=_window(spp),
                                       context=ctx)
-            got = receiver.recv_frame(60.0)
-            start = time.perf_counter()
-            received = got[1].shape[0] if got else 0
-            while received < frames * spp:
+            first = receiver.recv_frame(60.0)  # starts the clocks (process start-up is not timed)
+            cpu0, start = time.process_time(), time.perf_counter()
+            while first is not None and received < (frames - 1) * spp:
                 got = receiver.recv_frame(10.0)
                 if got is None:
                     break
                 received += got[1].shape[0]
-            elapsed = time.perf_counter() - start
-            receiver.close(0)
+            wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
+            receiver.close()  # after the EOB acknowledgement went out
+        child_cpu = parent_end.recv() if parent_end.poll(60) else float("nan")
     finally:
         proc.join(60)
         if proc.is_alive():
             proc.kill()
             proc.join()
         ctx.term()
-    # the first frame only starts the clock
-    return elapsed, received - spp
+    # the child's CPU time covers the first frame too: a slight overcount, against the result
+    return wall, cpu + child_cpu, received
 
 
-def throughput(transport: str, spp: int, total_samples: int = 1 << 24, impl: str = "vusrp",
+def throughput(transport: str, spp: int, total_samples: int = 1 << 25, impl: str = "vusrp",
                repeats: int = 3) -> BenchResult:
-    """Best of *repeats* runs moving *total_samples* fc32 samples in frames of *spp*.
-
-    ``ipc`` and ``tcp`` run the sender in another process (as TX and RX run in practice);
-    ``inproc`` runs it in a thread of this process.
-    """
+    """Best of *repeats* runs moving *total_samples* fc32 samples in frames of *spp*."""
+    if transport not in TRANSPORTS:
+        raise ValueError(f"transport {transport!r} must be one of {TRANSPORTS}")
     frames = max(2, total_samples // spp)
-    payload = (np.arange(spp) % 1000).astype(np.complex64)
-    best = None
+    best: BenchResult | None = None
     for _ in range(repeats):
+        expected = frames * spp
         addr = _address(transport)
         if transport == "inproc":
-            elapsed, received = (_raw if impl == "raw" else _vusrp)(addr, payload, frames)
-            expected = frames * spp
+            wall, cpu, received = (_raw_threads if impl == "raw" else _vusrp_threads)(addr, spp, frames)
         else:
-            elapsed, received = _receive_from_process(impl, addr, spp, frames)
-            expected = (frames - 1) * spp
-        if best is None or elapsed < best[0]:
-            best = (elapsed, received, expected)
-        if received != expected:  # a loss is reported, never hidden by a better run
-            best = (elapsed, received, expected)
-            break
-    elapsed, received, expected = best
-    return BenchResult(transport, spp, impl, received / elapsed / 1e6, received * 8 / elapsed / 1e9,
-                       expected, received)
+            wall, cpu, received = _from_process(impl, addr, spp, frames)
+            expected = (frames - 1) * spp  # the first frame only starts the clocks
+        result = BenchResult(transport, spp, impl, received / wall / 1e6, received / cpu / 1e6 if cpu else 0.0,
+                             wall, cpu, expected, received)
+        if not result.lossless:
+            return result  # a loss is reported, never hidden by a better run
+        if best is None or result.msps > best.msps:
+            best = result
+    return best
 
 
-def compare(transport: str, spp: int, total_samples: int = 1 << 24, rounds: int = 5) -> tuple[BenchResult, BenchResult]:
-    """Raw and vusrp throughput, interleaved run by run (shared-machine noise hits both), best of *rounds*."""
-    raw = ours = None
+def _best(results: list[BenchResult]) -> BenchResult:
+    """The best wall-clock and the best per-CPU figure (each over the runs), a loss always shown."""
+    lossy = [r for r in results if not r.lossless]
+    if lossy:
+        return lossy[0]
+    fastest = max(results, key=lambda r: r.msps)
+    leanest = max(results, key=lambda r: r.msps_per_cpu_s)
+    return BenchResult(fastest.transport, fastest.spp, fastest.impl, fastest.msps, leanest.msps_per_cpu_s,
+                       fastest.wall_s, leanest.cpu_s, fastest.samples, fastest.received)
+
+
+def compare(transport: str, spp: int, total_samples: int = 1 << 25, rounds: int = 5) -> tuple[BenchResult, BenchResult]:
+    """Raw and vusrp, interleaved run by run (shared-machine noise hits both), best of *rounds*."""
+    raws, ours = [], []
     for _ in range(rounds):
-        r = throughput(transport, spp, total_samples, "raw", repeats=1)
-        v = throughput(transport, spp, total_samples, "vusrp", repeats=1)
-        raw = r if raw is None or r.msps > raw.msps else raw
-        if ours is None or v.received != v.samples or (ours.received == ours.samples and v.msps > ours.msps):
-            ours = v
-    return raw, ours
+        raws.append(throughput(transport, spp, total_samples, "raw", repeats=1))
+        ours.append(throughput(transport, spp, total_samples, "vusrp", repeats=1))
+    return _best(raws), _best(ours)
 
 
 def latency(transport: str, spp: int = 1024, trips: int = 200, impl: str = "vusrp") -> float:
@@ -294,16 +327,19 @@ def latency(transport: str, spp: int = 1024, trips: int = 200, impl: str = "vusr
     return statistics.median(times) * 1e6
 
 
-def run_suite(transports=TRANSPORTS, sizes=(1024, 16384, 65536), total_samples: int = 1 << 24) -> list[dict]:
-    """Every transport x size: raw and vusrp throughput, their ratio, and latencies."""
+def run_suite(transports=TRANSPORTS, sizes=(1024, 16384, 65536, 262144), total_samples: int = 1 << 25,
+              rounds: int = 5) -> list[dict]:
+    """Every transport x size: raw and vusrp throughput (wall and per CPU-second), ratios, latencies."""
     rows = []
     for transport in transports:
         for spp in sizes:
-            raw, ours = compare(transport, spp, total_samples)
+            raw, ours = compare(transport, spp, total_samples, rounds)
             rows.append({
                 "transport": transport, "spp": spp, "frame_bytes": HEADER_SIZE + 8 * spp,
                 "raw_msps": raw.msps, "vusrp_msps": ours.msps, "ratio": ours.msps / raw.msps,
-                "lossless": ours.received == ours.samples,
+                "raw_msps_per_cpu_s": raw.msps_per_cpu_s, "vusrp_msps_per_cpu_s": ours.msps_per_cpu_s,
+                "cpu_ratio": ours.msps_per_cpu_s / raw.msps_per_cpu_s if raw.msps_per_cpu_s else float("nan"),
+                "lossless": ours.lossless and raw.lossless, "load_average_1min": os.getloadavg()[0],
             })
         rows.append({"transport": transport, "spp": 1024, "latency_raw_us": latency(transport, impl="raw"),
                      "latency_vusrp_us": latency(transport, impl="vusrp")})

@@ -19,7 +19,8 @@ Device arguments (all optional except where noted):
 ``adc_bits``       RX ADC resolution for sc16 (default 12)
 ``seed``           seed of the RX noise generator (default 0), when no ``rng`` is passed
 ``spp``            samples per frame sent (default 16384)
-``window``         lockstep credit window of a receiver, samples (default 2**20)
+``stream_id``      written into every frame header (default 0)
+``window``         lockstep credit window of a receiver, samples (default 2**22)
 ``max_samps``      largest frame accepted, samples (default 2**21)
 ``hwm``            ZeroMQ high-water mark, messages
 ``allow_wildcard`` 1 to permit binding every interface

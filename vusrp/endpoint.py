@@ -16,7 +16,12 @@ Clocks (the sender's ``clock`` decides):
     counted, and the next frame that gets through carries ``GAP`` and the exact
     ``lost_samps``, so the receiver reports an overflow with the exact count, like UHD.
 
-The receiver always grants credit, so it works with either kind of sender. A middle
+The receiver always grants credit, so it works with either kind of sender. On a frame with
+``EOB`` it returns its credit at once in a ``CREDIT`` frame flagged ``EOB`` (the end-of-burst
+acknowledgement); ``StreamSender.close`` waits for the acknowledgement of its last burst (up
+to ``linger_ms``) before closing, so a TX process that exits right after its last ``send``
+loses nothing (closing a TCP socket with unread credit in the kernel would reset the
+connection and discard the samples still in flight). A middle
 process (the channel emulator) reuses both classes: a ``StreamReceiver`` per upstream TX,
 a ``StreamSender`` per downstream RX (see ``docs/README-vusrp.md``).
 """
@@ -51,8 +56,10 @@ DEFAULT_SPP = 16384  # samples per data frame
 DEFAULT_WINDOW = 1 << 22  # lockstep credit window in samples (32 MiB of fc32 in flight at most)
 DEFAULT_MAX_SAMPS = 1 << 21  # largest frame a receiver accepts (ZMQ_MAXMSGSIZE follows from it)
 _REALTIME_HWM = 8  # frames queued per direction before a realtime sender drops
+_RETRY_GRANT_MS = 50  # how often a receiver retries a grant that found no sender attached
 _PACK = HEADER.pack
 _DATA, _SOB, _EOB, _GAP = int(Kind.DATA), int(Flag.SOB), int(Flag.EOB), int(Flag.GAP)
+_RCVMORE, _SNDMORE, _NOBLOCK = zmq.RCVMORE, zmq.SNDMORE, zmq.NOBLOCK
 
 
 @dataclass(frozen=True)
@@ -161,6 +168,18 @@ class _Socket:
         self._poller = zmq.Poller()
         self._poller.register(sock, zmq.POLLIN)
 
+    def _recv_message(self, flags: int = 0) -> list:
+        """One multipart message: the header part as bytes (cheap), later parts zero-copy.
+
+        About 4x cheaper per message than ``recv_multipart(copy=False)``, which makes a
+        ``zmq.Frame`` of the 56-byte header too.
+        """
+        sock = self.socket
+        parts: list = [sock.recv(flags)]
+        while sock.getsockopt(_RCVMORE):
+            parts.append(sock.recv(copy=False))
+        return parts
+
     def _bad(self, what: str) -> None:
         self.stats.bad_frames += 1
         self.stats.last_error = what
@@ -224,6 +243,8 @@ class StreamSender(_Socket):
         self._seq = 0
         self._pending_lost = 0
         self._pace_origin: tuple[float, int] | None = None
+        self.bursts_sent = 0  # frames sent with EOB
+        self.bursts_acked = 0  # EOB acknowledgements received
         # A sender only ever receives 56-byte credit frames; the limit leaves room for the CURVE
         # handshake's commands, which libzmq also holds to ZMQ_MAXMSGSIZE.
         self._open(4096)
@@ -239,7 +260,7 @@ class StreamSender(_Socket):
             if not self._poller.poll(wait):
                 return
             wait = 0
-            parts = self.socket.recv_multipart(copy=False)
+            parts = self._recv_message()
             try:
                 header, _ = decode_frame(parts)
             except FrameError as exc:
@@ -250,6 +271,8 @@ class StreamSender(_Socket):
                 continue
             self.credit += header.num_samps
             self.stats.credits += 1
+            if header.flags & _EOB:
+                self.bursts_acked += 1
 
     def wait_credit(self, timeout_s: float | None = None) -> int:
         """Block until the receiver has granted credit (lockstep); return the credit."""
@@ -297,7 +320,7 @@ class StreamSender(_Socket):
         total = samples.shape[0]
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         realtime = self.realtime
-        send = self.socket.send_multipart
+        send = self.socket.send
         fmt, sid, rate, freq = int(self.fmt), self.stream_id, self.rate_hz, self.center_freq_hz
         if total == 0 and not (sob or eob):
             return 0
@@ -323,8 +346,11 @@ class StreamSender(_Socket):
             chunk = samples[sent:sent + count]
             if realtime:
                 self._pace(self.next_ticks)
+                self._take_credit(0)  # unused, but never left unread (see the module docstring)
                 try:
-                    send([head, chunk], flags=zmq.NOBLOCK, copy=False)
+                    send(head, _NOBLOCK | _SNDMORE)  # refused only as a whole message, at its first part
+                    send(chunk, copy=False)
+                    self.bursts_sent += bool(flags & _EOB)
                     self._pending_lost = 0
                     self._seq += 1
                     self.stats.frames += 1
@@ -333,7 +359,9 @@ class StreamSender(_Socket):
                     self._pending_lost += count
                     self.stats.lost_samples += count
             else:
-                send([head, chunk], copy=False)
+                send(head, _SNDMORE)
+                send(chunk, copy=False)
+                self.bursts_sent += bool(flags & _EOB)
                 self.credit -= count
                 self._seq += 1
                 self.stats.frames += 1
@@ -342,6 +370,25 @@ class StreamSender(_Socket):
             sent += count
             first = False
         return sent
+
+    def wait_acknowledged(self, timeout_s: float) -> bool:
+        """Wait up to *timeout_s* until the receiver has acknowledged every burst sent (EOB)."""
+        deadline = time.monotonic() + timeout_s
+        while self.bursts_acked < self.bursts_sent:
+            remaining = int(max(0.0, deadline - time.monotonic()) * 1000)
+            if remaining == 0:
+                return False
+            self._take_credit(remaining)
+        return True
+
+    def close(self, linger_ms: int | None = None) -> None:
+        """Wait (up to the linger time) for the last burst's acknowledgement, then close."""
+        sock = getattr(self, "socket", None)
+        linger = self.options.linger_ms if linger_ms is None else linger_ms
+        unacknowledged = sock is not None and not sock.closed and self.bursts_sent > self.bursts_acked
+        if unacknowledged and linger != 0 and not self.wait_acknowledged(linger / 1000 if linger > 0 else 3600.0):
+            log.warning("StreamSender %s: closing without the receiver's acknowledgement of the last burst", self.addr)
+        super().close(linger_ms)
 
 
 class StreamReceiver(_Socket):
@@ -366,6 +413,7 @@ class StreamReceiver(_Socket):
         self._grant_threshold = max(1, self.window // 8)
         self._to_grant = 0
         self._started = False
+        self._rcvtimeo = -1  # the socket's ZMQ_RCVTIMEO, cached (setting it is a system call)
         self._last_seq: dict[int, int] = {}
         self.max_samps = self.options.max_samps
         # largest legal message: header + max_samps fc32 samples
@@ -377,10 +425,10 @@ class StreamReceiver(_Socket):
             self._started = True
             self._grant(self.window)
 
-    def _grant(self, count: int) -> None:
-        while count > 0:
+    def _grant(self, count: int, flags: int = 0) -> None:
+        while count > 0 or flags:
             step = min(count, 0xFFFFFFFF)
-            header = FrameHeader(kind=Kind.CREDIT, num_samps=step)
+            header = FrameHeader(kind=Kind.CREDIT, flags=flags, num_samps=step)
             try:
                 self.socket.send_multipart(encode_frame(header), flags=zmq.NOBLOCK)
             except zmq.Again:
@@ -388,17 +436,22 @@ class StreamReceiver(_Socket):
                 self._to_grant += count
                 return
             count -= step
+            flags = 0
 
     def _flush_grants(self) -> None:
         if self._to_grant:
             count, self._to_grant = self._to_grant, 0
             self._grant(count)
 
+    def close(self, linger_ms: int | None = None) -> None:
+        """Close at once by default: credit owed to a sender that has gone is worth nothing."""
+        super().close(0 if linger_ms is None else linger_ms)
+
     def discard(self) -> int:
         """Drop every frame queued now (returning their credit); return how many."""
         dropped = 0
         while self._poller.poll(0):
-            parts = self.socket.recv_multipart(copy=False)
+            parts = self._recv_message()
             try:
                 header, _ = decode_frame(parts, self.max_samps)
             except FrameError as exc:
@@ -418,18 +471,26 @@ class StreamReceiver(_Socket):
         """
         self.start()
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        recv = self.socket.recv_multipart
+        recv = self._recv_message
         while True:
             if self._to_grant >= self._grant_threshold:
                 self._flush_grants()
+            # Credit below the threshold stays here while waiting: the sender then still holds
+            # 7/8 of the window minus what is in flight, so it is never starved by it, and a
+            # credit message per frame (when the consumer keeps up) would cost both ends CPU.
+            remaining = -1 if deadline is None else int(max(0.0, deadline - time.monotonic()) * 1000)
+            wait = remaining
+            if self._to_grant >= self._grant_threshold:
+                wait = _RETRY_GRANT_MS if remaining < 0 else min(remaining, _RETRY_GRANT_MS)  # no peer yet
+            if wait != self._rcvtimeo:
+                self.socket.rcvtimeo = self._rcvtimeo = wait
             try:
-                parts = recv(zmq.NOBLOCK, copy=False)
+                # a blocking receive with a timeout: cheaper than NOBLOCK + Again + poll per frame
+                parts = recv()
             except zmq.Again:
-                self._flush_grants()  # about to wait: give back everything consumed
-                remaining = -1 if deadline is None else int(max(0.0, deadline - time.monotonic()) * 1000)
-                if not self._poller.poll(remaining):
-                    return None
-                continue
+                if wait != remaining:
+                    continue
+                return None
             try:
                 header, samples = decode_frame(parts, self.max_samps)
             except FrameError as exc:
@@ -446,4 +507,8 @@ class StreamReceiver(_Socket):
             self.stats.samples += header.num_samps
             self.stats.lost_samples += header.lost_samps
             self._to_grant += header.num_samps
+            if header.flags & _EOB:
+                # acknowledge the end of the burst now, with all the credit owed
+                count, self._to_grant = self._to_grant, 0
+                self._grant(count, _EOB)
             return header, samples

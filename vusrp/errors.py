@@ -10,6 +10,7 @@ __all__ = [
     "DeviceNotFound",
     "SecurityError",
     "StreamTimeout",
+    "UHDCompatError",
 ]
 
 
@@ -39,3 +40,7 @@ class DeviceNotFound(VusrpError, LookupError):
 
 class StreamTimeout(VusrpError, TimeoutError):
     """A blocking stream operation gave up after its timeout."""
+
+
+class UHDCompatError(VusrpError, RuntimeError):
+    """The installed ``uhd`` module cannot stream here (e.g. built against another NumPy ABI)."""

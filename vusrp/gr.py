@@ -9,7 +9,13 @@ the requester sends the number of items it wants as a native 32-bit integer, the
 answers with at most that many.
 
 GNU Radio 3.10's sinks bind and its sources connect, so ``GrSource`` connects and ``GrSink``
-binds by default.
+binds by default; ``bind=0|1`` reverses either.
+
+``pattern=pub`` sends from an XPUB socket (wire-compatible with GNU Radio's ``sub_source``): it
+waits for the first subscriber before sending, so the slow-joiner loss of plain PUB does not
+eat the start of the stream, and in lockstep it does not drop at the high-water mark
+(``ZMQ_XPUB_NODROP``) but waits, like ``push``. In realtime a full queue drops the message and
+counts it in ``stats.lost_samples`` (a subscriber cannot be told: raw items carry no time).
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ __all__ = ["GrSource", "GrSink", "SOURCE_PATTERNS", "SINK_PATTERNS", "GR_SPP"]
 log = logging.getLogger(__name__)
 
 SOURCE_PATTERNS = {"pull": zmq.PULL, "sub": zmq.SUB, "req": zmq.REQ}
-SINK_PATTERNS = {"push": zmq.PUSH, "pub": zmq.PUB, "rep": zmq.REP}
+SINK_PATTERNS = {"push": zmq.PUSH, "pub": zmq.XPUB, "rep": zmq.REP}
 GR_SPP = 2048  # items per message we send: fits GNU Radio's default buffers
 _ITEM = 8  # bytes per gr_complex
 _REQUEST = struct.Struct("=i")  # gr-zeromq sends a native int
@@ -47,6 +53,8 @@ def _open(context: zmq.Context, kind: int, addr: str, options: EndpointOptions, 
         sock.setsockopt(zmq.MAXMSGSIZE, max_bytes)
         if kind == zmq.SUB:
             sock.setsockopt(zmq.SUBSCRIBE, b"")
+        if kind == zmq.XPUB:
+            sock.setsockopt(zmq.XPUB_NODROP, 1)  # a full queue shows as EAGAIN: waited on or counted
         if options.curve is not None:
             if options.bind:
                 sock._vusrp_auth = options.curve.configure_server(sock)
@@ -106,9 +114,14 @@ class GrSource:
         """Nothing to grant: GNU Radio has no flow control beyond the socket's."""
 
     def discard(self) -> int:
-        """Drop what is queued (not for ``req``, whose messages are answers)."""
+        """Drop what queued before a stream command: only for ``sub`` (a broadcast).
+
+        ``pull`` is flow-controlled (GNU Radio's ``push_sink`` blocks rather than drops), so what
+        is queued *is* the stream's start and dropping it would lose samples silently; ``req``
+        messages are answers to our requests.
+        """
         dropped = 0
-        if self.pattern == "req":
+        if self.pattern != "sub":
             return 0
         while self._poller.poll(0):
             self.socket.recv(copy=False)
@@ -173,6 +186,17 @@ class GrSink:
                 self.context.term()
             raise
         self._pace_origin: tuple[float, int] | None = None
+        self.subscribers = 0
+
+    def _take_subscriptions(self, timeout_ms: int) -> None:
+        """XPUB: read (un)subscribe notices; wait up to *timeout_ms* for the first one."""
+        while self.socket.poll(timeout_ms, zmq.POLLIN):
+            timeout_ms = 0
+            notice = self.socket.recv()
+            if notice[:1] == b"\x01":
+                self.subscribers += 1
+            elif notice[:1] == b"\x00":
+                self.subscribers = max(0, self.subscribers - 1)
 
     def _pace(self) -> None:
         if self.options.clock != "realtime":
@@ -216,14 +240,39 @@ class GrSink:
                 limit = max(0, min(_REQUEST.unpack(request)[0], self.options.max_samps))
             elif self.pattern == "push" and not self._wait(zmq.POLLOUT, deadline):
                 return sent
+            elif self.pattern == "pub":
+                self._take_subscriptions(0)
+                while not self.subscribers:
+                    remaining = -1 if deadline is None else int(max(0.0, deadline - time.monotonic()) * 1000)
+                    if remaining == 0 and deadline is not None:
+                        return sent
+                    self._take_subscriptions(remaining)
             count = min(limit, samples.size - sent)
             self._pace()
-            self.socket.send(samples[sent:sent + count], copy=count * _ITEM < 65536)
+            chunk = samples[sent:sent + count]
+            if self.pattern == "pub":
+                if not self._publish(chunk, deadline):
+                    return sent
+            else:
+                self.socket.send(chunk, copy=count * _ITEM < 65536)
             self.stats.frames += 1
             self.stats.samples += count
             self.next_ticks += count
             sent += count
         return sent
+
+    def _publish(self, chunk: np.ndarray, deadline: float | None) -> bool:
+        """XPUB send: wait at the high-water mark in lockstep, drop and count in realtime."""
+        while True:
+            try:
+                self.socket.send(chunk, flags=zmq.NOBLOCK, copy=chunk.size * _ITEM < 65536)
+                return True
+            except zmq.Again:
+                if self.options.clock == "realtime":
+                    self.stats.lost_samples += chunk.size
+                    return True
+                if not self._wait(zmq.POLLOUT, deadline):
+                    return False
 
     def close(self) -> None:
         _close(self.socket, self.options.linger_ms)

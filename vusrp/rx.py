@@ -8,6 +8,12 @@ A *frame source* has ``start()``, ``recv_frame(timeout_s) -> (FrameHeader, sampl
 * An overflow (frames lost upstream: ``GAP`` or a sequence jump) returns 0 samples with
   ``error_code == overflow`` and ``lost_samples`` exact; the next ``recv`` carries the time
   of the next good sample, as UHD does.
+* ``out_of_sequence`` is set with the overflow when the loss shows as a sequence jump.
+* A timed stream command (``stream_now=False``) whose time has already passed when its first
+  frame arrives returns ``error_code == late`` and does not start the stream (UHD's
+  ``ERROR_CODE_LATE_COMMAND``).
+* Malformed frames dropped by the transport are reported once as ``bad_packet`` (0 samples)
+  on the next ``recv``; the stream goes on.
 * A forward time jump that is not a loss (the transmitter was silent) is received as what
   a radio hears then: the noise floor.
 * Frames at another rate are resampled; frames at another centre frequency appear at the
@@ -72,7 +78,8 @@ class RXStreamer:
         self._chunks: list[_Chunk] = []
         self._expected: int | None = None  # next tick (at the RX rate)
         self._last_seq: int | None = None
-        self._overflow: tuple[int, int] | None = None  # (lost, tick of next good sample)
+        self._overflow: tuple[int, int, bool] | None = None  # (lost, tick of next good sample, out of sequence)
+        self._bad_seen = 0
         self._resampler: StreamingResampler | None = None
         self._resample_key: tuple[float, float] | None = None
         self.overflows = 0
@@ -114,12 +121,12 @@ class RXStreamer:
         """Fill *buffer* with samples; return how many (UHD's ``recv``)."""
         metadata.reset()
         if self._overflow is not None:
-            lost, next_tick = self._overflow
+            lost, next_tick, out_of_sequence = self._overflow
             self._overflow = None
-            metadata.error_code = RXMetadataErrorCode.overflow
-            metadata.lost_samples = lost
-            metadata.has_time_spec = True
-            metadata.time_spec = TimeSpec.from_ticks(next_tick, self.frontend.rate_hz)
+            self._report_overflow(metadata, lost, next_tick, out_of_sequence)
+            return 0
+        if self._new_bad_frames():
+            metadata.error_code = RXMetadataErrorCode.bad_packet
             return 0
         if not self._streaming:
             time.sleep(max(0.0, min(timeout, 1.0)))
@@ -152,7 +159,8 @@ class RXStreamer:
                 chunk.first_tick += take
                 chunk.sob = False
         if filled == 0 and metadata.error_code == RXMetadataErrorCode.none and not metadata.end_of_burst:
-            metadata.error_code = RXMetadataErrorCode.timeout
+            bad = self._new_bad_frames()
+            metadata.error_code = RXMetadataErrorCode.bad_packet if bad else RXMetadataErrorCode.timeout
         if self._remaining is not None and filled:
             self._remaining -= filled
             if self._remaining == 0:
@@ -164,6 +172,21 @@ class RXStreamer:
         return filled
 
     # internals ---------------------------------------------------------------------
+    def _new_bad_frames(self) -> bool:
+        """True (once) when the source dropped malformed frames since the last report."""
+        bad = getattr(getattr(self.source, "stats", None), "bad_frames", 0)
+        if bad > self._bad_seen:
+            self._bad_seen = bad
+            return True
+        return False
+
+    def _report_overflow(self, metadata: RXMetadata, lost: int, next_tick: int, out_of_sequence: bool) -> None:
+        metadata.error_code = RXMetadataErrorCode.overflow
+        metadata.lost_samples = lost
+        metadata.out_of_sequence = out_of_sequence
+        metadata.has_time_spec = True
+        metadata.time_spec = TimeSpec.from_ticks(next_tick, self.frontend.rate_hz)
+
     def _append_silence(self, first_tick: int, count: int) -> None:
         """What the radio hears while the transmitter is silent: the noise floor."""
         for offset in range(0, count, _SILENCE_CHUNK):
@@ -206,8 +229,6 @@ class RXStreamer:
         silence: tuple[int, int] | None = None
         sequence_jump = self._last_seq is not None and header.seq != self._last_seq + 1
         self._last_seq = header.seq
-        if sequence_jump:
-            metadata.out_of_sequence = True
         if self._expected is not None and tick != self._expected:
             jump = tick - self._expected
             if jump > 0 and (header.flags & Flag.GAP or sequence_jump):
@@ -221,10 +242,21 @@ class RXStreamer:
                 metadata.out_of_sequence = True
         elif header.flags & Flag.GAP:
             lost = header.lost_samps
+        if sequence_jump and not lost:
+            metadata.out_of_sequence = True  # frames reordered or repeated, no samples missing
         self._expected = tick + x.shape[0]
         if self._start_tick is not None:
             silence = None
-            skip = min(max(0, self._start_tick - tick), x.shape[0])
+            if tick > self._start_tick:
+                # the commanded time passed before its first sample arrived: UHD's late command
+                metadata.error_code = RXMetadataErrorCode.late
+                metadata.has_time_spec = True
+                metadata.time_spec = TimeSpec.from_ticks(tick, self.frontend.rate_hz)
+                self._start_tick = None
+                self._streaming = False
+                self._remaining = None
+                return False
+            skip = min(self._start_tick - tick, x.shape[0])
             x, tick = x[skip:], tick + skip
             if x.shape[0] == 0:
                 return True
@@ -239,12 +271,9 @@ class RXStreamer:
             self.overflows += 1
             self.lost_samples += lost
             if filled:
-                self._overflow = (lost, tick)
+                self._overflow = (lost, tick, sequence_jump)
             else:
-                metadata.error_code = RXMetadataErrorCode.overflow
-                metadata.lost_samples = lost
-                metadata.has_time_spec = True
-                metadata.time_spec = TimeSpec.from_ticks(tick, self.frontend.rate_hz)
+                self._report_overflow(metadata, lost, tick, sequence_jump)
             return False
         return True
 

@@ -10,13 +10,14 @@ the same overflow, with the same count, at the same place.
 from __future__ import annotations
 
 import datetime as dt
+import json
 import logging
 import re
 import time
 from pathlib import Path
 
 import numpy as np
-from sigmf import SigMFFile, sigmffile
+from sigmf import SigMFFile
 
 from .endpoint import EndpointStats
 from .errors import ConfigError, InputError
@@ -146,7 +147,9 @@ class SigMFSource:
         if not meta.exists():
             raise InputError(f"SigMF recording {meta} not found")
         try:
-            handle = sigmffile.fromfile(str(meta), skip_checksum=True)
+            # parse here rather than sigmffile.fromfile, which leaks its file handle on bad JSON
+            metadata = json.loads(meta.read_text(encoding="utf-8"))
+            handle = SigMFFile(metadata=metadata, data_file=str(data_path(meta)), skip_checksum=True)
         except Exception as exc:  # the sigmf package raises several kinds for a broken file
             raise InputError(f"SigMF recording {meta} is malformed: {exc}") from exc
         datatype = handle.get_global_field("core:datatype")

@@ -1,0 +1,182 @@
+"""``python -m vusrp record|replay|bench|keys``: the package's command line.
+
+``record``  receive from any device into a SigMF recording (overflows become annotations).
+``replay``  stream a SigMF recording (``type=file``) into any TX device, keeping its timing.
+``bench``   transport throughput and latency against raw pyzmq, same run (see ``vusrp.bench``).
+``keys``    write CURVE key pairs for ``curve=DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+from .errors import VusrpError
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m vusrp", description="Virtual USRP tools: SigMF, benchmark, keys.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    rec = sub.add_parser("record", help="record a device's RX stream into a SigMF recording")
+    rec.add_argument("--device", required=True, help='device args, e.g. "type=zmq,addr=tcp://127.0.0.1:5555"')
+    rec.add_argument("--out", required=True, help="recording base name (NAME.sigmf-meta / NAME.sigmf-data)")
+    rec.add_argument("--samples", type=int, required=True, help="number of samples to record")
+    rec.add_argument("--format", choices=("fc32", "sc16"), default="fc32", help="cf32_le or ci16_le (default fc32)")
+    rec.add_argument("--rate", type=float, default=None, help="RX sample rate in Hz (default: the device's)")
+    rec.add_argument("--freq", type=float, default=None, help="RX centre frequency in Hz (default: the device's)")
+    rec.add_argument("--timeout", type=float, default=5.0, help="stop after this many seconds without samples")
+    rec.add_argument("--json", action="store_true", help="print a JSON summary")
+
+    rep = sub.add_parser("replay", help="stream a SigMF recording into a TX device")
+    rep.add_argument("--in", dest="path", required=True, help="the recording (.sigmf-meta or base name)")
+    rep.add_argument("--device", required=True, help="TX device args")
+    rep.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                     help="read the file as fast as the receiver pulls, or paced at its rate")
+    rep.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the receiver")
+    rep.add_argument("--json", action="store_true", help="print a JSON summary")
+
+    ben = sub.add_parser("bench", help="throughput/latency of vusrp endpoints against raw pyzmq, same run")
+    ben.add_argument("--transports", default="inproc,ipc,tcp", help="comma-separated (default inproc,ipc,tcp)")
+    ben.add_argument("--sizes", default="1024,16384,65536,262144", help="samples per frame, comma-separated")
+    ben.add_argument("--samples", type=int, default=1 << 25, help="fc32 samples moved per timed run")
+    ben.add_argument("--rounds", type=int, default=5, help="interleaved raw/vusrp runs per cell (best kept)")
+    ben.add_argument("--json", action="store_true", help="print the rows as JSON")
+
+    keys = sub.add_parser("keys", help="write CURVE server/client key pairs into DIR and authorise the client")
+    keys.add_argument("directory")
+    keys.add_argument("--json", action="store_true", help="print the key paths as JSON")
+    return p
+
+
+def _record(args) -> dict:
+    from . import open as open_device
+    from .sigmf_io import record
+
+    if args.samples < 0:
+        raise VusrpError(f"--samples={args.samples} must be >= 0")
+    device = open_device(args.device)
+    try:
+        if args.rate is not None:
+            device.set_rx_rate(args.rate)
+        if args.freq is not None:
+            from .types import TuneRequest
+
+            device.set_rx_freq(TuneRequest(args.freq))
+        return record(device, args.out, args.samples, cpu_format=args.format, timeout_s=args.timeout)
+    finally:
+        device.close()
+
+
+def _replay(args) -> dict:
+    from . import open as open_device
+    from .sigmf_io import SigMFSource, meta_path
+    from .types import (RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode, TuneRequest,
+                        TXMetadata)
+    from .wire import Format
+
+    probe = SigMFSource(args.path)
+    fmt = "fc32" if probe.fmt == Format.FC32 else "sc16"
+    rate, freq = probe.rate_hz, probe._freq_at(0)
+    probe.close()
+    source = open_device(f"type=file,path={meta_path(args.path)},clock={args.clock},noise_dbfs=off,rate={rate},"
+                         f"freq={freq},gain_ref_db=0,adc_bits=16")
+    sink = open_device(args.device)
+    sent = overflows = lost = 0
+    try:
+        source.set_rx_gain(0)
+        sink.set_tx_rate(rate)
+        sink.set_tx_freq(TuneRequest(freq))
+        rx = source.get_rx_stream(StreamArgs(fmt))
+        tx = sink.get_tx_stream(StreamArgs(fmt))
+        rx.issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+        buffer = np.zeros((65536,) if fmt == "fc32" else (65536, 2), np.complex64 if fmt == "fc32" else np.int16)
+        rmd, tmd = RXMetadata(), TXMetadata()
+        first = True
+        while True:
+            n = rx.recv(buffer, rmd, 0.5)
+            if rmd.error_code == RXMetadataErrorCode.overflow:
+                overflows += 1
+                lost += rmd.lost_samples
+                continue
+            if n == 0 and not rmd.end_of_burst:
+                break
+            tmd.start_of_burst = first
+            tmd.end_of_burst = rmd.end_of_burst
+            tmd.has_time_spec = True  # the recording's timeline, gaps included
+            tmd.time_spec = rmd.time_spec
+            done = tx.send(buffer[:n], tmd, args.timeout)
+            sent += done
+            if done < n:
+                raise VusrpError(f"replay: the receiver took no samples for {args.timeout} s ({sent} sent)")
+            first = False
+            if rmd.end_of_burst:
+                break
+    finally:
+        source.close()
+        sink.close()
+    return {"path": str(meta_path(args.path)), "device": args.device, "samples": sent, "format": fmt,
+            "sample_rate_hz": rate, "overflows": overflows, "lost_samples": lost}
+
+
+def _bench(args) -> list[dict]:
+    from .bench import run_suite
+
+    transports = tuple(t for t in args.transports.split(",") if t)
+    sizes = tuple(int(s) for s in args.sizes.split(",") if s)
+    return run_suite(transports, sizes, args.samples, rounds=args.rounds)
+
+
+def _print_bench(rows: list[dict]) -> None:
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"load average (1 min) at the end: {load:.2f}")
+    print(f"{'transport':9} {'spp':>6} {'raw MS/s':>9} {'vusrp MS/s':>10} {'ratio':>6} "
+          f"{'raw MS/cpu-s':>12} {'vusrp MS/cpu-s':>14} {'ratio':>6} {'lossless':>8}")
+    for row in rows:
+        if "ratio" in row:
+            print(f"{row['transport']:9} {row['spp']:6d} {row['raw_msps']:9.1f} {row['vusrp_msps']:10.1f} "
+                  f"{row['ratio']:6.2f} {row['raw_msps_per_cpu_s']:12.1f} {row['vusrp_msps_per_cpu_s']:14.1f} "
+                  f"{row['cpu_ratio']:6.2f} {str(row['lossless']):>8}")
+    for row in rows:
+        if "latency_raw_us" in row:
+            print(f"latency {row['transport']:7} {row['spp']} samples: raw {row['latency_raw_us']:.1f} us, "
+                  f"vusrp {row['latency_vusrp_us']:.1f} us")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``python -m vusrp``; return the exit status (0 ok, 1 failed, 2 bad arguments)."""
+    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    try:
+        if args.command == "record":
+            result = _record(args)
+            print(json.dumps(result) if args.json else
+                  f"recorded {result['samples']} samples into {result['path']} "
+                  f"({result['overflows']} overflows, {result['lost_samples']} lost)")
+        elif args.command == "replay":
+            result = _replay(args)
+            print(json.dumps(result) if args.json else f"replayed {result['samples']} samples into {args.device}")
+        elif args.command == "bench":
+            rows = _bench(args)
+            if args.json:
+                print(json.dumps({"load_average_1min": os.getloadavg()[0], "rows": rows}))
+            else:
+                _print_bench(rows)
+        else:
+            from .security import create_keys
+
+            directory = create_keys(args.directory)
+            paths = {"directory": str(directory), "server_public": str(directory / "server.key"),
+                     "client_secret": str(directory / "client.key_secret"),
+                     "authorized": str(directory / "authorized")}
+            print(json.dumps(paths) if args.json else f"CURVE keys written to {directory} (use curve={directory})")
+    except VusrpError as exc:
+        print(f"python -m vusrp {args.command}: error: {exc}", file=sys.stderr)
+        return 2 if isinstance(exc, ValueError) else 1
+    return 0
