@@ -1,17 +1,29 @@
-"""Throughput of the channel's IQ fidelity (pytest-benchmark), with a numpy baseline in the same run.
+"""Throughput of the channel's IQ fidelity (pytest-benchmark), with baselines measured in the same run.
 
-Run: ``python -m pytest -q bench/test_bench_channel.py`` (add ``--benchmark-only``). Every IQ
-effect is on: per-segment complex gain (path loss, patterns, ground, shadowing, fading), carrier
-offset plus Doppler, sample-clock offset (fractional delay), thermal noise and clipping. The
-target is >= 100 MS/s per link on one core (GNU Radio's ``channel_model`` does about 17 MS/s).
+Run: ``python -m pytest -q -s bench/test_bench_channel.py`` (add ``--benchmark-only``), or
+``python bench/test_bench_channel.py`` for the JSON figures alone. Every IQ effect is on:
+per-segment complex gain (path loss, measured patterns with attitude, two-ray ground, airframe,
+shadowing, Rician fading with Doppler, dropouts, the receiver's loss of lock), carrier offset
+plus Doppler, sample-clock offset (fractional delay), thermal noise and clipping.
+
+Baselines: a plain numpy reference of the kernel, and GNU Radio's ``channels.channel_model``
+(noise, frequency offset, timing offset, one tap) run by Debian's python as a separate process
+(``tests/peers.py``). Rates are samples per CPU-second of the process (``time.process_time``), so
+other load on the machine slows wall clock but not the figures much; the ratio to GNU Radio is
+the machine-independent number. The target is >= 100 MS/s per link on one core.
 """
 
 from __future__ import annotations
 
+import json
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
-import pytest
+
+if __name__ == "__main__":  # run as a script: make the repository's tests/ importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from channel import Link, Pose, load_profile
 from channel import _kernels as K
@@ -71,3 +83,124 @@ def test_bench_link_apply_iq_testbed(benchmark):
     run()
     benchmark.pedantic(run, rounds=30, iterations=1, warmup_rounds=2)
     benchmark.extra_info.update(samples=block, msps=block / benchmark.stats.stats.min / 1e6)
+
+
+GR_SAMPLES = 1 << 23
+GR_SCRIPT = """
+import json, sys, time
+import numpy as np
+from gnuradio import gr, blocks, channels
+n = int(sys.argv[1])
+rng = np.random.default_rng(1)
+vec = (0.3 * (rng.standard_normal(1 << 16) + 1j * rng.standard_normal(1 << 16))).astype(np.complex64)
+out = {}
+for name in ("channel_model", "source_head_sink"):
+    tb = gr.top_block()
+    src = blocks.vector_source_c(vec.tolist(), True)
+    head = blocks.head(gr.sizeof_gr_complex, n)
+    sink = blocks.null_sink(gr.sizeof_gr_complex)
+    if name == "channel_model":
+        cm = channels.channel_model(noise_voltage=0.01, frequency_offset=1e-3, epsilon=1.0 + 0.5e-6,
+                                    taps=[1.0 + 0j], noise_seed=7)
+        tb.connect(src, head, cm, sink)
+    else:
+        tb.connect(src, head, sink)
+    w0, c0 = time.perf_counter(), time.process_time()
+    tb.run()
+    out[name] = {"wall_s": time.perf_counter() - w0, "cpu_s": time.process_time() - c0}
+print(json.dumps(out))
+"""
+
+
+def every_effect_profile():
+    """The testbed profile with the impairments the fit cannot identify switched on."""
+    return load_profile("testbed").replace(impairments={"cfo_hz": 1500.0, "clock_ppm": 20.0, "clip_level": 0.9})
+
+
+def gnuradio_channel_model(n: int = GR_SAMPLES) -> dict:
+    """GNU Radio's channel_model on ``n`` samples: MS/s per CPU-second and per wall second."""
+    from tests.peers import run_gr
+
+    res = json.loads(run_gr(GR_SCRIPT, str(n), timeout=300.0).stdout.strip().splitlines()[-1])
+    cm = res["channel_model"]
+    return {"samples": n, "cpu_msps": n / cm["cpu_s"] / 1e6, "wall_msps": n / cm["wall_s"] / 1e6,
+            "flowgraph_overhead_cpu_share": res["source_head_sink"]["cpu_s"] / cm["cpu_s"]}
+
+
+def link_rate(block: int, total: int = 1 << 23, geometry_step_s: float = 0.0) -> dict:
+    """``Link.apply_iq`` (gain grid + kernel) on a moving, turning UAV: MS/s per CPU-second and wall."""
+    rng = np.random.default_rng(2)
+    link = Link(every_effect_profile(), Pose(0.0, 0.0, 0.0, 1.5), rng, geometry_step_s=geometry_step_s)
+    x = (0.3 * (rng.standard_normal(block) + 1j * rng.standard_normal(block))).astype(np.complex64)
+    dt = block / 2e6
+    state = {"t": 0.0}
+
+    def pose(t):
+        return Pose(t, 60.0 + 8.0 * t, 40.0 + 2.0 * t, 30.0, 2.0, -3.0, (45.0 + 10.0 * t) % 360.0, 8.0, 2.0, 0.0)
+
+    def run():
+        t = state["t"]
+        link.apply_iq(x, pose(t), pose(t + dt))
+        state["t"] = t + dt
+
+    run()  # compile outside the timing
+    reps = max(4, total // block)
+    w0, c0 = time.perf_counter(), time.process_time()
+    for _ in range(reps):
+        run()
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    return {"block": block, "samples": reps * block, "cpu_msps": reps * block / cpu / 1e6,
+            "wall_msps": reps * block / wall / 1e6}
+
+
+def kernel_rate(n: int = N, rounds: int = 8) -> dict:
+    """The numba kernel alone, every effect on: MS/s per CPU-second."""
+    rng = np.random.default_rng(1)
+    x, gre, gim = _case(rng)
+    out = np.empty_like(x)
+    state = np.array([0.2, 0.0, 0.0, 0.0])
+    K.apply_channel_kernel(x, out, state, gre, gim, 256, 1e-6, 1e-3, SIGMA, np.uint64(7), np.uint64(0), 0.05)
+    c0 = time.process_time()
+    for r in range(rounds):
+        K.apply_channel_kernel(x, out, state, gre, gim, 256, 1e-6, 1e-3, SIGMA, np.uint64(7), np.uint64(r * N), 0.05)
+    return {"cpu_msps": rounds * N / (time.process_time() - c0) / 1e6}
+
+
+def throughput_table() -> dict:
+    """Every figure of this file in one run (ours first, GNU Radio, then ours again: the ratio
+    uses the mean of our two runs, so a load change during the run shows as their spread).
+    ``exact``: the geometry at every block (the default); ``grid``: every 0.1 s of pose time."""
+    from channel.link import GEOMETRY_STEP_S
+
+    cases = [(mode, b) for mode in ("exact", "grid") for b in (16384, 65536, 262144)]
+    step = {"exact": 0.0, "grid": GEOMETRY_STEP_S}
+    ours = {c: [link_rate(c[1], geometry_step_s=step[c[0]])] for c in cases}
+    kern = [kernel_rate()]
+    gr = gnuradio_channel_model()
+    for c in cases:
+        ours[c].append(link_rate(c[1], geometry_step_s=step[c[0]]))
+    kern.append(kernel_rate())
+    out = {"gnuradio_channel_model": gr, "kernel_cpu_msps": [k["cpu_msps"] for k in kern], "link": {}}
+    for (mode, b), runs in ours.items():
+        cpu = [r["cpu_msps"] for r in runs]
+        out["link"][f"{mode}/{b}"] = {"cpu_msps": cpu, "wall_msps": [r["wall_msps"] for r in runs],
+                                      "ratio_vs_gnuradio_cpu": float(np.mean(cpu)) / gr["cpu_msps"]}
+    out["kernel_ratio_vs_gnuradio_cpu"] = float(np.mean(out["kernel_cpu_msps"])) / gr["cpu_msps"]
+    return out
+
+
+def test_bench_link_against_gnuradio_channel_model():
+    """Per CPU-second, ``Link.apply_iq`` with every effect on against GNU Radio's channel_model
+    with four effects, measured in the same run. Asserts only that we are faster (ratio > 1);
+    the figures are printed and recorded for the README."""
+    from tests.peers import need_gnuradio
+
+    need_gnuradio()
+    table = throughput_table()
+    print(json.dumps(table, indent=2))
+    assert table["kernel_ratio_vs_gnuradio_cpu"] > 1.0
+    assert table["link"]["exact/65536"]["ratio_vs_gnuradio_cpu"] > 1.0
+
+
+if __name__ == "__main__":
+    print(json.dumps(throughput_table(), indent=2))

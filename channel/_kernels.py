@@ -21,7 +21,7 @@ from numba import njit
 
 from sounder._jit import JIT
 
-__all__ = ["apply_channel_kernel", "splitmix64_normal_pair", "GOLDEN", "NORMAL_SCALE"]
+__all__ = ["apply_channel_kernel", "compose_gain_kernel", "splitmix64_normal_pair", "GOLDEN", "NORMAL_SCALE"]
 
 GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -151,3 +151,56 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
     if n > 0:
         state[2] = x[n - 1].real
         state[3] = x[n - 1].imag
+
+
+@njit(**JIT)
+def compose_gain_kernel(amp_db, los_cycles, idx, f_idx, f_cycles, cos_angles, phases, los_amp, diffuse_amp,
+                        out_re, out_im):
+    """The complex gain grid: ``10^(amp/20) e^{j 2 pi los} h``, ``h`` the Rician fading.
+
+    Parameters
+    ----------
+    amp_db, los_cycles, idx : float64[:]
+        Per fine-grid point: the large-scale gain (dB), the LOS Doppler phase (cycles) and the
+        sample index of the point in the block.
+    f_idx, f_cycles : float64[:]
+        Sample indices (increasing, spanning ``idx``) where the fading is evaluated, and its
+        integrated maximum-Doppler cycles there; ``h`` is interpolated linearly in between.
+        Empty: no fading (``h = 1``).
+    cos_angles, phases : float64[:]
+        The diffuse scatterers: ``h(c) = los_amp + diffuse_amp sum_k e^{j(2 pi c cos_k + phi_k)}``.
+    out_re, out_im : float64[:]
+        Output, the length of ``amp_db``.
+    """
+    m = f_idx.size
+    h_re = np.empty(m)
+    h_im = np.empty(m)
+    for i in range(m):
+        sr = 0.0
+        si = 0.0
+        c = 2.0 * math.pi * f_cycles[i]
+        for k in range(cos_angles.size):
+            a = c * cos_angles[k] + phases[k]
+            sr += math.cos(a)
+            si += math.sin(a)
+        h_re[i] = los_amp + diffuse_amp * sr
+        h_im[i] = diffuse_amp * si
+    j = 0
+    for i in range(amp_db.size):
+        mag = 10.0 ** (amp_db[i] / 20.0)
+        ph = 2.0 * math.pi * (los_cycles[i] - math.floor(los_cycles[i]))
+        gr = mag * math.cos(ph)
+        gi = mag * math.sin(ph)
+        if m > 0:
+            while j < m - 2 and f_idx[j + 1] < idx[i]:
+                j += 1
+            if m == 1:
+                fr, fi = h_re[0], h_im[0]
+            else:
+                w = (idx[i] - f_idx[j]) / (f_idx[j + 1] - f_idx[j])
+                w = min(max(w, 0.0), 1.0)
+                fr = h_re[j] + w * (h_re[j + 1] - h_re[j])
+                fi = h_im[j] + w * (h_im[j + 1] - h_im[j])
+            gr, gi = gr * fr - gi * fi, gr * fi + gi * fr
+        out_re[i] = gr
+        out_im[i] = gi

@@ -49,8 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="real against simulated on recorded flights")
     p.add_argument("--flights", required=True, nargs="+", type=Path)
     p.add_argument("--profile", default="testbed", help="profile name or TOML path")
-    p.add_argument("--leave-one-out", action="store_true",
-                   help="for each flight: fit on the others, validate on it (ignores --profile)")
+    p.add_argument("--loo", "--leave-one-out", dest="leave_one_out", action="store_true",
+                   help="for each flight: fit on the others, validate on it, with a free-space baseline "
+                        "fitted the same way (ignores --profile)")
+    p.add_argument("--iterations", type=int, default=3, help="censoring-correction iterations of the --loo fits")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--n-seeds", type=int, default=3, help="replays per flight")
     p.add_argument("--json", action="store_true", help="machine-readable output")
@@ -62,7 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 2 bad input or configuration)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and (argv[0] == "serve" or (argv[0].startswith("-") and argv[0] not in ("-h", "--help"))):
-        from . import emulator  # the emulator process is another module's; imported only when asked for
+        from . import (
+            emulator,  # the emulator process is another module's; imported only when asked for
+        )
 
         return emulator.main(argv[1:] if argv[0] == "serve" else argv)
     ap = build_parser()
@@ -153,30 +157,21 @@ def _fmt(v, spec=".2f"):
 
 def _validate(args) -> int:
     from .flights import read_flight
+    from .loo import summarize
     from .validate import validate_flights
 
     flights = [read_flight(p) for p in args.flights]
     log = _progress()
     if args.leave_one_out:
-        from .fit import fit_profile
-        from .validate import compare, _pooled, simulate_rows
+        from .loo import leave_one_out
 
-        if len(flights) < 2:
-            raise InputError("--leave-one-out needs at least 2 flights")
-        per = {}
-        for i, held in enumerate(flights):
-            train = [f for j, f in enumerate(flights) if j != i]
-            log(f"fit without {held.name}")
-            prof = fit_profile(train, seed=args.seed)
-            res = validate_flights([held], prof, seed=args.seed + 17 * i, n_seeds=args.n_seeds)
-            per[held.name] = res["flights"][held.name]
-            log(f"{held.name}: elevation RMSE {per[held.name]['rmse_elevation_db']:.2f} dB")
-        result = {"mode": "leave-one-out", "flights": per, "overall": _summary(per)}
+        result = leave_one_out(flights, seed=args.seed, n_seeds=args.n_seeds, iterations=args.iterations,
+                               progress=log)
     else:
         result = validate_flights(flights, args.profile, seed=args.seed, n_seeds=args.n_seeds,
                                   progress=lambda name: log(f"replayed {name}"))
         result["mode"] = "profile"
-        result["summary"] = _summary(result["flights"])
+        result["summary"] = summarize(result["flights"])
     if args.plot:
         _plots(result, args.plot)
     if args.json:
@@ -194,33 +189,32 @@ def _json_default(o):
     raise TypeError(type(o).__name__)
 
 
-def _summary(per: dict) -> dict:
-    """Means over flights of the per-flight errors (absolute where signed)."""
-    keys = ("rmse_elevation_db", "rmse_distance_db")
-    out = {f"mean_{k}": float(np.nanmean([m[k] for m in per.values()])) for k in keys}
-    out["mean_abs_lost_fraction_error_pts"] = float(np.nanmean([abs(m["lost_fraction_error_pts"]) for m in per.values()]))
-    out["mean_abs_fluctuation_1s_error_db"] = float(np.nanmean([abs(m["fluctuation_1s_error_db"]) for m in per.values()]))
-    out["mean_quality_ks"] = float(np.nanmean([m["quality_ks"] for m in per.values()]))
-    return out
+def _print_rows(result: dict, title: str) -> None:
+    head = (f"{'flight':<26} {'rows':>6} {'RMSE el':>8} {'RMSE d':>7} {'el lock':>7} {'d lock':>6} "
+            f"{'lost real':>9} {'lost sim':>8} {'fluct real':>10} {'fluct sim':>9} {'q KS':>5}")
+    print(title)
+    print(head)
+    print("-" * len(head))
+    rows = list(result["flights"].items()) + [("(pooled)", result["overall"])]
+    for name, m in rows:
+        print(f"{name:<26} {m['rows']:>6} {_fmt(m['rmse_elevation_db']):>8} {_fmt(m['rmse_distance_db']):>7} "
+              f"{_fmt(m['rmse_elevation_locked_db']):>7} {_fmt(m['rmse_distance_locked_db']):>6} "
+              f"{_fmt(100 * m['lost_fraction_real'], '.1f'):>8}% {_fmt(100 * m['lost_fraction_sim'], '.1f'):>7}% "
+              f"{_fmt(m['fluctuation_1s_real_db']):>10} {_fmt(m['fluctuation_1s_sim_db']):>9} {_fmt(m['quality_ks']):>5}")
+    summ = result["summary"]
+    print(f"mean over flights: RMSE el {summ['mean_rmse_elevation_db']:.2f} dB, RMSE d "
+          f"{summ['mean_rmse_distance_db']:.2f} dB (locked rows: el {summ['mean_rmse_elevation_locked_db']:.2f}, "
+          f"d {summ['mean_rmse_distance_locked_db']:.2f}), |lost error| {summ['mean_abs_lost_fraction_error_pts']:.1f} pts, "
+          f"|fluct error| {summ['mean_abs_fluctuation_1s_error_db']:.2f} dB, quality KS {summ['mean_quality_ks']:.2f}")
 
 
 def _print_table(result: dict) -> None:
-    head = (f"{'flight':<26} {'rows':>6} {'RMSE el':>8} {'RMSE d':>7} {'lost real':>9} {'lost sim':>8} "
-            f"{'fluct real':>10} {'fluct sim':>9} {'q KS':>5}")
-    print(head)
-    print("-" * len(head))
-    rows = list(result["flights"].items())
-    if "overall" in result and result.get("mode") != "leave-one-out":
-        rows.append(("(pooled)", result["overall"]))
-    for name, m in rows:
-        print(f"{name:<26} {m['rows']:>6} {_fmt(m['rmse_elevation_db']):>8} {_fmt(m['rmse_distance_db']):>7} "
-              f"{_fmt(100 * m['lost_fraction_real'], '.1f'):>8}% {_fmt(100 * m['lost_fraction_sim'], '.1f'):>7}% "
-              f"{_fmt(m['fluctuation_1s_real_db']):>10} {_fmt(m['fluctuation_1s_sim_db']):>9} {_fmt(m['quality_ks']):>5}")
-    summ = result.get("summary") or result.get("overall")
-    if summ and "mean_rmse_elevation_db" in summ:
-        print(f"mean over flights: RMSE el {summ['mean_rmse_elevation_db']:.2f} dB, RMSE d "
-              f"{summ['mean_rmse_distance_db']:.2f} dB, |lost error| {summ['mean_abs_lost_fraction_error_pts']:.1f} pts, "
-              f"|fluct error| {summ['mean_abs_fluctuation_1s_error_db']:.2f} dB, quality KS {summ['mean_quality_ks']:.2f}")
+    if result.get("mode") == "leave-one-out":
+        _print_rows(result, "leave-one-out: each flight replayed with the profile fitted on the others")
+        print()
+        _print_rows(result["free_space"], "free-space baseline, fitted the same way")
+    else:
+        _print_rows(result, f"profile replays ({result.get('mode', 'profile')})")
 
 
 def _plots(result: dict, folder: Path) -> None:

@@ -101,6 +101,7 @@ class EmulatorConfig:
     curve_dir: str = ""
     allow_wildcard: bool = False
     max_seconds: float = math.inf
+    geometry_step_s: float = 0.0
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -133,6 +134,8 @@ class EmulatorConfig:
             raise ConfigError(f"--seed={self.seed} must be within [0, 2**63)")
         if not self.max_seconds > 0:
             raise ConfigError(f"--max-seconds={self.max_seconds} must be > 0")
+        if not 0.0 <= self.geometry_step_s <= 10.0:
+            raise ConfigError(f"--geometry-step={self.geometry_step_s} must be within [0, 10] s")
 
 
 def _num(args, key: str, default: float, where: str) -> float:
@@ -185,7 +188,8 @@ class Emulator:
         rngs = np.random.default_rng(c.seed).spawn(len(c.txs) * len(c.rxs))
         quiet = c.profile.replace(noise={"enabled": False})
         # links[j][i]: TX i -> RX j; only the first link of a receiver carries its thermal noise
-        self.links = [[Link(c.profile if i == 0 else quiet, tx.pose, rngs[j * len(c.txs) + i], sounder=self.sounder)
+        self.links = [[Link(c.profile if i == 0 else quiet, tx.pose, rngs[j * len(c.txs) + i], sounder=self.sounder,
+                            geometry_step_s=c.geometry_step_s)
                        for i, tx in enumerate(c.txs)] for j in range(len(c.rxs))]
         curve = CurveKeys(c.curve_dir) if c.curve_dir else None
         self._opened: list = []
@@ -385,6 +389,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="seed of every link realisation (default 0)")
     ap.add_argument("--rate", type=float, default=2e6, help="sample rate in Hz (default 2e6)")
     ap.add_argument("--block", type=int, default=16384, help="samples per processing block (default 16384)")
+    ap.add_argument("--geometry-step", type=float, default=0.0, metavar="S",
+                    help="evaluate the geometry every S seconds of pose time instead of at every block "
+                         "(faster; follows a change of velocity up to S late); 0 = every block (default)")
     ap.add_argument("--rx-timeout", type=float, default=5.0,
                     help="lockstep: seconds without credit before a receiver is detached (default 5)")
     ap.add_argument("--slack", type=float, default=0.2,
@@ -407,7 +414,8 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
                           rate_hz=args.rate, block=args.block, poses_addr=args.poses,
                           poses_pattern=args.poses_pattern, rx_timeout_s=args.rx_timeout, slack_s=args.slack,
                           window=args.window, stats_path=args.stats, curve_dir=args.curve,
-                          allow_wildcard=args.allow_wildcard, max_seconds=args.max_seconds)
+                          allow_wildcard=args.allow_wildcard, max_seconds=args.max_seconds,
+                          geometry_step_s=args.geometry_step)
 
 
 def main(argv: list[str] | None = None) -> int:

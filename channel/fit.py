@@ -19,12 +19,15 @@ dropouts and thermal noise read through the sounder's estimator. The steps:
 5. **Censoring correction**: locked-only bins overstate weak geometries, so ``A`` is corrected
    by replaying the flights and matching, per elevation bin, the quantile that sits in the
    signal part of the real distribution.
-6. **Fading**: the Rician K factor that reproduces the real 1-s power fluctuation.
+6. **Overhead loss of lock**: near overhead the real receiver loses lock with the signal well
+   above its level (the antenna null and the airframe between the antennas); an extra off-lock
+   probability against elevation makes the replayed lost fraction per 5-degree node equal the
+   real one.
+7. **Fading**: the Rician K factor that reproduces the real 1-s power fluctuation.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Callable
 
@@ -50,6 +53,12 @@ TRACK_WIDTHS_DB = (1.5, 3.0, 5.0)
 LEVEL_MATCH = "quantile"  # or "lock": match lock fractions where the signal is often lost
 LOCKED_QUALITY_DB = 62.0
 CLEARLY_LOST_QUALITY_DB = 45.0
+TRACK_LEVEL_ABOVE_NOISE_DB = (0.0, 60.0)  # where a level-driven loss of lock can sit, above the per-bin noise
+TRACK_WIDTH_BOUNDS_DB = (0.5, 20.0)
+OVERHEAD_NODES_DEG = (65.0, 70.0, 75.0, 80.0, 85.0, 90.0)  # the first node stays 0: the table starts there
+OVERHEAD_MIN_ROWS = 40  # rows (subsampled) a node needs
+MIN_FLIGHTS_AZIMUTH = 4  # the airframe azimuth tables are fitted from this many flights on
+GAIN_LIMIT_DB = 20.0  # no installation/airframe table entry beyond this (a fit on few flights is ill-posed)
 
 TEMPLATE: dict = {
     "profile": {"name": "testbed", "description": "fitted to the 2023 AERPAW testbed flights"},
@@ -168,6 +177,9 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
         rows_s.append(s_phi)
     el = np.concatenate(rows_el)
     res = np.concatenate(rows_res)
+    if res.size < 20:
+        raise InputError(f"fit_profile: only {res.size} locked 1-s bins in the flights (need 20: 10 rows or more "
+                         f"with quality >= {LOCKED_QUALITY_DB} dB at >= {MIN_ALT_M} m)")
     fid = np.concatenate(rows_f)
     phi_deg = np.degrees(np.arctan2(np.concatenate(rows_s), np.concatenate(rows_c))) % 360.0
     basis = _hat_basis(el, nodes)
@@ -180,6 +192,9 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
     counts = basis.sum(axis=0)
     c_low, c_high = b_low.sum(axis=0), b_high.sum(axis=0)
     smooth = 2.0
+    # with few flights (one rover spot each) the azimuth tables trade against the per-flight
+    # levels and the elevation table: leave them out
+    ridge_w = 0.3 if nf_ >= MIN_FLIGHTS_AZIMUTH else 1e3
 
     def split(x):
         return x[:nf_], x[nf_:nf_ + nodes.size], x[nf_ + nodes.size:nf_ + nodes.size + na], x[nf_ + nodes.size + na:]
@@ -188,7 +203,7 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
         lvl, gain, low, high = split(x)
         r = res - lvl[fid] - basis @ gain - b_low @ low - b_high @ high
         curv = smooth * np.diff(gain, 2)
-        ridge = 0.3 * np.concatenate([low, high])
+        ridge = ridge_w * np.concatenate([low, high])
         anchor = 10.0 * np.array([np.sum(gain * counts) / max(counts.sum(), 1.0),  # tables have zero mean
                                   np.sum(low * c_low) / max(c_low.sum(), 1.0),
                                   np.sum(high * c_high) / max(c_high.sum(), 1.0)])
@@ -197,11 +212,12 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
     x0 = np.concatenate([np.full(nf_, np.median(res)), np.zeros(nodes.size + 2 * na)])
     sol = least_squares(resid, x0, loss="soft_l1", f_scale=5.0)
     level, gain, az_low, az_high = split(sol.x)
+    gain, az_low, az_high = (np.clip(v, -GAIN_LIMIT_DB, GAIN_LIMIT_DB) for v in (gain, az_low, az_high))
     r = res - level[fid] - basis @ gain - b_low @ az_low - b_high @ az_high
     sigma_res = float(1.4826 * np.median(np.abs(r - np.median(r))))
     level_sigma = float(np.std(level, ddof=1)) if nf_ > 1 else 2.5
     prof = _update(prof, link={"tx_power_dbm": prof["link"]["tx_power_dbm"] + float(np.mean(level)),
-                               "tx_level_sigma_db": round(level_sigma, 3)},
+                               "tx_level_sigma_db": round(min(level_sigma, 10.0), 3)},
                    antenna={"airframe_gain_db": [round(float(g), 3) for g in gain],
                             "airframe_azimuth_deg": list(AZIMUTH_NODES_DEG),
                             "airframe_azimuth_low_db": [round(float(v), 3) for v in az_low],
@@ -232,18 +248,21 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
         sims = _replay(light, prof, seed + 100 * it)
         gain = _censoring_step(light, light_air, sims, "elevation_deg", nodes,
                                np.asarray(prof["antenna"]["airframe_gain_db"]), sign=+1.0)
+        gain = np.clip(gain, -GAIN_LIMIT_DB - 10.0, GAIN_LIMIT_DB)  # a deep null is allowed at the horizon
         prof = _update(prof, antenna={"airframe_gain_db": [round(float(g), 3) for g in gain]})
         sims = _replay(light, prof, seed + 100 * it + 50)
         loss = _censoring_step(light, light_air, sims, "distance_m", dnodes,
                                np.asarray(prof["link"]["excess_loss_db"]), sign=-1.0)
-        loss = np.maximum.accumulate(np.maximum(loss, 0.0))  # clutter loss grows with distance
+        loss = np.maximum.accumulate(np.clip(loss, 0.0, 40.0))  # clutter loss grows with distance
         loss[dnodes <= EXCESS_FREE_M] = 0.0
         prof = _update(prof, link={"excess_loss_db": [round(float(v), 3) for v in loss]})
         say(f"censoring correction {it + 1}/{iterations}")
     # 5b. tracking level and width: the pooled lost fraction (secant on the level) and the 1-s
     #     fluctuation (a small grid on the width), by replays
     if prof["receiver"].get("track_level_db", -200.0) > -200.0:
-        prof = _fit_tracking_by_replay(light, light_air, prof, seed, say)
+        prof = _fit_tracking_by_replay(light, light_air, prof, seed, say, noise_bin_db)
+    prof = _update(prof, receiver=_fit_overhead(light, light_air, prof, seed))
+    say(f"overhead loss of lock: {prof['receiver']['overhead_unlock']} at {prof['receiver']['overhead_elevation_deg']} deg")
     prof = _update(prof, fading={"k_factor_db": _fit_k_factor(light, light_air, prof, seed)})
     say(f"fading: K = {prof['fading']['k_factor_db']} dB")
     prof["fit"] = {"flights": [f.name for f in flights], "seed": seed, "iterations": iterations,
@@ -328,8 +347,15 @@ def _fit_tracking(flights, air, preds, level, prof, noise_bin_db, sigma_res) -> 
         p = np.clip(p, 1e-6, 1 - 1e-6)
         return -np.mean(y * np.log(p) + (1 - y) * np.log(1 - p))
 
-    res = minimize(nll, x0=[float(np.median(x)), math.log(5.0)], method="Nelder-Mead")
+    # bounded: with few flights (or none lost at weak levels) the unbounded optimum runs away to a
+    # level far below the noise, which means "no level-driven losses": an ideal receiver
+    lo_t, hi_t = noise_bin_db + TRACK_LEVEL_ABOVE_NOISE_DB[0], noise_bin_db + TRACK_LEVEL_ABOVE_NOISE_DB[1]
+    x0 = [float(np.clip(np.median(x), lo_t, hi_t)), math.log(5.0)]
+    res = minimize(nll, x0=x0, method="L-BFGS-B",
+                   bounds=[(lo_t, hi_t), (math.log(TRACK_WIDTH_BOUNDS_DB[0]), math.log(TRACK_WIDTH_BOUNDS_DB[1]))])
     t, w = float(res.x[0]), float(math.exp(res.x[1]))
+    if t <= lo_t + 0.5:
+        return {"track_level_db": -200.0}
     spread = (w * math.pi / math.sqrt(3.0)) ** 2 - sigma_res ** 2
     w_true = math.sqrt(max(spread, 1.0)) * math.sqrt(3.0) / math.pi
     return {"track_level_db": round(t, 3), "track_width_db": round(max(w_true, 0.5), 3), "track_hold_s": 0.3}
@@ -341,8 +367,9 @@ def _fluct(flights, air, quality_and_power) -> float:
     return float(np.nanmedian(vals))
 
 
-def _fit_tracking_by_replay(light, light_air, prof, seed, say) -> dict:
+def _fit_tracking_by_replay(light, light_air, prof, seed, say, noise_bin_db: float) -> dict:
     target_lost = float(np.mean(np.concatenate([(f.quality_db < LOST_QUALITY_DB)[a] for f, a in zip(light, light_air)])))
+    lo_t, hi_t = noise_bin_db + TRACK_LEVEL_ABOVE_NOISE_DB[0], noise_bin_db + TRACK_LEVEL_ABOVE_NOISE_DB[1]
     target_fl = _fluct(light, light_air, [(f.quality_db, f.power_db) for f in light])
     best = None
     for width in TRACK_WIDTHS_DB:
@@ -354,12 +381,13 @@ def _fit_tracking_by_replay(light, light_air, prof, seed, say) -> dict:
             return lost, sims
 
         t0 = prof["receiver"]["track_level_db"]
-        t1 = t0 - 3.0
+        t1 = max(t0 - 3.0, lo_t)
         (l0, _), (l1, sims) = run(t0), run(t1)
         for _ in range(3):
             if abs(l1 - target_lost) < 0.005 or l1 == l0:
                 break
-            t0, t1 = t1, float(np.clip(t1 + (target_lost - l1) * (t1 - t0) / (l1 - l0), t1 - 10.0, t1 + 10.0))
+            step = float(np.clip(t1 + (target_lost - l1) * (t1 - t0) / (l1 - l0), t1 - 10.0, t1 + 10.0))
+            t0, t1 = t1, float(np.clip(step, lo_t, hi_t))
             l0, (l1, sims) = l1, run(t1)
         fl = _fluct(light, light_air, [(s["quality_db"], s["power_db"]) for s in sims])
         err = abs(fl - target_fl) + 20.0 * abs(l1 - target_lost)
@@ -368,6 +396,26 @@ def _fit_tracking_by_replay(light, light_air, prof, seed, say) -> dict:
         if best is None or err < best[0]:
             best = (err, width, t1)
     return _update(prof, receiver={"track_width_db": best[1], "track_level_db": round(best[2], 3)})
+
+
+def _fit_overhead(light, light_air, prof, seed) -> dict:
+    """The extra off-lock probability near overhead, per elevation node: with ``r`` the real and
+    ``s`` the simulated lost fraction of the node's rows, ``p = (r - s) / (1 - s)`` makes
+    ``(1 - s)(1 - p) = 1 - r`` (nodes with too few rows take their lower neighbour's value)."""
+    sims = _replay(light, prof, seed + 1300)
+    el = np.concatenate([f.geometry()["elevation_deg"][a] for f, a in zip(light, light_air)])
+    lost_r = np.concatenate([(f.quality_db < LOST_QUALITY_DB)[a] for f, a in zip(light, light_air)])
+    lost_s = np.concatenate([(s["quality_db"] < LOST_QUALITY_DB)[a] for s, a in zip(sims, light_air)])
+    nodes = np.asarray(OVERHEAD_NODES_DEG)
+    width = nodes[1] - nodes[0]
+    values, last = [], 0.0
+    for c in nodes:
+        sel = np.abs(el - c) <= width / 2
+        if sel.sum() >= OVERHEAD_MIN_ROWS:
+            r, sm = float(lost_r[sel].mean()), float(lost_s[sel].mean())
+            last = float(np.clip((r - sm) / max(1.0 - sm, 1e-3), 0.0, 0.95)) if c > nodes[0] else 0.0
+        values.append(round(last, 3))
+    return {"overhead_elevation_deg": list(OVERHEAD_NODES_DEG), "overhead_unlock": values}
 
 
 def _runs(mask: np.ndarray) -> np.ndarray:

@@ -221,7 +221,7 @@ def body_to_enu_matrix(roll_deg, pitch_deg, yaw_deg) -> np.ndarray:
     return enu
 
 
-def ray_angles_in_body(ray_enu, roll_deg, pitch_deg, yaw_deg, axis: str = "down"):
+def ray_angles_in_body(ray_enu, roll_deg, pitch_deg, yaw_deg, axis: str = "down", *, rot=None):
     """Polar angle and azimuth (degrees) of ENU ray directions in a vehicle-mounted antenna's frame.
 
     Parameters
@@ -232,6 +232,9 @@ def ray_angles_in_body(ray_enu, roll_deg, pitch_deg, yaw_deg, axis: str = "down"
         Vehicle attitude.
     axis : {"down", "up"}
         Which body direction the antenna's polar axis (theta = 0) points to.
+    rot : numpy.ndarray, optional
+        ``body_to_enu_matrix(roll_deg, pitch_deg, yaw_deg)``, when the caller already has it
+        (the attitude arguments are then not read again).
 
     Returns
     -------
@@ -242,7 +245,8 @@ def ray_angles_in_body(ray_enu, roll_deg, pitch_deg, yaw_deg, axis: str = "down"
     if axis not in ("down", "up"):
         raise ConfigError(f"antenna axis={axis!r}: must be 'down' or 'up'")
     v = np.asarray(ray_enu, dtype=np.float64)
-    rot = body_to_enu_matrix(roll_deg, pitch_deg, yaw_deg)
+    if rot is None:
+        rot = body_to_enu_matrix(roll_deg, pitch_deg, yaw_deg)
     # body = R^T @ enu
     body = np.einsum("...ji,...j->...i", rot, v)
     norm = np.linalg.norm(body, axis=-1)

@@ -23,18 +23,28 @@ from .dropout import DropoutProcess
 from .errors import ConfigError, InputError
 from .estimator import REF_POWER_DB, estimate, iq_noise_to_bin_db, snr_chip_db
 from .fading import RicianFading
-from .geometry import Pose, PoseTrack, interpolate_pose, ray_angles_in_body
+from .geometry import Pose, PoseTrack, body_to_enu_matrix, ray_angles_in_body
 from .profile import Profile, load_profile
-from .propagation import (fresnel_reflection, free_space_gain_db, roughness_factor, two_ray_geometry,
-                          wavelength_m)
+from .propagation import (
+    free_space_gain_db,
+    fresnel_reflection,
+    roughness_factor,
+    two_ray_geometry,
+    wavelength_m,
+)
 from .shadowing import ShadowField
 
 __all__ = ["Link", "LinkState", "BOLTZMANN_DBM_HZ"]
 
 BOLTZMANN_DBM_HZ = 10.0 * math.log10(1.380649e-23) + 30.0  # dBm per hertz per kelvin
 GRID_STEP = 256  # samples between complex channel-gain points in apply_iq (fading resolution)
-COARSE_STEP = 8192  # samples between geometry evaluations in apply_iq
+COARSE_STEP = 8192  # samples between large-scale evaluations in apply_iq's exact mode
+GEOMETRY_STEP_S = 0.1  # pose time between large-scale evaluations in apply_iq's grid mode (1 m at 10 m/s)
+DROPOUT_STEP = 8192  # samples between dropout-state evaluations in apply_iq (4 ms at 2 MS/s)
+FADING_STEP = 1024  # samples between fading evaluations in apply_iq (>= 17 per cycle at 113 Hz)
 JITTER_TABLE = 1 << 16  # noise-jitter values, one per sounder period (repeats after ~36 min)
+FADING_POINTS = 16  # fading gains averaged per sounder period in measure (>= 4 per Doppler cycle at 10 m/s)
+TRACK_BLOCK = 4096  # sounder periods of tracking draws generated at a time
 
 
 @dataclass(frozen=True)
@@ -95,13 +105,24 @@ class Link:
         Seeds the whole realisation (a seed reproduces it bit for bit).
     sounder : SounderConfig
         The waveform (sample rate and code length for both fidelities).
+    geometry_step_s : float
+        How ``apply_iq`` evaluates the large scale (geometry, patterns, ground, airframe,
+        shadowing, Doppler). 0 (exact): at every block's start, end and every ``COARSE_STEP``
+        samples, so the gain follows each block's poses. > 0 (grid): on a fixed grid of pose
+        time, each node evaluated once (dead-reckoned from the block's end pose if it lies past
+        it), which spreads the cost over the blocks, at the price of following a change of
+        velocity up to one step late; ``GEOMETRY_STEP_S`` is a sound choice (1 m at 10 m/s).
     """
 
-    def __init__(self, profile, tx_pose: Pose, rng: np.random.Generator, *, sounder: SounderConfig = SounderConfig()):
+    def __init__(self, profile, tx_pose: Pose, rng: np.random.Generator, *, sounder: SounderConfig = SounderConfig(),
+                 geometry_step_s: float = 0.0):
         if not isinstance(rng, np.random.Generator):
             raise ConfigError(f"Link: rng must be a numpy.random.Generator, got {type(rng).__name__}")
         if not isinstance(tx_pose, Pose):
             raise ConfigError(f"Link: tx_pose must be a channel.Pose, got {type(tx_pose).__name__}")
+        if not (isinstance(geometry_step_s, (int, float)) and 0.0 <= geometry_step_s <= 10.0):
+            raise ConfigError(f"Link: geometry_step_s={geometry_step_s!r} must be within [0, 10] s")
+        self.geometry_step_s = float(geometry_step_s)
         self.profile: Profile = load_profile(profile)
         self.tx_pose = tx_pose
         self.sounder = sounder
@@ -119,7 +140,9 @@ class Link:
         self._est_rng = est_rng
         self._track_rng = track_rng
         self._tracking = True
-        self._track_t: float | None = None
+        self._track_k: int | None = None
+        self._track_loss = 0.0
+        self._track_u = np.empty((3, 0))
         self.wavelength_m = wavelength_m(p.link.carrier_hz)
         if p.noise.enabled:
             bw = p.noise.bandwidth_hz or sounder.sample_rate_hz
@@ -135,6 +158,8 @@ class Link:
         self._iq_counter = np.uint64(0)
         self._iq_fading_cycles: float | None = None
         self._iq_los_cycles: float | None = None
+        self._nodes: dict[int, tuple] = {}  # geometry grid of apply_iq: node index -> large-scale values
+        self._az_tables: tuple | None = None
         # per-period noise-level jitter: a function of the period index, shared by both fidelities
         self._jitter_db = (p.noise.jitter_db * noise_rng.standard_normal(JITTER_TABLE)
                            if p.noise.jitter_db else None)
@@ -160,10 +185,13 @@ class Link:
             z = z if ant.tx_axis == "up" else -z
             return np.degrees(np.arccos(np.clip(z, -1.0, 1.0)))
 
+        rot = (body_to_enu_matrix(a["roll_deg"], a["pitch_deg"], a["yaw_deg"])
+               if ant.attitude or ant.airframe_azimuth_deg else None)  # built once, used by every ray
+
         def rx_theta(direction):  # direction from the RX towards where the wave comes from
             if ant.attitude:
                 th, _ = ray_angles_in_body(direction, a["roll_deg"], a["pitch_deg"], a["yaw_deg"],
-                                           axis="down" if ant.rx_axis == "down" else "up")
+                                           axis="down" if ant.rx_axis == "down" else "up", rot=rot)
                 return th
             z = direction[:, 2] / np.maximum(np.linalg.norm(direction, axis=-1), 1e-12)
             z = z if ant.rx_axis == "up" else -z
@@ -189,7 +217,7 @@ class Link:
         if ant.airframe_elevation_deg:
             airframe = np.interp(elev, ant.airframe_elevation_deg, ant.airframe_gain_db)
         if ant.airframe_azimuth_deg:
-            airframe = airframe + self._airframe_azimuth(-ray, elev, a)
+            airframe = airframe + self._airframe_azimuth(-ray, elev, a, rot)
         shadow = self.shadow(rx) if p.shadowing.sigma_db else np.zeros_like(dist)
         v_rel = np.stack([a["ve_mps"], a["vn_mps"], a["vu_mps"]], axis=-1) - self.tx_pose.velocity_mps
         unit = ray / np.maximum(dist, 1e-9)[:, None]
@@ -199,16 +227,26 @@ class Link:
                 "antenna_tx_db": g_tx, "antenna_rx_db": g_rx, "ground_db": ground, "airframe_db": airframe,
                 "shadowing_db": shadow, "doppler_hz": doppler, "max_doppler_hz": max_doppler}
 
-    def _airframe_azimuth(self, to_tx: np.ndarray, elev: np.ndarray, a: dict) -> np.ndarray:
+    def _airframe_azimuth(self, to_tx: np.ndarray, elev: np.ndarray, a: dict, rot=None) -> np.ndarray:
         """Airframe gain against the body azimuth of the TX, blended from low to high elevation."""
         ant = self.profile.antenna
-        _, phi = ray_angles_in_body(to_tx, a["roll_deg"], a["pitch_deg"], a["yaw_deg"])
-        nodes = np.r_[ant.airframe_azimuth_deg, ant.airframe_azimuth_deg[0] + 360.0]
-        low = np.interp(phi, nodes, np.r_[ant.airframe_azimuth_low_db, ant.airframe_azimuth_low_db[0]], period=360.0)
-        high = np.interp(phi, nodes, np.r_[ant.airframe_azimuth_high_db, ant.airframe_azimuth_high_db[0]], period=360.0)
+        _, phi = ray_angles_in_body(to_tx, a["roll_deg"], a["pitch_deg"], a["yaw_deg"], rot=rot)
+        nodes, low_t, high_t = self._azimuth_tables()
+        low = np.interp(phi, nodes, low_t, period=360.0)
+        high = np.interp(phi, nodes, high_t, period=360.0)
         lo, hi = ant.airframe_blend_deg
         w = np.clip((elev - lo) / (hi - lo), 0.0, 1.0)
         return (1.0 - w) * low + w * high
+
+    def _azimuth_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The airframe azimuth tables closed over 360 degrees (built once)."""
+        if self._az_tables is None:
+            ant = self.profile.antenna
+            az = np.asarray(ant.airframe_azimuth_deg)
+            self._az_tables = (np.append(az, az[0] + 360.0),
+                               np.append(ant.airframe_azimuth_low_db, ant.airframe_azimuth_low_db[0]),
+                               np.append(ant.airframe_azimuth_high_db, ant.airframe_azimuth_high_db[0]))
+        return self._az_tables
 
     def _turn_rates(self, a: dict[str, np.ndarray]) -> np.ndarray:
         t, yaw = a["t_s"], a["yaw_deg"]
@@ -232,8 +270,10 @@ class Link:
             for i in range(n):
                 cyc_end[i] = self.fading.advance(float(a["t_s"][i]), float(c["max_doppler_hz"][i]))
             span = c["max_doppler_hz"] * period_s
-            grid = cyc_end[:, None] - span[:, None] * np.linspace(1.0, 0.0, 4)[None, :]
-            fading_db = 10.0 * np.log10(np.maximum(np.mean(np.abs(self.fading.gains(grid)) ** 2, axis=1), 1e-12))
+            grid = cyc_end[:, None] - span[:, None] * np.linspace(1.0, 0.0, FADING_POINTS)[None, :]
+            # the correlator integrates the period coherently (its carrier loop removes the LOS
+            # Doppler only): the power of the period's mean gain, not the mean of its power
+            fading_db = 20.0 * np.log10(np.maximum(np.abs(np.mean(self.fading.gains(grid), axis=1)), 1e-6))
         turn = self._turn_rates(a)
         speed = np.hypot(a["ve_mps"], a["vn_mps"])
         dropped = np.array([self.dropout.dropped(float(t), float(s), float(r))
@@ -245,30 +285,65 @@ class Link:
                  signal_db=REF_POWER_DB + iq_gain)
         return c
 
-    def _track(self, t_s: np.ndarray, signal_db: np.ndarray) -> np.ndarray:
-        """The receiver's loop state per period (True: tracking), a level-driven two-state process.
+    def _track_draws(self, k_max: int) -> None:
+        """Extend the per-period draws of the tracking process up to period ``k_max``.
 
-        Every period the state is redrawn with probability ``dt / track_hold_s`` from
-        ``P(track) = 1 / (1 + exp(-(signal - track_level) / track_width))``: the marginal lock
-        fraction follows the level, with the persistence of a loop that has to reacquire.
+        They are drawn in period order, in blocks, from the realisation's generator, so period
+        ``k`` gets the same draws however the periods are visited (per period by ``measure``,
+        per IQ block by ``apply_iq``).
+        """
+        while self._track_u.shape[1] <= k_max:
+            self._track_u = np.concatenate([self._track_u, self._track_rng.uniform(size=(3, TRACK_BLOCK))], axis=1)
+
+    def _tracking_on(self) -> bool:
+        rx = self.profile.receiver
+        return rx.track_level_db > -200.0 or bool(rx.overhead_unlock)
+
+    def tracking_loss_db(self, period: np.ndarray, signal_db: np.ndarray, elevation_deg=None) -> np.ndarray:
+        """Loss of the correlation peak (dB, 0 while tracking) of sounder periods ``period``.
+
+        The receiver's loop state is a level-driven two-state process over sounder periods:
+        at each new period it is redrawn with probability ``dt / track_hold_s`` from
+        ``P(track) = 1 / (1 + exp(-(signal - track_level) / track_width))``; off lock the loops
+        still pull in part of the peak, a loss drawn evenly up to ``track_depth_db`` per period.
+        ``period`` must not decrease across calls; a period seen before keeps its state (the
+        level of its first visit decides). Near overhead (``overhead_elevation_deg``, from the
+        real flights: the receiver loses lock there with the signal well above its level),
+        ``P(track)`` is further multiplied by ``1 - overhead_unlock(elevation)``. Both fidelities
+        read this one process.
         """
         rx = self.profile.receiver
-        if rx.track_level_db <= -200.0:
-            return np.ones(t_s.size, dtype=bool)
-        p_track = 1.0 / (1.0 + np.exp(-(signal_db - rx.track_level_db) / rx.track_width_db))
-        u_redraw = self._track_rng.uniform(size=t_s.size)
-        u_state = self._track_rng.uniform(size=t_s.size)
-        out = np.empty(t_s.size, dtype=bool)
-        state = self._tracking
-        last = self._track_t
-        for i in range(t_s.size):
-            dt = self.sounder.period_s if last is None else max(float(t_s[i]) - last, 0.0)
-            last = float(t_s[i])
-            if rx.track_hold_s <= 0.0 or u_redraw[i] < dt / rx.track_hold_s:
-                state = bool(u_state[i] < p_track[i])
-            out[i] = state
-        self._tracking, self._track_t = state, last
+        period = np.asarray(period, dtype=np.int64)
+        out = np.zeros(period.size)
+        if not self._tracking_on() or period.size == 0:
+            return out
+        self._track_draws(int(period.max()))
+        if rx.track_level_db > -200.0:
+            p_track = 1.0 / (1.0 + np.exp(-(np.asarray(signal_db, dtype=np.float64) - rx.track_level_db)
+                                          / rx.track_width_db))
+        else:
+            p_track = np.ones(period.size)
+        if rx.overhead_unlock and elevation_deg is not None:
+            p_track = p_track * (1.0 - np.interp(np.asarray(elevation_deg, dtype=np.float64), rx.overhead_elevation_deg,
+                                                 rx.overhead_unlock, left=0.0))
+        u = self._track_u
+        state, last, loss = self._tracking, self._track_k, self._track_loss
+        for i in range(period.size):
+            k = int(period[i])
+            if last is None or k > last:
+                steps = 1 if last is None else k - last
+                dt = steps * self.sounder.period_s
+                if rx.track_hold_s <= 0.0 or u[0, k] < dt / rx.track_hold_s:
+                    state = bool(u[1, k] < p_track[i])
+                loss = 0.0 if state else rx.track_depth_db * float(u[2, k])
+                last = k
+            out[i] = loss
+        self._tracking, self._track_k, self._track_loss = state, last, loss
         return out
+
+    def period_index(self, t_s) -> np.ndarray:
+        """Index of the sounder period holding stream time ``t_s``."""
+        return np.floor(np.asarray(t_s, dtype=np.float64) / self.sounder.period_s).astype(np.int64)
 
     def noise_jitter_db(self, t_s) -> np.ndarray:
         """The noise-level jitter (dB) of the sounder periods containing times ``t_s``."""
@@ -297,10 +372,10 @@ class Link:
             raise InputError("Link.measure_many: no poses")
         c = self._evaluate(a, period_s=self.sounder.period_s)
         noise = self.noise_bin_db + self.noise_jitter_db(a["t_s"] - 0.5 * self.sounder.period_s)
-        off = ~self._track(a["t_s"], c["signal_db"])
-        # off lock the loops still pull in part of the peak: a loss spread evenly up to the depth
-        depth = self.profile.receiver.track_depth_db * self._track_rng.uniform(size=off.size)
-        seen = c["signal_db"] - np.where(off, depth, 0.0)
+        # the period ending at each pose: the same index the IQ path gives its samples
+        # the loops follow the large-scale level (fading excluded), like apply_iq's
+        seen = c["signal_db"] - self.tracking_loss_db(self.period_index(a["t_s"] - 0.5 * self.sounder.period_s),
+                                                      c["signal_db"] - c["fading_db"], c["elevation_deg"])
         power, quality = estimate(seen, noise, self._est_rng, self.sounder.n_chips)
         return {"t_s": a["t_s"], "power_db": power, "quality_db": quality,
                 "snr_db": snr_chip_db(c["signal_db"], self.noise_bin_db, self.sounder),
@@ -357,47 +432,120 @@ class Link:
     def iq_gains(self, n: int, rx_pose_start: Pose, rx_pose_end: Pose) -> dict[str, np.ndarray]:
         """The complex gain grid (every ``GRID_STEP`` samples) ``apply_iq`` uses for an ``n``-sample block.
 
-        Generating it is the realisation's job; applying it is the kernel's. Geometry, shadowing
-        and dropouts are evaluated every ``COARSE_STEP`` samples and interpolated in dB; the
-        fading and the LOS Doppler phase are evaluated on the fine grid, both continuous across
-        blocks; the kernel adds the realisation's fixed carrier offset.
+        Generating it is the realisation's job; applying it is the kernel's. The large-scale part
+        (geometry, patterns, ground, airframe, shadowing, Doppler) is evaluated on a fixed time
+        grid, every ``GEOMETRY_STEP_S`` of pose time, and interpolated in dB; a node is evaluated
+        once, when a block first reaches it (a node past the block's end is dead-reckoned from
+        the end pose with its velocity), so its cost is spread over the blocks. Dropouts are
+        evaluated every ``DROPOUT_STEP`` samples, the loss of lock per sounder period, the
+        fading every ``FADING_STEP`` samples (interpolated); the LOS Doppler phase on the fine
+        grid. All of it continues across blocks; the kernel adds the fixed carrier offset.
         """
         k = -(-n // GRID_STEP) + 1
         idx = np.minimum(np.arange(k) * GRID_STEP, n).astype(np.float64)
-        coarse = np.unique(np.concatenate([np.arange(0, n, COARSE_STEP), [n]])).astype(np.float64)
-        t0, t1 = rx_pose_start.t_s, rx_pose_end.t_s
-        w = coarse / n
-        a = {"t_s": t0 + w * (t1 - t0)}
-        for f in PoseTrack.FIELDS:
-            v0, v1 = getattr(rx_pose_start, f), getattr(rx_pose_end, f)
-            if f == "yaw_deg":
-                v1 = v0 + ((v1 - v0 + 180.0) % 360.0 - 180.0)
-            a[f] = v0 + w * (v1 - v0)
-        c = self._large_scale(a)
-        turn = self._turn_rates(a)
-        speed = np.hypot(a["ve_mps"], a["vn_mps"])
+        t0, t1 = float(rx_pose_start.t_s), float(rx_pose_end.t_s)
+        span = t1 - t0
+        t_fine = t0 + (idx / n) * span
         p = self.profile
-        dropped = np.array([self.dropout.dropped(float(t), float(s), float(r))
-                            for t, s, r in zip(a["t_s"], speed, turn)], dtype=bool)
-        amp_db = (p.link.tx_power_dbm + self.tx_level_db + p.link.iq_scale_db + c["free_space_db"] + c["antenna_tx_db"]
-                  + c["antenna_rx_db"] + c["ground_db"] + c["airframe_db"] + c["shadowing_db"]
-                  - np.where(dropped, p.dropout.depth_db, 0.0))
-        g = 10.0 ** (np.interp(idx, coarse, amp_db) / 20.0) + 0j
+        if self.geometry_step_s > 0.0:
+            nodes = self._geometry_nodes(t0, t1, rx_pose_start, rx_pose_end)
+        else:
+            nodes = self._block_nodes(n, t0, t1, rx_pose_start, rx_pose_end)
+        nt = nodes["t_s"]
+        amp_db = np.interp(t_fine, nt, nodes["amp_db"])
+        # dropouts on a coarser grid, held over each step
+        if self.dropout.max_rate_hz > 0.0:
+            d_idx = np.arange(0, n, DROPOUT_STEP, dtype=np.float64)
+            d_t = t0 + (d_idx / n) * span
+            speed = np.interp(d_t, nt, nodes["speed_mps"])
+            turn = np.interp(d_t, nt, nodes["turn_dps"])
+            dropped_c = np.array([self.dropout.dropped(float(t), float(v), float(r))
+                                  for t, v, r in zip(d_t, speed, turn)], dtype=bool)
+            dropped = dropped_c[np.minimum((idx // DROPOUT_STEP).astype(np.int64), dropped_c.size - 1)]
+            amp_db = amp_db - np.where(dropped, p.dropout.depth_db, 0.0)
+        else:
+            dropped = np.zeros(k, dtype=bool)
+        if p.receiver.track_iq and self._tracking_on():
+            # the receiver's loss of lock, one state per sounder period of the block
+            per = self.period_index(t_fine)
+            uniq, first = np.unique(per, return_index=True)
+            elev = np.interp(t_fine[first], nt, nodes["elevation_deg"])
+            loss = self.tracking_loss_db(uniq, REF_POWER_DB + amp_db[first], elev)
+            amp_db = amp_db - loss[np.searchsorted(uniq, per)]
         dt = np.diff(idx) / self.sounder.sample_rate_hz
         # LOS Doppler: the phase of the integrated radial velocity, continuous across blocks
-        f_los = np.interp(idx, coarse, c["doppler_hz"])
+        f_los = np.interp(t_fine, nt, nodes["doppler_hz"])
         if self._iq_los_cycles is None:
             self._iq_los_cycles = 0.0
         los = self._iq_los_cycles + np.concatenate([[0.0], np.cumsum(0.5 * (f_los[1:] + f_los[:-1]) * dt)])
         self._iq_los_cycles = float(los[-1] % 1.0)
-        g = g * np.exp(2j * np.pi * (los % 1.0))
         if self.fading is not None:
-            f_max = np.interp(idx, coarse, c["max_doppler_hz"])
-            steps = 0.5 * (f_max[1:] + f_max[:-1]) * dt
+            f_idx = np.append(np.arange(0, n, FADING_STEP, dtype=np.float64), float(n))
+            f_max = np.interp(t0 + (f_idx / n) * span, nt, nodes["max_doppler_hz"])
+            steps = 0.5 * (f_max[1:] + f_max[:-1]) * (np.diff(f_idx) / self.sounder.sample_rate_hz)
             if self._iq_fading_cycles is None:  # as if at this Doppler since t = 0, like measure()
                 self._iq_fading_cycles = float(f_max[0] * t0)
             cycles = self._iq_fading_cycles + np.concatenate([[0.0], np.cumsum(steps)])
             self._iq_fading_cycles = float(cycles[-1])
-            g = g * self.fading.gains(cycles)
-        return {"re": np.ascontiguousarray(g.real), "im": np.ascontiguousarray(g.imag),
-                "doppler_hz": c["doppler_hz"], "dropped": dropped}
+            fad = self.fading
+            sc = (fad.cos_angles, fad.phases, fad.los_amplitude, fad.diffuse_amplitude)
+        else:
+            f_idx = cycles = np.empty(0)
+            sc = (np.empty(0), np.empty(0), 1.0, 0.0)
+        re, im = np.empty(k), np.empty(k)
+        _kernels.compose_gain_kernel(amp_db, los, idx, f_idx, cycles, *sc, re, im)
+        return {"re": re, "im": im,
+                "doppler_hz": f_los, "dropped": dropped}
+
+    @staticmethod
+    def _interpolated(tt: np.ndarray, t0: float, t1: float, start: Pose, end: Pose) -> dict[str, np.ndarray]:
+        """Poses at times ``tt`` between ``start`` and ``end`` (dead-reckoned outside them)."""
+        span = t1 - t0
+        a = {"t_s": tt}
+        w = np.clip((tt - t0) / span, 0.0, 1.0) if span > 0 else np.zeros_like(tt)
+        for f in PoseTrack.FIELDS:
+            v0, v1 = getattr(start, f), getattr(end, f)
+            if f == "yaw_deg":
+                v1 = v0 + ((v1 - v0 + 180.0) % 360.0 - 180.0)
+            a[f] = v0 + w * (v1 - v0)
+        for f, v in (("east_m", "ve_mps"), ("north_m", "vn_mps"), ("up_m", "vu_mps")):
+            a[f] = a[f] + np.where(tt < t0, (tt - t0) * getattr(start, v), 0.0) \
+                + np.where(tt > t1, (tt - t1) * getattr(end, v), 0.0)
+        return a
+
+    def _node_values(self, a: dict[str, np.ndarray]) -> np.ndarray:
+        """Rows ``(amp_db, doppler_hz, max_doppler_hz, speed_mps, turn_dps, elevation_deg)`` at poses ``a``."""
+        c = self._large_scale(a)
+        p = self.profile
+        amp = (p.link.tx_power_dbm + self.tx_level_db + p.link.iq_scale_db + c["free_space_db"]
+               + c["antenna_tx_db"] + c["antenna_rx_db"] + c["ground_db"] + c["airframe_db"] + c["shadowing_db"])
+        return np.stack([amp, c["doppler_hz"], c["max_doppler_hz"], np.hypot(a["ve_mps"], a["vn_mps"]),
+                         self._turn_rates(a), c["elevation_deg"]], axis=1)
+
+    @staticmethod
+    def _node_dict(t: np.ndarray, rows: np.ndarray) -> dict[str, np.ndarray]:
+        return {"t_s": t, "amp_db": rows[:, 0], "doppler_hz": rows[:, 1], "max_doppler_hz": rows[:, 2],
+                "speed_mps": rows[:, 3], "turn_dps": rows[:, 4], "elevation_deg": rows[:, 5]}
+
+    def _block_nodes(self, n: int, t0: float, t1: float, start: Pose, end: Pose) -> dict[str, np.ndarray]:
+        """Exact mode: the large scale at the block's start, end and every ``COARSE_STEP`` samples."""
+        coarse = np.append(np.arange(0, n, COARSE_STEP, dtype=np.float64), float(n))
+        tt = t0 + (coarse / n) * (t1 - t0)
+        return self._node_dict(tt, self._node_values(self._interpolated(tt, t0, t1, start, end)))
+
+    def _geometry_nodes(self, t0: float, t1: float, start: Pose, end: Pose) -> dict[str, np.ndarray]:
+        """Large-scale values at the grid nodes covering ``[t0, t1]`` (evaluated once, cached)."""
+        step = self.geometry_step_s
+        k0 = math.floor(t0 / step + 1e-9)
+        k1 = max(math.ceil(t1 / step - 1e-9), k0 + 1)
+        cache = self._nodes
+        missing = [k for k in range(k0, k1 + 1) if k not in cache]
+        if missing:
+            tt = np.array(missing, dtype=np.float64) * step
+            rows = self._node_values(self._interpolated(tt, t0, t1, start, end))
+            for i, kk in enumerate(missing):
+                cache[kk] = tuple(rows[i])
+            for kk in [kk for kk in cache if kk < k0 - 2]:  # keep the cache small
+                del cache[kk]
+        rows = np.array([cache[kk] for kk in range(k0, k1 + 1)])
+        return self._node_dict(np.arange(k0, k1 + 1, dtype=np.float64) * step, rows)

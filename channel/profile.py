@@ -149,6 +149,9 @@ class ReceiverModel:
     track_width_db: float = _p(3.0, 0.1, 50.0, "logistic width of the tracking-loss probability")
     track_hold_s: float = _p(0.3, 0.0, 100.0, "mean time the receiver stays in one tracking state")
     track_depth_db: float = _p(40.0, 0.0, 200.0, "largest loss of the correlation peak while the loops are off lock (uniform up to it)")
+    overhead_elevation_deg: tuple = _p((), doc="elevation nodes (rising) of the extra loss of lock near overhead")
+    overhead_unlock: tuple = _p((), doc="probability (0..1) that a period is off lock at the nodes whatever the level (0 below the first node, the last value above the last)")
+    track_iq: bool = _p(True, doc="apply the modelled loss of lock to the IQ as well, so a receiver without the testbed's loop behaviour reads what the testbed receiver reported; false when the IQ feeds a receiver that loses lock by itself")
 
 
 _SECTIONS: dict[str, type] = {
@@ -293,6 +296,15 @@ def profile_from_dict(data: dict, where: str = "<dict>") -> Profile:
     bl = ant.airframe_blend_deg
     if len(bl) != 2 or not bl[0] < bl[1]:
         raise ConfigError(f"{where}: [antenna] airframe_blend_deg must be two increasing elevations")
+    rx = prof.receiver
+    if len(rx.overhead_elevation_deg) != len(rx.overhead_unlock):
+        raise ConfigError(f"{where}: [receiver] overhead_unlock has {len(rx.overhead_unlock)} values but "
+                          f"overhead_elevation_deg has {len(rx.overhead_elevation_deg)}")
+    nodes = rx.overhead_elevation_deg
+    if any(b <= a for a, b in zip(nodes, nodes[1:])) or any(not -90 <= x <= 90 for x in nodes):
+        raise ConfigError(f"{where}: [receiver] overhead_elevation_deg must increase within [-90, 90]")
+    if any(not 0.0 <= v <= 1.0 for v in rx.overhead_unlock):
+        raise ConfigError(f"{where}: [receiver] overhead_unlock values must be within [0, 1]")
     lk = prof.link
     if len(lk.excess_distance_m) != len(lk.excess_loss_db):
         raise ConfigError(f"{where}: [link] excess_loss_db has {len(lk.excess_loss_db)} values but "

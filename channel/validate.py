@@ -4,7 +4,10 @@ Metrics (airborne rows only, ``alt_m >= MIN_ALT_M``; a row is *lost* when ``qual
 LOST_QUALITY_DB``, the sounder receiver's lock threshold):
 
 * median ``power_db`` per elevation bin (``ELEVATION_BIN_DEG``) and per 3-D distance bin
-  (``DISTANCE_BIN_M``), real vs simulated, and the RMSE over bins with enough rows in both;
+  (``DISTANCE_BIN_M``), real vs simulated, and the RMSE over bins with enough rows in both; over
+  all rows (``rmse_*_db``: a bin where the signal is lost half the time has its median between
+  the noise floor and the signal, so it jumps with the lost fraction) and over locked rows only
+  (``rmse_*_locked_db``: the signal level when there is one; the lost fraction is its own metric);
 * lost-signal fraction;
 * quality distribution: 10/50/90 % quantiles and the Kolmogorov-Smirnov distance;
 * 1-s power fluctuation: the median, over 1-s windows of locked rows, of the standard
@@ -59,7 +62,10 @@ def flight_metrics(t_s, power_db, quality_db, distance_m, elevation_deg, air) ->
     lost = q < LOST_QUALITY_DB
     el_med, el_cnt = binned_median(elevation_deg[air], p, ELEVATION_BIN_DEG)
     d_med, d_cnt = binned_median(distance_m[air], p, DISTANCE_BIN_M)
-    return {"rows": int(air.sum()), "lost_fraction": float(lost.mean()) if lost.size else float("nan"),
+    lk = ~lost
+    el_lk = binned_median(elevation_deg[air][lk], p[lk], ELEVATION_BIN_DEG)
+    d_lk = binned_median(distance_m[air][lk], p[lk], DISTANCE_BIN_M)
+    return {"elevation_bins_locked": el_lk, "distance_bins_locked": d_lk, "rows": int(air.sum()), "lost_fraction": float(lost.mean()) if lost.size else float("nan"),
             "quality_q10_50_90": [float(v) for v in np.percentile(q, [10, 50, 90])] if q.size else [],
             "fluctuation_1s_db": fluctuation_1s_db(t, p, ~lost), "median_power_db": float(np.median(p)),
             "elevation_bins": (el_med, el_cnt), "distance_bins": (d_med, d_cnt), "_quality": q}
@@ -79,11 +85,15 @@ def compare(real: dict, sim: dict) -> dict:
     """Errors of a simulation against the real flight(s) (see the module docstring)."""
     rmse_el, el_rows = _rmse(real["elevation_bins"], sim["elevation_bins"], ELEVATION_BIN_DEG)
     rmse_d, d_rows = _rmse(real["distance_bins"], sim["distance_bins"], DISTANCE_BIN_M)
+    rmse_el_lk, el_lk_rows = _rmse(real["elevation_bins_locked"], sim["elevation_bins_locked"], ELEVATION_BIN_DEG)
+    rmse_d_lk, d_lk_rows = _rmse(real["distance_bins_locked"], sim["distance_bins_locked"], DISTANCE_BIN_M)
     ks = float(stats.ks_2samp(real["_quality"], sim["_quality"]).statistic) if real["_quality"].size and sim["_quality"].size else float("nan")
     return {
         "rows": real["rows"],
         "rmse_elevation_db": rmse_el,
         "rmse_distance_db": rmse_d,
+        "rmse_elevation_locked_db": rmse_el_lk,
+        "rmse_distance_locked_db": rmse_d_lk,
         "lost_fraction_real": real["lost_fraction"],
         "lost_fraction_sim": sim["lost_fraction"],
         "lost_fraction_error_pts": 100.0 * (sim["lost_fraction"] - real["lost_fraction"]),
@@ -97,6 +107,8 @@ def compare(real: dict, sim: dict) -> dict:
         "median_power_sim_db": sim["median_power_db"],
         "elevation_table": el_rows,
         "distance_table": d_rows,
+        "elevation_table_locked": el_lk_rows,
+        "distance_table_locked": d_lk_rows,
     }
 
 

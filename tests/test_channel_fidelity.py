@@ -56,12 +56,26 @@ def _flight(n_periods, period_s):
                  roll_deg=1.0, pitch_deg=-4.0, yaw_deg=90.0, ve_mps=5.0) for k in range(n_periods)]
 
 
+def _aerpaw_reading(cir: np.ndarray, gain_rx_db: float = 30.0) -> tuple[float, float]:
+    """AERPAW's estimator on a correlation vector: roll argmax|c| to index 2, then
+    ``20 log10|c1+c2+c3| - gain`` and ``... - 20 log10|mean(c[2000:3000])|``."""
+    r = np.roll(cir, 2 - int(np.argmax(np.abs(cir))))
+    peak_db = 20.0 * np.log10(abs(r[1] + r[2] + r[3]))
+    return peak_db - gain_rx_db, peak_db - 20.0 * np.log10(abs(r[2000:3000].mean()))
+
+
 @pytest.mark.parametrize("level_db,mode", [(0.0, "fast"), (-38.0, "fast"), (0.0, "aerpaw")])
 def test_iq_and_measurement_fidelity_agree(level_db, mode):
     """Same profile, same seed: median power within 0.5 dB, median quality within 1.5 dB and
-    quality distributions within a KS distance of 0.25 (160 periods; the 5 % critical value for
-    two samples of 160 is 0.15: the model's locked quality is a little narrower than the
+    quality distributions within a KS distance of 0.25 (160 periods, three realisations in the
+    weak case; the 5 % critical value for two samples of 160 is 0.15: the model's locked quality is a little narrower than the
     receivers' when fading moves the correlation sidelobes within a period).
+
+    ``Link.measure`` models AERPAW's estimator (argmax over all code phases), so the IQ side is
+    read the same way: the fast receiver's correlation vector (``return_cir``) goes through
+    AERPAW's formulas. The fast receiver's own numbers read the tracked code phase and, once it
+    has lost the signal, the nearest 30.5-Hz search bin, which sit up to a few dB lower in the
+    weak case, a receiver design difference, not a channel one.
 
     The weak case runs with the fast receiver only: AERPAW's flowgraph has no AGC, so its FLL and
     Costas loop gains scale with the signal amplitude and a weak signal with tens of hertz of
@@ -72,20 +86,31 @@ def test_iq_and_measurement_fidelity_agree(level_db, mode):
     cfg = sounder.SounderConfig()
     tx_pose = Pose(0.0, 0.0, 0.0, 1.5)
     poses = _flight(160, cfg.period_s)
-    meas_link = Link(prof, tx_pose, np.random.default_rng(11))
-    iq_link = Link(prof, tx_pose, np.random.default_rng(11))
-    m = meas_link.measure_many(poses)
-    tx = sounder.Transmitter(cfg)
-    rx = _receiver(mode)
-    got = []
-    start = Pose(0.0, 60.0, 20.0, 35.0, 1.0, -4.0, 90.0, 5.0)
-    for pose in poses:
-        got.append(iq_link.apply_iq(tx.generate(cfg.period_samples), start, pose))
-        start = pose
-    got = rx.process(np.concatenate(got))  # the channel streams per period; the receiver gets it at once
-    p_iq = np.array([g.power_db for g in got[2:]])
-    q_iq = np.array([g.quality_db for g in got[2:]])
-    p_m, q_m = m["power_db"][2:], m["quality_db"][2:]
+    p_iq, q_iq, p_m, q_m = [], [], [], []
+    # the weak case is noise-dominated (a power spread of ~8 dB per period): three realisations,
+    # pooled, bring the medians' sampling spread under the tolerance
+    for seed in ((11, 12, 13) if level_db < -20.0 else (11,)):
+        meas_link = Link(prof, tx_pose, np.random.default_rng(seed))
+        iq_link = Link(prof, tx_pose, np.random.default_rng(seed))
+        m = meas_link.measure_many(poses)
+        tx = sounder.Transmitter(cfg)
+        rx = sounder.Receiver(mode=mode, return_cir=True) if mode == "fast" else _receiver(mode)
+        got = []
+        start = Pose(0.0, 60.0, 20.0, 35.0, 1.0, -4.0, 90.0, 5.0)
+        for pose in poses:
+            got.append(iq_link.apply_iq(tx.generate(cfg.period_samples), start, pose))
+            start = pose
+        got = rx.process(np.concatenate(got))  # the channel streams per period; the receiver gets it at once
+        if mode == "fast":
+            pi, qi = np.array([_aerpaw_reading(g.cir) for g in got[2:]]).T
+        else:
+            pi = np.array([g.power_db for g in got[2:]])
+            qi = np.array([g.quality_db for g in got[2:]])
+        p_iq.append(pi)
+        q_iq.append(qi)
+        p_m.append(m["power_db"][2:])
+        q_m.append(m["quality_db"][2:])
+    p_iq, q_iq, p_m, q_m = (np.concatenate(v) for v in (p_iq, q_iq, p_m, q_m))
     assert abs(np.median(p_iq) - np.median(p_m)) < 0.5
     assert abs(np.median(q_iq) - np.median(q_m)) < 1.5
     assert stats.ks_2samp(q_iq, q_m).statistic < 0.25

@@ -88,9 +88,10 @@ def test_cli_profiles_show_and_errors(tmp_path, capsys):
 
 
 def test_fit_and_validate_commands(tmp_path, shared_data, capsys):
-    """A quick fit on two real flights (one censoring iteration) writes a loadable profile that
-    records its command, and validate reports per-flight and pooled metrics as JSON."""
-    flights = [str(shared_data / "afar2023" / "flights" / f"testbed_team{n}.csv") for n in ("328_loc1", "288_loc3")]
+    """A quick fit on two real flights (their first 5000 rows, one censoring iteration) writes a
+    loadable profile that records its command, and validate reports per-flight and pooled metrics
+    as JSON, with plots."""
+    flights = [str(_truncated(tmp_path, shared_data, f"testbed_team{n}", 5000)) for n in ("328_loc1", "328_loc2")]
     out = tmp_path / "fitted.toml"
     assert main(["fit", "--flights", *flights, "--out", str(out), "--iterations", "1"]) == 0
     from channel import load_profile
@@ -109,3 +110,29 @@ def test_fit_and_validate_commands(tmp_path, shared_data, capsys):
         assert np.isfinite(m[key])
     assert m["rmse_elevation_db"] < 10.0  # fitted on this flight: a loose sanity bound
     assert (plots / "testbed_team328_loc1.png").stat().st_size > 1000
+
+
+def _truncated(tmp_path, shared_data, name, rows):
+    src = shared_data / "afar2023" / "flights" / f"{name}.csv"
+    lines = src.read_text().splitlines()[: rows + 1]
+    return _write(tmp_path, [ln + "\n" for ln in lines[1:]], header=lines[0] + "\n",
+                  sidecar=json.loads(src.with_suffix(".json").read_text()), name=f"{name}.csv")
+
+
+def test_validate_leave_one_out_command(tmp_path, shared_data, capsys):
+    """`validate --loo` on two truncated real flights: each is replayed with a profile fitted on
+    the other, next to a free-space baseline fitted the same way; the JSON has both per flight,
+    pooled and as means, and the free-space baseline (no dropouts, no loss of lock, flights within
+    ~250 m) loses under 5 % of the rows while the real flights lose more."""
+    paths = [str(_truncated(tmp_path, shared_data, n, 4000)) for n in ("testbed_team328_loc1", "testbed_team328_loc2")]
+    assert main(["validate", "--loo", "--flights", *paths, "--iterations", "1", "--n-seeds", "1", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["mode"] == "leave-one-out" and set(res["flights"]) == {"testbed_team328_loc1", "testbed_team328_loc2"}
+    for part in (res, res["free_space"]):
+        for m in list(part["flights"].values()) + [part["overall"]]:
+            for key in ("rmse_elevation_db", "rmse_distance_db", "rmse_elevation_locked_db", "quality_ks",
+                        "lost_fraction_sim", "fluctuation_1s_real_db"):
+                assert np.isfinite(m[key]), key
+        assert np.isfinite(part["summary"]["mean_rmse_elevation_db"])
+    assert res["free_space"]["overall"]["lost_fraction_sim"] < 0.05 < res["overall"]["lost_fraction_real"]
+    assert set(res["fits"]) == set(res["flights"])

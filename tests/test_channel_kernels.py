@@ -133,3 +133,34 @@ def test_kernel_chunked_equals_one_shot(rng, cuts):
                                 sigma, seed, start, clip))
         start = stop
     np.testing.assert_allclose(np.concatenate(parts), one, atol=1e-5)
+
+
+def ref_compose(amp_db, los_cycles, idx, f_idx, f_cycles, cos_angles, phases, los_amp, diffuse_amp):
+    """The gain grid of compose_gain_kernel, the obvious way (numpy interp of the fading)."""
+    g = 10.0 ** (amp_db / 20.0) * np.exp(2j * np.pi * los_cycles)
+    if f_idx.size:
+        arg = 2.0 * np.pi * f_cycles[:, None] * cos_angles[None, :] + phases[None, :]
+        h = los_amp + diffuse_amp * np.exp(1j * arg).sum(axis=1)
+        if f_idx.size == 1:
+            hh = np.full(idx.size, h[0])
+        else:
+            hh = np.interp(idx, f_idx, h.real) + 1j * np.interp(idx, f_idx, h.imag)
+        g = g * hh
+    return g
+
+
+@pytest.mark.parametrize("n_points,n_fading", [(257, 65), (2, 2), (1, 1), (65, 0), (300, 3)])
+def test_compose_gain_kernel_equals_reference(rng, n_points, n_fading):
+    """Random gains, phases and scatterers; edge cases: one point, no fading, a single fading node
+    (tolerance 1e-9 relative: only the summation order differs)."""
+    n = 256 * max(n_points - 1, 1)
+    idx = np.minimum(np.arange(n_points) * 256, n).astype(np.float64)
+    amp = rng.uniform(-80.0, 20.0, n_points)
+    los = np.cumsum(rng.uniform(0.0, 0.3, n_points)) + 5.0
+    f_idx = (np.linspace(0.0, float(n), n_fading) if n_fading > 1 else np.zeros(n_fading))
+    f_cyc = np.sort(rng.uniform(0.0, 40.0, n_fading))
+    cos_a, ph = np.cos(rng.uniform(0, 2 * np.pi, 16)), rng.uniform(0, 2 * np.pi, 16)
+    re, im = np.empty(n_points), np.empty(n_points)
+    K.compose_gain_kernel(amp, los, idx, f_idx, f_cyc, cos_a, ph, 0.95, 0.08, re, im)
+    want = ref_compose(amp, los, idx, f_idx, f_cyc, cos_a, ph, 0.95, 0.08)
+    np.testing.assert_allclose(re + 1j * im, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())

@@ -88,3 +88,56 @@ def test_thermal_noise_is_ktb_plus_nf():
     assert link.iq_noise_db == pytest.approx(expected, abs=0.02)
     y = link.apply_iq(np.zeros(200_000, np.complex64), Pose(0, 1e4, 0, 1), Pose(0.1, 1e4, 0, 1))
     assert 10 * np.log10(np.mean(np.abs(y) ** 2)) == pytest.approx(expected, abs=0.05)  # 2e5 samples: +-0.02 dB
+
+
+def test_loss_of_lock_is_one_process_for_both_fidelities():
+    """The receiver's loss-of-lock state is a function of the sounder period: visiting the periods
+    one by one (like measure) or a block at a time (like apply_iq) gives the same losses, and
+    the IQ path applies them (track_iq) or not."""
+    prof = load_profile("testbed").replace(receiver={"track_level_db": 5.0, "track_width_db": 3.0})
+    levels = np.linspace(-10.0, 20.0, 300)
+    periods = np.arange(300)
+    one = Link(prof, ROVER, np.random.default_rng(4)).tracking_loss_db(periods, levels)
+    link = Link(prof, ROVER, np.random.default_rng(4))
+    parts = [link.tracking_loss_db(periods[a:a + 7], levels[a:a + 7]) for a in range(0, 300, 7)]
+    np.testing.assert_array_equal(np.concatenate(parts), one)
+    off = one > 0
+    assert off[:100].mean() > off[-100:].mean() + 0.3  # weak signal: off lock more often
+    assert np.all(one <= prof.receiver.track_depth_db)
+    # the IQ path: on a steady link (nothing else random), loss of lock is the only attenuation
+    pose0 = Pose(0.0, 60.0, 0.0, 30.0)
+    quiet = {"noise": {"enabled": False}, "fading": {"enabled": False}, "shadowing": {"sigma_db": 0.0},
+             "dropout": {"rate_hz": 0.0, "rate_per_mps": 0.0}, "link": {"tx_level_sigma_db": 0.0}}
+    level = Link(prof.replace(**quiet), ROVER, np.random.default_rng(5)).state(pose0).signal_db
+    prof_on = prof.replace(**quiet, receiver={"track_level_db": level, "track_width_db": 1.0, "track_hold_s": 0.1})
+    prof_off = prof_on.replace(receiver={"track_iq": False})
+    x = np.ones(65520 * 40, dtype=np.complex64)
+    y_on = Link(prof_on, ROVER, np.random.default_rng(5)).apply_iq(x, pose0, pose0.at(x.size / 2e6))
+    y_off = Link(prof_off, ROVER, np.random.default_rng(5)).apply_iq(x, pose0, pose0.at(x.size / 2e6))
+    ratio_db = 20 * np.log10(np.abs(y_on[1::4096]) / np.abs(y_off[1::4096]))
+    assert ratio_db.max() < 1e-6 and 0.2 < np.mean(ratio_db < -0.5) < 0.8, ratio_db
+
+
+def test_geometry_grid_mode_follows_the_exact_mode():
+    """apply_iq with the geometry on a 0.1-s grid against the exact (per-block) evaluation, for a
+    UAV flying straight at 8 m/s with every random part off: the gains agree within 0.05 dB
+    (median) and 1 dB (worst sample: the two-ray interference moves fastest), chunked or not;
+    a bad step is refused."""
+    from channel.link import GEOMETRY_STEP_S
+
+    quiet = {"noise": {"enabled": False}, "fading": {"enabled": False}, "shadowing": {"sigma_db": 0.0},
+             "dropout": {"rate_hz": 0.0, "rate_per_mps": 0.0}, "link": {"tx_level_sigma_db": 0.0},
+             "receiver": {"track_level_db": -200.0}}
+    prof = load_profile("testbed").replace(**quiet)
+    x = np.ones(16 * 65536, dtype=np.complex64)
+    start = Pose(0.0, 40.0, 10.0, 30.0, 1.0, -3.0, 80.0, ve_mps=8.0, vn_mps=1.0)
+    out = {}
+    for step in (0.0, GEOMETRY_STEP_S):
+        link = Link(prof, ROVER, np.random.default_rng(3), geometry_step_s=step)
+        parts = [link.apply_iq(x[a:a + 65536], start.at(a / 2e6), start.at((a + 65536) / 2e6))
+                 for a in range(0, x.size, 65536)]
+        out[step] = 20 * np.log10(np.abs(np.concatenate(parts)))
+    diff = np.abs(out[GEOMETRY_STEP_S] - out[0.0])
+    assert np.median(diff) < 0.05 and diff.max() < 1.0, (np.median(diff), diff.max())
+    with pytest.raises(ConfigError, match="geometry_step_s"):
+        Link(prof, ROVER, np.random.default_rng(3), geometry_step_s=-1.0)

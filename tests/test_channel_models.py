@@ -11,7 +11,13 @@ from channel.antenna import PATTERN_TABLE, derive_pattern_table, pattern_gain_db
 from channel.dropout import DropoutProcess
 from channel.errors import ConfigError
 from channel.fading import RicianFading
-from channel.propagation import free_space_gain_db, fresnel_reflection, roughness_factor, two_ray_geometry, wavelength_m
+from channel.propagation import (
+    free_space_gain_db,
+    fresnel_reflection,
+    roughness_factor,
+    two_ray_geometry,
+    wavelength_m,
+)
 from channel.shadowing import ShadowField
 
 

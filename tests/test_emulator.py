@@ -14,11 +14,17 @@ import pytest
 import zmq
 
 from channel import Pose, load_profile
-from channel.emulator import Emulator, EmulatorConfig, RxSpec, TxSpec, main as emulator_main, parse_endpoint_spec
+from channel.emulator import (
+    Emulator,
+    EmulatorConfig,
+    RxSpec,
+    TxSpec,
+    parse_endpoint_spec,
+)
+from channel.emulator import main as emulator_main
 from channel.emulator_poses import MAX_POSE_BYTES, parse_pose_message, pose_message
 from channel.errors import ConfigError, InputError
 from channel.propagation import free_space_gain_db
-from sounder import Receiver, SounderConfig, Transmitter
 from vusrp.endpoint import EndpointOptions, StreamReceiver, StreamSender
 
 pytestmark = pytest.mark.timeout(120)
