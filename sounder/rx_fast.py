@@ -581,7 +581,6 @@ class FastReceiver:
 
     def _unlocked_measurement(self, block: int, spec: np.ndarray, power_sum: float) -> Measurement:
         """AERPAW's reading of an unlocked period: the argmax over code phases at the current bin."""
-        n = self._n
         bin_ = int(np.clip(self._centre_bin, self._bins[0], self._bins[-1]))
         corr = scipy.fft.ifft(np.roll(spec, -bin_) * self._chips_spec)
         arg = int(np.argmax(np.abs(corr)))

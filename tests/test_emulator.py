@@ -192,8 +192,6 @@ def test_each_receiver_gets_the_sum_of_its_links(tmp_path, rng):
     xs = [(rng.standard_normal(n) + 1j * rng.standard_normal(n)).astype(np.complex64) * 0.1 for _ in range(2)]
     outs = _through(config, xs)
     # the same realisations applied directly, block by block (the emulator's block size)
-    ref = Emulator.__new__(Emulator)
-    ref_links = Emulator(config).links if False else None  # noqa: F841 - documented below
     from channel.link import Link
 
     prof = config.profile
@@ -212,7 +210,6 @@ def test_each_receiver_gets_the_sum_of_its_links(tmp_path, rng):
     stats = json.loads((tmp_path / "stats.json").read_text())
     assert stats["finished"] and all(r["dropped_samples"] == 0 for r in stats["rx"].values())
     assert all(t["samples"] == n and t["lost_samples"] == 0 for t in stats["tx"].values())
-    del ref
 
 
 def test_lockstep_is_deterministic_for_a_seed(tmp_path, rng):

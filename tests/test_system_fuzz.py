@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import json
 import math
-import struct
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -21,7 +19,7 @@ import zmq
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from vusrp.endpoint import EndpointOptions, StreamReceiver, StreamSender
+from vusrp.endpoint import EndpointOptions, StreamReceiver
 from vusrp.errors import FrameError
 from vusrp.wire import HEADER, HEADER_SIZE, MAGIC, Flag, Format, FrameHeader, Kind, decode_frame
 

@@ -87,7 +87,11 @@ def test_lockstep_runs_are_byte_identical_across_processes(tmp_path):
         if r["type"] == "uav_done":
             assert r["samples"] == 2_000_000 and r["lost_samples"] == 0
     stats = read_json(outs[0] / "channel-stats.json")
-    assert all(x["dropped_samples"] == 0 for x in stats["rx"].values())
+    # The emulator delivers in order; once a receiver has taken its 2 s and exited, the emulator
+    # detaches it and counts what it then drops (the transmitters run a little longer). So any
+    # drop must come after every sample the receiver asked for had been delivered.
+    for x in stats["rx"].values():
+        assert x["dropped_samples"] == 0 or x["samples"] >= 2_000_000, x
     assert all(x["lost_samples"] == 0 for x in stats["tx"].values())
     # (another seed gives other samples: tests/test_emulator.py::test_lockstep_is_deterministic_for_a_seed)
 
