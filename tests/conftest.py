@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import socket
 from pathlib import Path
 
@@ -11,7 +12,8 @@ import pytest
 __all__: list[str] = []
 
 REPO = Path(__file__).resolve().parent.parent
-SHARED_DATA = REPO.parent / "shared" / "data"
+# the shared reference data beside the checkout, or where FOXHUNT_SHARED_DATA says
+SHARED_DATA = Path(os.environ.get("FOXHUNT_SHARED_DATA", REPO.parent / "shared" / "data"))
 
 
 @pytest.fixture
