@@ -101,7 +101,6 @@ class ProcessChain:
         self.lost_samples = 0
         self._consumed = 0
         self._seq = 0
-        self._held: list[ChainMeasurement] = []
         self._closed = False
         self._addresses = NodeAddresses(transport)
         self._folder = Path(tempfile.mkdtemp(prefix="fh-m-")) if log_dir is None else None
@@ -162,7 +161,7 @@ class ProcessChain:
         need = (periods[-1][0] + 1) * self.sounder.period_samples
         t0 = time.perf_counter()
         waited_since = time.monotonic()
-        out, self._held = self._held, []
+        out: list[ChainMeasurement] = []
         while self._consumed < need:
             if self._meas.poll(500):
                 msg = self._read()
