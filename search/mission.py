@@ -324,6 +324,7 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
                              gain_rx_db=30.0 if gain_rx_db is None else gain_rx_db, transport=config.transport,
                              seconds=MissionContext.max_pre_takeoff_s + config.final_deadline_s + 1.0,
                              log_dir=None if config.log_dir is None else Path(config.log_dir))
+        vehicle = chain.vehicle   # the vehicle emulator runs in its own process
     else:
         chain = make_chain(config.fidelity, link, sounder, **chain_kwargs)
     try:

@@ -1,11 +1,13 @@
 """The IQ signal chain as separate OS processes, behind the mission's chain interface.
 
 ``foxhunt mission --processes`` flies the same mission as ``--fidelity iq``, but the rover's
-transmitter (``python -m search tx``), the channel emulator (``python -m channel serve``) and the
-UAV's receiver (``python -m search.nodes.rx``) each run as their own process, wired over ZeroMQ
+transmitter (``python -m search tx``), the channel emulator (``python -m channel serve``), the
+UAV's receiver (``python -m search.nodes.rx``) and the UAV's vehicle emulator
+(``python -m search.nodes.vehicle_server``) each run as their own process, wired over ZeroMQ
 (``ipc://`` sockets in a private folder, or loopback ``tcp://``). The mission process is the
-vehicle node and the strategy node: it flies the emulated UAV, sends each period's pose to the
-emulator, and takes the receiver's measurements back.
+strategy node: the strategy commands the vehicle node through the usual drone API
+(:class:`~search.nodes.vehicle_server.RemoteVehicle`), the vehicle node sends each period's pose
+to the emulator, and the receiver node sends its measurements back.
 
 Lockstep across processes: the emulator processes a period (``--block 65520``) only once the
 transmitter has delivered it and the vehicle's pose track covers its end; the receiver node
@@ -19,7 +21,6 @@ A node that exits early is a failure naming the node and the tail of its log.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -33,12 +34,12 @@ from pathlib import Path
 
 import zmq
 
-from channel.emulator_poses import pose_message
 from channel.geometry import Pose
 from sounder import SounderConfig
 
 from .chain import ChainMeasurement
 from .errors import ConfigError, SearchError
+from .nodes.vehicle_server import RemoteVehicle
 from .run_cli import NodeAddresses
 from .supervisor import log_tail
 
@@ -100,25 +101,24 @@ class ProcessChain:
         self.gaps: list[dict] = []
         self.lost_samples = 0
         self._consumed = 0
-        self._seq = 0
         self._closed = False
         self._addresses = NodeAddresses(transport)
         self._folder = Path(tempfile.mkdtemp(prefix="fh-m-")) if log_dir is None else None
         self.log_dir = Path(log_dir) if log_dir is not None else self._folder
         self.log_dir.mkdir(parents=True, exist_ok=True)
         addr = self._addresses
-        tx_addr, rx_addr, poses_addr, meas_addr = addr("tx"), addr("rx"), addr("poses"), addr("meas")
+        tx_addr, rx_addr, poses_addr, meas_addr, vehicle_addr = (addr(name) for name in
+                                                                   ("tx", "rx", "poses", "meas", "vehicle"))
         rate = repr(sounder.sample_rate_hz)
         self._ctx = zmq.Context()
         self._meas = self._ctx.socket(zmq.PULL)
         self._meas.linger = 0
         self._meas.setsockopt(zmq.MAXMSGSIZE, _MAX_MESSAGE_BYTES)
         self._meas.bind(meas_addr)
-        self._poses = self._ctx.socket(zmq.PUSH)
-        self._poses.linger = 2000
-        self._poses.connect(poses_addr)
         run_s = repr(float(seconds) + 2 * sounder.period_s)
         self._argv = {
+            "vehicle": [python, "-m", "search.nodes.vehicle_server", "--rep", vehicle_addr, "--push", poses_addr,
+                        "--name", _UAV, "--east", repr(uav_pose.east_m), "--north", repr(uav_pose.north_m)],
             "tx": [python, "-m", "search", "tx", "--device", f"type=zmq,addr={tx_addr},clock=lockstep",
                    "--seconds", repr(float(seconds) + 1.0), "--gold", "0", "--sample-rate", rate,
                    "--timeout", "3600"],
@@ -142,22 +142,16 @@ class ProcessChain:
                     self._procs[name] = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log,
                                                          stderr=subprocess.STDOUT, env=env,
                                                          start_new_session=True)
-            self._send_pose(Pose(0.0, uav_pose.east_m, uav_pose.north_m, uav_pose.up_m, uav_pose.roll_deg,
-                                 uav_pose.pitch_deg, uav_pose.yaw_deg))
+            self.vehicle = RemoteVehicle(vehicle_addr, sounder.period_samples, sounder.sample_rate_hz)
         except BaseException:
             self.close()
             raise
 
     # ---- the chain interface ------------------------------------------------------------------
     def process(self, periods: list[tuple[int, Pose, Pose]]) -> list[ChainMeasurement]:
-        """Send the periods' end poses; return the measurements the receiver emitted over them."""
+        """The measurements the receiver emitted over *periods* (the vehicle node sent their poses)."""
         if not periods:
             return []
-        n = self.sounder.period_samples
-        rate = self.sounder.sample_rate_hz
-        for period, _, pose_end in periods:
-            # stamped at the period's exact end in samples: the emulator's block boundary
-            self._send_pose(dataclasses.replace(pose_end, t_s=(period + 1) * n / rate))
         need = (periods[-1][0] + 1) * self.sounder.period_samples
         t0 = time.perf_counter()
         waited_since = time.monotonic()
@@ -200,10 +194,6 @@ class ProcessChain:
             self.gaps.append(msg)
             self.lost_samples += int(msg.get("lost_samples", 0))
 
-    def _send_pose(self, pose: Pose) -> None:
-        self._poses.send(pose_message(_UAV, pose, seq=self._seq))
-        self._seq += 1
-
     def _check_nodes(self) -> None:
         for name, proc in self._procs.items():
             rc = proc.poll()
@@ -217,10 +207,9 @@ class ProcessChain:
         if self._closed:
             return
         self._closed = True
-        try:
-            self._send_pose_final()
-        except zmq.ZMQError:
-            pass
+        vehicle = getattr(self, "vehicle", None)
+        if vehicle is not None:
+            vehicle.close()
         for proc in self._procs.values():
             if proc.poll() is None:
                 try:
@@ -238,15 +227,10 @@ class ProcessChain:
                     pass
                 proc.wait()
         self._meas.close(0)
-        self._poses.close(0)
         self._ctx.term()
         self._addresses.cleanup()
         if self._folder is not None:   # the logs' temporary folder (log_dir not given)
             shutil.rmtree(self._folder, ignore_errors=True)
-
-    def _send_pose_final(self) -> None:
-        # a final pose lets the emulator finish its last block instead of waiting for a vehicle
-        self._poses.send(pose_message(_UAV, Pose(1e9, 0.0, 0.0, 30.0), final=True, seq=self._seq), zmq.NOBLOCK)
 
     def __enter__(self) -> ProcessChain:
         return self
