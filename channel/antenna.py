@@ -21,7 +21,7 @@ import numpy as np
 
 from .errors import ConfigError, InputError
 
-__all__ = ["pattern_gain_db", "PATTERNS", "derive_pattern_table", "PATTERN_TABLE"]
+__all__ = ["PATTERNS", "PATTERN_TABLE", "derive_pattern_table", "pattern_gain_db", "pattern_table_columns"]
 
 PATTERN_TABLE = Path(__file__).resolve().parent / "data" / "antenna_patterns.csv"
 PATTERNS = ("isotropic", "dipole", "sa1400", "rmwb1")
@@ -37,6 +37,11 @@ def _table() -> dict[str, np.ndarray]:
     names = lines[0].split(",")
     values = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]], dtype=np.float64)
     return {name: values[:, i] for i, name in enumerate(names)}
+
+
+def pattern_table_columns() -> dict[str, np.ndarray]:
+    """The shipped pattern table: ``theta_deg`` (the polar-angle grid) and one gain column per pattern."""
+    return dict(_table())
 
 
 def pattern_gain_db(name: str, theta_deg) -> np.ndarray:

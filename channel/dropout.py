@@ -50,6 +50,8 @@ class DropoutProcess:
             return False
         if self._next_candidate is None:
             self._next_candidate = t_s + self._rng.exponential(1.0 / self.max_rate_hz)
+        elif t_s < self._next_candidate:  # no candidate to draw: the rate is not needed
+            return t_s < self._until
         p_accept = self.rate(speed_mps, turn_dps) / self.max_rate_hz
         while self._next_candidate <= t_s:
             start = self._next_candidate

@@ -18,7 +18,7 @@ import numpy as np
 from sounder.config import SounderConfig
 
 from . import _kernels
-from .antenna import pattern_gain_db
+from .antenna import pattern_gain_db, pattern_table_columns
 from .dropout import DropoutProcess
 from .errors import ConfigError, InputError
 from .estimator import REF_POWER_DB, estimate, iq_noise_to_bin_db, snr_chip_db
@@ -160,6 +160,8 @@ class Link:
         self._iq_los_cycles: float | None = None
         self._nodes: dict[int, tuple] = {}  # geometry grid of apply_iq: node index -> large-scale values
         self._az_tables: tuple | None = None
+        self._ls_args: tuple | None = None  # large_scale_kernel's parameters (built on first use)
+        self.use_kernels = True  # False: apply_iq's gain grid by the plain-numpy path (the reference)
         # per-period noise-level jitter: a function of the period index, shared by both fidelities
         self._jitter_db = (p.noise.jitter_db * noise_rng.standard_normal(JITTER_TABLE)
                            if p.noise.jitter_db else None)
@@ -417,7 +419,12 @@ class Link:
         dphase = 2.0 * math.pi * self.cfo_hz / fs  # the LOS Doppler phase is in the gain grid
         dmu = self.profile.impairments.clock_ppm * 1e-6
         n_seg = gain["re"].size - 1
-        if math.isfinite(self.iq_noise_db):
+        if math.isfinite(self.iq_noise_db) and self.use_kernels:
+            sigma = np.empty(n_seg)
+            jitter = self._jitter_db if self._jitter_db is not None else np.empty(0)
+            _kernels.noise_sigma_kernel(float(self._iq_counter), GRID_STEP, fs, self.sounder.period_s, jitter,
+                                        self.iq_noise_db, sigma)
+        elif math.isfinite(self.iq_noise_db):
             # the noise level of the sounder period holding each segment's first sample (stream time)
             first = float(self._iq_counter) + np.arange(n_seg) * GRID_STEP
             jitter = self.noise_jitter_db(first / fs)
@@ -441,6 +448,56 @@ class Link:
         fading every ``FADING_STEP`` samples (interpolated); the LOS Doppler phase on the fine
         grid. All of it continues across blocks; the kernel adds the fixed carrier offset.
         """
+        if not self.use_kernels:
+            return self._iq_gains_numpy(n, rx_pose_start, rx_pose_end)
+        t0, t1 = float(rx_pose_start.t_s), float(rx_pose_end.t_s)
+        p = self.profile
+        if self.geometry_step_s > 0.0:
+            nodes = self._geometry_nodes(t0, t1, rx_pose_start, rx_pose_end)
+        else:
+            nodes = self._block_nodes(n, t0, t1, rx_pose_start, rx_pose_end)
+        k = -(-n // GRID_STEP) + 1
+        m = -(-n // FADING_STEP) + 1 if self.fading is not None else 0
+        nd = -(-n // DROPOUT_STEP) if self.dropout.max_rate_hz > 0.0 else 0
+        buf = np.empty(8 * k + 2 * m + 3 * nd)  # one allocation, cut into the kernel's outputs
+        idx, t_fine, amp_db, f_los, los, first_elev, re, im = (buf[i * k:(i + 1) * k] for i in range(8))
+        f_idx, cycles = buf[8 * k:8 * k + m], buf[8 * k + m:8 * k + 2 * m]
+        d_t, d_speed, d_turn = (buf[8 * k + 2 * m + i * nd:8 * k + 2 * m + (i + 1) * nd] for i in range(3))
+        per, first = np.empty((2, k), dtype=np.int64)
+        los0 = 0.0 if self._iq_los_cycles is None else self._iq_los_cycles
+        fad0 = math.nan if self._iq_fading_cycles is None else self._iq_fading_cycles
+        n_per = _kernels.iq_grid_kernel(
+            n, t0, t1, GRID_STEP, FADING_STEP, DROPOUT_STEP, self.sounder.period_s, self.sounder.sample_rate_hz,
+            nodes["t_s"], nodes["amp_db"], nodes["doppler_hz"], nodes["max_doppler_hz"], nodes["speed_mps"],
+            nodes["turn_dps"], nodes["elevation_deg"], los0, fad0, idx, t_fine, amp_db, f_los, los, f_idx, cycles,
+            d_t, d_speed, d_turn, per, first, first_elev)
+        self._iq_los_cycles = float(los[-1] % 1.0)
+        if m:
+            self._iq_fading_cycles = float(cycles[-1])
+        dropped_c = np.array([self.dropout.dropped(t, v, r) for t, v, r in zip(d_t.tolist(), d_speed.tolist(),
+                                                                              d_turn.tolist())], dtype=np.bool_)
+        if p.receiver.track_iq and self._tracking_on():
+            # the receiver's loss of lock, one state per sounder period of the block
+            f = first[:n_per]
+            level = amp_db[f]
+            if nd:
+                level = level - np.where(dropped_c[np.minimum(f * GRID_STEP // DROPOUT_STEP, nd - 1)],
+                                         p.dropout.depth_db, 0.0)
+            loss = self.tracking_loss_db(per[f], REF_POWER_DB + level, first_elev[:n_per])
+        else:
+            loss = np.empty(0)
+        if self.fading is not None:
+            fad = self.fading
+            sc = (fad.cos_angles, fad.phases, fad.los_amplitude, fad.diffuse_amplitude)
+        else:
+            sc = (np.empty(0), np.empty(0), 1.0, 0.0)
+        dropped = np.empty(k, dtype=np.bool_)
+        _kernels.iq_finish_kernel(amp_db, idx, dropped_c, DROPOUT_STEP, float(p.dropout.depth_db), per, loss, los,
+                                  f_idx, cycles, *sc, re, im, dropped)
+        return {"re": re, "im": im, "doppler_hz": f_los, "dropped": dropped}
+
+    def _iq_gains_numpy(self, n: int, rx_pose_start: Pose, rx_pose_end: Pose) -> dict[str, np.ndarray]:
+        """``iq_gains`` by plain numpy (the reference of the kernel path, ``use_kernels = False``)."""
         k = -(-n // GRID_STEP) + 1
         idx = np.minimum(np.arange(k) * GRID_STEP, n).astype(np.float64)
         t0, t1 = float(rx_pose_start.t_s), float(rx_pose_end.t_s)
@@ -527,11 +584,56 @@ class Link:
         return {"t_s": t, "amp_db": rows[:, 0], "doppler_hz": rows[:, 1], "max_doppler_hz": rows[:, 2],
                 "speed_mps": rows[:, 3], "turn_dps": rows[:, 4], "elevation_deg": rows[:, 5]}
 
+    def _kernel_args(self) -> tuple:
+        """The realisation's large-scale parameters, flattened for ``large_scale_kernel`` (built once)."""
+        if self._ls_args is None:
+            p, ant, g = self.profile, self.profile.antenna, self.profile.ground
+            theta = np.asarray(pattern_table_columns()["theta_deg"], dtype=np.float64)
+
+            def pattern(name):
+                kind = {"isotropic": _kernels.PATTERN_ISOTROPIC, "dipole": _kernels.PATTERN_DIPOLE}.get(
+                    name, _kernels.PATTERN_TABLE)
+                table = pattern_gain_db(name, theta) if kind == _kernels.PATTERN_TABLE else np.zeros(theta.size)
+                return kind, np.ascontiguousarray(table, dtype=np.float64)
+
+            def arr(v):
+                return np.ascontiguousarray(v, dtype=np.float64)
+
+            tx_kind, tx_table = pattern(ant.tx_pattern)
+            rx_kind, rx_table = pattern(ant.rx_pattern)
+            eps = g.rel_permittivity - 1j * 60.0 * self.wavelength_m * g.conductivity_s_m
+            az, low, high = self._azimuth_tables() if ant.airframe_azimuth_deg else (np.empty(0),) * 3
+            blend_lo, blend_hi = ant.airframe_blend_deg
+            amp_offset = p.link.tx_power_dbm + self.tx_level_db + p.link.iq_scale_db
+            self._ls_args = (
+                arr(self.tx_pose.position_m), arr(self.tx_pose.velocity_mps), self.wavelength_m, amp_offset,
+                bool(p.link.free_space), float(p.link.distance_exponent),
+                arr(p.link.excess_distance_m), arr(p.link.excess_loss_db),
+                theta, tx_kind, tx_table, ant.tx_axis == "up", rx_kind, rx_table, ant.rx_axis == "up",
+                bool(ant.attitude), bool(g.enabled), float(g.ground_up_m), float(eps.real), float(eps.imag),
+                g.polarization == "vertical", float(g.roughness_m),
+                arr(ant.airframe_elevation_deg), arr(ant.airframe_gain_db), arr(az), arr(low), arr(high),
+                float(blend_lo), float(blend_hi),
+                float(p.shadowing.sigma_db), arr(self.shadow.wave_vectors), arr(self.shadow.phases),
+                float(self.shadow.scale), float(p.fading.min_doppler_hz))
+        return self._ls_args
+
+    def _node_rows(self, tt: np.ndarray, t0: float, t1: float, start: Pose, end: Pose) -> np.ndarray:
+        """``_node_values`` of the poses interpolated at ``tt``: the numba kernel, or the numpy path."""
+        if not self.use_kernels:
+            return self._node_values(self._interpolated(tt, t0, t1, start, end))
+        rows = np.empty((tt.size, 7))
+        ends = [np.array([getattr(q, f) for f in PoseTrack.FIELDS], dtype=np.float64) for q in (start, end)]
+        prev_t, prev_yaw = self._last_turn if self._last_turn is not None else (math.nan, math.nan)
+        _kernels.large_scale_kernel(tt, t0, t1, ends[0], ends[1], *self._kernel_args(), prev_t, prev_yaw, rows)
+        self._last_turn = (float(tt[-1]), float(rows[-1, 6]))
+        return rows[:, :6]
+
     def _block_nodes(self, n: int, t0: float, t1: float, start: Pose, end: Pose) -> dict[str, np.ndarray]:
         """Exact mode: the large scale at the block's start, end and every ``COARSE_STEP`` samples."""
         coarse = np.append(np.arange(0, n, COARSE_STEP, dtype=np.float64), float(n))
         tt = t0 + (coarse / n) * (t1 - t0)
-        return self._node_dict(tt, self._node_values(self._interpolated(tt, t0, t1, start, end)))
+        return self._node_dict(tt, self._node_rows(tt, t0, t1, start, end))
 
     def _geometry_nodes(self, t0: float, t1: float, start: Pose, end: Pose) -> dict[str, np.ndarray]:
         """Large-scale values at the grid nodes covering ``[t0, t1]`` (evaluated once, cached)."""
@@ -542,7 +644,7 @@ class Link:
         missing = [k for k in range(k0, k1 + 1) if k not in cache]
         if missing:
             tt = np.array(missing, dtype=np.float64) * step
-            rows = self._node_values(self._interpolated(tt, t0, t1, start, end))
+            rows = self._node_rows(tt, t0, t1, start, end)
             for i, kk in enumerate(missing):
                 cache[kk] = tuple(rows[i])
             for kk in [kk for kk in cache if kk < k0 - 2]:  # keep the cache small

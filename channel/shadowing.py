@@ -56,6 +56,11 @@ class ShadowField:
         self.phases = rng.uniform(0.0, 2.0 * np.pi, n_components)
         self._scale = self.sigma_db * np.sqrt(2.0 / n_components)
 
+    @property
+    def scale(self) -> float:
+        """Amplitude of each Fourier feature: ``sigma_db sqrt(2 / n_components)``."""
+        return self._scale
+
     def __call__(self, points_enu) -> np.ndarray:
         """Shadowing in dB at points of shape ``(..., 3)``."""
         p = np.asarray(points_enu, dtype=np.float64)

@@ -10,6 +10,10 @@ Why these flags:
   and reciprocal approximations, which change results by a few ulp, but we do **not**
   allow ``nnan``/``ninf``: a NaN in an IQ stream must propagate and be seen, not be
   optimised into garbage.
+* ``JIT_EXACT`` turns fastmath off for kernels whose result decides a discrete choice by
+  comparing floats (which grid cell or sounder period a time falls in): there a few-ulp
+  difference from numpy moves a boundary sample into the next period (seen: a 40 dB gain
+  error at a block that ends exactly on a period boundary), so they round exactly like numpy.
 * ``parallel`` is off by default: the machines this runs on have 2 cores and every
   pipeline stage already runs in its own process or thread; kernels that benefit from
   ``prange`` (batch correlation over many periods) opt in with ``JIT_PARALLEL``.
@@ -19,10 +23,12 @@ Why these flags:
 
 from __future__ import annotations
 
-__all__ = ["FASTMATH", "JIT", "JIT_PARALLEL"]
+__all__ = ["FASTMATH", "JIT", "JIT_EXACT", "JIT_PARALLEL"]
 
 FASTMATH: frozenset[str] = frozenset({"contract", "reassoc", "arcp", "nsz"})
 
 JIT: dict = {"cache": True, "fastmath": set(FASTMATH), "error_model": "numpy", "nogil": True}
+
+JIT_EXACT: dict = {**JIT, "fastmath": False}
 
 JIT_PARALLEL: dict = {**JIT, "parallel": True}

@@ -164,3 +164,150 @@ def test_compose_gain_kernel_equals_reference(rng, n_points, n_fading):
     K.compose_gain_kernel(amp, los, idx, f_idx, f_cyc, cos_a, ph, 0.95, 0.08, re, im)
     want = ref_compose(amp, los, idx, f_idx, f_cyc, cos_a, ph, 0.95, 0.08)
     np.testing.assert_allclose(re + 1j * im, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
+
+
+# ---- apply_iq's gain-grid generation: the kernels against Link's plain-numpy path ----------------
+from channel import Link, Pose, load_profile
+
+_TX = Pose(0.0, 3.0, -4.0, 1.5, ve_mps=0.3, vn_mps=-0.2)
+
+
+def _variants():
+    tb = load_profile("testbed")
+    return {
+        "testbed": tb,
+        "free": load_profile("free"),
+        "twin2023": load_profile("twin2023"),
+        "dipole-no-attitude": tb.replace(antenna={"tx_pattern": "dipole", "rx_pattern": "isotropic",
+                                                   "attitude": False, "tx_axis": "up", "rx_axis": "down",
+                                                   "airframe_azimuth_deg": (), "airframe_azimuth_low_db": (),
+                                                   "airframe_azimuth_high_db": ()}),
+        "horizontal-no-shadow": tb.replace(ground={"polarization": "horizontal", "ground_up_m": -0.5},
+                                           shadowing={"sigma_db": 0.0},
+                                           link={"excess_distance_m": (), "excess_loss_db": (),
+                                                 "distance_exponent": 2.3}),
+    }
+
+
+def _random_pose(rng, t):
+    return Pose(t, *rng.uniform(-150.0, 150.0, 2), rng.uniform(-2.0, 120.0), *rng.uniform(-25.0, 25.0, 2),
+                rng.uniform(0.0, 360.0), *rng.uniform(-12.0, 12.0, 3))
+
+
+def _numpy_rows(link, tt, t0, t1, start, end):
+    return link._node_values(link._interpolated(tt, t0, t1, start, end))
+
+
+@pytest.mark.parametrize("name", list(_variants()))
+def test_large_scale_kernel_equals_numpy_path_random(rng, name):
+    """Random poses and attitudes, nodes inside and outside the block (dead reckoning): the
+    kernel's rows equal the numpy path's within 1e-9 (dB, Hz, m/s, deg/s; only rounding)."""
+    prof = _variants()[name]
+    ker, ref = Link(prof, _TX, np.random.default_rng(3)), Link(prof, _TX, np.random.default_rng(3))
+    t = 0.0
+    for _ in range(12):
+        t0, t1 = t, t + rng.uniform(0.001, 0.2)
+        start, end = _random_pose(rng, t0), _random_pose(rng, t1)
+        tt = np.sort(rng.uniform(t0 - 0.05, t1 + 0.05, int(rng.integers(1, 12))))
+        tt = np.maximum(tt, t + 1e-6)  # times do not decrease across calls (the turn-rate state)
+        got = ker._node_rows(tt, t0, t1, start, end)
+        want = _numpy_rows(ref, tt, t0, t1, start, end)
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+        t = float(tt[-1])
+
+
+def test_large_scale_kernel_edges(rng):
+    """One node, a zero-length block, the UAV 1 mm off the vertical of the rover, below the
+    ground and 1 cm from the rover (the floors of distance, height and norm), attitude at +-90
+    degrees. Exactly overhead the body azimuth of the rover is undefined (the sign of a zero
+    decides it, and the kernels' fastmath ignores signed zeros), so there only the columns
+    other than the gain must agree."""
+    prof = load_profile("testbed")
+    above = Pose(0.0, 3.0, -4.0, 40.0, 0.0, 0.0, 0.0)
+    got = Link(prof, _TX, np.random.default_rng(4))._node_rows(np.array([0.0]), 0.0, 0.0, above, above)
+    want = _numpy_rows(Link(prof, _TX, np.random.default_rng(4)), np.array([0.0]), 0.0, 0.0, above, above)
+    assert np.isfinite(got).all()
+    np.testing.assert_allclose(got[:, 1:], want[:, 1:], rtol=1e-9, atol=1e-9)
+    cases = [Pose(0.0, 3.001, -4.0, 40.0, 0.0, 0.0, 0.0),          # next to overhead
+             Pose(0.0, 3.01, -4.0, 1.5, 0.0, 0.0, 0.0),            # 1 cm from the rover
+             Pose(0.0, 80.0, 10.0, -3.0, 90.0, -90.0, 359.9),      # below the ground, extreme attitude
+             Pose(0.0, 1e4, -2e4, 60.0, 10.0, 5.0, 180.0, 20.0)]   # far away
+    for pose in cases:
+        ker, ref = Link(prof, _TX, np.random.default_rng(4)), Link(prof, _TX, np.random.default_rng(4))
+        for tt in (np.array([0.0]), np.array([0.0, 0.0])):
+            got = ker._node_rows(tt, 0.0, 0.0, pose, pose)
+            want = _numpy_rows(ref, tt, 0.0, 0.0, pose, pose)
+            assert np.isfinite(got).all()
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+
+
+def test_large_scale_kernel_chunked_equals_one_shot(rng):
+    """Nodes evaluated in several calls equal one call (the turn rate carries the last yaw)."""
+    prof = load_profile("testbed")
+    start, end = _random_pose(rng, 0.0), _random_pose(rng, 1.0)
+    tt = np.sort(rng.uniform(0.0, 1.0, 40))
+    one = Link(prof, _TX, np.random.default_rng(5))._node_rows(tt, 0.0, 1.0, start, end)
+    link = Link(prof, _TX, np.random.default_rng(5))
+    parts = [link._node_rows(tt[a:b], 0.0, 1.0, start, end) for a, b in ((0, 1), (1, 17), (17, 18), (18, 40))]
+    np.testing.assert_array_equal(np.concatenate(parts), one)
+
+
+def ref_noise_sigma(counter0, n_seg, step, fs, period_s, jitter, noise_db):
+    first = float(counter0) + np.arange(n_seg) * step
+    jit = jitter[np.floor(first / fs / period_s).astype(np.int64) % jitter.size] if jitter.size else 0.0
+    return np.sqrt(10.0 ** ((noise_db + jit) / 10.0) / 2.0)
+
+
+@pytest.mark.parametrize("n_seg,table", [(257, 64), (1, 64), (0, 8), (300, 0), (1000, 3)])
+def test_noise_sigma_kernel_equals_reference(rng, n_seg, table):
+    """Random stream positions (the jitter table wraps), no jitter, zero and one segment."""
+    jitter = rng.normal(0.0, 6.0, table)
+    for counter0 in (0, int(rng.integers(0, 2 ** 40)), 65519):
+        out = np.empty(n_seg)
+        K.noise_sigma_kernel(float(counter0), 256, 2e6, 0.03276, jitter, -95.0, out)
+        np.testing.assert_allclose(out, ref_noise_sigma(counter0, n_seg, 256, 2e6, 0.03276, jitter, -95.0),
+                                   rtol=1e-12)
+
+
+def _gain_pair(prof, geometry_step_s=0.0, seed=6):
+    a = Link(prof, _TX, np.random.default_rng(seed), geometry_step_s=geometry_step_s)
+    b = Link(prof, _TX, np.random.default_rng(seed), geometry_step_s=geometry_step_s)
+    b.use_kernels = False
+    return a, b
+
+
+@pytest.mark.parametrize("name", ["testbed", "free", "horizontal-no-shadow"])
+@pytest.mark.parametrize("geometry_step_s", [0.0, 0.1])
+def test_iq_grid_kernels_equal_numpy_path(rng, name, geometry_step_s):
+    """iq_grid_kernel + iq_finish_kernel against ``Link._iq_gains_numpy`` over random block
+    lengths (1 sample, off the 256/1024/8192 grids, several sounder periods per block) on a
+    moving, turning UAV: the gains, Doppler and dropout states agree within 1e-9 relative."""
+    prof = _variants()[name]
+    ker, ref = _gain_pair(prof, geometry_step_s)
+    t, pose = 0.0, _random_pose(rng, 0.0)
+    for n in (1, 255, 257, 8193, 65536, 70000, 200_000, 1024, 3):
+        t1 = t + n / 2e6
+        nxt = Pose(t1, pose.east_m + 8.0 * (t1 - t), pose.north_m, pose.up_m + 1.0 * (t1 - t), pose.roll_deg,
+                   pose.pitch_deg, pose.yaw_deg + 40.0 * (t1 - t), 8.0, 0.0, 1.0)
+        g, w = ker.iq_gains(n, pose, nxt), ref.iq_gains(n, pose, nxt)
+        scale = np.abs(w["re"] + 1j * w["im"]).max()
+        np.testing.assert_allclose(g["re"] + 1j * g["im"], w["re"] + 1j * w["im"], rtol=1e-9, atol=1e-12 * scale)
+        np.testing.assert_allclose(g["doppler_hz"], w["doppler_hz"], rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(g["dropped"], w["dropped"])
+        t, pose = t1, nxt
+
+
+def test_iq_grid_kernels_period_aligned_blocks_equal_numpy_path():
+    """Blocks of exactly one sounder period ending at ``(k + 1) period_s`` (how the emulator
+    streams): the last grid point of each block falls on a period boundary, where rounding of
+    the time decides the period, so the kernel must round like numpy (40 periods)."""
+    prof = load_profile("testbed")
+    ker, ref = _gain_pair(prof, seed=11)
+    period_s, n = ker.sounder.period_s, ker.sounder.period_samples
+    start = Pose(0.0, 60.0, 20.0, 35.0, 1.0, -4.0, 90.0, 5.0)
+    for k in range(40):
+        end = Pose((k + 1) * period_s, 60.0 + 5.0 * (k + 1) * period_s, 20.0, 35.0, 1.0, -4.0, 90.0, 5.0)
+        g, w = ker.iq_gains(n, start, end), ref.iq_gains(n, start, end)
+        np.testing.assert_allclose(g["re"] + 1j * g["im"], w["re"] + 1j * w["im"], rtol=1e-9,
+                                   atol=1e-12 * np.abs(w["re"] + 1j * w["im"]).max())
+        start = end

@@ -141,3 +141,30 @@ def test_geometry_grid_mode_follows_the_exact_mode():
     assert np.median(diff) < 0.05 and diff.max() < 1.0, (np.median(diff), diff.max())
     with pytest.raises(ConfigError, match="geometry_step_s"):
         Link(prof, ROVER, np.random.default_rng(3), geometry_step_s=-1.0)
+
+
+@pytest.mark.parametrize("geometry_step_s", [0.0, 0.1])
+def test_iq_kernel_path_equals_numpy_path(geometry_step_s):
+    """apply_iq with its gain grid from the numba kernels (the default) against the plain-numpy
+    path (``use_kernels = False``), same seed, every effect on, a moving, climbing, turning UAV,
+    in uneven chunks: the outputs agree within float32 rounding (1e-6 of full scale)."""
+    prof = load_profile("testbed").replace(impairments={"clock_ppm": 20.0, "cfo_hz": 1500.0, "clip_level": 0.9})
+    rng = np.random.default_rng(11)
+    x = (0.3 * (rng.standard_normal(300_000) + 1j * rng.standard_normal(300_000))).astype(np.complex64)
+    fast = Link(prof, ROVER, np.random.default_rng(2), geometry_step_s=geometry_step_s)
+    slow = Link(prof, ROVER, np.random.default_rng(2), geometry_step_s=geometry_step_s)
+    slow.use_kernels = False
+
+    def pose(t):
+        return Pose(t, 20.0 + 8.0 * t, 10.0 + 2.0 * t, 30.0 + 5.0 * t, 2.0, -3.0, (45.0 + 90.0 * t) % 360.0,
+                    8.0, 2.0, 5.0)
+
+    outs = {id(fast): [], id(slow): []}
+    t = 0
+    for cut in (1, 4097, 16384, 16385, 82000, 150_000, 300_000):
+        for link in (fast, slow):
+            outs[id(link)].append(link.apply_iq(x[t:cut], pose(t / 2e6), pose(cut / 2e6)))
+        t = cut
+    got, want = np.concatenate(outs[id(fast)]), np.concatenate(outs[id(slow)])
+    assert got.dtype == np.complex64
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6 * np.abs(want).max())
