@@ -89,3 +89,48 @@ def test_plan_leg_prefers_informative_legs():
     assert leg is not None
     assert s.inner.covers(shapely.Point(leg[0], leg[1]))
     assert leg[2] in s.altitudes
+
+
+def test_outside_mode_flies_high_legs_for_a_posterior_beyond_the_fence():
+    """Posterior mass beyond the fence switches the candidates to the outside altitudes."""
+    field = Field.load()
+    s = FoxhuntStrategy(field, np.random.default_rng(4), model="sim-testbed", hypotheses=40)
+    # the uniform prior: the outside probability is the share of the rover area lying more
+    # than outside_depth_m beyond the UAV area
+    ra, ua = field.rover_area, field.uav_area
+    share = ra.difference(ua.buffer(s.outside_depth_m)).area / ra.area
+    # tolerance: the 5 m grid's edge cells shift the share by < 2 %
+    assert s.outside_probability() == pytest.approx(share, abs=0.02)
+    assert share < s.outside_mass and not s.outside_mode()
+    post = s.estimator.posterior
+    cells = post.cells
+    beyond = cells[:, 1] > ua.bounds[3] + 40.0          # 40 m north of the fence
+    post.loglik[:] = np.where(beyond, 0.0, -50.0)[:, None]
+    assert s.outside_probability() > 0.99 and s.outside_mode()
+    legs = [s.plan_leg(-150.0, 180.0, 40.0) for _ in range(3)]
+    for leg in legs:
+        assert leg is not None and leg[2] in s.outside_altitudes
+        assert s.inner_outside.covers(shapely.Point(leg[0], leg[1]))
+    # and back inside: the ordinary altitudes
+    post.loglik[:] = np.where(beyond, -50.0, 0.0)[:, None]
+    assert not s.outside_mode()
+    assert s.plan_leg(-150.0, 180.0, 40.0)[2] in s.altitudes
+    with pytest.raises(ConfigError, match="outside_altitudes"):
+        FoxhuntStrategy(field, np.random.default_rng(1), outside_altitudes="")
+    with pytest.raises(ConfigError, match="outside_mass=1.5"):
+        FoxhuntStrategy(field, np.random.default_rng(1), outside_mass=1.5)
+
+
+def test_outside_mode_stays_off_on_a_clean_channel_model():
+    """The twin's 0.5 dB model trusts low-elevation readings: no outside mode there."""
+    field = Field.load()
+    s = FoxhuntStrategy(field, np.random.default_rng(4), model="sim-twin2023", hypotheses=40)
+    post = s.estimator.posterior
+    beyond = post.cells[:, 1] > field.uav_area.bounds[3] + 40.0
+    post.loglik[:] = np.where(beyond, 0.0, -50.0)[:, None]
+    assert s.outside_probability() > 0.99 and not s.outside_mode()
+    assert s.plan_leg(-150.0, 180.0, 40.0)[2] in s.altitudes
+    # the same posterior under a fading-channel model does switch
+    f = FoxhuntStrategy(field, np.random.default_rng(4), model="testbed2023", hypotheses=40)
+    f.estimator.posterior.loglik[:] = np.where(beyond, 0.0, -50.0)[:, None]
+    assert f.outside_mode()

@@ -15,7 +15,10 @@ the elevation gain peaks at 30-45 degrees and the overhead null makes hovering a
 rover uninformative, which the information score sees.
 
 Options: ``model`` (auto), ``alt_m`` (take-off altitude, 40), ``speed_mps`` (9.5),
-``cell_m`` (5), ``hypotheses`` (150), ``altitudes`` ("25,40,60,90"), ``legs_m`` ("40,80,140").
+``cell_m`` (5), ``hypotheses`` (150), ``altitudes`` ("25,40,60,90"), ``legs_m`` ("40,80,140"),
+and for a rover far beyond the fence (see :meth:`FoxhuntStrategy.outside_mode`)
+``outside_altitudes`` ("90"), ``outside_mass`` (0.5), ``outside_depth_m`` (25),
+``outside_margin_m`` (6), ``outside_min_sigma_db`` (2).
 """
 
 from __future__ import annotations
@@ -32,7 +35,9 @@ from search.strategy import MeasurementRecord, PosteriorMap, Strategy
 __all__ = ["FoxhuntStrategy"]
 
 _DEFAULTS = {"model": "auto", "alt_m": "40", "speed_mps": "9.5", "cell_m": "5", "hypotheses": "150",
-             "altitudes": "25,40,60,90", "legs_m": "40,80,140"}
+             "altitudes": "25,40,60,90", "legs_m": "40,80,140", "outside_altitudes": "90",
+             "outside_mass": "0.5", "outside_margin_m": "6",
+             "outside_depth_m": "25", "outside_min_sigma_db": "2"}
 
 
 def _floats(text: str, key: str) -> list[float]:
@@ -62,6 +67,10 @@ class FoxhuntStrategy(Strategy):
             self.speed_mps = float(o["speed_mps"])
             self.cell_m = float(o["cell_m"])
             self.n_hyp = int(o["hypotheses"])
+            self.outside_mass = float(o["outside_mass"])
+            outside_margin_m = float(o["outside_margin_m"])
+            self.outside_depth_m = float(o["outside_depth_m"])
+            self.outside_min_sigma_db = float(o["outside_min_sigma_db"])
         except ValueError as exc:
             raise ConfigError(f"foxhunt strategy: bad numeric option ({exc})") from exc
         if not field.min_alt_m <= self.alt_m <= field.max_alt_m:
@@ -70,11 +79,22 @@ class FoxhuntStrategy(Strategy):
             raise ConfigError(f"foxhunt strategy: speed_mps={self.speed_mps} outside (0, {field.max_speed_mps:g}]")
         if self.n_hyp < 10:
             raise ConfigError("foxhunt strategy: hypotheses must be >= 10")
+        if not 0 < self.outside_mass <= 1 or self.outside_depth_m < 0 or outside_margin_m < 0:
+            raise ConfigError(f"foxhunt strategy: outside_mass={self.outside_mass} must be in (0, 1], "
+                              f"outside_depth_m={self.outside_depth_m} and outside_margin_m={outside_margin_m} >= 0")
         lo, hi = field.min_alt_m + 1.0, field.max_alt_m - 1.0
         self.altitudes = [min(hi, max(lo, a)) for a in _floats(o["altitudes"], "altitudes")]
+        self.outside_altitudes = [min(hi, max(lo, a)) for a in _floats(o["outside_altitudes"], "outside_altitudes")]
         self.legs_m = [x for x in _floats(o["legs_m"], "legs_m") if x > 0]
         self.estimator = OnlineEstimator(field.rover_area, o["model"], self.cell_m)
+        # cells of the posterior grid more than outside_depth_m beyond the fence
+        cells = self.estimator.posterior.cells
+        depth = shapely.distance(field.uav_area, shapely.points(cells))
+        self._outside_cells = depth > self.outside_depth_m
         self.inner = field.uav_area.buffer(-3.0)
+        # high legs end further inside: the vehicle overshoots more after a long climb
+        self.inner_outside = field.uav_area.buffer(-max(3.0, outside_margin_m))
+        self.outside_legs = 0   # legs planned for a posterior beyond the fence
         self._mission = None
         self.legs: list[tuple[float, float, float, float]] = []   # (t, e, n, alt) of each chosen leg end
 
@@ -99,15 +119,45 @@ class FoxhuntStrategy(Strategy):
         return PosteriorMap(xs, ys, grid, "posterior")
 
     # -- planning ------------------------------------------------------------------------
+    def outside_probability(self) -> float:
+        """Posterior probability that the rover is more than ``outside_depth_m`` beyond the fence."""
+        return float(self.estimator.posterior.cell_posterior()[self._outside_cells].sum())
+
+    def outside_mode(self) -> bool:
+        """Whether the next leg is planned for a rover far beyond the fence.
+
+        True when the posterior puts more than ``outside_mass`` (0.5) on cells more than
+        ``outside_depth_m`` (25 m) beyond the UAV area (a rover that close to the fence is still
+        seen at useful elevations from low legs; the 24 m west strip never triggers it) and the
+        model in use is a fading one: its mean residual scale is at least
+        ``outside_min_sigma_db`` (2 dB). On a clean channel (the twin's 0.5 dB models) low
+        readings are trustworthy and the information score's own altitudes do better.
+        Then legs end at the ``outside_altitudes`` (default 90 m) and ``outside_margin_m`` (6 m)
+        inside the fence.
+
+        A rover far beyond the fence is seen at low elevation from a low UAV, where the elevation
+        gain is steep and least certain and the range along the fence normal is confounded
+        with the transmit level; from high up the elevation changes with that range through
+        the well-known part of the gain profile (measured: see docs/README-strategies.md).
+        """
+        m = self.estimator.model
+        if 0.5 * (m.sigma_below_db + m.sigma_above_db) < self.outside_min_sigma_db:
+            return False
+        return self.outside_probability() > self.outside_mass
+
     def _candidates(self, e: float, n: float) -> list[tuple[float, float, float]]:
         out = []
+        outside = self.outside_mode()
+        alts = self.outside_altitudes if outside else self.altitudes
+        inner = self.inner_outside if outside else self.inner
+        self.outside_legs += int(outside)
         for k in range(16):
             a = 2 * math.pi * (k + self.rng.uniform(-0.3, 0.3)) / 16
             for leg in self.legs_m:
                 te, tn = e + leg * math.sin(a), n + leg * math.cos(a)
-                if not self.inner.covers(shapely.Point(te, tn)):
+                if not inner.covers(shapely.Point(te, tn)):
                     continue
-                for alt in self.altitudes:
+                for alt in alts:
                     out.append((te, tn, alt))
         return out
 
