@@ -4,7 +4,7 @@ It reports the same ``power_db`` and ``quality_db`` as AERPAW's GNU Radio chain 
 same scale: the default waveform reads 37.8 dB at ``gain_rx_db=30`` on a clean channel), but it
 does not lose lock at a few kHz of carrier offset or at low SNR, and it runs far faster.
 
-Design (see ``docs/README-sounder-fast.md`` for the formulas and measurements):
+Design (see README.md, "The fast receiver" for the formulas and measurements):
 
 * **Matched filter at the chip rate only.** A second-order CIC decimates 2 MS/s to 4 samples per
   chip, then a 41-tap compensator, least-squares fitted so that the cascade equals the 161-tap RX

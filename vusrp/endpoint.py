@@ -23,7 +23,7 @@ to ``linger_ms``) before closing, so a TX process that exits right after its las
 loses nothing (closing a TCP socket with unread credit in the kernel would reset the
 connection and discard the samples still in flight). A middle
 process (the channel emulator) reuses both classes: a ``StreamReceiver`` per upstream TX,
-a ``StreamSender`` per downstream RX (see ``docs/README-vusrp.md``).
+a ``StreamSender`` per downstream RX (see README.md, "Virtual USRPs").
 """
 
 from __future__ import annotations

@@ -138,7 +138,7 @@ class FoxhuntStrategy(Strategy):
         A rover far beyond the fence is seen at low elevation from a low UAV, where the elevation
         gain is steep and least certain and the range along the fence normal is confounded
         with the transmit level; from high up the elevation changes with that range through
-        the well-known part of the gain profile (measured: see docs/README-strategies.md).
+        the well-known part of the gain profile (measured: see README.md ("Missions on random rovers")).
         """
         m = self.estimator.model
         if 0.5 * (m.sigma_below_db + m.sigma_above_db) < self.outside_min_sigma_db:
