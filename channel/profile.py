@@ -246,6 +246,12 @@ def _check_value(where: str, sec: str, key: str, f: dataclasses.Field, value: An
     return type(default)(value)
 
 
+
+def _check_increasing(where: str, section: str, name: str, nodes, lo: float, hi: float) -> None:
+    """Refuse interpolation nodes that do not strictly increase within [lo, hi] (naming the field)."""
+    if any(b <= a for a, b in zip(nodes, nodes[1:])) or any(not lo <= x <= hi for x in nodes):
+        raise ConfigError(f"{where}: [{section}] {name} must increase within [{lo}, {hi}]")
+
 def profile_from_dict(data: dict, where: str = "<dict>") -> Profile:
     """Validate a nested dict (the TOML layout) into a :class:`Profile`; errors name ``where``."""
     if not isinstance(data, dict):
@@ -284,9 +290,7 @@ def profile_from_dict(data: dict, where: str = "<dict>") -> Profile:
     if len(ant.airframe_elevation_deg) != len(ant.airframe_gain_db):
         raise ConfigError(f"{where}: [antenna] airframe_gain_db has {len(ant.airframe_gain_db)} values but "
                           f"airframe_elevation_deg has {len(ant.airframe_elevation_deg)}")
-    nodes = ant.airframe_elevation_deg
-    if any(b <= a for a, b in zip(nodes, nodes[1:])) or any(not -90 <= x <= 90 for x in nodes):
-        raise ConfigError(f"{where}: [antenna] airframe_elevation_deg must increase within [-90, 90]")
+    _check_increasing(where, "antenna", "airframe_elevation_deg", ant.airframe_elevation_deg, -90, 90)
     az = ant.airframe_azimuth_deg
     if not (len(az) == len(ant.airframe_azimuth_low_db) == len(ant.airframe_azimuth_high_db)):
         raise ConfigError(f"{where}: [antenna] airframe_azimuth_deg, airframe_azimuth_low_db and "
@@ -300,9 +304,7 @@ def profile_from_dict(data: dict, where: str = "<dict>") -> Profile:
     if len(rx.overhead_elevation_deg) != len(rx.overhead_unlock):
         raise ConfigError(f"{where}: [receiver] overhead_unlock has {len(rx.overhead_unlock)} values but "
                           f"overhead_elevation_deg has {len(rx.overhead_elevation_deg)}")
-    nodes = rx.overhead_elevation_deg
-    if any(b <= a for a, b in zip(nodes, nodes[1:])) or any(not -90 <= x <= 90 for x in nodes):
-        raise ConfigError(f"{where}: [receiver] overhead_elevation_deg must increase within [-90, 90]")
+    _check_increasing(where, "receiver", "overhead_elevation_deg", rx.overhead_elevation_deg, -90, 90)
     if any(not 0.0 <= v <= 1.0 for v in rx.overhead_unlock):
         raise ConfigError(f"{where}: [receiver] overhead_unlock values must be within [0, 1]")
     lk = prof.link
