@@ -63,7 +63,7 @@ from .geo import Coordinate
 if TYPE_CHECKING:
     from .drone import Drone
 
-__all__ = ["Estimate", "MeasurementRecord", "MissionContext", "PosteriorMap", "Strategy",
+__all__ = ["Estimate", "MeasurementRecord", "MissionContext", "PosteriorMap", "Strategy", "check_flight_limits",
            "FAST_DEADLINE_S", "FINAL_DEADLINE_S"]
 
 FAST_DEADLINE_S = 180.0
@@ -233,6 +233,15 @@ class MissionContext:
             if est.t_s <= limit + 1e-9:
                 return est
         return None
+
+
+
+def check_flight_limits(name: str, field: Field, alt_m: float, speed_mps: float) -> None:
+    """Refuse a strategy's altitude or speed option outside the field's rules (before anything flies)."""
+    if not field.min_alt_m <= alt_m <= field.max_alt_m:
+        raise ConfigError(f"{name} strategy: alt_m={alt_m} outside {field.min_alt_m:g}-{field.max_alt_m:g} m")
+    if not 0 < speed_mps <= field.max_speed_mps:
+        raise ConfigError(f"{name} strategy: speed_mps={speed_mps} outside (0, {field.max_speed_mps:g}]")
 
 
 class Strategy:

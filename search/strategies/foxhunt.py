@@ -30,7 +30,7 @@ import shapely
 
 from search.errors import ConfigError, SafetyViolation
 from search.estimators.online import OnlineEstimator
-from search.strategy import MeasurementRecord, PosteriorMap, Strategy
+from search.strategy import MeasurementRecord, PosteriorMap, Strategy, check_flight_limits
 
 __all__ = ["FoxhuntStrategy"]
 
@@ -73,10 +73,7 @@ class FoxhuntStrategy(Strategy):
             self.outside_min_sigma_db = float(o["outside_min_sigma_db"])
         except ValueError as exc:
             raise ConfigError(f"foxhunt strategy: bad numeric option ({exc})") from exc
-        if not field.min_alt_m <= self.alt_m <= field.max_alt_m:
-            raise ConfigError(f"foxhunt strategy: alt_m={self.alt_m} outside {field.min_alt_m:g}-{field.max_alt_m:g} m")
-        if not 0 < self.speed_mps <= field.max_speed_mps:
-            raise ConfigError(f"foxhunt strategy: speed_mps={self.speed_mps} outside (0, {field.max_speed_mps:g}]")
+        check_flight_limits("foxhunt", field, self.alt_m, self.speed_mps)
         if self.n_hyp < 10:
             raise ConfigError("foxhunt strategy: hypotheses must be >= 10")
         if not 0 < self.outside_mass <= 1 or self.outside_depth_m < 0 or outside_margin_m < 0:

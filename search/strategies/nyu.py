@@ -43,7 +43,7 @@ from search.estimators.sampling import (
     parse_options,
     rect_bounds,
 )
-from search.strategy import MeasurementRecord, Strategy
+from search.strategy import MeasurementRecord, Strategy, check_flight_limits
 
 __all__ = ["RSS_AT_0M_DB", "RSS_PER_M_DB", "NyuEarlyStrategy", "NyuStrategy", "early_step_m"]
 
@@ -138,10 +138,7 @@ class NyuStrategy(Strategy):
                                                 "rss_at_0m_db": RSS_AT_0M_DB, "rss_per_m_db": RSS_PER_M_DB,
                                                 "min_leg_s": 10.0, "gp_restarts": 0.0})
         o = self.o
-        if not field.min_alt_m <= o["alt_m"] <= field.max_alt_m:
-            raise ConfigError(f"nyu strategy: alt_m={o['alt_m']} outside {field.min_alt_m:g}-{field.max_alt_m:g} m")
-        if not 0 < o["speed_mps"] <= field.max_speed_mps:
-            raise ConfigError(f"nyu strategy: speed_mps={o['speed_mps']} outside (0, {field.max_speed_mps:g}]")
+        check_flight_limits("nyu", field, o["alt_m"], o["speed_mps"])
         if not o["rss_per_m_db"] > 0 or o["min_leg_s"] < 0 or o["oob_leg_m"] <= 0 or o["gp_restarts"] < 0:
             raise ConfigError("nyu strategy: rss_per_m_db and oob_leg_m must be > 0, min_leg_s and gp_restarts >= 0")
         self.sampler = Sampler(every_s=0.2)

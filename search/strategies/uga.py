@@ -39,7 +39,7 @@ from shapely.geometry import Point
 
 from search.errors import ConfigError, SafetyViolation
 from search.estimators.sampling import Sampler, clamp_to_area, parse_options
-from search.strategy import MeasurementRecord, PosteriorMap, Strategy
+from search.strategy import MeasurementRecord, PosteriorMap, Strategy, check_flight_limits
 
 __all__ = ["HoverSample", "UgaStrategy", "area_grid", "lcb_estimate", "make_gp"]
 
@@ -101,10 +101,7 @@ class UgaStrategy(Strategy):
     def __init__(self, field, rng: np.random.Generator, **options) -> None:
         super().__init__(field, rng, **options)
         o = parse_options("uga", options, _DEFAULTS)
-        if not field.min_alt_m <= o["alt_m"] <= field.max_alt_m:
-            raise ConfigError(f"uga strategy: alt_m={o['alt_m']} outside {field.min_alt_m:g}-{field.max_alt_m:g} m")
-        if not 0 < o["speed_mps"] <= field.max_speed_mps:
-            raise ConfigError(f"uga strategy: speed_mps={o['speed_mps']} outside (0, {field.max_speed_mps:g}]")
+        check_flight_limits("uga", field, o["alt_m"], o["speed_mps"])
         for key in ("hover_s", "quality_var_db2", "step_m", "guide_grid_m", "rover_grid_m", "length_scale_m",
                     "circle_r_m", "settle_m"):
             if not o[key] > 0:

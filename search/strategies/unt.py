@@ -33,7 +33,7 @@ from shapely.geometry import LineString, Point
 
 from search.errors import ConfigError, SafetyViolation
 from search.estimators.sampling import Sampler, parse_options
-from search.strategy import MeasurementRecord, Strategy
+from search.strategy import MeasurementRecord, Strategy, check_flight_limits
 
 __all__ = ["Rect", "UntStrategy", "buffered_means", "next_quadrant", "sweep_intersection"]
 
@@ -123,10 +123,7 @@ class UntStrategy(Strategy):
     def __init__(self, field, rng: np.random.Generator, **options) -> None:
         super().__init__(field, rng, **options)
         o = parse_options("unt", options, _DEFAULTS)
-        if not field.min_alt_m <= o["alt_m"] <= field.max_alt_m:
-            raise ConfigError(f"unt strategy: alt_m={o['alt_m']} outside {field.min_alt_m:g}-{field.max_alt_m:g} m")
-        if not 0 < o["speed_mps"] <= field.max_speed_mps:
-            raise ConfigError(f"unt strategy: speed_mps={o['speed_mps']} outside (0, {field.max_speed_mps:g}]")
+        check_flight_limits("unt", field, o["alt_m"], o["speed_mps"])
         for key in ("every_s", "min_side_m"):
             if not o[key] > 0:
                 raise ConfigError(f"unt strategy: {key} must be > 0")
