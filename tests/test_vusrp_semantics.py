@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 
@@ -106,15 +107,20 @@ def test_malformed_frames_surface_once_as_bad_packet_and_the_stream_goes_on(rx_f
     assert rs.source.stats.bad_frames == 2
 
 
+@contextlib.contextmanager
 def _pair(addr: str, clock: str = "lockstep", extra_rx: str = "", extra_tx: str = ""):
+    """An RX and a TX device on one address, closed however the test ends."""
     rx = vusrp.open(f"type=zmq,addr={addr},rate={RATE},noise_dbfs=off,clock={clock},{extra_rx}")
     tx = vusrp.open(f"type=zmq,addr={addr},rate={RATE},clock={clock},{extra_tx}")
-    return rx, tx
+    try:
+        yield rx, tx
+    finally:
+        rx.close()
+        tx.close()
 
 
 def test_timed_stream_command_starts_at_its_time_and_a_past_time_is_late(free_port):
-    rx, tx = _pair(f"inproc://timed{free_port}")
-    try:
+    with _pair(f"inproc://timed{free_port}") as (rx, tx):
         ts, rs = tx.get_tx_stream(StreamArgs("fc32")), rx.get_rx_stream(StreamArgs("fc32"))
         rs.issue_stream_cmd(StreamCMD(StreamMode.num_done, num_samps=1000, stream_now=False,
                                       time_spec=TimeSpec(0.001)))  # tick 1000
@@ -133,14 +139,10 @@ def test_timed_stream_command_starts_at_its_time_and_a_past_time_is_late(free_po
         assert rs.recv(buf, rmd, 2.0) == 0
         assert rmd.error_code == RXMetadataErrorCode.late and rmd.strerror() == "ERROR_CODE_LATE_COMMAND"
         assert rs.recv(buf, rmd, 0.01) == 0 and rmd.error_code == RXMetadataErrorCode.timeout  # not streaming
-    finally:
-        rx.close()
-        tx.close()
 
 
 def test_start_of_burst_time_spec_and_stop(free_port):
-    rx, tx = _pair(f"inproc://sob{free_port}")
-    try:
+    with _pair(f"inproc://sob{free_port}") as (rx, tx):
         ts, rs = tx.get_tx_stream(StreamArgs("fc32")), rx.get_rx_stream(StreamArgs("fc32"))
         rs.issue_stream_cmd(StreamCMD(StreamMode.start_cont))
         md = TXMetadata(has_time_spec=True, time_spec=TimeSpec(2, 0.25), start_of_burst=True, end_of_burst=False)
@@ -155,14 +157,10 @@ def test_start_of_burst_time_spec_and_stop(free_port):
         assert rx.get_time_now().to_ticks(RATE) == 2_250_400  # lockstep: device time follows the samples
         rs.issue_stream_cmd(StreamCMD(StreamMode.stop_cont))
         assert rs.recv(buf, rmd, 0.01) == 0 and rmd.error_code == RXMetadataErrorCode.timeout
-    finally:
-        rx.close()
-        tx.close()
 
 
 def test_realtime_tx_that_falls_behind_reports_underflow_then_burst_ack(free_port):
-    rx, tx = _pair(f"inproc://under{free_port}", "realtime")
-    try:
+    with _pair(f"inproc://under{free_port}", "realtime") as (rx, tx):
         ts, rs = tx.get_tx_stream(StreamArgs("fc32")), rx.get_rx_stream(StreamArgs("fc32"))
         rs.issue_stream_cmd(StreamCMD(StreamMode.start_cont))
         assert ts.send(_ramp(0, 1000), TXMetadata(start_of_burst=True), 1.0) == 1000
@@ -176,9 +174,6 @@ def test_realtime_tx_that_falls_behind_reports_underflow_then_burst_ack(free_por
         md, buf, got = RXMetadata(), np.zeros(4000, np.complex64), 0
         while not md.end_of_burst and got < 2000:  # take the burst, so the sender's close sees its ack
             got += rs.recv(buf, md, 1.0)
-    finally:
-        rx.close()
-        tx.close()
 
 
 def _application(rx, tx, total: int) -> tuple[np.ndarray, list[int], int]:
@@ -213,20 +208,15 @@ def _application(rx, tx, total: int) -> tuple[np.ndarray, list[int], int]:
 
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])
 def test_the_same_application_code_runs_under_both_clocks(free_port, clock):
-    rx, tx = _pair(f"inproc://clocks{free_port}", clock, extra_tx="spp=2000")
-    try:
+    with _pair(f"inproc://clocks{free_port}", clock, extra_tx="spp=2000") as (rx, tx):
         x, got, lost = _application(rx, tx, 100_000)  # 0.1 s at 1 MS/s
         assert sum(got) + lost == x.size
         if clock == "lockstep":
             assert lost == 0
-    finally:
-        rx.close()
-        tx.close()
 
 
 def test_issue_stream_cmd_on_the_device_reaches_its_streamers(free_port):
-    rx, tx = _pair(f"inproc://devcmd{free_port}")
-    try:
+    with _pair(f"inproc://devcmd{free_port}") as (rx, tx):
         ts, rs = tx.get_tx_stream(StreamArgs("fc32")), rx.get_rx_stream(StreamArgs("fc32"))
         rx.issue_stream_cmd(StreamCMD(StreamMode.num_more, num_samps=10))
         assert ts.send(_ramp(0, 50), TXMetadata(), 2.0) == 50
@@ -234,9 +224,6 @@ def test_issue_stream_cmd_on_the_device_reaches_its_streamers(free_port):
         buf = np.zeros(50, np.complex64)
         assert rs.recv(buf, md, 2.0) == 10 and md.end_of_burst
         assert rs.get_max_num_samps() > 0 and ts.get_max_num_samps() > 0 and rs.get_num_channels() == 1
-    finally:
-        rx.close()
-        tx.close()
 
 
 _EXITING_SENDER = """
