@@ -327,158 +327,153 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
         vehicle = chain.vehicle   # the vehicle emulator runs in its own process
     else:
         chain = make_chain(config.fidelity, link, sounder, **chain_kwargs)
-    try:
-        return _fly(config, field_, rover, rover_label, cls, strategy_name, strategy_cls, ss_strategy, sounder,
-                    chain, clock, vehicle, raise_strategy_errors, progress, wall0, re_, rn)
+    try:   # the chain may hold processes (--processes): close it however the mission ends
+        safety = SafetyChecker(field_)
+        drone = Drone(field_, vehicle, safety, clock.search, on_takeoff=clock.start_search, elapsed=clock.elapsed)
+        mission = MissionContext(field_, clock.search, clock.elapsed, fast_deadline_s=config.fast_deadline_s,
+                                 final_deadline_s=config.final_deadline_s)
+        try:
+            strategy = cls(field_, np.random.default_rng(ss_strategy), **dict(config.options))
+        except SearchError:
+            raise
+        except TypeError as exc:
+            raise ConfigError(f"strategy {strategy_name!r}: bad options {config.options!r} ({exc})") from exc
+        except Exception as exc:  # a strategy's constructor may fail in any way: name it
+            raise StrategyError(f"strategy {strategy_name!r}: construction failed "
+                                f"({type(exc).__name__}: {exc})") from exc
+
+        dt = sounder.period_s
+        log = TrajectoryLog()
+        timing = {"vehicle": 0.0, "strategy": 0.0}
+        coro = strategy.run(drone, mission)
+        if not inspect.iscoroutine(coro):
+            raise StrategyError(f"strategy {strategy_name!r}: run() must be an 'async def' coroutine function")
+        driver = _StrategyDriver(coro, vehicle, raise_strategy_errors)
+        ended_reason = "final deadline"
+
+        t_strategy = time.perf_counter()
+        driver.advance()
+        timing["strategy"] += time.perf_counter() - t_strategy
+        pose_prev = vehicle.pose()
+        recent: dict[int, Pose] = {}        # period -> pose at its end (the IQ receiver may lag a period)
+        period = 0
+        wall_start = time.perf_counter()
+        next_progress = 0.0
+        perf = time.perf_counter
+        max_batch = 1 if config.realtime else _MAX_BATCH
+        finished = False
+        while not finished:
+            # 1. fly until what the strategy awaits is ready (the path cannot change before that)
+            t0 = perf()
+            batch: list[tuple[int, Pose, Pose]] = []
+            while len(batch) < max_batch:
+                vehicle.step(dt)
+                period += 1
+                clock.elapsed_s = period * dt
+                safety.monitor(vehicle, clock.search(), climbing=drone.climbing)
+                pose = vehicle.pose()
+                batch.append((period - 1, pose_prev, pose))
+                recent[period - 1] = pose
+                pose_prev = pose
+                if clock.takeoff_at_s is None:
+                    if clock.elapsed_s >= MissionContext.max_pre_takeoff_s - 1e-9:
+                        ended_reason, finished = "no take-off", True
+                        break
+                elif clock.search() >= config.final_deadline_s - 1e-9:
+                    finished = True
+                    break
+                if driver.waiting is not None and driver.waiting.ready():
+                    break
+            t1 = perf()
+            timing["vehicle"] += t1 - t0
+            # 2. the signal chain over the batch
+            measurements = chain.process(batch)
+            t2 = perf()
+            # 3. deliver each measurement with the clock and the drone's state as they were then
+            batch_end_s = clock.elapsed_s
+            for m in measurements:
+                pose = recent.get(m.period)
+                if pose is None:   # a receiver reporting an unknown period: keep the latest state
+                    pose = pose_prev
+                clock.elapsed_s = (m.period + 1) * dt
+                search_t = clock.search()
+                log.t_s.append(clock.elapsed_s)
+                log.search_t_s.append(search_t)
+                log.rows.append((pose.east_m, pose.north_m, pose.up_m, pose.roll_deg, pose.pitch_deg, pose.yaw_deg,
+                                 pose.ve_mps, pose.vn_mps, pose.vu_mps, m.power_db, m.quality_db, m.locked))
+                if driver.alive:
+                    drone._view = VehicleView(pose)
+                    try:
+                        strategy.on_measurement(MeasurementRecord(
+                            search_t, m.period, m.power_db, m.quality_db, m.snr_db, m.locked, pose.east_m, pose.north_m,
+                            pose.up_m, pose.roll_deg, pose.pitch_deg, pose.yaw_deg, pose.ve_mps, pose.vn_mps,
+                            pose.vu_mps, field_))
+                    except Exception as exc:  # recorded like a failure of run()
+                        driver.fail(exc)
+            drone._view = None
+            clock.elapsed_s = batch_end_s
+            for key in [k for k in recent if k < period - 64]:
+                del recent[key]
+            # 4. resume the strategy
+            if not finished:
+                driver.advance()
+            timing["strategy"] += perf() - t2
+            if progress is not None and clock.search() >= next_progress:
+                progress(clock.search(), config.final_deadline_s)
+                next_progress = math.floor(clock.search()) + 1.0
+            if config.realtime:
+                ahead = wall_start + clock.elapsed_s - perf()
+                if ahead > 0:
+                    time.sleep(ahead)
+        driver.close()
+        fast = score_estimate(field_, rover, mission.latest_estimate(config.fast_deadline_s)
+                              if clock.takeoff_at_s is not None else None)
+        final = score_estimate(field_, rover, mission.latest_estimate(config.final_deadline_s)
+                               if clock.takeoff_at_s is not None else None)
+        if progress is not None:
+            progress(clock.search(), config.final_deadline_s)
+
+        arrays_locked = sum(1 for r in log.rows if r[11])
+        record = {
+            "strategy": (strategy_name if strategy_cls is None
+                         else (config.strategy or getattr(cls, "name", cls.__name__))),
+            "strategy_class": f"{cls.__module__}:{cls.__qualname__}",
+            "options": {str(k): v for k, v in config.options.items()},
+            "profile": config.profile,
+            "seed": int(config.seed),
+            "fidelity": config.fidelity,
+            "receiver_mode": config.receiver_mode if config.fidelity == "iq" else None,
+            "front_end": config.front_end if config.fidelity == "iq" else None,
+            "realtime": bool(config.realtime),
+            "field": field_.name,
+            "home": {"lat": field_.home.lat, "lon": field_.home.lon},
+            "rover": {"lat": rover.lat, "lon": rover.lon, "spot": rover_label,
+                      "in_uav_area": field_.in_uav_area(re_, rn)},
+            "fast": fast,
+            "final": final,
+            "violations": safety.count,
+            "violation_log": [v.to_dict() for v in safety.violations],
+            "flagged": safety.count > 0,
+            "measurements": len(log.rows),
+            "locked_fraction": round(arrays_locked / len(log.rows), 6) if log.rows else 0.0,
+            "path_m": round(vehicle.path_m, 3),
+            "takeoff_at_s": None if clock.takeoff_at_s is None else round(clock.takeoff_at_s, 6),
+            "duration_s": round(clock.elapsed_s, 6),
+            "search_time_s": round(clock.search(), 6),
+            "ended": ended_reason,
+            "sounder_period_s": dt,
+            "periods": period,
+            "estimates": [e.to_dict() for e in mission.estimates],
+            "strategy_error": driver.error,
+            "processes": bool(config.processes),
+            "lost_samples": int(getattr(chain, "lost_samples", 0)),
+        }
+        timing.update({f"chain_{k}": v for k, v in chain.timing_s.items()})
+        timing["total"] = time.perf_counter() - wall0
+        timing["realtime_factor"] = clock.elapsed_s / max(timing["total"], 1e-9)
+        return MissionResult(record=record, log=log, strategy=strategy, field=field_, rover=rover,
+                             estimates=list(mission.estimates), timing_s=timing)
     finally:
         close = getattr(chain, "close", None)
         if close is not None:
             close()
-
-
-def _fly(config, field_, rover, rover_label, cls, strategy_name, strategy_cls, ss_strategy, sounder, chain, clock,
-         vehicle, raise_strategy_errors, progress, wall0, re_, rn) -> MissionResult:
-    """The mission loop of :func:`run_mission` (which owns the chain and closes it)."""
-    safety = SafetyChecker(field_)
-    drone = Drone(field_, vehicle, safety, clock.search, on_takeoff=clock.start_search, elapsed=clock.elapsed)
-    mission = MissionContext(field_, clock.search, clock.elapsed, fast_deadline_s=config.fast_deadline_s,
-                             final_deadline_s=config.final_deadline_s)
-    try:
-        strategy = cls(field_, np.random.default_rng(ss_strategy), **dict(config.options))
-    except SearchError:
-        raise
-    except TypeError as exc:
-        raise ConfigError(f"strategy {strategy_name!r}: bad options {config.options!r} ({exc})") from exc
-    except Exception as exc:  # a strategy's constructor may fail in any way: name it
-        raise StrategyError(f"strategy {strategy_name!r}: construction failed ({type(exc).__name__}: {exc})") from exc
-
-    dt = sounder.period_s
-    log = TrajectoryLog()
-    timing = {"vehicle": 0.0, "strategy": 0.0}
-    coro = strategy.run(drone, mission)
-    if not inspect.iscoroutine(coro):
-        raise StrategyError(f"strategy {strategy_name!r}: run() must be an 'async def' coroutine function")
-    driver = _StrategyDriver(coro, vehicle, raise_strategy_errors)
-    ended_reason = "final deadline"
-
-    t_strategy = time.perf_counter()
-    driver.advance()
-    timing["strategy"] += time.perf_counter() - t_strategy
-    pose_prev = vehicle.pose()
-    recent: dict[int, Pose] = {}        # period -> pose at its end (the IQ receiver may lag a period)
-    period = 0
-    wall_start = time.perf_counter()
-    next_progress = 0.0
-    perf = time.perf_counter
-    max_batch = 1 if config.realtime else _MAX_BATCH
-    finished = False
-    while not finished:
-        # 1. fly until what the strategy awaits is ready (the path cannot change before that)
-        t0 = perf()
-        batch: list[tuple[int, Pose, Pose]] = []
-        while len(batch) < max_batch:
-            vehicle.step(dt)
-            period += 1
-            clock.elapsed_s = period * dt
-            safety.monitor(vehicle, clock.search(), climbing=drone.climbing)
-            pose = vehicle.pose()
-            batch.append((period - 1, pose_prev, pose))
-            recent[period - 1] = pose
-            pose_prev = pose
-            if clock.takeoff_at_s is None:
-                if clock.elapsed_s >= MissionContext.max_pre_takeoff_s - 1e-9:
-                    ended_reason, finished = "no take-off", True
-                    break
-            elif clock.search() >= config.final_deadline_s - 1e-9:
-                finished = True
-                break
-            if driver.waiting is not None and driver.waiting.ready():
-                break
-        t1 = perf()
-        timing["vehicle"] += t1 - t0
-        # 2. the signal chain over the batch
-        measurements = chain.process(batch)
-        t2 = perf()
-        # 3. deliver each measurement with the clock and the drone's state as they were then
-        batch_end_s = clock.elapsed_s
-        for m in measurements:
-            pose = recent.get(m.period)
-            if pose is None:   # a receiver reporting an unknown period: keep the latest state
-                pose = pose_prev
-            clock.elapsed_s = (m.period + 1) * dt
-            search_t = clock.search()
-            log.t_s.append(clock.elapsed_s)
-            log.search_t_s.append(search_t)
-            log.rows.append((pose.east_m, pose.north_m, pose.up_m, pose.roll_deg, pose.pitch_deg, pose.yaw_deg,
-                             pose.ve_mps, pose.vn_mps, pose.vu_mps, m.power_db, m.quality_db, m.locked))
-            if driver.alive:
-                drone._view = VehicleView(pose)
-                try:
-                    strategy.on_measurement(MeasurementRecord(
-                        search_t, m.period, m.power_db, m.quality_db, m.snr_db, m.locked, pose.east_m, pose.north_m,
-                        pose.up_m, pose.roll_deg, pose.pitch_deg, pose.yaw_deg, pose.ve_mps, pose.vn_mps,
-                        pose.vu_mps, field_))
-                except Exception as exc:  # recorded like a failure of run()
-                    driver.fail(exc)
-        drone._view = None
-        clock.elapsed_s = batch_end_s
-        for key in [k for k in recent if k < period - 64]:
-            del recent[key]
-        # 4. resume the strategy
-        if not finished:
-            driver.advance()
-        timing["strategy"] += perf() - t2
-        if progress is not None and clock.search() >= next_progress:
-            progress(clock.search(), config.final_deadline_s)
-            next_progress = math.floor(clock.search()) + 1.0
-        if config.realtime:
-            ahead = wall_start + clock.elapsed_s - perf()
-            if ahead > 0:
-                time.sleep(ahead)
-    driver.close()
-    fast = score_estimate(field_, rover, mission.latest_estimate(config.fast_deadline_s)
-                          if clock.takeoff_at_s is not None else None)
-    final = score_estimate(field_, rover, mission.latest_estimate(config.final_deadline_s)
-                           if clock.takeoff_at_s is not None else None)
-    if progress is not None:
-        progress(clock.search(), config.final_deadline_s)
-
-    arrays_locked = sum(1 for r in log.rows if r[11])
-    record = {
-        "strategy": strategy_name if strategy_cls is None else (config.strategy or getattr(cls, "name", cls.__name__)),
-        "strategy_class": f"{cls.__module__}:{cls.__qualname__}",
-        "options": {str(k): v for k, v in config.options.items()},
-        "profile": config.profile,
-        "seed": int(config.seed),
-        "fidelity": config.fidelity,
-        "receiver_mode": config.receiver_mode if config.fidelity == "iq" else None,
-        "front_end": config.front_end if config.fidelity == "iq" else None,
-        "realtime": bool(config.realtime),
-        "field": field_.name,
-        "home": {"lat": field_.home.lat, "lon": field_.home.lon},
-        "rover": {"lat": rover.lat, "lon": rover.lon, "spot": rover_label,
-                  "in_uav_area": field_.in_uav_area(re_, rn)},
-        "fast": fast,
-        "final": final,
-        "violations": safety.count,
-        "violation_log": [v.to_dict() for v in safety.violations],
-        "flagged": safety.count > 0,
-        "measurements": len(log.rows),
-        "locked_fraction": round(arrays_locked / len(log.rows), 6) if log.rows else 0.0,
-        "path_m": round(vehicle.path_m, 3),
-        "takeoff_at_s": None if clock.takeoff_at_s is None else round(clock.takeoff_at_s, 6),
-        "duration_s": round(clock.elapsed_s, 6),
-        "search_time_s": round(clock.search(), 6),
-        "ended": ended_reason,
-        "sounder_period_s": dt,
-        "periods": period,
-        "estimates": [e.to_dict() for e in mission.estimates],
-        "strategy_error": driver.error,
-        "processes": bool(config.processes),
-        "lost_samples": int(getattr(chain, "lost_samples", 0)),
-    }
-    timing.update({f"chain_{k}": v for k, v in chain.timing_s.items()})
-    timing["total"] = time.perf_counter() - wall0
-    timing["realtime_factor"] = clock.elapsed_s / max(timing["total"], 1e-9)
-    return MissionResult(record=record, log=log, strategy=strategy, field=field_, rover=rover,
-                         estimates=list(mission.estimates), timing_s=timing)
