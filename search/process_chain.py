@@ -40,8 +40,7 @@ from sounder import SounderConfig
 from .chain import ChainMeasurement
 from .errors import ConfigError, SearchError
 from .nodes.vehicle_server import RemoteVehicle
-from .run_cli import NodeAddresses
-from .supervisor import log_tail
+from .supervisor import NodeAddresses, log_tail
 
 __all__ = ["ProcessChain", "NodeFailed", "TRANSPORTS"]
 

@@ -18,44 +18,17 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import shutil
-import socket
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 from .errors import SearchError
 from .scenario import Scenario, load_scenario
-from .supervisor import NodeSpec, RunFailed, Supervisor
+from .supervisor import NodeAddresses, NodeSpec, RunFailed, Supervisor
 
-__all__ = ["main", "build_nodes", "build_parser", "NodeAddresses"]
+__all__ = ["main", "build_nodes", "build_parser"]
 
 TX_EXTRA_S = 1.0  # transmitters run a little longer than the receivers need
-
-
-def _free_tcp() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp://127.0.0.1:{s.getsockname()[1]}"
-
-
-class NodeAddresses:
-    """Socket addresses for nodes: ``ipc://`` paths in a private folder, or free loopback tcp ports."""
-
-    def __init__(self, transport: str) -> None:
-        self.transport = transport
-        # ipc paths must stay short (about 100 bytes): a private folder under the temp dir
-        self.folder = Path(tempfile.mkdtemp(prefix="fh-")) if transport == "ipc" else None
-
-    def __call__(self, name: str) -> str:
-        if self.transport == "ipc":
-            return f"ipc://{self.folder}/{name}"
-        return _free_tcp()
-
-    def cleanup(self) -> None:
-        if self.folder is not None:
-            shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def build_nodes(sc: Scenario, run_dir: Path, addr, *, python: str = sys.executable) -> list[NodeSpec]:

@@ -22,17 +22,44 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import signal
+import socket
 import subprocess
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import SearchError
 
-__all__ = ["NodeSpec", "NodeState", "RunFailed", "Supervisor", "log_tail"]
+__all__ = ["NodeAddresses", "NodeSpec", "NodeState", "RunFailed", "Supervisor", "log_tail"]
 
 log = logging.getLogger("search.supervisor")
+
+
+def _free_tcp() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp://127.0.0.1:{s.getsockname()[1]}"
+
+
+class NodeAddresses:
+    """Socket addresses for nodes: ``ipc://`` paths in a private folder, or free loopback tcp ports."""
+
+    def __init__(self, transport: str) -> None:
+        self.transport = transport
+        # ipc paths must stay short (about 100 bytes): a private folder under the temp dir
+        self.folder = Path(tempfile.mkdtemp(prefix="fh-")) if transport == "ipc" else None
+
+    def __call__(self, name: str) -> str:
+        if self.transport == "ipc":
+            return f"ipc://{self.folder}/{name}"
+        return _free_tcp()
+
+    def cleanup(self) -> None:
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)
 
 
 class RunFailed(SearchError):
