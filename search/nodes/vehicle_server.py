@@ -19,6 +19,7 @@ the node's kinematics are bit for bit those of an in-process vehicle.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -69,9 +70,7 @@ def _handle(vehicle: Vehicle, request: dict, push, seq: list[int], name: str) ->
         pose = vehicle.pose()
         stamp = request.get("stamp_s")
         if stamp is not None:   # the period's exact end in samples: the emulator's block boundary
-            pose = type(pose)(float(stamp), *[getattr(pose, f) for f in ("east_m", "north_m", "up_m", "roll_deg",
-                                                                          "pitch_deg", "yaw_deg", "ve_mps", "vn_mps",
-                                                                          "vu_mps")])
+            pose = dataclasses.replace(pose, t_s=float(stamp))
         push.send(pose_message(name, pose, seq=seq[0]))
         seq[0] += 1
     elif op in _COMMANDS:
