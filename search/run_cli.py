@@ -9,6 +9,12 @@ private folder, or loopback ``tcp://`` ports (``transport``).
 Outputs in ``--out`` (default ``./foxhunt-runs/NAME``): ``record.jsonl`` (the mission record),
 ``logs/NODE.log``, ``status.json`` (pids, states, restarts), ``channel-stats.json``, ``run.json``.
 
+A scenario with ``[hosts]`` runs as one ``foxhunt run SCENARIO --host NAME`` per host (default
+folder ``./foxhunt-runs/NAME/HOST``): each starts and supervises the nodes placed on its host, at
+the fixed tcp addresses the file gives (``search.scenario``). The control host's run is complete
+when the strategy is; another host's when its transmitters and receivers are done (its vehicle
+emulators are services and are then stopped).
+
 Exit status: 0 complete, 1 a node failed for good (the message names it) or the run timed
 out, 2 a bad scenario (refused before anything starts), 130 interrupted (Ctrl-C).
 """
@@ -26,15 +32,39 @@ from .errors import SearchError
 from .scenario import Scenario, load_scenario
 from .supervisor import NodeAddresses, NodeSpec, RunFailed, Supervisor
 
-__all__ = ["main", "build_nodes", "build_parser"]
+__all__ = ["main", "build_nodes", "build_parser", "ScenarioAddresses"]
 
 TX_EXTRA_S = 1.0  # transmitters run a little longer than the receivers need
 
 
-def build_nodes(sc: Scenario, run_dir: Path, addr, *, python: str = sys.executable) -> list[NodeSpec]:
-    """The node command lines of scenario *sc* (addresses from *addr(name)*)."""
+class ScenarioAddresses:
+    """The fixed tcp addresses of a multi-host scenario: each bound socket on its binder's host
+    interface, at ``port_base`` + its index in ``Scenario.address_names()``."""
+
+    def __init__(self, sc: Scenario) -> None:
+        def endpoint(host: str, port: int) -> str:
+            address = sc.hosts[host]
+            return f"tcp://[{address}]:{port}" if ":" in address else f"tcp://{address}:{port}"
+
+        self._addresses = {name: endpoint(sc.binder_host(name), sc.port_base + k)
+                           for k, name in enumerate(sc.address_names())}
+
+    def __call__(self, name: str) -> str:
+        return self._addresses[name]
+
+    def cleanup(self) -> None:
+        """Nothing to remove (kept for the interface of ``NodeAddresses``)."""
+
+
+def build_nodes(sc: Scenario, run_dir: Path, addr, *, python: str = sys.executable,
+                host: str | None = None) -> list[NodeSpec]:
+    """The node command lines of scenario *sc* (addresses from *addr(name)*); only those placed on
+    *host* when it is given."""
     sv = sc.supervise
     clock = sc.clock
+    curve = sc.curve_dir
+    dev_curve = f",curve={curve}" if curve else ""  # vusrp device arg
+    node_curve = ["--curve", curve] if curve else []
     strategy_addr, strategy_poses, poses_addr = addr("strategy"), addr("strategy-poses"), addr("poses")
     tx_addrs = {r.name: addr(f"tx-{r.name}") for r in sc.rovers}
     rx_addrs = {u.name: addr(f"rx-{u.name}") for u in sc.uavs}
@@ -48,15 +78,15 @@ def build_nodes(sc: Scenario, run_dir: Path, addr, *, python: str = sys.executab
                                *sum((["--rover", r.name] for r in sc.rovers), []),
                                "--record", str(run_dir / "record.jsonl"), "--name", sc.strategy.name,
                                *(["--raise-at", repr(sc.strategy.raise_at_s)]
-                                 if sc.strategy.raise_at_s != float("inf") else [])], final=True)]
+                                 if sc.strategy.raise_at_s != float("inf") else []), *node_curve], final=True)]
     for r in sc.rovers:
         nodes.append(spec(f"tx-{r.name}", [
-            python, "-m", "search", "tx", "--device", f"type=zmq,addr={tx_addrs[r.name]},clock={clock}",
+            python, "-m", "search", "tx", "--device", f"type=zmq,addr={tx_addrs[r.name]},clock={clock}{dev_curve}",
             "--seconds", repr(sc.seconds + TX_EXTRA_S), "--gold", str(r.gold), "--sample-rate", repr(sc.rate_hz),
             "--timeout", "3600"]))
     channel = [python, "-m", "channel", "serve", "--profile", sc.profile, "--clock", clock, "--seed", str(sc.seed),
                "--rate", repr(sc.rate_hz), "--poses", poses_addr, "--rx-timeout", "3",
-               "--stats", str(run_dir / "channel-stats.json")]
+               "--stats", str(run_dir / "channel-stats.json"), *node_curve]
     for r in sc.rovers:
         channel += ["--tx", f"name={r.name},addr={tx_addrs[r.name]},east={r.east_m!r},north={r.north_m!r},"
                             f"up={r.up_m!r}"]
@@ -70,12 +100,14 @@ def build_nodes(sc: Scenario, run_dir: Path, addr, *, python: str = sys.executab
             python, "-m", "search.nodes.vehicle", "--name", u.name,
             "--waypoints=" + ";".join(f"{e!r},{n!r}" for e, n in u.waypoints), "--alt", repr(u.alt_m),
             "--speed", repr(u.speed_mps), "--seconds", repr(sc.seconds + TX_EXTRA_S), "--push", poses_addr,
-            "--push", strategy_poses, "--clock", clock]))
+            "--push", strategy_poses, "--clock", clock, *node_curve], service=True))
         nodes.append(spec(f"rx-{u.name}", [
             python, "-m", "search.nodes.rx", "--device",
-            f"type=zmq,addr={rx_addrs[u.name]},clock={clock},seed={sc.seed * 1000 + j}", "--uav", u.name,
+            f"type=zmq,addr={rx_addrs[u.name]},clock={clock},seed={sc.seed * 1000 + j}{dev_curve}", "--uav", u.name,
             *sum((["--rover", f"{r.name}:{r.gold}"] for r in sc.rovers), []), "--seconds", repr(sc.seconds),
-            "--rate", repr(sc.rate_hz), "--mode", sc.rx_mode, "--push", strategy_addr]))
+            "--rate", repr(sc.rate_hz), "--mode", sc.rx_mode, "--push", strategy_addr, *node_curve]))
+    if host is not None:
+        nodes = [n for n in nodes if sc.node_host(n.name) == host]
     return nodes
 
 
@@ -86,6 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", type=Path, help="scenario TOML (see docs/scenarios/)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default ./foxhunt-runs/NAME)")
     p.add_argument("--timeout", type=float, default=None, help="fail the run after this many wall seconds")
+    p.add_argument("--host", default=None, help="run only the nodes the scenario's [hosts] places on this host "
+                   "(required when it names several)")
     p.add_argument("--check", action="store_true", help="validate the scenario, print the nodes, start nothing")
     p.add_argument("--json", action="store_true", help="print the run summary as JSON")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -101,19 +135,21 @@ def main(argv: list[str] | None = None) -> int:
         sc = load_scenario(args.scenario)
         if args.timeout is not None and not args.timeout > 0:
             raise SearchError(f"--timeout={args.timeout} must be > 0")
+        host = _chosen_host(sc, args.host)
     except SearchError as exc:
         print(f"foxhunt run: error: {exc}", file=sys.stderr)
         return 2
-    run_dir = (args.out or Path("foxhunt-runs") / sc.name).resolve()
-    addresses = NodeAddresses(sc.transport)
+    default_dir = Path("foxhunt-runs") / sc.name / host if sc.multi_host else Path("foxhunt-runs") / sc.name
+    run_dir = (args.out or default_dir).resolve()
+    addresses = ScenarioAddresses(sc) if sc.multi_host else NodeAddresses(sc.transport)
     try:
-        nodes = build_nodes(sc, run_dir, addresses)
+        nodes = build_nodes(sc, run_dir, addresses, host=host if sc.multi_host else None)
         if args.check:
             for n in nodes:
                 print(f"{n.name}: {' '.join(n.argv)}")
             return 0
         run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "run.json").write_text(json.dumps({"scenario": str(sc.path), "nodes": {
+        (run_dir / "run.json").write_text(json.dumps({"scenario": str(sc.path), "host": host, "nodes": {
             n.name: {"argv": list(n.argv), "policy": n.policy} for n in nodes}}, indent=1))
         supervisor = Supervisor(nodes, run_dir)
         started = time.monotonic()
@@ -122,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         except RunFailed as exc:
             print(f"foxhunt run: error: {exc}", file=sys.stderr)
             status = 1
-        summary = {"scenario": str(sc.path), "run_dir": str(run_dir), "status": status,
+        summary = {"scenario": str(sc.path), "host": host, "run_dir": str(run_dir), "status": status,
                    "wall_s": round(time.monotonic() - started, 3), "nodes": supervisor.status()["nodes"]}
         stats_path = run_dir / "channel-stats.json"
         if stats_path.exists():
@@ -132,14 +168,29 @@ def main(argv: list[str] | None = None) -> int:
                 pass
         if args.json:
             print(json.dumps(summary))
-        elif status == 0:
+        elif status == 0 and host == sc.host:
             print(f"foxhunt run: {sc.name} complete in {summary['wall_s']:.1f} s; record {run_dir / 'record.jsonl'}",
+                  file=sys.stderr)
+        elif status == 0:
+            print(f"foxhunt run: {sc.name} on host {host}: every node done in {summary['wall_s']:.1f} s",
                   file=sys.stderr)
         elif status == 130:
             print("foxhunt run: interrupted; every node stopped", file=sys.stderr)
         return status
     finally:
         addresses.cleanup()
+
+
+def _chosen_host(sc: Scenario, host: str | None) -> str:
+    """The host this ``foxhunt run`` stands for: ``--host``, or the one host of the scenario."""
+    if host is None:
+        if len(sc.hosts) > 1:
+            raise SearchError(f"{sc.path}: the scenario places nodes on hosts {', '.join(sc.hosts)}: run "
+                              "'foxhunt run SCENARIO --host NAME' on each")
+        return next(iter(sc.hosts))
+    if host not in sc.hosts:
+        raise SearchError(f"--host {host!r}: not a host of {sc.path} ({', '.join(sc.hosts)})")
+    return host
 
 
 if __name__ == "__main__":  # pragma: no cover

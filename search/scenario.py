@@ -36,6 +36,27 @@ A scenario is a TOML file::
     [supervise.nodes]           # per-node policy overrides, by node name
     strategy = "never"
 
+Nodes may run on several hosts. ``[hosts]`` names each host by the interface address its nodes
+bind and the others reach it at; ``[run] host`` places the channel emulator and the strategy
+(the *control* host, default the first one), and a ``host`` key in a ``[[rover]]`` or ``[[uav]]``
+places that rover's transmitter, or that UAV's vehicle and receiver. Every host then runs
+``foxhunt run SCENARIO.toml --host NAME`` on its own copy of the file; the addresses are fixed
+by the file (``port_base`` + a node's index), so no host needs to ask another::
+
+    [hosts]
+    ground = { address = "10.0.0.1" }
+    field = { address = "10.0.0.2" }
+
+    [run]
+    transport = "tcp"           # required with [hosts]
+    host = "ground"
+    port_base = 47100           # ports port_base .. port_base + 2 + rovers + UAVs
+    curve = "keys"              # CURVE key folder (python -m vusrp keys DIR), the same on every host;
+                                # required when an address is not loopback, unless insecure = true
+
+    [[uav]]
+    host = "field"
+
 Every error names the file, the line (when the key is in the file) and the field; out-of-range
 values (negative rates, altitudes outside the field's limits, waypoints outside the UAV area, an
 unknown strategy) are refused here, before any process starts.
@@ -52,13 +73,14 @@ from pathlib import Path
 from .errors import ConfigError
 
 __all__ = ["RoverSpec", "UavSpec", "StrategySpec", "SuperviseSpec", "Scenario", "load_scenario",
-           "STRATEGIES", "POLICIES"]
+           "STRATEGIES", "POLICIES", "LOCAL_HOST"]
 
 STRATEGIES = ("centroid", "raise")
 POLICIES = ("never", "on-failure", "always")
 MAX_ROVERS = 16
 MAX_UAVS = 8
 _NAME = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+LOCAL_HOST = "local"  # the one host of a scenario without [hosts]
 
 
 @dataclass(frozen=True)
@@ -68,6 +90,7 @@ class RoverSpec:
     east_m: float
     north_m: float
     up_m: float = 1.5
+    host: str = LOCAL_HOST
 
 
 @dataclass(frozen=True)
@@ -76,6 +99,7 @@ class UavSpec:
     waypoints: tuple[tuple[float, float], ...]
     alt_m: float = 40.0
     speed_mps: float = 8.0
+    host: str = LOCAL_HOST
 
 
 @dataclass(frozen=True)
@@ -110,6 +134,35 @@ class Scenario:
     uavs: tuple[UavSpec, ...]
     strategy: StrategySpec
     supervise: SuperviseSpec
+    hosts: dict = field(default_factory=lambda: {LOCAL_HOST: None})  # name -> interface address (None: local)
+    host: str = LOCAL_HOST  # the control host: channel emulator and strategy
+    port_base: int | None = None
+    curve_dir: str | None = None
+
+    @property
+    def multi_host(self) -> bool:
+        """True when the scenario names its hosts (fixed tcp addresses, ``foxhunt run --host``)."""
+        return LOCAL_HOST not in self.hosts
+
+    def node_host(self, node: str) -> str:
+        """The host that runs node *node* (``strategy``, ``channel``, ``tx-R``, ``vehicle-U``, ``rx-U``)."""
+        kind, _, name = node.partition("-")
+        if kind == "tx":
+            return next(r.host for r in self.rovers if r.name == name)
+        if kind in ("vehicle", "rx"):
+            return next(u.host for u in self.uavs if u.name == name)
+        return self.host
+
+    def binder_host(self, address: str) -> str:
+        """The host whose node binds socket *address* (``strategy``, ``strategy-poses``, ``poses``,
+        ``tx-R``, ``rx-U``): transmitters bind their own; the emulator binds the receivers' and the
+        poses'; the strategy its two."""
+        return self.node_host(address) if address.startswith("tx-") else self.host
+
+    def address_names(self) -> list[str]:
+        """Every bound socket, in the fixed order that gives each its port."""
+        return (["strategy", "strategy-poses", "poses"] + [f"tx-{r.name}" for r in self.rovers]
+                + [f"rx-{u.name}" for u in self.uavs])
 
 
 class _Where:
@@ -192,14 +245,15 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
     where = _Where(path, text)
-    unknown = sorted(set(data) - {"run", "rover", "uav", "strategy", "supervise"})
+    unknown = sorted(set(data) - {"run", "rover", "uav", "strategy", "supervise", "hosts"})
     if unknown:
-        raise where.error(unknown[0], None, None, "unknown table (known: run, rover, uav, strategy, supervise)")
+        raise where.error(unknown[0], None, None,
+                          "unknown table (known: run, rover, uav, strategy, supervise, hosts)")
     run = data.get("run")
     if not isinstance(run, dict):
         raise ConfigError(f"{path}: [run] table is required")
     _known(where, run, "run", None, {"name", "clock", "seed", "seconds", "rate_hz", "profile", "transport",
-                                     "rx_mode"})
+                                     "rx_mode", "host", "port_base", "curve", "insecure"})
     name = _get(where, run, "run", None, "name", str, path.stem)
     clock = _get(where, run, "run", None, "clock", str, "lockstep", choices=("lockstep", "realtime"))
     seed = _get(where, run, "run", None, "seed", int, 0, lo=0, hi=2 ** 63 - 1)
@@ -218,6 +272,14 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
     except ChannelError as exc:
         raise where.error("run", None, "profile", str(exc)) from exc
 
+    hosts, control, port_base, curve_dir = _placement(where, path, data, run, transport)
+
+    def host_of(table: dict, tname: str, index: int) -> str:
+        name = _get(where, table, tname, index, "host", str, control)
+        if name not in hosts:
+            raise where.error(tname, index, "host", f"{name!r} is not a host of [hosts] ({', '.join(hosts)})")
+        return name
+
     from .field import Field
     from shapely.geometry import Point
 
@@ -227,7 +289,7 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
         raise ConfigError(f"{path}: [[rover]]: 1 to {MAX_ROVERS} rovers are required")
     rovers = []
     for i, r in enumerate(rovers_raw):
-        _known(where, r, "rover", i, {"name", "gold", "east_m", "north_m", "up_m"})
+        _known(where, r, "rover", i, {"name", "gold", "east_m", "north_m", "up_m", "host"})
         rname = _get(where, r, "rover", i, "name", str, f"rover{i + 1}")
         if not _NAME.match(rname):
             raise where.error("rover", i, "name", f"{rname!r} must match {_NAME.pattern}")
@@ -235,7 +297,7 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
             rname, _get(where, r, "rover", i, "gold", int, i, lo=0, hi=4094),
             _get(where, r, "rover", i, "east_m", float, required=True, lo=-1e5, hi=1e5),
             _get(where, r, "rover", i, "north_m", float, required=True, lo=-1e5, hi=1e5),
-            _get(where, r, "rover", i, "up_m", float, 1.5, lo=0.0, hi=100.0)))
+            _get(where, r, "rover", i, "up_m", float, 1.5, lo=0.0, hi=100.0), host_of(r, "rover", i)))
     golds = [r.gold for r in rovers]
     if len(set(golds)) != len(golds):
         raise where.error("rover", None, None, f"every rover needs its own Gold code, got {golds}")
@@ -244,7 +306,7 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
         raise ConfigError(f"{path}: [[uav]]: 1 to {MAX_UAVS} UAVs are required")
     uavs = []
     for i, u in enumerate(uavs_raw):
-        _known(where, u, "uav", i, {"name", "alt_m", "speed_mps", "waypoints"})
+        _known(where, u, "uav", i, {"name", "alt_m", "speed_mps", "waypoints", "host"})
         uname = _get(where, u, "uav", i, "name", str, f"uav{i + 1}")
         if not _NAME.match(uname):
             raise where.error("uav", i, "name", f"{uname!r} must match {_NAME.pattern}")
@@ -263,7 +325,7 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
             if not fld.uav_area.buffer(1e-6).contains(Point(wp)):
                 raise where.error("uav", i, "waypoints", f"waypoint {k} {wp!r} is outside the UAV area")
             points.append((float(wp[0]), float(wp[1])))
-        uavs.append(UavSpec(uname, tuple(points), alt, speed))
+        uavs.append(UavSpec(uname, tuple(points), alt, speed, host_of(u, "uav", i)))
     names = [r.name for r in rovers] + [u.name for u in uavs]
     if len(set(names)) != len(names):
         raise ConfigError(f"{path}: rover and UAV names must be unique, got {names}")
@@ -283,5 +345,59 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
                               _get(where, sv, "supervise", None, "max_restarts", int, 3, lo=0, hi=100),
                               _get(where, sv, "supervise", None, "backoff_s", float, 0.5, lo=0.0, hi=60.0),
                               dict(nodes))
+    if port_base is not None and port_base + 3 + len(rovers) + len(uavs) > 65535:
+        raise where.error("run", None, "port_base", f"{port_base} leaves too few ports for "
+                          f"{3 + len(rovers) + len(uavs)} sockets")
     return Scenario(path, name, clock, seed, seconds, rate_hz, profile, transport, rx_mode, tuple(rovers),
-                    tuple(uavs), strategy, supervise)
+                    tuple(uavs), strategy, supervise, hosts, control, port_base, curve_dir)
+
+
+def _placement(where: _Where, path: Path, data: dict, run: dict, transport: str):
+    """``[hosts]`` and the placement keys of ``[run]``: (hosts, control host, port_base, curve dir)."""
+    curve = _get(where, run, "run", None, "curve", str, None)
+    curve_dir = None
+    if curve is not None:
+        curve_path = Path(curve) if Path(curve).is_absolute() else (path.parent / curve).resolve()
+        if not (curve_path / "server.key").is_file() or not (curve_path / "client.key_secret").is_file():
+            raise where.error("run", None, "curve", f"{curve_path} holds no CURVE keys "
+                              f"(make them with: python -m vusrp keys {curve_path})")
+        curve_dir = str(curve_path)
+    insecure = run.get("insecure", False)
+    if not isinstance(insecure, bool):
+        raise where.error("run", None, "insecure", f"{insecure!r} must be true or false")
+    raw = data.get("hosts")
+    if raw is None:
+        for key in ("host", "port_base"):
+            if key in run:
+                raise where.error("run", None, key, "needs a [hosts] table")
+        return {LOCAL_HOST: None}, LOCAL_HOST, None, curve_dir
+    if not isinstance(raw, dict) or not raw:
+        raise where.error("hosts", None, None, "must name at least one host: NAME = { address = \"IP\" }")
+    import ipaddress
+
+    hosts = {}
+    for hname, spec in raw.items():
+        if not _NAME.match(hname) or hname == LOCAL_HOST:
+            raise where.error("hosts", None, hname, f"{hname!r} must match {_NAME.pattern} (and not be "
+                              f"{LOCAL_HOST!r})")
+        if not isinstance(spec, dict) or set(spec) != {"address"} or not isinstance(spec["address"], str):
+            raise where.error("hosts", None, hname, "must be { address = \"IP\" } (the interface its nodes bind)")
+        try:
+            address = ipaddress.ip_address(spec["address"])
+        except ValueError:
+            raise where.error("hosts", None, hname, f"address {spec['address']!r} is not an IP address") from None
+        if address.is_unspecified:
+            raise where.error("hosts", None, hname, f"address {spec['address']!r} is a wildcard; name the "
+                              "interface the other hosts reach")
+        hosts[hname] = address
+    if transport != "tcp":
+        raise where.error("run", None, "transport" if "transport" in run else None,
+                          "nodes on [hosts] talk over tcp: set transport = \"tcp\"")
+    control = _get(where, run, "run", None, "host", str, next(iter(hosts)))
+    if control not in hosts:
+        raise where.error("run", None, "host", f"{control!r} is not a host of [hosts] ({', '.join(hosts)})")
+    port_base = _get(where, run, "run", None, "port_base", int, required=True, lo=1024, hi=65000)
+    if curve_dir is None and not insecure and not all(a.is_loopback for a in hosts.values()):
+        raise where.error("run", None, None, "hosts with non-loopback addresses need CURVE: set curve = "
+                          "\"DIR\" (python -m vusrp keys DIR), or insecure = true to run them in the clear")
+    return {h: str(a) for h, a in hosts.items()}, control, port_base, curve_dir

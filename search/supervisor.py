@@ -5,7 +5,9 @@ terminal reaches the supervisor only and the supervisor shuts the nodes down in 
 stdout and stderr appended to ``logs/NAME.log``. The supervisor polls the processes:
 
 * a node that exits 0 is done; when it is the *final* node (the strategy), the run is complete
-  and the others are stopped;
+  and the others are stopped; a run with no final node (a host of a multi-host scenario that
+  does not hold the strategy) is complete once every node that is not a *service* (the vehicle
+  emulators, which serve poses until stopped) is done;
 * a node that exits non-zero (or is killed) is restarted after ``backoff_s`` if its policy
   allows (``on-failure``, ``always``) and it has restarts left; otherwise the run fails: every
   node is stopped and the error names the node, its exit status and the end of its log;
@@ -78,6 +80,7 @@ class NodeSpec:
     final: bool = False  # its clean exit completes the run
     heartbeat: Path | None = None
     heartbeat_timeout_s: float = 30.0
+    service: bool = False  # serves others until stopped: never holds up completion
 
 
 @dataclass
@@ -176,6 +179,12 @@ class Supervisor:
                 n.exit_codes.append(n.proc.returncode)
         self.write_status()
 
+    def _complete_without_final(self) -> bool:
+        if any(n.spec.final for n in self.nodes):
+            return False
+        workers = [n for n in self.nodes if not n.spec.service]
+        return bool(workers) and all(n.state == "done" for n in workers)
+
     # ---- the loop -------------------------------------------------------------------------
     def run(self, timeout_s: float | None = None) -> int:
         """Start every node and supervise; return 0 (complete), 1 (failed) or 130 (stopped).
@@ -241,6 +250,10 @@ class Supervisor:
                     raise RunFailed(f"node {node.spec.name!r} failed for good ({why}{more}); the end of "
                                     f"{self.log_dir / (node.spec.name + '.log')}:\n"
                                     f"{log_tail(self.log_dir / (node.spec.name + '.log'))}")
+                if self._complete_without_final():
+                    self.write_status()
+                    self.stop_all()
+                    return 0
                 self.write_status()
                 time.sleep(self.poll_s)
         finally:

@@ -78,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("aerpaw", "fast"), default="aerpaw")
     p.add_argument("--gain-rx", type=float, default=30.0)
     p.add_argument("--push", required=True, help="the strategy's PULL address")
+    p.add_argument("--curve", default="", metavar="DIR", help="CURVE keys: the push socket is a CURVE client")
     p.add_argument("--progress", action="store_true",
                    help='after each block, send {"type": "progress", "samples": N} (lockstep batching)')
     p.add_argument("--timeout", type=float, default=60.0, help="give up after this long without samples")
@@ -103,6 +104,10 @@ def main(argv: list[str] | None = None) -> int:
     ctx = zmq.Context()
     push = ctx.socket(zmq.PUSH)
     push.linger = 5000
+    if args.curve:
+        from vusrp.security import CurveKeys
+
+        CurveKeys(args.curve).configure_client(push)
     push.connect(args.push)
     device = vusrp.open(args.device)
     got = lost_total = overflows = 0

@@ -93,6 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", required=True, help="mission record (JSON lines)")
     p.add_argument("--name", choices=("centroid", "raise"), default="centroid")
     p.add_argument("--raise-at", type=float, default=math.inf)
+    p.add_argument("--curve", default="", metavar="DIR",
+                   help="CURVE keys (python -m vusrp keys DIR): both sockets become CURVE servers")
     return p
 
 
@@ -101,20 +103,25 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s strategy %(levelname)s %(message)s",
                         stream=sys.stderr)
     from vusrp.errors import SecurityError
-    from vusrp.security import check_bind_address
+    from vusrp.security import CurveKeys, check_bind_address
 
     try:
         for addr in (args.pull, args.poses):
             check_bind_address(addr)  # loopback (or ipc) unless the operator allows more
+        curve = CurveKeys(args.curve) if args.curve else None
     except SecurityError as exc:
         print(f"strategy: error: {exc}", file=sys.stderr)
         return 2
-    ctx = zmq.Context()
-    pull = ctx.socket(zmq.PULL)
-    poses = ctx.socket(zmq.PULL)
+    # one context per socket: a CURVE server's authenticator owns its context's ZAP endpoint
+    contexts = [zmq.Context(), zmq.Context()]
+    pull = contexts[0].socket(zmq.PULL)
+    poses = contexts[1].socket(zmq.PULL)
+    authenticators = []
     for sock, addr, limit in ((pull, args.pull, MAX_MESSAGE_BYTES), (poses, args.poses, MAX_POSE_BYTES)):
         sock.linger = 0
         sock.setsockopt(zmq.MAXMSGSIZE, limit)
+        if curve is not None:
+            authenticators.append(curve.configure_server(sock))
         sock.bind(addr)
     tracks = {u: PoseTrackBuffer(Pose(0.0, 0.0, 0.0, 0.0)) for u in args.uav}
     merged = MergedStreams(args.uav)
@@ -206,7 +213,10 @@ def main(argv: list[str] | None = None) -> int:
         record.close()
         pull.close()
         poses.close()
-        ctx.term()
+        for auth in authenticators:
+            auth.stop()
+        for ctx in contexts:
+            ctx.term()
 
 
 if __name__ == "__main__":  # pragma: no cover

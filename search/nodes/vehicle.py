@@ -54,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, required=True)
     p.add_argument("--push", action="append", required=True, help="a pose consumer's PULL address (repeat)")
     p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--curve", default="", metavar="DIR", help="CURVE keys: the push sockets are CURVE clients")
     return p
 
 
@@ -74,6 +75,10 @@ def main(argv: list[str] | None = None) -> int:
         s = ctx.socket(zmq.PUSH)
         s.linger = 0
         s.sndhwm = 200
+        if args.curve:
+            from vusrp.security import CurveKeys
+
+            CurveKeys(args.curve).configure_client(s)
         s.connect(addr)
         socks.append(s)
     steps = int(math.ceil(args.seconds / DT_S)) + 2
