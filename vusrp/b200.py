@@ -10,7 +10,17 @@ cannot be run in NumPy 2..." and the module's NumPy C API stays uninitialised: t
 (``TimeSpec``, ``TuneRequest``, metadata) work, but ``recv``/``send`` on numpy buffers would
 crash the interpreter. ``numpy_abi_problem`` detects this from the binary itself (a module
 built against NumPy 2 headers names ``numpy._core``; one built against 1.x only ``numpy.core``)
-and ``get_rx_stream``/``get_tx_stream`` refuse with ``UHDCompatError`` naming cause and fix.
+and the in-process adapter's ``get_rx_stream``/``get_tx_stream`` refuse with ``UHDCompatError``
+naming cause and fix.
+
+So ``B200USRP(args)`` (what ``vusrp.open("type=b200,...")`` builds) picks where UHD runs:
+
+* ``bridge=auto`` (default): in this process if ``uhd`` imports here without the ABI problem,
+  otherwise through ``vusrp.uhd_bridge.BridgeUSRP``, a bridge process under an interpreter
+  where uhd streams (``python=``, else ``$FOXHUNT_UHD_PYTHON``, else ``/usr/bin/python3``);
+* ``bridge=1`` (or any ``python=``): always the bridge; ``bridge=0``: always in process.
+
+Both give the same API and the same ``DeviceNotFound`` (UHD's message) without hardware.
 """
 
 from __future__ import annotations
@@ -32,6 +42,7 @@ from .types import (RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, Stre
 
 __all__ = [
     "B200USRP",
+    "use_bridge",
     "load_uhd",
     "numpy_abi_problem",
     "check_streaming",
@@ -240,12 +251,39 @@ class _TxStreamer:
         self._s = None
 
 
+def use_bridge(args: DeviceArgs) -> bool:
+    """Whether ``type=b200`` with *args* runs UHD in a bridge process (see the module docstring)."""
+    choice = args.str("bridge", "auto", ("auto", "0", "1"))
+    if choice != "auto":
+        return choice == "1"
+    if args.get("python"):
+        return True
+    try:
+        load_uhd()
+    except DeviceNotFound:
+        return True  # no usable uhd here: perhaps the bridge interpreter has one
+    return numpy_abi_problem() is not None
+
+
 class B200USRP:
-    """A real USRP (B200 family) behind the vusrp device API."""
+    """A real USRP (B200 family) behind the vusrp device API.
+
+    Constructing one returns a ``vusrp.uhd_bridge.BridgeUSRP`` instead where ``use_bridge``
+    says so, so ``vusrp.open("type=b200")`` streams whichever way UHD can run here.
+    """
+
+    def __new__(cls, args: DeviceArgs | None = None):
+        if cls is B200USRP and args is not None and use_bridge(args):
+            from .uhd_bridge import BridgeUSRP
+
+            return BridgeUSRP(args)
+        return super().__new__(cls)
 
     def __init__(self, args: DeviceArgs) -> None:
+        from .uhd_bridge import BRIDGE_KEYS
+
         uhd = load_uhd()
-        uhd_args = ",".join(f"{k}={v}" for k, v in args.items() if k not in ("clock",))
+        uhd_args = ",".join(f"{k}={v}" for k, v in args.items() if k not in ("clock", *BRIDGE_KEYS))
         try:
             self._usrp = uhd.usrp.MultiUSRP(uhd_args)
         except (RuntimeError, LookupError, KeyError) as exc:
