@@ -10,7 +10,10 @@ Baselines: a plain numpy reference of the kernel, and GNU Radio's ``channels.cha
 (noise, frequency offset, timing offset, one tap) run by Debian's python as a separate process
 (``tests/peers.py``). Rates are samples per CPU-second of the process (``time.process_time``), so
 other load on the machine slows wall clock but not the figures much; the ratio to GNU Radio is
-the machine-independent number. The target is >= 100 MS/s per link on one core.
+the machine-independent number. The target is >= 100 MS/s per link on one core at the channel
+emulator's default block (``channel.emulator.EmulatorConfig.block``, 16384 samples), in the
+default exact mode: one numba call per block (``channel._kernels_block``) generates the gain grid
+and applies it.
 """
 
 from __future__ import annotations
@@ -27,9 +30,11 @@ if __name__ == "__main__":  # run as a script: make the repository's tests/ impo
 
 from channel import Link, Pose, load_profile
 from channel import _kernels as K
+from channel.emulator import EmulatorConfig
 from tests.test_channel_kernels import ref_apply
 
 N = 1 << 20
+EMULATOR_BLOCK = EmulatorConfig.block  # the block `foxhunt channel serve` processes by default
 SIGMA = np.full(N // 256 + 1, 1e-4)  # noise per grid segment
 
 
@@ -177,7 +182,7 @@ def throughput_table() -> dict:
     speed-up's baseline)."""
     from channel.link import GEOMETRY_STEP_S
 
-    cases = [(mode, b) for mode in ("exact", "grid") for b in (16384, 65536, 262144)]
+    cases = [(mode, b) for mode in ("exact", "grid") for b in (EMULATOR_BLOCK, 65536, 262144)]
     cases += [("exact-numpy", b) for b in (16384, 65536)]
     step = {"exact": 0.0, "grid": GEOMETRY_STEP_S, "exact-numpy": 0.0}
 
@@ -210,6 +215,7 @@ def test_bench_link_against_gnuradio_channel_model():
     print(json.dumps(table, indent=2))
     assert table["kernel_ratio_vs_gnuradio_cpu"] > 1.0
     assert table["link"]["exact/65536"]["ratio_vs_gnuradio_cpu"] > 1.0
+    assert table["link"][f"exact/{EMULATOR_BLOCK}"]["ratio_vs_gnuradio_cpu"] > 1.0
 
 
 if __name__ == "__main__":

@@ -1,23 +1,26 @@
-"""numba kernels of the IQ fidelity (no checks here): generating a block's gain grid from a
-channel realisation (``large_scale_kernel``, ``iq_grid_kernel``, ``iq_finish_kernel``,
+"""numba kernels of the IQ fidelity (no checks here): generating a block's gain grid from the
+large-scale nodes (``iq_grid_kernel``, ``iq_finish_kernel``, ``compose_gain_kernel``,
 ``noise_sigma_kernel``; their plain-numpy reference is ``Link``'s own numpy path,
-``use_kernels = False``) and applying it to complex64 IQ (``apply_channel_kernel``).
+``use_kernels = False``) and applying it to complex64 IQ (``apply_channel_kernel``,
+``apply_channel_rot``).
 
-The public wrapper is :meth:`channel.link.Link.apply_iq`; plain-numpy references of every
-kernel live in ``tests/test_channel_kernels.py``.
+The rest of the IQ fidelity's kernels live beside this module: the large scale at the nodes
+(``_kernels_scale``), the dropout and loss-of-lock state machines (``_kernels_state``), a
+vectorisable sine and cosine (``_kernels_trig``) and the one call per block that strings them
+together (``_kernels_block``). The public wrapper is :meth:`channel.link.Link.apply_iq`;
+plain-numpy references of every kernel live in ``tests/test_channel_kernels*.py``.
 
 Noise is drawn inside the kernel from a counter-based generator (SplitMix64 of
 ``seed + counter * golden``, one 64-bit draw per complex sample), so a stream processed in
 chunks equals the stream processed at once, and the numpy reference reproduces it exactly.
 Each Gaussian is the Irwin-Hall sum of four bytes of that draw (bytes 0-3 for I, 4-7 for Q),
 scaled to unit variance: 1021 levels, tails ending at 3.46 sigma, which a receiver integrating
-thousands of samples cannot tell from Gaussian; one draw instead of two keeps the kernel above
-100 MS/s with every effect on.
+thousands of samples cannot tell from Gaussian; one draw instead of two, and a sample loop
+that LLVM vectorises (AVX2: four samples at a time), keep the kernel near 200 MS/s with every
+effect on.
 """
-
 from __future__ import annotations
 
-import cmath
 import math
 
 import numpy as np
@@ -25,19 +28,18 @@ from numba import njit
 
 from sounder._jit import JIT, JIT_EXACT
 
+from ._kernels_trig import sincos as _sincos
+
 __all__ = [
     "GOLDEN",
-    "NODE_COLUMNS",
     "NORMAL_SCALE",
-    "PATTERN_DIPOLE",
-    "PATTERN_ISOTROPIC",
-    "PATTERN_TABLE",
     "apply_channel_kernel",
+    "apply_channel_rot",
     "compose_gain_kernel",
     "iq_finish_kernel",
     "iq_grid_kernel",
-    "large_scale_kernel",
     "noise_sigma_kernel",
+    "phasor_table",
     "splitmix64_normal_pair",
 ]
 
@@ -60,7 +62,8 @@ def _mix(z):
 
 @njit(**JIT)
 def _bytes_normal(z):
-    s = (z & _MASK8) + ((z >> np.uint64(8)) & _MASK8) + ((z >> np.uint64(16)) & _MASK8) + ((z >> np.uint64(24)) & _MASK8)
+    s = ((z & _MASK8) + ((z >> np.uint64(8)) & _MASK8) + ((z >> np.uint64(16)) & _MASK8)
+         + ((z >> np.uint64(24)) & _MASK8))
     return (float(s) - _NORMAL_MEAN) * NORMAL_SCALE
 
 
@@ -69,6 +72,98 @@ def splitmix64_normal_pair(seed, counter):
     """Two unit-variance normals for sample ``counter`` of stream ``seed`` (real, imaginary)."""
     z = _mix(seed + (counter + np.uint64(1)) * GOLDEN)
     return _bytes_normal(z), _bytes_normal(z >> np.uint64(32))
+
+
+_L8 = np.uint64(0x00FF00FF00FF00FF)
+_L16 = np.uint64(0x0000FFFF0000FFFF)
+_L32 = np.uint64(0xFFFFFFFF)
+
+
+@njit(**JIT)
+def _apply_segment(xr, xi, yr, yi, m, mu_s, dmu, ar, ai, br, bi, rot_re, rot_im, sig, zbase, clip):
+    """One grid segment, planar float64 (``xr[j + 1]`` is sample ``j``, ``xr[0]`` the one before).
+
+    Nothing is carried from sample to sample, so LLVM vectorises the loop; the two Irwin-Hall
+    byte sums of the SplitMix64 draw are formed side by side in 16- then 32-bit lanes (the same
+    integers as four separate byte sums).
+    """
+    for j in range(m):
+        mu = mu_s + j * dmu
+        mu = mu - 1.0 if mu >= 1.0 else (mu + 1.0 if mu < 0.0 else mu)
+        a = xr[j + 1]
+        b = xi[j + 1]
+        u0 = a + mu * (xr[j] - a)
+        u1 = b + mu * (xi[j] - b)
+        # c = (g0 + j dg) e^{j p0} rot[j], with (A, B) = (g0, dg) e^{j p0} per segment
+        gr = ar + j * br
+        gi = ai + j * bi
+        cr = gr * rot_re[j] - gi * rot_im[j]
+        ci = gr * rot_im[j] + gi * rot_re[j]
+        re = u0 * cr - u1 * ci
+        im = u0 * ci + u1 * cr
+        z = _mix(zbase + np.uint64(j) * GOLDEN)
+        t = (z & _L8) + ((z >> np.uint64(8)) & _L8)
+        s = (t & _L16) + ((t >> np.uint64(16)) & _L16)
+        re += sig * ((np.float64(np.int32(s & _L32)) - _NORMAL_MEAN) * NORMAL_SCALE)
+        im += sig * ((np.float64(np.int32(s >> np.uint64(32))) - _NORMAL_MEAN) * NORMAL_SCALE)
+        yr[j] = min(max(re, -clip), clip)
+        yi[j] = min(max(im, -clip), clip)
+
+
+@njit(**JIT)
+def phasor_table(grid_step, dphase, rot_re, rot_im):
+    """``rot[j] = e^{j j dphase}`` for ``j < grid_step`` (a link's carrier offset is fixed: built once)."""
+    for j in range(grid_step):
+        rot_re[j] = math.cos(j * dphase)
+        rot_im[j] = math.sin(j * dphase)
+
+
+@njit(**JIT)
+def apply_channel_rot(x, out, state, gain_re, gain_im, grid_step, dmu, dphase, rot_re, rot_im, sigma, seed,
+                      counter0, clip):
+    """:func:`apply_channel_kernel` with the phasor table ``rot`` (:func:`phasor_table`) given."""
+    n = x.size
+    mu0 = state[0]
+    phase = state[1]
+    lim = clip if clip > 0.0 else math.inf
+    xr = np.empty(grid_step + 1)
+    xi = np.empty(grid_step + 1)
+    yr = np.empty(grid_step)
+    yi = np.empty(grid_step)
+    xr[0] = state[2]
+    xi[0] = state[3]
+    k = 0
+    while k * grid_step < n:
+        start = k * grid_step
+        m = min(grid_step, n - start)
+        for j in range(m):
+            xr[j + 1] = x[start + j].real
+            xi[j + 1] = x[start + j].imag
+        g0r = gain_re[k]
+        g0i = gain_im[k]
+        dgr = (gain_re[k + 1] - g0r) / grid_step
+        dgi = (gain_im[k + 1] - g0i) / grid_step
+        p = phase + start * dphase
+        p0r = math.cos(p)
+        p0i = math.sin(p)
+        mu_s = mu0 + start * dmu
+        mu_s -= math.floor(mu_s)
+        # sigma = 0 adds exact zeros: no branch, the same code for a noiseless link
+        zbase = seed + (counter0 + np.uint64(start) + np.uint64(1)) * GOLDEN
+        _apply_segment(xr, xi, yr, yi, m, mu_s, dmu, g0r * p0r - g0i * p0i, g0r * p0i + g0i * p0r,
+                       dgr * p0r - dgi * p0i, dgr * p0i + dgi * p0r, rot_re, rot_im, sigma[k], zbase, lim)
+        for j in range(m):
+            out[start + j] = complex(yr[j], yi[j])
+        xr[0] = xr[m]
+        xi[0] = xi[m]
+        k += 1
+    end_mu = mu0 + n * dmu
+    state[0] = end_mu - math.floor(end_mu)
+    end = phase + n * dphase
+    state[1] = end - 2.0 * math.pi * math.floor(end / (2.0 * math.pi))
+    if n > 0:
+        state[2] = x[n - 1].real
+        state[3] = x[n - 1].imag
 
 
 @njit(**JIT)
@@ -101,75 +196,17 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
     Notes
     -----
     Sample ``i`` is ``((1 - mu_i) x[i] + mu_i x[i-1]) g_i e^{j(phase + i dphase)} + noise``,
-    clipped, with ``mu_i = (mu + i dmu) mod 1``. Within a grid segment nothing is carried from
-    sample to sample (the phasor comes from a per-call table), so the loop vectorises.
+    clipped, with ``mu_i = (mu + i dmu) mod 1``. Each grid segment is processed in planar
+    float64 buffers with nothing carried from sample to sample, so the loop vectorises (about
+    1.5x the scalar loop); ``Link`` builds the phasor table once and calls
+    :func:`apply_channel_rot`.
     """
-    n = x.size
-    mu0 = state[0]
-    phase = state[1]
-    prev0 = complex(state[2], state[3])
-    seg = min(grid_step, max(n, 1))
-    rot_re = np.empty(seg)
-    rot_im = np.empty(seg)
-    for j in range(seg):
-        rot_re[j] = math.cos(j * dphase)
-        rot_im[j] = math.sin(j * dphase)
-    clipped = clip > 0.0
-    k = 0
-    while k * grid_step < n:
-        start = k * grid_step
-        stop = min(start + grid_step, n)
-        g0r = gain_re[k]
-        g0i = gain_im[k]
-        dgr = (gain_re[k + 1] - g0r) / grid_step
-        dgi = (gain_im[k + 1] - g0i) / grid_step
-        p = phase + start * dphase
-        p0r = math.cos(p)
-        p0i = math.sin(p)
-        sig = sigma[k]
-        noisy = sig > 0.0
-        mu_s = mu0 + start * dmu
-        mu_s -= math.floor(mu_s)
-        for i in range(start, stop):
-            j = i - start
-            mu = mu_s + j * dmu
-            if mu >= 1.0:
-                mu -= 1.0
-            elif mu < 0.0:
-                mu += 1.0
-            if i > 0:
-                pr = x[i - 1].real
-                pi = x[i - 1].imag
-            else:
-                pr = prev0.real
-                pi = prev0.imag
-            xr = (1.0 - mu) * x[i].real + mu * pr
-            xi = (1.0 - mu) * x[i].imag + mu * pi
-            gr = g0r + j * dgr
-            gi = g0i + j * dgi
-            # c = g * e^{j p0} * rot[j]
-            ar = p0r * rot_re[j] - p0i * rot_im[j]
-            ai = p0r * rot_im[j] + p0i * rot_re[j]
-            cr = gr * ar - gi * ai
-            ci = gr * ai + gi * ar
-            re = xr * cr - xi * ci
-            im = xr * ci + xi * cr
-            if noisy:
-                nr, ni = splitmix64_normal_pair(seed, counter0 + np.uint64(i))
-                re += sig * nr
-                im += sig * ni
-            if clipped:
-                re = min(max(re, -clip), clip)
-                im = min(max(im, -clip), clip)
-            out[i] = complex(re, im)
-        k += 1
-    end_mu = mu0 + n * dmu
-    state[0] = end_mu - math.floor(end_mu)
-    end = phase + n * dphase
-    state[1] = end - 2.0 * math.pi * math.floor(end / (2.0 * math.pi))
-    if n > 0:
-        state[2] = x[n - 1].real
-        state[3] = x[n - 1].imag
+    seg = min(grid_step, max(x.size, 1))
+    rot_re = np.empty(grid_step)
+    rot_im = np.empty(grid_step)
+    phasor_table(seg, dphase, rot_re, rot_im)
+    apply_channel_rot(x, out, state, gain_re, gain_im, grid_step, dmu, dphase, rot_re, rot_im, sigma, seed,
+                      counter0, clip)
 
 
 @njit(**JIT)
@@ -198,10 +235,10 @@ def compose_gain_kernel(amp_db, los_cycles, idx, f_idx, f_cycles, cos_angles, ph
         sr = 0.0
         si = 0.0
         c = 2.0 * math.pi * f_cycles[i]
-        for k in range(cos_angles.size):
-            a = c * cos_angles[k] + phases[k]
-            sr += math.cos(a)
-            si += math.sin(a)
+        for k in range(cos_angles.size):  # vectorised: _kernels_trig.sincos
+            sn, cs = _sincos(c * cos_angles[k] + phases[k])
+            sr += cs
+            si += sn
         h_re[i] = los_amp + diffuse_amp * sr
         h_im[i] = diffuse_amp * si
     j = 0
@@ -225,14 +262,10 @@ def compose_gain_kernel(amp_db, los_cycles, idx, f_idx, f_cycles, cos_angles, ph
         out_im[i] = gi
 
 
-# ---- the large scale at pose nodes (apply_iq's per-block geometry) ---------------------------
-PATTERN_ISOTROPIC, PATTERN_DIPOLE, PATTERN_TABLE = 0, 1, 2
-NODE_COLUMNS = ("amp_db", "doppler_hz", "max_doppler_hz", "speed_mps", "turn_dps", "elevation_deg")
+# ---- interpolated from the large-scale nodes (apply_iq's per-block gain grid) ----------------
 # Kernels whose results decide a sounder-period index (the floor of a time) use JIT_EXACT (see
 # sounder/_jit.py): a block that ends exactly on a period boundary must not put its last grid
 # point in the other period.
-_RAD = math.pi / 180.0
-_DEG = 180.0 / math.pi
 
 
 @njit(**JIT)
@@ -253,204 +286,6 @@ def _interp(x, xp, fp):
     if x == xp[lo]:
         return fp[lo]
     return (fp[hi] - fp[lo]) / (xp[hi] - xp[lo]) * (x - xp[lo]) + fp[lo]
-
-
-@njit(**JIT)
-def _mod360(x):
-    return x % 360.0
-
-
-@njit(**JIT)
-def _pattern_db(kind, theta_grid, table, theta):
-    if kind == PATTERN_ISOTROPIC:
-        return 0.0
-    if kind == PATTERN_DIPOLE:
-        t = theta * _RAD
-        s = math.sin(t)
-        f = 0.0 if abs(s) < 1e-9 else math.cos(0.5 * math.pi * math.cos(t)) / s
-        return 10.0 * math.log10(max(1.64 * f * f, 1e-4))
-    return _interp(min(max(theta, 0.0), 180.0), theta_grid, table)
-
-
-@njit(**JIT)
-def _world_theta(dx, dy, dz, up):
-    """Polar angle (deg) of a direction from a world-fixed vertical antenna axis."""
-    z = dz / max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-12)
-    if not up:
-        z = -z
-    return math.acos(min(max(z, -1.0), 1.0)) * _DEG
-
-
-@njit(**JIT)
-def _to_body(r, dx, dy, dz):
-    """``R^T d`` for a body -> ENU rotation ``r`` (3 x 3)."""
-    return (r[0, 0] * dx + r[1, 0] * dy + r[2, 0] * dz,
-            r[0, 1] * dx + r[1, 1] * dy + r[2, 1] * dz,
-            r[0, 2] * dx + r[1, 2] * dy + r[2, 2] * dz)
-
-
-@njit(**JIT)
-def _body_theta(r, dx, dy, dz, down):
-    bx, by, bz = _to_body(r, dx, dy, dz)
-    norm = math.sqrt(bx * bx + by * by + bz * bz)
-    if norm == 0.0:
-        norm = 1.0
-    z = bz if down else -bz
-    return math.acos(min(max(z / norm, -1.0), 1.0)) * _DEG
-
-
-@njit(**JIT)
-def large_scale_kernel(tt, t0, t1, start, end, tx, tx_vel, lam, amp_offset_db, free_space, fs_exponent, exc_d, exc_db,
-                       theta_grid, tx_kind, tx_table, tx_up, rx_kind, rx_table, rx_up, attitude,
-                       ground, ground_up_m, eps_re, eps_im, vertical, roughness_m,
-                       af_elev, af_gain, az_nodes, az_low, az_high, blend_lo, blend_hi,
-                       shadow_sigma, wave_vectors, shadow_phases, shadow_scale, min_doppler_hz, prev_t, prev_yaw, out):
-    """Large-scale gain and motion at pose times ``tt``, the poses interpolated from a block's ends.
-
-    Parameters
-    ----------
-    tt : float64[:]
-        Pose times.
-    t0, t1 : float
-        The block's start and end times; ``start``, ``end`` (float64[9]) their poses in
-        ``PoseTrack.FIELDS`` order. Inside ``[t0, t1]`` the poses are interpolated linearly
-        (yaw the short way round); outside, the attitude and velocity are held and the position
-        dead-reckoned with the nearest end's velocity.
-    tx, tx_vel : float64[3]
-        The transmitter's ENU position and velocity.
-    lam : float
-        Wavelength (m). ``amp_offset_db`` is added to every ``amp_db`` (transmit power and scale).
-    free_space, fs_exponent, exc_d, exc_db
-        Free-space loss on/off, its exponent, and the excess-loss table (empty: none).
-    theta_grid, tx_kind, tx_table, tx_up, rx_kind, rx_table, rx_up, attitude
-        The antenna patterns (``PATTERN_*`` kinds; table values on ``theta_grid``), their axes
-        (up or down: the TX in the world frame, the RX in the body frame when ``attitude``).
-    ground, ground_up_m, eps_re, eps_im, vertical, roughness_m
-        The two-ray ground: on/off, its height, the complex relative permittivity, the
-        polarisation and the rms roughness.
-    af_elev, af_gain, az_nodes, az_low, az_high, blend_lo, blend_hi
-        The airframe tables: gain against elevation (empty: none) and against body azimuth,
-        closed over 360 degrees (empty: none), blended from low to high elevation.
-    shadow_sigma, wave_vectors, shadow_phases, shadow_scale
-        The shadowing field (``sigma = 0``: none).
-    min_doppler_hz : float
-        Floor added to the maximum Doppler.
-    prev_t, prev_yaw : float
-        The time and yaw of the previous evaluation (NaN: none), for the first turn rate.
-    out : float64[:, 7]
-        Rows ``NODE_COLUMNS`` plus the interpolated yaw (unwrapped from the start pose):
-        ``amp_db, doppler_hz, max_doppler_hz, speed_mps, turn_dps, elevation_deg, yaw_deg``.
-    """
-    span = t1 - t0
-    dyaw = (end[5] - start[5] + 180.0) % 360.0 - 180.0
-    use_rot = attitude or az_nodes.size > 0
-    r = np.empty((3, 3))
-    fs_ref = 20.0 * math.log10(4.0 * math.pi / lam)
-    k_wave = 2.0 * math.pi / lam
-    eps = complex(eps_re, eps_im)
-    pose = np.empty(9)
-    for n in range(tt.size):
-        t = tt[n]
-        w = min(max((t - t0) / span, 0.0), 1.0) if span > 0 else 0.0
-        for f in range(9):
-            d = dyaw if f == 5 else end[f] - start[f]
-            pose[f] = start[f] + w * d
-        for f in range(3):
-            if t < t0:
-                pose[f] += (t - t0) * start[6 + f]
-            if t > t1:
-                pose[f] += (t - t1) * end[6 + f]
-        rxe, rxn, rxu = pose[0], pose[1], pose[2]
-        dx, dy, dz = rxe - tx[0], rxn - tx[1], rxu - tx[2]  # leaves the TX towards the RX
-        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-        horiz = math.hypot(dx, dy)
-        elev = math.atan2(dz, horiz) * _DEG
-        fs = 0.0
-        if free_space:
-            fs = -(fs_ref + 10.0 * fs_exponent * math.log10(max(dist, lam)))
-        if exc_d.size > 0:
-            fs -= _interp(dist, exc_d, exc_db)
-        if use_rot:
-            rr, pp, yy = pose[3] * _RAD, pose[4] * _RAD, pose[5] * _RAD
-            cr, sr, cp, sp, cy, sy = math.cos(rr), math.sin(rr), math.cos(pp), math.sin(pp), math.cos(yy), math.sin(yy)
-            # body (forward, right, down) -> NED, then NED -> ENU (rows n, e, -d -> e, n, u)
-            r[1, 0] = cy * cp
-            r[1, 1] = cy * sp * sr - sy * cr
-            r[1, 2] = cy * sp * cr + sy * sr
-            r[0, 0] = sy * cp
-            r[0, 1] = sy * sp * sr + cy * cr
-            r[0, 2] = sy * sp * cr - cy * sr
-            r[2, 0] = sp
-            r[2, 1] = -(cp * sr)
-            r[2, 2] = -(cp * cr)
-        g_tx = _pattern_db(tx_kind, theta_grid, tx_table, _world_theta(dx, dy, dz, tx_up))
-        if attitude:
-            th_rx = _body_theta(r, -dx, -dy, -dz, not rx_up)
-        else:
-            th_rx = _world_theta(-dx, -dy, -dz, rx_up)
-        g_rx = _pattern_db(rx_kind, theta_grid, rx_table, th_rx)
-        gnd = 0.0
-        if ground:
-            h_tx = max(tx[2] - ground_up_m, 0.01)
-            h_rx = max(rxu - ground_up_m, 0.01)
-            hz = math.hypot(rxe - tx[0], rxn - tx[1])
-            d1 = math.sqrt(hz * hz + (h_rx - h_tx) * (h_rx - h_tx))
-            d2 = math.sqrt(hz * hz + (h_rx + h_tx) * (h_rx + h_tx))
-            psi = math.atan2(h_rx + h_tx, hz)
-            img_u = ground_up_m - h_rx
-            g_tx2 = _pattern_db(tx_kind, theta_grid, tx_table, _world_theta(dx, dy, img_u - tx[2], tx_up))
-            itx_u = ground_up_m - (tx[2] - ground_up_m)
-            ex, ey, ez = tx[0] - rxe, tx[1] - rxn, itx_u - rxu
-            if attitude:
-                th2 = _body_theta(r, ex, ey, ez, not rx_up)
-            else:
-                th2 = _world_theta(ex, ey, ez, rx_up)
-            g_rx2 = _pattern_db(rx_kind, theta_grid, rx_table, th2)
-            s, c = math.sin(psi), math.cos(psi)
-            root = cmath.sqrt(eps - c * c)
-            if vertical:
-                gamma = (eps * s - root) / (eps * s + root)
-            else:
-                gamma = (s - root) / (s + root)
-            gr = 4.0 * math.pi * roughness_m * s / lam
-            gamma = gamma * math.exp(-0.5 * gr * gr)
-            ph = -k_wave * (d2 - d1)
-            ratio = (10.0 ** ((g_tx2 + g_rx2 - g_tx - g_rx) / 20.0) * (d1 / d2)) * gamma * complex(math.cos(ph), math.sin(ph))
-            gnd = 20.0 * math.log10(max(abs(1.0 + ratio), 1e-6))
-        air = 0.0
-        if af_elev.size > 0:
-            air = _interp(elev, af_elev, af_gain)
-        if az_nodes.size > 0:
-            bx, by, _ = _to_body(r, -dx, -dy, -dz)
-            phi = _mod360(math.atan2(by, bx) * _DEG)
-            if phi < az_nodes[0]:
-                phi += 360.0
-            low = _interp(phi, az_nodes, az_low)
-            high = _interp(phi, az_nodes, az_high)
-            wb = min(max((elev - blend_lo) / (blend_hi - blend_lo), 0.0), 1.0)
-            air += (1.0 - wb) * low + wb * high
-        shadow = 0.0
-        if shadow_sigma != 0.0:
-            acc = 0.0
-            for k in range(wave_vectors.shape[0]):
-                acc += math.cos(rxe * wave_vectors[k, 0] + rxn * wave_vectors[k, 1] + rxu * wave_vectors[k, 2]
-                                + shadow_phases[k])
-            shadow = shadow_scale * acc
-        vx, vy, vz = pose[6] - tx_vel[0], pose[7] - tx_vel[1], pose[8] - tx_vel[2]
-        inv = 1.0 / max(dist, 1e-9)
-        out[n, 0] = amp_offset_db + fs + g_tx + g_rx + gnd + air + shadow
-        out[n, 1] = -((vx * dx + vy * dy + vz * dz) * inv) / lam
-        out[n, 2] = math.sqrt(vx * vx + vy * vy + vz * vz) / lam + min_doppler_hz
-        out[n, 3] = math.hypot(pose[6], pose[7])
-        out[n, 5] = elev
-        out[n, 6] = pose[5]
-        if n == 0:
-            pt, py = (t, pose[5]) if math.isnan(prev_t) else (prev_t, prev_yaw)
-        else:
-            pt, py = tt[n - 1], out[n - 1, 6]
-        dtt = t - pt
-        out[n, 4] = (((pose[5] - py) + 180.0) % 360.0 - 180.0) / dtt if dtt > 0 else 0.0
-
 
 
 @njit(**JIT_EXACT)

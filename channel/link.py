@@ -12,15 +12,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from operator import attrgetter
 
 import numpy as np
 
 from sounder.config import SounderConfig
 
 from . import _kernels
+from . import _kernels_block as _kblock
+from . import _kernels_scale as _kscale
+from . import _kernels_state as _kstate
 from .antenna import pattern_gain_db, pattern_table_columns
 from .dropout import DropoutProcess
-from .errors import ConfigError, InputError
+from .errors import ChannelError, ConfigError, InputError
 from .estimator import REF_POWER_DB, estimate, iq_noise_to_bin_db, snr_chip_db
 from .fading import RicianFading
 from .geometry import Pose, PoseTrack, body_to_enu_matrix, ray_angles_in_body
@@ -45,6 +49,10 @@ FADING_STEP = 1024  # samples between fading evaluations in apply_iq (>= 17 per 
 JITTER_TABLE = 1 << 16  # noise-jitter values, one per sounder period (repeats after ~36 min)
 FADING_POINTS = 16  # fading gains averaged per sounder period in measure (>= 4 per Doppler cycle at 10 m/s)
 TRACK_BLOCK = 4096  # sounder periods of tracking draws generated at a time
+_ST_LOS, _ST_FADING, _ST_TURN, _ST_COUNTER = (_kblock.STATE.index(k) for k in ("los_cycles", "fading_cycles",
+                                                                               "turn_t", "counter"))
+_POSE_VALUES = attrgetter(*PoseTrack.FIELDS)
+_NO_NODES = np.empty((0, 7))
 
 
 @dataclass(frozen=True)
@@ -139,9 +147,7 @@ class Link:
         self.noise_seed = np.uint64(noise_rng.integers(0, 2 ** 63))
         self._est_rng = est_rng
         self._track_rng = track_rng
-        self._tracking = True
-        self._track_k: int | None = None
-        self._track_loss = 0.0
+        self._track_st = np.array([1.0, math.nan, 0.0])  # _kernels_state.TRACK_STATE
         self._track_u = np.empty((3, 0))
         self.wavelength_m = wavelength_m(p.link.carrier_hz)
         if p.noise.enabled:
@@ -153,18 +159,59 @@ class Link:
             self.iq_noise_db = -math.inf
         self.noise_bin_db = float(iq_noise_to_bin_db(self.iq_noise_db, sounder))
         # streaming state shared by both fidelities
-        self._last_turn = None  # (t, yaw)
-        self._iq_state = np.zeros(4, dtype=np.float64)
-        self._iq_counter = np.uint64(0)
-        self._iq_fading_cycles: float | None = None
-        self._iq_los_cycles: float | None = None
+        # the streaming state of both paths in one array (_kernels_block.STATE): the fractional
+        # delay, carrier phase and last sample, the LOS and fading cycles (NaN: not started), the
+        # last turn-rate evaluation (NaN: none) and the noise counter
+        self._st = np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, 0.0])
+        self._block_args: tuple | None = None  # the rest of the realisation packed for _kernels_block
         self._nodes: dict[int, tuple] = {}  # geometry grid of apply_iq: node index -> large-scale values
         self._az_tables: tuple | None = None
         self._ls_args: tuple | None = None  # large_scale_kernel's parameters (built on first use)
-        self.use_kernels = True  # False: apply_iq's gain grid by the plain-numpy path (the reference)
+        # False: apply_iq's gain grid by the plain-numpy path (the reference); the dropout and
+        # loss-of-lock state machines are kernels in both (references: test_channel_kernels_state.py)
+        self.use_kernels = True
         # per-period noise-level jitter: a function of the period index, shared by both fidelities
         self._jitter_db = (p.noise.jitter_db * noise_rng.standard_normal(JITTER_TABLE)
                            if p.noise.jitter_db else None)
+
+    # ---- streaming state (views of self._st, named for the numpy path) ----------------------
+    @property
+    def _iq_state(self) -> np.ndarray:
+        return self._st[0:4]
+
+    @property
+    def _iq_counter(self) -> np.uint64:
+        return np.uint64(int(self._st[_ST_COUNTER]))
+
+    @_iq_counter.setter
+    def _iq_counter(self, value) -> None:
+        self._st[_ST_COUNTER] = float(value)
+
+    @property
+    def _iq_los_cycles(self) -> float:
+        return float(self._st[_ST_LOS])
+
+    @_iq_los_cycles.setter
+    def _iq_los_cycles(self, value: float) -> None:
+        self._st[_ST_LOS] = value
+
+    @property
+    def _iq_fading_cycles(self) -> float | None:
+        v = float(self._st[_ST_FADING])
+        return None if math.isnan(v) else v
+
+    @_iq_fading_cycles.setter
+    def _iq_fading_cycles(self, value: float) -> None:
+        self._st[_ST_FADING] = value
+
+    @property
+    def _last_turn(self) -> tuple[float, float] | None:
+        t, yaw = float(self._st[_ST_TURN]), float(self._st[_ST_TURN + 1])
+        return None if math.isnan(t) else (t, yaw)
+
+    @_last_turn.setter
+    def _last_turn(self, value: tuple[float, float]) -> None:
+        self._st[_ST_TURN:_ST_TURN + 2] = value
 
     # ---- the realisation at receiver poses ------------------------------------------------
     def _large_scale(self, a: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -278,8 +325,7 @@ class Link:
             fading_db = 20.0 * np.log10(np.maximum(np.abs(np.mean(self.fading.gains(grid), axis=1)), 1e-6))
         turn = self._turn_rates(a)
         speed = np.hypot(a["ve_mps"], a["vn_mps"])
-        dropped = np.array([self.dropout.dropped(float(t), float(s), float(r))
-                            for t, s, r in zip(a["t_s"], speed, turn)], dtype=bool)
+        dropped = self.dropout.dropped_many(a["t_s"], speed, turn)
         path = (c["free_space_db"] + c["antenna_tx_db"] + c["antenna_rx_db"] + c["ground_db"] + c["airframe_db"]
                 + c["shadowing_db"] + fading_db - np.where(dropped, p.dropout.depth_db, 0.0))
         iq_gain = p.link.tx_power_dbm + self.tx_level_db + p.link.iq_scale_db + path
@@ -312,36 +358,31 @@ class Link:
         level of its first visit decides). Near overhead (``overhead_elevation_deg``, from the
         real flights: the receiver loses lock there with the signal well above its level),
         ``P(track)`` is further multiplied by ``1 - overhead_unlock(elevation)``. Both fidelities
-        read this one process.
+        read this one process (``_kernels_state.tracking_kernel``).
         """
         rx = self.profile.receiver
-        period = np.asarray(period, dtype=np.int64)
+        period = np.ascontiguousarray(period, dtype=np.int64)
         out = np.zeros(period.size)
         if not self._tracking_on() or period.size == 0:
             return out
         self._track_draws(int(period.max()))
-        if rx.track_level_db > -200.0:
-            p_track = 1.0 / (1.0 + np.exp(-(np.asarray(signal_db, dtype=np.float64) - rx.track_level_db)
-                                          / rx.track_width_db))
-        else:
-            p_track = np.ones(period.size)
-        if rx.overhead_unlock and elevation_deg is not None:
-            p_track = p_track * (1.0 - np.interp(np.asarray(elevation_deg, dtype=np.float64), rx.overhead_elevation_deg,
-                                                 rx.overhead_unlock, left=0.0))
-        u = self._track_u
-        state, last, loss = self._tracking, self._track_k, self._track_loss
-        for i in range(period.size):
-            k = int(period[i])
-            if last is None or k > last:
-                steps = 1 if last is None else k - last
-                dt = steps * self.sounder.period_s
-                if rx.track_hold_s <= 0.0 or u[0, k] < dt / rx.track_hold_s:
-                    state = bool(u[1, k] < p_track[i])
-                loss = 0.0 if state else rx.track_depth_db * float(u[2, k])
-                last = k
-            out[i] = loss
-        self._tracking, self._track_k, self._track_loss = state, last, loss
+
+        def per_period(v):  # a value per entry (a scalar applies to all)
+            return np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=np.float64), period.shape))
+
+        elevation = per_period(0.0 if elevation_deg is None else elevation_deg)
+        _kstate.tracking_kernel(period, per_period(signal_db), elevation, elevation_deg is not None,
+                                self._track_u, rx.track_level_db, rx.track_width_db, rx.track_hold_s,
+                                rx.track_depth_db, self.sounder.period_s, *self._overhead_tables(),
+                                self._track_st, out)
         return out
+
+    def _overhead_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        rx = self.profile.receiver
+        if not rx.overhead_unlock:
+            return np.empty(0), np.empty(0)
+        return (np.ascontiguousarray(rx.overhead_elevation_deg, dtype=np.float64),
+                np.ascontiguousarray(rx.overhead_unlock, dtype=np.float64))
 
     def period_index(self, t_s) -> np.ndarray:
         """Index of the sounder period holding stream time ``t_s``."""
@@ -414,17 +455,17 @@ class Link:
         out = np.empty(n, dtype=np.complex64)
         if n == 0:
             return out
+        if self.use_kernels:
+            status = _kblock.iq_apply_block(x, out, *self._block_call(n, rx_pose_start, rx_pose_end), self.noise_seed)
+            if status:
+                raise ChannelError(f"Link.apply_iq: {_kblock.STATUS[status]}")  # never: _block_call draws ahead
+            return out
         gain = self.iq_gains(n, rx_pose_start, rx_pose_end)
         fs = self.sounder.sample_rate_hz
         dphase = 2.0 * math.pi * self.cfo_hz / fs  # the LOS Doppler phase is in the gain grid
         dmu = self.profile.impairments.clock_ppm * 1e-6
         n_seg = gain["re"].size - 1
-        if math.isfinite(self.iq_noise_db) and self.use_kernels:
-            sigma = np.empty(n_seg)
-            jitter = self._jitter_db if self._jitter_db is not None else np.empty(0)
-            _kernels.noise_sigma_kernel(float(self._iq_counter), GRID_STEP, fs, self.sounder.period_s, jitter,
-                                        self.iq_noise_db, sigma)
-        elif math.isfinite(self.iq_noise_db):
+        if math.isfinite(self.iq_noise_db):
             # the noise level of the sounder period holding each segment's first sample (stream time)
             first = float(self._iq_counter) + np.arange(n_seg) * GRID_STEP
             jitter = self.noise_jitter_db(first / fs)
@@ -448,53 +489,66 @@ class Link:
         fading every ``FADING_STEP`` samples (interpolated); the LOS Doppler phase on the fine
         grid. All of it continues across blocks; the kernel adds the fixed carrier offset.
         """
+        if n < 1:
+            raise InputError(f"Link.iq_gains: n={n} must be at least 1")
         if not self.use_kernels:
             return self._iq_gains_numpy(n, rx_pose_start, rx_pose_end)
-        t0, t1 = float(rx_pose_start.t_s), float(rx_pose_end.t_s)
-        p = self.profile
-        if self.geometry_step_s > 0.0:
-            nodes = self._geometry_nodes(t0, t1, rx_pose_start, rx_pose_end)
-        else:
-            nodes = self._block_nodes(n, t0, t1, rx_pose_start, rx_pose_end)
-        k = -(-n // GRID_STEP) + 1
-        m = -(-n // FADING_STEP) + 1 if self.fading is not None else 0
-        nd = -(-n // DROPOUT_STEP) if self.dropout.max_rate_hz > 0.0 else 0
-        buf = np.empty(8 * k + 2 * m + 3 * nd)  # one allocation, cut into the kernel's outputs
-        idx, t_fine, amp_db, f_los, los, first_elev, re, im = (buf[i * k:(i + 1) * k] for i in range(8))
-        f_idx, cycles = buf[8 * k:8 * k + m], buf[8 * k + m:8 * k + 2 * m]
-        d_t, d_speed, d_turn = (buf[8 * k + 2 * m + i * nd:8 * k + 2 * m + (i + 1) * nd] for i in range(3))
-        per, first = np.empty((2, k), dtype=np.int64)
-        los0 = 0.0 if self._iq_los_cycles is None else self._iq_los_cycles
-        fad0 = math.nan if self._iq_fading_cycles is None else self._iq_fading_cycles
-        n_per = _kernels.iq_grid_kernel(
-            n, t0, t1, GRID_STEP, FADING_STEP, DROPOUT_STEP, self.sounder.period_s, self.sounder.sample_rate_hz,
-            nodes["t_s"], nodes["amp_db"], nodes["doppler_hz"], nodes["max_doppler_hz"], nodes["speed_mps"],
-            nodes["turn_dps"], nodes["elevation_deg"], los0, fad0, idx, t_fine, amp_db, f_los, los, f_idx, cycles,
-            d_t, d_speed, d_turn, per, first, first_elev)
-        self._iq_los_cycles = float(los[-1] % 1.0)
-        if m:
-            self._iq_fading_cycles = float(cycles[-1])
-        dropped_c = np.array([self.dropout.dropped(t, v, r) for t, v, r in zip(d_t.tolist(), d_speed.tolist(),
-                                                                              d_turn.tolist())], dtype=np.bool_)
-        if p.receiver.track_iq and self._tracking_on():
-            # the receiver's loss of lock, one state per sounder period of the block
-            f = first[:n_per]
-            level = amp_db[f]
-            if nd:
-                level = level - np.where(dropped_c[np.minimum(f * GRID_STEP // DROPOUT_STEP, nd - 1)],
-                                         p.dropout.depth_db, 0.0)
-            loss = self.tracking_loss_db(per[f], REF_POWER_DB + level, first_elev[:n_per])
-        else:
-            loss = np.empty(0)
-        if self.fading is not None:
-            fad = self.fading
-            sc = (fad.cos_angles, fad.phases, fad.los_amplitude, fad.diffuse_amplitude)
-        else:
-            sc = (np.empty(0), np.empty(0), 1.0, 0.0)
-        dropped = np.empty(k, dtype=np.bool_)
-        _kernels.iq_finish_kernel(amp_db, idx, dropped_c, DROPOUT_STEP, float(p.dropout.depth_db), per, loss, los,
-                                  f_idx, cycles, *sc, re, im, dropped)
+        status, re, im, f_los, dropped = _kblock.iq_gains_block(n, *self._block_call(n, rx_pose_start, rx_pose_end))
+        if status:
+            raise ChannelError(f"Link.iq_gains: {_kblock.STATUS[status]}")  # never: _block_call draws ahead
         return {"re": re, "im": im, "doppler_hz": f_los, "dropped": dropped}
+
+    def _block_call(self, n: int, start: Pose, end: Pose) -> tuple:
+        """The arguments of ``_kernels_block`` for an ``n``-sample block (``n >= 1``) after its
+        ``x``/``n``: draws what the block's dropouts and loss of lock may need, ahead."""
+        t0, t1 = float(start.t_s), float(end.t_s)
+        if self.geometry_step_s > 0.0:
+            nodes = self._geometry_rows(t0, t1, start, end)
+        else:
+            nodes = _NO_NODES
+        if self.dropout.max_rate_hz > 0.0:  # the block's dropout times lie in [t0, t1)
+            self.dropout.ensure(t0, t1 + abs(t1 - t0) + 1e-6)
+        if self._block_flags_track:
+            self._track_draws(math.floor(t1 / self.sounder.period_s) + 1)
+        poses = np.array((_POSE_VALUES(start), _POSE_VALUES(end)), dtype=np.float64)
+        return (t0, t1, poses, *self._kernel_args(), nodes, *self._packed_block(), self._st, self.dropout.candidates,
+                self.dropout.state, self._track_u, self._track_st)
+
+    @property
+    def _block_flags_track(self) -> bool:
+        return bool(self.profile.receiver.track_iq and self._tracking_on())
+
+    def _packed_block(self) -> tuple[np.ndarray, np.ndarray]:
+        """The realisation's constants for ``_kernels_block`` beyond the large scale (built once)."""
+        if self._block_args is None:
+            p, d, rx = self.profile, self.dropout, self.profile.receiver
+            fs = self.sounder.sample_rate_hz
+            dphase = 2.0 * math.pi * self.cfo_hz / fs
+            rot_re, rot_im = np.empty(GRID_STEP), np.empty(GRID_STEP)
+            _kernels.phasor_table(GRID_STEP, dphase, rot_re, rot_im)
+            fad = self.fading
+            scalars = {"period_s": self.sounder.period_s, "fs_hz": fs,
+                       "los_amp": fad.los_amplitude if fad is not None else 1.0,
+                       "diffuse_amp": fad.diffuse_amplitude if fad is not None else 0.0,
+                       "depth_db": p.dropout.depth_db, "noise_db": self.iq_noise_db,
+                       "dmu": p.impairments.clock_ppm * 1e-6, "dphase": dphase, "clip": p.impairments.clip_level,
+                       "ref_power_db": REF_POWER_DB, "track_level_db": rx.track_level_db,
+                       "track_width_db": rx.track_width_db, "track_hold_s": rx.track_hold_s,
+                       "track_depth_db": rx.track_depth_db, "drop_rate_hz": d.rate_hz, "drop_per_mps": d.rate_per_mps,
+                       "drop_per_dps": d.rate_per_dps, "drop_max_rate_hz": d.max_rate_hz}
+            flags = {"grid_step": GRID_STEP, "fading_step": FADING_STEP, "drop_step": DROPOUT_STEP,
+                     "coarse_step": COARSE_STEP, "fading": fad is not None, "dropout": d.max_rate_hz > 0.0,
+                     "track": self._block_flags_track, "noise": math.isfinite(self.iq_noise_db)}
+            ov_elev, ov_unlock = self._overhead_tables()
+            tables = {"rot_re": rot_re, "rot_im": rot_im,
+                      "cos_angles": fad.cos_angles if fad is not None else np.empty(0),
+                      "phases": fad.phases if fad is not None else np.empty(0),
+                      "jitter_db": self._jitter_db if self._jitter_db is not None else np.empty(0),
+                      "ov_elev": ov_elev, "ov_unlock": ov_unlock}
+            self._block_args = _kscale.pack([float(scalars[k]) for k in _kblock.BLOCK_SCALARS],
+                                            [int(flags[k]) for k in _kblock.BLOCK_FLAGS],
+                                            [tables[k] for k in _kblock.BLOCK_TABLES])
+        return self._block_args
 
     def _iq_gains_numpy(self, n: int, rx_pose_start: Pose, rx_pose_end: Pose) -> dict[str, np.ndarray]:
         """``iq_gains`` by plain numpy (the reference of the kernel path, ``use_kernels = False``)."""
@@ -584,38 +638,40 @@ class Link:
         return {"t_s": t, "amp_db": rows[:, 0], "doppler_hz": rows[:, 1], "max_doppler_hz": rows[:, 2],
                 "speed_mps": rows[:, 3], "turn_dps": rows[:, 4], "elevation_deg": rows[:, 5]}
 
-    def _kernel_args(self) -> tuple:
-        """The realisation's large-scale parameters, flattened for ``large_scale_kernel`` (built once)."""
+    def _kernel_args(self) -> tuple[np.ndarray, np.ndarray]:
+        """The realisation's large-scale parameters packed for ``large_scale_kernel`` (built once)."""
         if self._ls_args is None:
             p, ant, g = self.profile, self.profile.antenna, self.profile.ground
             theta = np.asarray(pattern_table_columns()["theta_deg"], dtype=np.float64)
 
             def pattern(name):
-                kind = {"isotropic": _kernels.PATTERN_ISOTROPIC, "dipole": _kernels.PATTERN_DIPOLE}.get(
-                    name, _kernels.PATTERN_TABLE)
-                table = pattern_gain_db(name, theta) if kind == _kernels.PATTERN_TABLE else np.zeros(theta.size)
-                return kind, np.ascontiguousarray(table, dtype=np.float64)
-
-            def arr(v):
-                return np.ascontiguousarray(v, dtype=np.float64)
+                kind = {"isotropic": _kscale.PATTERN_ISOTROPIC, "dipole": _kscale.PATTERN_DIPOLE}.get(
+                    name, _kscale.PATTERN_TABLE)
+                table = pattern_gain_db(name, theta) if kind == _kscale.PATTERN_TABLE else np.zeros(theta.size)
+                return kind, table
 
             tx_kind, tx_table = pattern(ant.tx_pattern)
             rx_kind, rx_table = pattern(ant.rx_pattern)
             eps = g.rel_permittivity - 1j * 60.0 * self.wavelength_m * g.conductivity_s_m
             az, low, high = self._azimuth_tables() if ant.airframe_azimuth_deg else (np.empty(0),) * 3
             blend_lo, blend_hi = ant.airframe_blend_deg
-            amp_offset = p.link.tx_power_dbm + self.tx_level_db + p.link.iq_scale_db
-            self._ls_args = (
-                arr(self.tx_pose.position_m), arr(self.tx_pose.velocity_mps), self.wavelength_m, amp_offset,
-                bool(p.link.free_space), float(p.link.distance_exponent),
-                arr(p.link.excess_distance_m), arr(p.link.excess_loss_db),
-                theta, tx_kind, tx_table, ant.tx_axis == "up", rx_kind, rx_table, ant.rx_axis == "up",
-                bool(ant.attitude), bool(g.enabled), float(g.ground_up_m), float(eps.real), float(eps.imag),
-                g.polarization == "vertical", float(g.roughness_m),
-                arr(ant.airframe_elevation_deg), arr(ant.airframe_gain_db), arr(az), arr(low), arr(high),
-                float(blend_lo), float(blend_hi),
-                float(p.shadowing.sigma_db), arr(self.shadow.wave_vectors), arr(self.shadow.phases),
-                float(self.shadow.scale), float(p.fading.min_doppler_hz))
+            scalars = {"lam": self.wavelength_m, "amp_offset_db": p.link.tx_power_dbm + self.tx_level_db
+                       + p.link.iq_scale_db, "fs_exponent": p.link.distance_exponent, "ground_up_m": g.ground_up_m,
+                       "eps_re": eps.real, "eps_im": eps.imag, "roughness_m": g.roughness_m,
+                       "blend_lo": blend_lo, "blend_hi": blend_hi, "shadow_sigma": p.shadowing.sigma_db,
+                       "shadow_scale": self.shadow.scale, "min_doppler_hz": p.fading.min_doppler_hz,
+                       **dict(zip(("tx_e", "tx_n", "tx_u"), self.tx_pose.position_m)),
+                       **dict(zip(("tx_ve", "tx_vn", "tx_vu"), self.tx_pose.velocity_mps))}
+            flags = {"free_space": p.link.free_space, "tx_kind": tx_kind, "tx_up": ant.tx_axis == "up",
+                     "rx_kind": rx_kind, "rx_up": ant.rx_axis == "up", "attitude": ant.attitude,
+                     "ground": g.enabled, "vertical": g.polarization == "vertical"}
+            tables = {"exc_d": p.link.excess_distance_m, "exc_db": p.link.excess_loss_db, "theta_grid": theta,
+                      "tx_table": tx_table, "rx_table": rx_table, "af_elev": ant.airframe_elevation_deg,
+                      "af_gain": ant.airframe_gain_db, "az_nodes": az, "az_low": low, "az_high": high,
+                      "wave_vectors": self.shadow.wave_vectors, "shadow_phases": self.shadow.phases}
+            self._ls_args = _kscale.pack([float(scalars[k]) for k in _kscale.SCALE_SCALARS],
+                                         [int(flags[k]) for k in _kscale.SCALE_FLAGS],
+                                         [tables[k] for k in _kscale.SCALE_TABLES])
         return self._ls_args
 
     def _node_rows(self, tt: np.ndarray, t0: float, t1: float, start: Pose, end: Pose) -> np.ndarray:
@@ -625,7 +681,7 @@ class Link:
         rows = np.empty((tt.size, 7))
         ends = [np.array([getattr(q, f) for f in PoseTrack.FIELDS], dtype=np.float64) for q in (start, end)]
         prev_t, prev_yaw = self._last_turn if self._last_turn is not None else (math.nan, math.nan)
-        _kernels.large_scale_kernel(tt, t0, t1, ends[0], ends[1], *self._kernel_args(), prev_t, prev_yaw, rows)
+        _kscale.large_scale_kernel(tt, t0, t1, ends[0], ends[1], *self._kernel_args(), prev_t, prev_yaw, rows)
         self._last_turn = (float(tt[-1]), float(rows[-1, 6]))
         return rows[:, :6]
 
@@ -637,6 +693,11 @@ class Link:
 
     def _geometry_nodes(self, t0: float, t1: float, start: Pose, end: Pose) -> dict[str, np.ndarray]:
         """Large-scale values at the grid nodes covering ``[t0, t1]`` (evaluated once, cached)."""
+        rows = self._geometry_rows(t0, t1, start, end)
+        return self._node_dict(rows[:, 0], rows[:, 1:])
+
+    def _geometry_rows(self, t0: float, t1: float, start: Pose, end: Pose) -> np.ndarray:
+        """``_geometry_nodes`` as rows ``(t_s, NODE_COLUMNS...)``."""
         step = self.geometry_step_s
         k0 = math.floor(t0 / step + 1e-9)
         k1 = max(math.ceil(t1 / step - 1e-9), k0 + 1)
@@ -650,4 +711,4 @@ class Link:
             for kk in [kk for kk in cache if kk < k0 - 2]:  # keep the cache small
                 del cache[kk]
         rows = np.array([cache[kk] for kk in range(k0, k1 + 1)])
-        return self._node_dict(np.arange(k0, k1 + 1, dtype=np.float64) * step, rows)
+        return np.column_stack([np.arange(k0, k1 + 1, dtype=np.float64) * step, rows])
