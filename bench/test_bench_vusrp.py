@@ -50,11 +50,13 @@ def test_bench_latency(benchmark, transport, impl):
 
 
 # ---- the targets, as ratios measured in this run -------------------------------------------------------
+# 1024-sample frames travel inline (one message part: docs/wire.md), 65536-sample ones in two parts
+@pytest.mark.parametrize("spp", [1024, 65536])
 @pytest.mark.parametrize("transport", ["ipc", "tcp"])
-def test_endpoints_keep_70_percent_of_raw_pyzmq(transport):
-    raw, ours = compare(transport, 65536, TOTAL, rounds=ROUNDS)
+def test_endpoints_keep_70_percent_of_raw_pyzmq(transport, spp):
+    raw, ours = compare(transport, spp, TOTAL if spp > 1024 else TOTAL // 8, rounds=ROUNDS)
     cpu_ratio = ours.msps_per_cpu_s / raw.msps_per_cpu_s
-    print(f"{transport} 65536: raw {raw.msps:.0f} MS/s {raw.msps_per_cpu_s:.0f} MS/cpu-s, vusrp {ours.msps:.0f} MS/s "
+    print(f"{transport} {spp}: raw {raw.msps:.0f} MS/s {raw.msps_per_cpu_s:.0f} MS/cpu-s, vusrp {ours.msps:.0f} MS/s "
           f"{ours.msps_per_cpu_s:.0f} MS/cpu-s; ratios wall {ours.msps / raw.msps:.2f} cpu {cpu_ratio:.2f}; "
           f"load {_load():.1f}")
     assert ours.lossless, "lockstep lost samples"

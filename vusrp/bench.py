@@ -3,7 +3,8 @@
 ``throughput(transport, spp, ...)`` streams fc32 frames of *spp* samples from a sender to a
 receiver through either raw pyzmq ``DEALER`` sockets (one zero-copy part per message, no
 header, no flow control, no validation: the upper bound) or vusrp's ``StreamSender`` /
-``StreamReceiver`` in lockstep (header, validation, credit). ``ipc`` and ``tcp`` run the sender
+``StreamReceiver`` in lockstep (header, validation, credit; frames of up to the sender's
+``inline_bytes`` travel inline, as one part, larger ones in two parts, see ``docs/wire.md``). ``ipc`` and ``tcp`` run the sender
 in another process, as TX and RX run in practice; ``inproc`` runs it in a thread. Every
 received sample is counted, so "lossless" is checked, not assumed.
 

@@ -37,8 +37,8 @@ import zmq
 
 from .errors import ConfigError, FrameError
 from .security import CurveKeys, check_bind_address
-from .wire import (FORMAT_NAMES, HEADER, HEADER_SIZE, MAGIC, VERSION, Flag, Format, FrameHeader, Kind, decode_frame,
-                   encode_frame, sample_bytes)
+from .wire import (FORMAT_NAMES, HEADER, HEADER_SIZE, MAGIC, VERSION, VERSION_INLINE, Flag, Format, FrameHeader, Kind,
+                   decode_parts, encode_frame, sample_bytes)
 
 __all__ = [
     "EndpointOptions",
@@ -48,6 +48,7 @@ __all__ = [
     "DEFAULT_SPP",
     "DEFAULT_WINDOW",
     "DEFAULT_MAX_SAMPS",
+    "DEFAULT_INLINE_BYTES",
 ]
 
 log = logging.getLogger(__name__)
@@ -57,9 +58,15 @@ DEFAULT_WINDOW = 1 << 22  # lockstep credit window in samples (32 MiB of fc32 in
 DEFAULT_MAX_SAMPS = 1 << 21  # largest frame a receiver accepts (ZMQ_MAXMSGSIZE follows from it)
 _REALTIME_HWM = 8  # frames queued per direction before a realtime sender drops
 _RETRY_GRANT_MS = 50  # how often a receiver retries a grant that found no sender attached
+DEFAULT_INLINE_BYTES = 16384  # frames with at most this many sample bytes go inline (one part; docs/wire.md)
 _PACK = HEADER.pack
-_DATA, _SOB, _EOB, _GAP = int(Kind.DATA), int(Flag.SOB), int(Flag.EOB), int(Flag.GAP)
-_RCVMORE, _SNDMORE, _NOBLOCK = zmq.RCVMORE, zmq.SNDMORE, zmq.NOBLOCK
+_DATA, _CREDIT = int(Kind.DATA), int(Kind.CREDIT)
+_SOB, _EOB, _GAP, _INLINE = int(Flag.SOB), int(Flag.EOB), int(Flag.GAP), int(Flag.INLINE)
+_SNDMORE, _NOBLOCK = zmq.SNDMORE, zmq.NOBLOCK
+_Again = zmq.Again
+# receive timeouts (ms) a receiver waits in, longest first: a wait of any length becomes a few of these,
+# so ZMQ_RCVTIMEO (a system call to set) stays the same from one call to the next
+_WAIT_STEPS_MS = (1000, 500, 200, 100, 50, 20, 10, 5, 2, 1)
 
 
 @dataclass(frozen=True)
@@ -168,17 +175,35 @@ class _Socket:
         self._poller = zmq.Poller()
         self._poller.register(sock, zmq.POLLIN)
 
-    def _recv_message(self, flags: int = 0) -> list:
-        """One multipart message: the header part as bytes (cheap), later parts zero-copy.
+    def _recv_parts(self, flags: int = 0) -> tuple:
+        """One message as ``(first, second)`` (``second`` None for one part), both zero-copy.
 
-        About 4x cheaper per message than ``recv_multipart(copy=False)``, which makes a
-        ``zmq.Frame`` of the 56-byte header too.
+        Whether a part follows is read from the part (``zmq.Frame.more``), not the socket
+        (``getsockopt(RCVMORE)`` costs about 1.2 us). A message of more than two parts is read
+        to its end and refused.
+
+        Raises
+        ------
+        zmq.Again
+            Nothing arrived (``NOBLOCK``, or the receive timeout passed).
+        FrameError
+            The message had more than two parts.
         """
-        sock = self.socket
-        parts: list = [sock.recv(flags)]
-        while sock.getsockopt(_RCVMORE):
-            parts.append(sock.recv(copy=False))
-        return parts
+        recv = self.socket.recv
+        first = recv(flags, copy=False)
+        if not first.more:
+            return first, None
+        second = recv(copy=False)
+        if second.more:
+            self._refuse_rest(second)
+        return first, second
+
+    def _refuse_rest(self, second) -> None:
+        """Read the rest of a message of more than two parts and raise ``FrameError``."""
+        parts = 3
+        while self.socket.recv(copy=False).more:
+            parts += 1
+        raise FrameError(f"frame has {parts} parts, expected 1 or 2")
 
     def _bad(self, what: str) -> None:
         self.stats.bad_frames += 1
@@ -221,11 +246,15 @@ class StreamSender(_Socket):
         Written into every header.
     spp : int
         Samples per frame at most.
+    inline_bytes : int
+        Frames whose samples take at most this many bytes are sent inline (header and
+        samples in one part, wire version 2); larger ones in two parts, the samples
+        zero-copy. 0: never inline (what a receiver from before wire version 2 needs).
     """
 
     def __init__(self, addr: str, options: EndpointOptions | None = None, *, rate_hz: float = 1e6,
                  center_freq_hz: float = 0.0, fmt: str = "fc32", stream_id: int = 0, spp: int = DEFAULT_SPP,
-                 context: zmq.Context | None = None) -> None:
+                 context: zmq.Context | None = None, inline_bytes: int = DEFAULT_INLINE_BYTES) -> None:
         super().__init__(addr, options or EndpointOptions(bind=True), context)
         if fmt not in FORMAT_NAMES:
             raise ConfigError(f"fmt={fmt!r} must be fc32 or sc16")
@@ -233,7 +262,12 @@ class StreamSender(_Socket):
             raise ConfigError(f"spp={spp} must be within [1, {self.options.max_samps}]")
         if not rate_hz > 0:
             raise ConfigError(f"rate_hz={rate_hz} must be > 0")
+        if inline_bytes < 0:
+            raise ConfigError(f"inline_bytes={inline_bytes} must be >= 0")
         self.fmt = FORMAT_NAMES[fmt]
+        self.inline_bytes = int(inline_bytes)
+        # frames of up to this many samples go inline (-1: none, not even an empty one)
+        self._inline_samps = self.inline_bytes // sample_bytes(self.fmt) if self.inline_bytes else -1
         self.rate_hz = float(rate_hz)
         self.center_freq_hz = float(center_freq_hz)
         self.stream_id = int(stream_id)
@@ -243,6 +277,7 @@ class StreamSender(_Socket):
         self._seq = 0
         self._pending_lost = 0
         self._pace_origin: tuple[float, int] | None = None
+        self._realtime = self.options.clock == "realtime"
         self.bursts_sent = 0  # frames sent with EOB
         self.bursts_acked = 0  # EOB acknowledgements received
         # A sender only ever receives 56-byte credit frames; the limit leaves room for the CURVE
@@ -255,22 +290,23 @@ class StreamSender(_Socket):
 
     def _take_credit(self, timeout_ms: int) -> None:
         """Read credit frames; wait up to *timeout_ms* for the first one (0: just drain)."""
-        wait = timeout_ms
+        if timeout_ms and not self._poller.poll(timeout_ms):
+            return
+        stats = self.stats
         while True:
-            if not self._poller.poll(wait):
-                return
-            wait = 0
-            parts = self._recv_message()
             try:
-                header, _ = decode_frame(parts)
+                first, second = self._recv_parts(_NOBLOCK)
+                header, _ = decode_parts(first, second)
+            except _Again:
+                return
             except FrameError as exc:
                 self._bad(str(exc))
                 continue
-            if header.kind != Kind.CREDIT:
+            if header.kind != _CREDIT:
                 self._bad(f"a sender got a {Kind(header.kind).name} frame")
                 continue
             self.credit += header.num_samps
-            self.stats.credits += 1
+            stats.credits += 1
             if header.flags & _EOB:
                 self.bursts_acked += 1
 
@@ -300,7 +336,7 @@ class StreamSender(_Socket):
         Parameters
         ----------
         samples : ndarray
-            complex64 (fc32) or int16 (n, 2) (sc16).
+            complex64 (fc32) or int16 (n, 2) (sc16), C-contiguous.
         time_ticks : int, optional
             Time of the first sample; default continues from the last sample sent.
         sob, eob : bool
@@ -310,66 +346,102 @@ class StreamSender(_Socket):
         owned : bool
             The caller will not modify *samples* again: send without copying.
 
-        In realtime, samples that cannot be queued are dropped and counted in
+        Frames hold ``spp`` samples at most; those of ``inline_bytes`` or less are copied
+        into one message part, larger ones go zero-copy (*samples* is copied first unless
+        *owned*). In realtime, samples that cannot be queued are dropped and counted in
         ``stats.lost_samples``; they still count as sent (the radio moved on).
         """
-        if not owned:
-            samples = np.array(samples, copy=True, order="C")
+        total = samples.shape[0]
         if time_ticks is not None:
             self.next_ticks = int(time_ticks)  # a deliberate time jump, not a loss
-        total = samples.shape[0]
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        realtime = self.realtime
-        send = self.socket.send
-        fmt, sid, rate, freq = int(self.fmt), self.stream_id, self.rate_hz, self.center_freq_hz
         if total == 0 and not (sob or eob):
             return 0
+        inline_samps = self._inline_samps
+        spp = self.spp
+        if not owned and ((total if total < spp else spp) > inline_samps or not samples.flags.c_contiguous):
+            samples = np.array(samples, copy=True, order="C")  # some of it goes zero-copy
+        if self._realtime:
+            return self._send_realtime(samples, total, sob, eob)
+        send = self.socket.send
+        stats = self.stats
+        fmt, sid, rate, freq = int(self.fmt), self.stream_id, self.rate_hz, self.center_freq_hz
+        deadline = None
         sent = 0
-        first = True
-        while sent < total or first:
-            want = min(self.spp, total - sent)
-            if realtime:
-                count = want
-            else:
-                if self.credit < want:
-                    self._take_credit(0)  # only touch the socket when the credit runs short
-                    while self.credit == 0:
-                        remaining = -1 if deadline is None else int(max(0.0, deadline - time.monotonic()) * 1000)
-                        if remaining == 0 and deadline is not None:
-                            return sent
-                        self._take_credit(remaining)
-                count = min(want, self.credit)
+        while True:
+            count = total - sent
+            if count > spp:
+                count = spp
+            if self.credit < count:
+                self._take_credit(0)  # only touch the socket when the credit runs short
+                while self.credit == 0:
+                    if timeout_s is None:
+                        self._take_credit(-1)
+                        continue
+                    if deadline is None:
+                        deadline = time.monotonic() + timeout_s
+                    remaining = int(max(0.0, deadline - time.monotonic()) * 1000)
+                    if remaining == 0:
+                        return sent
+                    self._take_credit(remaining)
+                if self.credit < count:
+                    count = self.credit
             last = sent + count >= total
-            flags = (_SOB if first and sob else 0) | (_EOB if last and eob else 0) | (_GAP if self._pending_lost else 0)
-            head = _PACK(MAGIC, VERSION, _DATA, fmt, flags, sid, count, self._seq, self.next_ticks,
-                         self._pending_lost, rate, freq)
-            chunk = samples[sent:sent + count]
-            if realtime:
-                self._pace(self.next_ticks)
-                self._take_credit(0)  # unused, but never left unread (see the module docstring)
-                try:
-                    send(head, _NOBLOCK | _SNDMORE)  # refused only as a whole message, at its first part
-                    send(chunk, copy=False)
-                    self.bursts_sent += bool(flags & _EOB)
-                    self._pending_lost = 0
-                    self._seq += 1
-                    self.stats.frames += 1
-                    self.stats.samples += count
-                except zmq.Again:
-                    self._pending_lost += count
-                    self.stats.lost_samples += count
+            flags = (_SOB if sob and not sent else 0) | (_EOB if last and eob else 0)
+            chunk = samples if count == total else samples[sent:sent + count]
+            if count <= inline_samps:
+                send(_PACK(MAGIC, VERSION_INLINE, _DATA, fmt, flags | _INLINE, sid, count, self._seq, self.next_ticks,
+                           0, rate, freq) + chunk.data)
             else:
-                send(head, _SNDMORE)
+                send(_PACK(MAGIC, VERSION, _DATA, fmt, flags, sid, count, self._seq, self.next_ticks, 0, rate, freq),
+                     _SNDMORE)
                 send(chunk, copy=False)
+            if flags & _EOB:
+                self.bursts_sent += 1
+            self.credit -= count
+            self._seq += 1
+            self.next_ticks += count
+            stats.frames += 1
+            stats.samples += count
+            sent += count
+            if last:
+                return sent
+
+    def _send_realtime(self, samples: np.ndarray, total: int, sob: bool, eob: bool) -> int:
+        """Paced by the wall clock, never blocking: a frame that finds the queue full is dropped and counted."""
+        send = self.socket.send
+        stats = self.stats
+        fmt, sid, rate, freq = int(self.fmt), self.stream_id, self.rate_hz, self.center_freq_hz
+        inline_samps, spp = self._inline_samps, self.spp
+        sent = 0
+        while True:
+            count = min(spp, total - sent)
+            last = sent + count >= total
+            lost = self._pending_lost
+            flags = (_SOB if sob and not sent else 0) | (_EOB if last and eob else 0) | (_GAP if lost else 0)
+            chunk = samples if count == total else samples[sent:sent + count]
+            self._pace(self.next_ticks)
+            self._take_credit(0)  # unused, but never left unread (see the module docstring)
+            try:
+                if count <= inline_samps:
+                    send(_PACK(MAGIC, VERSION_INLINE, _DATA, fmt, flags | _INLINE, sid, count, self._seq,
+                               self.next_ticks, lost, rate, freq) + chunk.data, _NOBLOCK)
+                else:
+                    # refused only as a whole message, at its first part
+                    send(_PACK(MAGIC, VERSION, _DATA, fmt, flags, sid, count, self._seq, self.next_ticks, lost, rate,
+                               freq), _NOBLOCK | _SNDMORE)
+                    send(chunk, copy=False)
                 self.bursts_sent += bool(flags & _EOB)
-                self.credit -= count
+                self._pending_lost = 0
                 self._seq += 1
-                self.stats.frames += 1
-                self.stats.samples += count
+                stats.frames += 1
+                stats.samples += count
+            except _Again:
+                self._pending_lost += count
+                stats.lost_samples += count
             self.next_ticks += count
             sent += count
-            first = False
-        return sent
+            if last:
+                return sent
 
     def wait_acknowledged(self, timeout_s: float) -> bool:
         """Wait up to *timeout_s* until the receiver has acknowledged every burst sent (EOB)."""
@@ -450,64 +522,97 @@ class StreamReceiver(_Socket):
     def discard(self) -> int:
         """Drop every frame queued now (returning their credit); return how many."""
         dropped = 0
-        while self._poller.poll(0):
-            parts = self._recv_message()
+        while True:
             try:
-                header, _ = decode_frame(parts, self.max_samps)
+                first, second = self._recv_parts(_NOBLOCK)
+                header, _ = decode_parts(first, second, self.max_samps)
+            except _Again:
+                return dropped
             except FrameError as exc:
                 self._bad(str(exc))
                 continue
-            if header.kind == Kind.DATA:
+            if header.kind == _DATA:
                 self._to_grant += header.num_samps
                 dropped += 1
-        return dropped
+
+    def _wait_ms(self, deadline: float | None) -> int:
+        """The receive timeout for the next wait: one of ``_WAIT_STEPS_MS`` up to *deadline*, or -1 (forever)."""
+        if self._to_grant >= self._grant_threshold:
+            limit = _RETRY_GRANT_MS  # a grant found no sender attached: retry it soon
+        elif deadline is None:
+            return -1
+        else:
+            limit = 1 << 30
+        if deadline is not None:
+            limit = min(limit, int((deadline - time.monotonic()) * 1000))
+        for step in _WAIT_STEPS_MS:
+            if step <= limit:
+                return step
+        return 0
 
     def recv_frame(self, timeout_s: float | None = None) -> tuple[FrameHeader, np.ndarray] | None:
         """The next valid data frame, or None after *timeout_s* (None: wait forever).
 
         Malformed frames are counted in ``stats.bad_frames``, logged and skipped. The
-        returned samples are a read-only view; the credit for them is returned to the
-        sender when the next frame is asked for.
+        returned samples are a zero-copy view of the message (see ``wire.decode_frame``:
+        read-only for a two-part frame, whose buffer over ``inproc`` is the sender's own);
+        the credit for them is returned to the sender when the next frame is asked for.
         """
-        self.start()
+        if not self._started:
+            self.start()
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        recv = self._recv_message
+        socket = self.socket
+        recv = socket.recv
+        # the usual case first: no grant pending and a wait of a second or more (or forever)
+        wait = -1 if timeout_s is None else _WAIT_STEPS_MS[0] if timeout_s >= 1.0 else None
         while True:
             if self._to_grant >= self._grant_threshold:
                 self._flush_grants()
+                wait = None
             # Credit below the threshold stays here while waiting: the sender then still holds
             # 7/8 of the window minus what is in flight, so it is never starved by it, and a
             # credit message per frame (when the consumer keeps up) would cost both ends CPU.
-            remaining = -1 if deadline is None else int(max(0.0, deadline - time.monotonic()) * 1000)
-            wait = remaining
-            if self._to_grant >= self._grant_threshold:
-                wait = _RETRY_GRANT_MS if remaining < 0 else min(remaining, _RETRY_GRANT_MS)  # no peer yet
+            if wait is None:
+                wait = self._wait_ms(deadline)
             if wait != self._rcvtimeo:
-                self.socket.rcvtimeo = self._rcvtimeo = wait
+                socket.rcvtimeo = self._rcvtimeo = wait
             try:
-                # a blocking receive with a timeout: cheaper than NOBLOCK + Again + poll per frame
-                parts = recv()
-            except zmq.Again:
-                if wait != remaining:
-                    continue
-                return None
-            try:
-                header, samples = decode_frame(parts, self.max_samps)
+                # a blocking receive with a timeout: cheaper than NOBLOCK + Again + poll per frame;
+                # _recv_parts, inlined (this is the hot path)
+                first = recv(copy=False)
+                second = None
+                if first.more:
+                    second = recv(copy=False)
+                    if second.more:
+                        self._refuse_rest(second)
+                header, samples = decode_parts(first, second, self.max_samps)
+            except _Again:
+                if wait == 0 and self._to_grant < self._grant_threshold:
+                    return None
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None
+                wait = None
+                continue
             except FrameError as exc:
                 self._bad(str(exc))
+                wait = None
                 continue
-            if header.kind != Kind.DATA:
-                self._bad(f"a receiver got a {Kind(header.kind).name} frame")
+            kind, _, flags, stream_id, num_samps, seq, _, lost_samps, _, _ = header
+            if kind != _DATA:
+                self._bad(f"a receiver got a {Kind(kind).name} frame")
+                wait = None
                 continue
-            last = self._last_seq.get(header.stream_id)
-            if last is not None and header.seq != last + 1:
+            last = self._last_seq.get(stream_id)
+            if last is not None and seq != last + 1:
                 self.stats.out_of_sequence += 1
-            self._last_seq[header.stream_id] = header.seq
-            self.stats.frames += 1
-            self.stats.samples += header.num_samps
-            self.stats.lost_samples += header.lost_samps
-            self._to_grant += header.num_samps
-            if header.flags & _EOB:
+            self._last_seq[stream_id] = seq
+            stats = self.stats
+            stats.frames += 1
+            stats.samples += num_samps
+            if lost_samps:
+                stats.lost_samples += lost_samps
+            self._to_grant += num_samps
+            if flags & _EOB:
                 # acknowledge the end of the burst now, with all the credit owed
                 count, self._to_grant = self._to_grant, 0
                 self._grant(count, _EOB)
