@@ -15,7 +15,8 @@ from search.estimators import GridPosterior, MeasurementModel, load_model
 from search.estimators._logsum import logsumexp
 from search.estimators.binning import Bin, Binner, bin_samples
 from search.estimators.crb import crb_rms_m, position_fisher
-from search.estimators.model import antenna_elevation_deg
+from search.estimators.fit import FlightBins, fit_model
+from search.estimators.model import antenna_elevation_deg, two_piece_t_logpdf
 from search.field import Field
 
 __all__: list[str] = []
@@ -63,8 +64,10 @@ def test_level_flight_elevation_is_the_depression_angle():
 
 def _model() -> MeasurementModel:
     """A testbed-like model with Gaussian-ish noise (large nu) for the synthetic checks."""
-    return replace(load_model(), nu=30.0, sigma_below_db=4.0, sigma_above_db=4.0, tempering=1.0,
-                   novelty_radius_m=0.0, level_sd_db=2.0, level_span_db=8.0)
+    m = load_model()
+    return replace(m, nu=30.0, sigma_below_db=4.0, sigma_above_db=4.0, tempering=1.0,
+                   novelty_radius_m=0.0, level_sd_db=2.0, level_span_db=8.0,
+                   noise_log_scale=[0.0] * len(m.knots_deg))
 
 
 def _bins_along(path, model, rover, level_db, rng, roll_deg=0.0):
@@ -168,3 +171,66 @@ def test_model_toml_round_trip(tmp_path):
         MeasurementModel.from_dict({"bogus": 1})
     with pytest.raises(ConfigError, match="sigma_below_db must be > 0"):
         replace(m, sigma_below_db=0.0)
+
+
+def test_noise_profile_scales_the_residual_density():
+    m = replace(load_model(), noise_log_scale=[math.log(2.0) if k < 20 else 0.0 for k in load_model().knots_deg])
+    r = np.array([[-9.0, -1.0, 0.5, 3.0], [-9.0, -1.0, 0.5, 3.0]])
+    el = np.array([[5.0], [60.0]])
+    got = m.locked_loglik(r, el)
+    lo = two_piece_t_logpdf(r[0], 2 * m.sigma_below_db, 2 * m.sigma_above_db, m.nu)
+    hi = two_piece_t_logpdf(r[1], m.sigma_below_db, m.sigma_above_db, m.nu)
+    np.testing.assert_allclose(got, np.vstack([lo, hi]), rtol=1e-12)
+    np.testing.assert_allclose(m.locked_loglik(r[1]), hi, rtol=1e-12)
+    # the density still integrates to one with a scaled profile
+    x = np.linspace(-400, 400, 400001)
+    dens = np.exp(m.locked_loglik(x, np.full_like(x, 5.0)))
+    assert float(np.sum(dens) * (x[1] - x[0])) == pytest.approx(1.0, abs=2e-3)
+    with pytest.raises(ConfigError, match="noise_log_scale"):
+        replace(m, noise_log_scale=[0.0])
+
+
+def test_level_floor_and_lock_width_scale():
+    m = load_model()
+    levels = m.level_grid()
+    pure = np.exp(replace(m, level_floor=0.0).level_log_prior(levels))
+    z = (levels - m.level_mean_db) / m.level_sd_db
+    np.testing.assert_allclose(pure, np.exp(-0.5 * z * z) / np.exp(-0.5 * z * z).sum(), rtol=1e-12)
+    floored = np.exp(replace(m, level_floor=0.1).level_log_prior(levels))
+    assert floored.sum() == pytest.approx(1.0) and floored.min() >= 0.1 / len(levels) * (1 - 1e-12)
+    # widening the lock logistic moves P(unlocked) towards 1/2 on both sides of the midpoint
+    pred = m.lock_mid_db + np.array([-6.0, 6.0])
+    p1 = np.exp(replace(m, lock_width_scale=1.0).lock_logprob(pred, False))
+    p2 = np.exp(replace(m, lock_width_scale=2.0).lock_logprob(pred, False))
+    assert p2[0] < p1[0] and p2[1] > p1[1]
+    with pytest.raises(ConfigError, match="level_floor"):
+        replace(m, level_floor=1.0)
+
+
+def _synthetic_flight(rng, model, name, level_db, sd_at):
+    """Locked bins with a known gain, level and elevation-dependent Gaussian scatter."""
+    n = 600
+    el = rng.uniform(0.0, 80.0, n)
+    d = rng.uniform(30.0, 300.0, n)
+    p = level_db + model.base_db(d, el) + rng.normal(0.0, 1.0, n) * sd_at(el)
+    ones = np.ones(n, bool)
+    return FlightBins(name, [], 0.0, 0.0, d, el, ones, p, np.ones(n), ones)
+
+
+def test_fit_recovers_an_elevation_noise_profile(rng):
+    """Scatter 2x larger below 15 deg than above 30 deg: the fitted profile must say so.
+
+    Tolerance: the fitted ratio of scales (5 deg vs 40 deg) within 1.6-2.5 (the true 2.0;
+    2400 draws give ~3 % sampling error, the smoothness penalty and the ridge shrink it a
+    little); the gain at 5 deg within 1 dB; without the profile option the scales are flat.
+    """
+    truth = replace(load_model(), nu=30.0)
+    sd = lambda el: np.where(el < 15.0, 6.0, np.where(el > 30.0, 3.0, 6.0 - 3.0 * (el - 15.0) / 15.0))  # noqa: E731
+    flights = [_synthetic_flight(rng, truth, f"f{k}", 55.0 + 2 * k, sd) for k in range(4)]
+    base = MeasurementModel(knots_deg=truth.knots_deg, nu=30.0)
+    fitted = fit_model(flights, base, smooth=2.0, noise_smooth=5.0)
+    ratio = float(fitted.noise_scale(5.0) / fitted.noise_scale(40.0))
+    assert 1.6 <= ratio <= 2.5
+    assert float(fitted.gain(5.0) - fitted.gain(40.0)) == pytest.approx(float(truth.gain(5.0) - truth.gain(40.0)), abs=1.0)
+    flat = fit_model(flights, base, smooth=2.0)
+    assert flat.noise_log_scale == [0.0] * len(base.knots_deg)

@@ -10,8 +10,16 @@ Commands
     Fit on synthetic survey flights flown through the mission engine on a simulated channel
     profile (the tempering calibrated on 6 further flights); default output
     ``search/estimators/data/sim-NAME.toml``.
-``lofo --flights F.csv ... [--estimator NAME] [--json]``
-    For each flight: fit on the others, replay causally on it; print the table of errors.
+``lofo --flights F.csv ... [--estimator NAME] [--settings inner|shipped] [--json]``
+    For each flight: fit on the others, choose the estimator settings by an inner
+    leave-one-flight-out on those others (``--settings inner``, the default) or take the
+    shipped model's, replay causally on it; print the table of errors.
+
+Settings chosen by cross-validation (:data:`CANDIDATES`): the level prior's uniform share
+(``level_floor``) and the widening of the lock logistic (``lock_width_scale``). The
+criterion is the mean final (600 s) error of the inner held-out flights, replayed on an
+8 m grid; the held-out flight's own errors never enter it. The elevation profile of the
+noise scale is fitted (maximum likelihood, ``NOISE_SMOOTH``), not chosen.
 """
 
 from __future__ import annotations
@@ -27,11 +35,19 @@ import numpy as np
 
 from search.errors import SearchError
 
-__all__ = ["main", "fit_flights", "fit_profile", "lofo"]
+__all__ = ["main", "fit_flights", "fit_profile", "lofo", "select_settings", "CANDIDATES"]
 
 DEFAULT_FLIGHTS = "../shared/data/afar2023/flights/testbed_*.csv"
 SMOOTH = 2.0
+NOISE_SMOOTH = 5.0
 BASE = {"novelty_radius_m": 20.0, "novelty_count": 5.0}
+CANDIDATES: tuple[dict[str, float], ...] = (
+    {"level_floor": 0.02, "lock_width_scale": 1.0},
+    {"level_floor": 0.0, "lock_width_scale": 1.0},
+    {"level_floor": 0.02, "lock_width_scale": 2.0},
+    {"level_floor": 0.0, "lock_width_scale": 2.0},
+)
+INNER_CELL_M = 8.0
 
 
 def _expand(patterns: list[str]) -> list[Path]:
@@ -42,26 +58,79 @@ def _expand(patterns: list[str]) -> list[Path]:
     return out
 
 
-def fit_flights(paths: list[Path], field, *, calibrate: bool = True, source: str = "", progress=None):
-    """Fit a model on *paths*; with *calibrate*, choose the tempering leave-one-flight-out."""
-    from search.estimators.fit import calibrate_tempering, checkpoint_logliks, fit_model, prepare_flight
+def _prepare(paths: list[Path], field) -> list:
+    from search.estimators.fit import prepare_flight
     from search.estimators.model import MeasurementModel
     from search.flightlogs import read_flight
 
     base = MeasurementModel(**BASE)
-    fbs = [prepare_flight(read_flight(p), field.frame, base) for p in paths]
-    model = fit_model(fbs, base, smooth=SMOOTH, source=source)
-    cov = {}
+    return [prepare_flight(read_flight(p), field.frame, base) for p in paths]
+
+
+def _fit(fbs: list, source: str = ""):
+    from search.estimators.fit import fit_model
+    from search.estimators.model import MeasurementModel
+
+    return fit_model(fbs, MeasurementModel(**BASE), smooth=SMOOTH, noise_smooth=NOISE_SMOOTH, source=source)
+
+
+def _final_error_m(fb, model, area, deadline_s: float, cell_m: float) -> float:
+    """Error of the posterior mean after the bins recorded by *deadline_s* (a flight's t_s starts at 0)."""
+    from search.estimators.bayes import GridPosterior
+
+    post = GridPosterior(model, area, cell_m)
+    for b in fb.bins:
+        if b.t_s > deadline_s:
+            break
+        post.update(b)
+    est = post.estimate()
+    return float(np.hypot(est.east_m - fb.rover_east_m, est.north_m - fb.rover_north_m))
+
+
+def select_settings(fbs: list, field, tempering: float, candidates=CANDIDATES,
+                    cell_m: float = INNER_CELL_M) -> tuple[dict[str, float], list[float]]:
+    """The candidate with the smallest mean final error, leave-one-flight-out over *fbs*.
+
+    Returns the chosen settings and each candidate's mean error (in *candidates*' order).
+    """
+    from search.estimators.replay import DEADLINES_S
+
+    errs = np.zeros((len(candidates), len(fbs)))
+    for i, fb in enumerate(fbs):
+        mi = _fit([x for j, x in enumerate(fbs) if j != i])
+        for c, cand in enumerate(candidates):
+            m = replace(mi, tempering=tempering, **cand)
+            errs[c, i] = _final_error_m(fb, m, field.rover_area, max(DEADLINES_S), cell_m)
+    score = errs.mean(axis=1)
+    return dict(candidates[int(np.argmin(score))]), [float(x) for x in score]
+
+
+def fit_flights(paths: list[Path], field, *, calibrate: bool = True, source: str = "", progress=None,
+                fbs: list | None = None):
+    """Fit a model on *paths*; with *calibrate*, choose the settings and the tempering leave-one-flight-out.
+
+    The settings (:data:`CANDIDATES`) are chosen first, at the current shipped tempering;
+    then the tempering is calibrated for coverage with them.
+    """
+    from search.estimators.fit import calibrate_tempering, checkpoint_logliks
+    from search.estimators.model import load_model
+
+    fbs = fbs if fbs is not None else _prepare(paths, field)
+    model = _fit(fbs, source=source)
+    cov: dict = {}
     if calibrate and len(fbs) >= 3:
+        chosen, scores = select_settings(fbs, field, load_model().tempering)
+        model = replace(model, **chosen)
         items = []
         for i, fb in enumerate(fbs):
-            mi = fit_model([x for j, x in enumerate(fbs) if j != i], base, smooth=SMOOTH)
+            mi = replace(_fit([x for j, x in enumerate(fbs) if j != i]), **chosen)
             post, lls = checkpoint_logliks(fb, mi, field.rover_area)
             items.append((post, lls, (fb.rover_east_m, fb.rover_north_m)))
             if progress:
                 progress(i + 1, len(fbs))
         t, cov = calibrate_tempering(items)
         model = replace(model, tempering=t)
+        cov = {"tempering": cov, "settings_mean_final_m": dict(zip(map(str, CANDIDATES), scores))}
     return model, cov
 
 
@@ -73,6 +142,7 @@ def fit_profile(profile: str, field, n_flights: int = 12, seed: int = 1, *, cali
 
     base = MeasurementModel(**BASE)
     cmd = f"python -m search.estimators fit --profile {profile} --n-flights {n_flights} --seed {seed}"
+    # homoscedastic: the shipped sim-*.toml were fitted so (their channels scatter alike at all elevations)
     model = fit_model(simulate_flights(profile, n_flights, seed, base), base, smooth=SMOOTH, source=cmd)
     cov = {}
     if calibrate:
@@ -85,25 +155,36 @@ def fit_profile(profile: str, field, n_flights: int = 12, seed: int = 1, *, cali
     return model, cov
 
 
-def lofo(paths: list[Path], field, estimator: str = "bayes", tempering: float | None = None) -> list[dict]:
+def lofo(paths: list[Path], field, estimator: str = "bayes", tempering: float | None = None,
+         settings: str = "inner") -> list[dict]:
     """Leave-one-flight-out replay: one record per flight (see :func:`replay_flight`).
 
-    Each flight is replayed with a model fitted on the other flights. The tempering (one
-    scalar) is taken from the shipped model unless given: re-calibrating it inside every fold
-    costs 8x more and moves the errors little.
+    Each flight is replayed with a model fitted on the other flights only. With *settings*
+    ``"inner"`` the :data:`CANDIDATES` setting is chosen by :func:`select_settings` on those
+    other flights (nested cross-validation); with ``"shipped"`` the shipped model's settings
+    are used. The tempering (one scalar) is the shipped model's unless given.
     """
     from search.estimators.model import load_model
     from search.estimators.replay import replay_flight
     from search.flightlogs import read_flight
 
-    t = load_model().tempering if tempering is None else tempering
+    if settings not in ("inner", "shipped"):
+        raise SearchError(f"lofo: settings must be 'inner' or 'shipped' (got {settings!r})")
+    shipped = load_model()
+    t = shipped.tempering if tempering is None else tempering
+    fbs = _prepare(paths, field)
     out = []
     for i, p in enumerate(paths):
-        others = [q for j, q in enumerate(paths) if j != i]
-        model, _ = fit_flights(others, field, calibrate=False)
-        model = replace(model, tempering=t)
+        others = [x for j, x in enumerate(fbs) if j != i]
+        if settings == "inner":
+            chosen, scores = select_settings(others, field, t)
+        else:
+            chosen, scores = {k: getattr(shipped, k) for k in CANDIDATES[0]}, []
+        model = replace(_fit(others), tempering=t, **chosen)
         rec = replay_flight(read_flight(p), field, estimator, model)
         rec["model_tempering"] = model.tempering
+        rec["settings"] = chosen
+        rec["inner_scores_m"] = scores
         out.append(rec)
     return out
 
@@ -152,6 +233,8 @@ def main(argv=None) -> int:
     pl.add_argument("--flights", nargs="+", default=[DEFAULT_FLIGHTS])
     pl.add_argument("--estimator", default="bayes")
     pl.add_argument("--tempering", type=float, default=None, help="override the shipped model's tempering")
+    pl.add_argument("--settings", choices=("inner", "shipped"), default="inner",
+                    help="choose the settings by inner cross-validation (default) or take the shipped model's")
     pl.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
 
@@ -181,7 +264,7 @@ def main(argv=None) -> int:
             model.save(out)
             print(f"wrote {out} (tempering {model.tempering}, coverage by tempering {cov})")
             return 0
-        records = lofo(paths, field, args.estimator, args.tempering)
+        records = lofo(paths, field, args.estimator, args.tempering, args.settings)
         summary = summarise(records)
         if args.json:
             json.dump({"flights": records, "summary": summary}, sys.stdout, indent=2)

@@ -72,10 +72,10 @@ class GridPosterior:
         self._visited: list[tuple[float, float, float]] = []
 
     # -- evidence ------------------------------------------------------------------------
-    def predicted_base_db(self, east_m: float, north_m: float, up_m: float, roll_deg: float = 0.0,
-                          pitch_deg: float = 0.0, yaw_deg: float = 0.0,
-                          cells: np.ndarray | None = None) -> np.ndarray:
-        """Predicted power minus level for every cell (or the given cells) from one UAV pose."""
+    def geometry(self, east_m: float, north_m: float, up_m: float, roll_deg: float = 0.0,
+                 pitch_deg: float = 0.0, yaw_deg: float = 0.0,
+                 cells: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (m) and antenna elevation (deg) of every cell (or the given cells) from one UAV pose."""
         m = self.model
         c = self.cells if cells is None else cells
         de = c[:, 0] - east_m
@@ -86,19 +86,26 @@ class GridPosterior:
             el = antenna_elevation_deg(de, dn, du, roll_deg, pitch_deg, yaw_deg)
         else:
             el = np.degrees(np.arctan2(-du, np.hypot(de, dn)))
-        return m.base_db(dist, el)
+        return dist, el
+
+    def predicted_base_db(self, east_m: float, north_m: float, up_m: float, roll_deg: float = 0.0,
+                          pitch_deg: float = 0.0, yaw_deg: float = 0.0,
+                          cells: np.ndarray | None = None) -> np.ndarray:
+        """Predicted power minus level for every cell (or the given cells) from one UAV pose."""
+        dist, el = self.geometry(east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, cells)
+        return self.model.base_db(dist, el)
 
     def bin_loglik(self, b: Bin) -> np.ndarray | None:
         """The (cell x level) log-likelihood of one bin, tempered; None if the bin is unusable."""
         m = self.model
         if b.n == 0 or b.up_m < m.min_alt_m:
             return None
-        base = self.predicted_base_db(b.east_m, b.north_m, b.up_m, b.roll_deg, b.pitch_deg, b.yaw_deg)
-        pred = base[:, None] + self.levels[None, :]
+        dist, el = self.geometry(b.east_m, b.north_m, b.up_m, b.roll_deg, b.pitch_deg, b.yaw_deg)
+        pred = m.base_db(dist, el)[:, None] + self.levels[None, :]
         locked = b.n_locked > 0 and b.locked_fraction >= m.min_locked_fraction and np.isfinite(b.power_db)
         if locked:
             w = min(1.0, b.n_locked / m.full_weight_locked)
-            ll = w * m.locked_loglik(b.power_db - pred) + m.lock_logprob(pred, True)
+            ll = w * m.locked_loglik(b.power_db - pred, el[:, None]) + m.lock_logprob(pred, True)
         else:
             ll = m.lock_logprob(pred, False)
         return m.tempering * ll

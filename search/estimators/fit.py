@@ -2,9 +2,11 @@
 
 Steps (all on 1-s bins above ``min_alt_m``):
 
-1. gain profile + per-flight transmit level + two-piece Student-t scales, by maximum
-   likelihood on the locked bins (distance exponent fixed: with these trajectories it is not
-   identifiable against an elevation profile), with a second-difference smoothness penalty;
+1. gain profile + per-flight transmit level + two-piece Student-t scales + (optionally) the
+   elevation profile of the log noise scale, by maximum likelihood on the locked bins
+   (distance exponent fixed: with these trajectories it is not identifiable against an
+   elevation profile), with second-difference smoothness penalties on both profiles and a
+   ridge pulling the noise profile to 0 where the data are thin;
 2. the lock logistic ``P(locked | predicted power)`` on all bins;
 3. the level prior: mean and spread of the per-flight levels;
 4. the tempering factor: the posterior is evaluated on every flight at checkpoints and the
@@ -80,8 +82,12 @@ def prepare_arrays(name, t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_de
     return FlightBins(name, bins, re_, rn_, dist, el, locked, power, weight, valid)
 
 
-def _fit_gain_and_noise(flights: list[FlightBins], model: MeasurementModel, smooth: float
-                        ) -> tuple[np.ndarray, np.ndarray, float, float]:
+NOISE_RIDGE = 1.0   # ridge on the log noise scale per knot (0 = the base scales)
+
+
+def _fit_gain_and_noise(flights: list[FlightBins], model: MeasurementModel, smooth: float,
+                        noise_smooth: float | None = None
+                        ) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray]:
     knots = np.asarray(model.knots_deg)
     nk, nf = len(knots), len(flights)
     anchor = int(np.argmin(np.abs(knots - 40.0)))   # gain(40 deg) = 0: the level absorbs the rest
@@ -102,24 +108,33 @@ def _fit_gain_and_noise(flights: list[FlightBins], model: MeasurementModel, smoo
     basis = np.stack([np.interp(el, knots, eye[j]) for j in range(nk)], axis=1)
     nu = model.nu
 
+    nh = nk - 1 if noise_smooth is not None else 0   # the noise profile is 0 at the anchor too
+
     def unpack(theta):
         levels = theta[:nf]
         g = np.zeros(nk)
         g[free] = theta[nf:nf + nk - 1]
+        h = np.zeros(nk)
+        if nh:
+            h[free] = theta[nf + nk - 1:nf + nk - 1 + nh]
         s_lo, s_hi = np.exp(theta[-2:])
-        return levels, g, s_lo, s_hi
+        return levels, g, h, s_lo, s_hi
 
     def objective(theta):
-        levels, g, s_lo, s_hi = unpack(theta)
+        levels, g, h, s_lo, s_hi = unpack(theta)
         r = y - levels[f_idx] - basis @ g
-        nll = -np.sum(w * two_piece_t_logpdf(r, s_lo, s_hi, nu))
-        return nll + smooth * np.sum(np.diff(g, 2) ** 2)
+        k = np.exp(basis @ h)
+        nll = -np.sum(w * two_piece_t_logpdf(r, s_lo * k, s_hi * k, nu))
+        pen = smooth * np.sum(np.diff(g, 2) ** 2)
+        if nh:
+            pen += noise_smooth * np.sum(np.diff(h, 2) ** 2) + NOISE_RIDGE * np.sum(h * h)
+        return nll + pen
 
     lv0 = np.array([np.median(y[f_idx == f]) if np.any(f_idx == f) else np.median(y) for f in range(nf)])
-    theta0 = np.concatenate([lv0, np.zeros(nk - 1), np.log([8.0, 4.0])])
-    res = minimize(objective, theta0, method="L-BFGS-B", options={"maxiter": 2000})
-    levels, g, s_lo, s_hi = unpack(res.x)
-    return levels, g, float(s_lo), float(s_hi)
+    theta0 = np.concatenate([lv0, np.zeros(nk - 1), np.zeros(nh), np.log([8.0, 4.0])])
+    res = minimize(objective, theta0, method="L-BFGS-B", options={"maxiter": 3000})
+    levels, g, h, s_lo, s_hi = unpack(res.x)
+    return levels, g, float(s_lo), float(s_hi), h
 
 
 def _fit_lock(flights: list[FlightBins], model: MeasurementModel, levels: np.ndarray
@@ -142,13 +157,18 @@ def _fit_lock(flights: list[FlightBins], model: MeasurementModel, levels: np.nda
 
 
 def fit_model(flights: list[FlightBins], base: MeasurementModel | None = None, *, smooth: float = 20.0,
-              source: str = "") -> MeasurementModel:
-    """Fit gain, noise, lock and level prior on *flights* (tempering left as in *base*)."""
+              noise_smooth: float | None = None, source: str = "") -> MeasurementModel:
+    """Fit gain, noise, lock and level prior on *flights* (tempering left as in *base*).
+
+    With *noise_smooth* the residual scale gets an elevation profile (``noise_log_scale``)
+    with that smoothness penalty; without it the scales are the same at every elevation.
+    """
     base = base or MeasurementModel()
     if not flights:
         raise InputError("fit: no flights")
-    levels, g, s_lo, s_hi = _fit_gain_and_noise(flights, base, smooth)
-    model = replace(base, gain_db=[float(v) for v in g], sigma_below_db=s_lo, sigma_above_db=s_hi)
+    levels, g, s_lo, s_hi, h = _fit_gain_and_noise(flights, base, smooth, noise_smooth)
+    model = replace(base, gain_db=[float(v) for v in g], sigma_below_db=s_lo, sigma_above_db=s_hi,
+                    noise_log_scale=[float(v) for v in h])
     mid, width = _fit_lock(flights, model, levels)
     sd = float(np.std(levels)) if len(levels) > 1 else base.level_sd_db
     return replace(model, lock_mid_db=mid, lock_width_db=width, level_mean_db=float(np.mean(levels)),

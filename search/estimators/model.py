@@ -8,9 +8,14 @@
   antenna, i.e. after rotating the line of sight into the body frame by roll, pitch and yaw
   (the antenna tilts with the airframe, so attitude moves the overhead null).
 * ``e`` follows a two-piece Student-t: wide below the prediction (fades and blockage make deep
-  drops weak evidence), narrow above it (a strong reading is strong evidence).
+  drops weak evidence), narrow above it (a strong reading is strong evidence). Both scales
+  are multiplied by ``exp(noise_log_scale(elevation))``, a piecewise-linear profile on the
+  gain knots fitted with the gain: the low-elevation readings (ground, foliage, the gain
+  curve known least there) scatter ~1.5x more than those at 30-45 deg, and are trusted less.
 * a bin that did not lock carries only ``P(unlocked | predicted power)``, a logistic in the
-  predicted power (``lock_mid_db``, ``lock_width_db``).
+  predicted power (``lock_mid_db``, ``lock_width_db``); the estimator widens it by
+  ``lock_width_scale`` (unlocked bins come in long, correlated runs).
+* the level prior is Gaussian plus a ``level_floor`` share of uniform mass.
 * ``tempering`` scales every log-likelihood (bins are correlated in time; it is fitted so the
   90 % regions cover the truth ~90 % of the time).
 """
@@ -47,6 +52,7 @@ class MeasurementModel:
     knots_deg: list[float] = field(default_factory=lambda: [-10.0, 0.0, 5.0, 10.0, 15.0, 20.0, 30.0,
                                                                40.0, 50.0, 60.0, 70.0, 80.0, 90.0])
     gain_db: list[float] = field(default_factory=lambda: [0.0] * 13)
+    noise_log_scale: list[float] | None = None
     path_loss_exponent: float = 2.0
     level_mean_db: float = 60.0
     level_sd_db: float = 3.0
@@ -58,6 +64,8 @@ class MeasurementModel:
     lock_mid_db: float = -20.0
     lock_width_db: float = 3.0
     lock_floor: float = 0.05
+    lock_width_scale: float = 1.0
+    level_floor: float = 0.02
     tempering: float = 1.0
     bin_s: float = 1.0
     lock_quality_db: float = 60.0
@@ -73,19 +81,29 @@ class MeasurementModel:
     def __post_init__(self) -> None:
         if len(self.knots_deg) != len(self.gain_db) or len(self.knots_deg) < 2:
             raise ConfigError("model: knots_deg and gain_db must have the same length (>= 2)")
+        if self.noise_log_scale is None:
+            self.noise_log_scale = [0.0] * len(self.knots_deg)
+        if len(self.noise_log_scale) != len(self.knots_deg):
+            raise ConfigError("model: noise_log_scale must have one value per knot")
         if np.any(np.diff(self.knots_deg) <= 0):
             raise ConfigError("model: knots_deg must increase")
         for name in ("sigma_below_db", "sigma_above_db", "nu", "lock_width_db", "level_step_db",
-                     "bin_s", "tempering"):
+                     "bin_s", "tempering", "lock_width_scale"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"model: {name} must be > 0 (got {getattr(self, name)})")
         if not 0 <= self.lock_floor < 0.5:
             raise ConfigError("model: lock_floor must be in [0, 0.5)")
+        if not 0 <= self.level_floor < 1:
+            raise ConfigError("model: level_floor must be in [0, 1)")
 
     # -- predictions ---------------------------------------------------------------------
     def gain(self, elevation_deg: np.ndarray) -> np.ndarray:
         """Elevation gain profile (dB), flat beyond the end knots."""
         return np.interp(elevation_deg, self.knots_deg, self.gain_db)
+
+    def noise_scale(self, elevation_deg: np.ndarray) -> np.ndarray:
+        """Factor on both residual scales at an antenna elevation (1 at the profile's zeros)."""
+        return np.exp(np.interp(elevation_deg, self.knots_deg, self.noise_log_scale))
 
     def base_db(self, distance_m: np.ndarray, elevation_deg: np.ndarray) -> np.ndarray:
         """Predicted power without the transmit level: ``-10 n log10 d + gain(el)``."""
@@ -99,20 +117,28 @@ class MeasurementModel:
         return mu + self.level_step_db * np.arange(-k, k + 1)
 
     def level_log_prior(self, levels: np.ndarray) -> np.ndarray:
-        """Gaussian prior on the level with a 2 % uniform floor (robust to a wrong calibration)."""
+        """Gaussian prior on the level with a ``level_floor`` share of uniform mass."""
         z = (levels - self.level_mean_db) / self.level_sd_db
         g = np.exp(-0.5 * z * z)
         g /= g.sum()
-        p = 0.98 * g + 0.02 / len(levels)
-        return np.log(p)
+        p = (1.0 - self.level_floor) * g + self.level_floor / len(levels)
+        with np.errstate(divide="ignore"):   # no floor: far tails may underflow to -inf
+            return np.log(p)
 
-    def locked_loglik(self, residual_db: np.ndarray) -> np.ndarray:
-        """Log-density of a locked bin's residual (observed - predicted)."""
-        return two_piece_t_logpdf(residual_db, self.sigma_below_db, self.sigma_above_db, self.nu)
+    def locked_loglik(self, residual_db: np.ndarray, elevation_deg: np.ndarray | None = None) -> np.ndarray:
+        """Log-density of a locked bin's residual (observed - predicted).
+
+        With *elevation_deg* (broadcastable against *residual_db*) the scales follow
+        :meth:`noise_scale`; without it they are the base scales.
+        """
+        if elevation_deg is None:
+            return two_piece_t_logpdf(residual_db, self.sigma_below_db, self.sigma_above_db, self.nu)
+        k = self.noise_scale(elevation_deg)
+        return two_piece_t_logpdf(residual_db, self.sigma_below_db * k, self.sigma_above_db * k, self.nu)
 
     def lock_logprob(self, predicted_db: np.ndarray, locked: bool) -> np.ndarray:
-        """log P(locked or not | predicted power)."""
-        x = (np.asarray(predicted_db) - self.lock_mid_db) / self.lock_width_db
+        """log P(locked or not | predicted power), the logistic widened by ``lock_width_scale``."""
+        x = (np.asarray(predicted_db) - self.lock_mid_db) / (self.lock_width_db * self.lock_width_scale)
         p_lock = 1.0 / (1.0 + np.exp(-np.clip(x, -50, 50)))
         p_lock = self.lock_floor + (1.0 - 2.0 * self.lock_floor) * p_lock
         return np.log(p_lock if locked else 1.0 - p_lock)
@@ -162,12 +188,15 @@ def load_model(path: str | Path | None = None) -> MeasurementModel:
     return MeasurementModel.from_dict(data["model"])
 
 
-def two_piece_t_logpdf(r: np.ndarray, s_lo: float, s_hi: float, nu: float) -> np.ndarray:
-    """Two-piece Student-t log-density: scale ``s_lo`` for r < 0, ``s_hi`` for r >= 0 (continuous at 0)."""
+def two_piece_t_logpdf(r: np.ndarray, s_lo, s_hi, nu: float) -> np.ndarray:
+    """Two-piece Student-t log-density: scale ``s_lo`` for r < 0, ``s_hi`` for r >= 0 (continuous at 0).
+
+    The scales may be arrays broadcastable against *r* (one per reading).
+    """
     r = np.asarray(r, dtype=np.float64)
     s = np.where(r < 0, s_lo, s_hi)
     c = (gammaln((nu + 1) / 2) - gammaln(nu / 2) - 0.5 * math.log(nu * math.pi)
-         + math.log(2.0 / (s_lo + s_hi)))
+         + np.log(2.0 / (np.asarray(s_lo) + np.asarray(s_hi))))
     return c - (nu + 1) / 2 * np.log1p((r / s) ** 2 / nu)
 
 
