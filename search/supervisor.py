@@ -12,7 +12,10 @@ stdout and stderr appended to ``logs/NAME.log``. The supervisor polls the proces
   allows (``on-failure``, ``always``) and it has restarts left; otherwise the run fails: every
   node is stopped and the error names the node, its exit status and the end of its log;
 * a node with a heartbeat file (the channel emulator rewrites its stats every second) that
-  goes stale for ``heartbeat_timeout_s`` is hung: it is killed and handled as a failure.
+  goes stale for ``heartbeat_timeout_s`` is hung: it is killed and handled as a failure. Until
+  a node has written its first heartbeat it is starting (imports, JIT caches, building its
+  channel realisations), which on a loaded machine can take far longer than a heartbeat
+  period: it is hung only after ``startup_timeout_s`` without one.
 
 ``status.json`` in the run folder always holds every node's pid, state, restarts and exit
 codes (tests and people read it to find a process). Stopping sends SIGTERM, waits
@@ -80,6 +83,7 @@ class NodeSpec:
     final: bool = False  # its clean exit completes the run
     heartbeat: Path | None = None
     heartbeat_timeout_s: float = 30.0
+    startup_timeout_s: float = 180.0  # no first heartbeat within this: hung
     service: bool = False  # serves others until stopped: never holds up completion
 
 
@@ -92,6 +96,7 @@ class NodeState:
     exit_codes: list[int] = field(default_factory=list)
     restart_at: float = 0.0
     started_at: float = 0.0
+    started_wall: float = 0.0  # time.time() at spawn: a heartbeat older than this is a previous run's
 
 
 def log_tail(path: Path, lines: int = 8) -> str:
@@ -130,6 +135,7 @@ class Supervisor:
                                          stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
         node.state = "running"
         node.started_at = time.monotonic()
+        node.started_wall = time.time()
         self._event(node, "started", pid=node.proc.pid)
 
     def _event(self, node: NodeState, what: str, **extra) -> None:
@@ -150,14 +156,17 @@ class Supervisor:
         os.replace(tmp, path)
 
     def _stale(self, node: NodeState) -> bool:
-        hb = node.spec.heartbeat
-        if hb is None or time.monotonic() - node.started_at < node.spec.heartbeat_timeout_s:
+        spec = node.spec
+        if spec.heartbeat is None:
             return False
+        running_s = time.monotonic() - node.started_at
         try:
-            age = time.time() - hb.stat().st_mtime
+            beat = spec.heartbeat.stat().st_mtime
         except OSError:
-            age = time.monotonic() - node.started_at
-        return age > node.spec.heartbeat_timeout_s
+            beat = None
+        if beat is None or beat < node.started_wall:  # still starting: no heartbeat of its own yet
+            return running_s > spec.startup_timeout_s
+        return time.time() - beat > spec.heartbeat_timeout_s
 
     def stop_all(self) -> None:
         """SIGTERM every live node (in reverse start order), SIGKILL what is left after the grace time."""
