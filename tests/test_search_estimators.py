@@ -16,7 +16,7 @@ from search.estimators._logsum import logsumexp
 from search.estimators.binning import Bin, Binner, bin_samples
 from search.estimators.crb import crb_rms_m, position_fisher
 from search.estimators.fit import FlightBins, fit_model
-from search.estimators.model import antenna_elevation_deg, two_piece_t_logpdf
+from search.estimators.model import antenna_direction_deg, antenna_elevation_deg, two_piece_t_logpdf
 from search.field import Field
 
 __all__: list[str] = []
@@ -234,3 +234,70 @@ def test_fit_recovers_an_elevation_noise_profile(rng):
     assert float(fitted.gain(5.0) - fitted.gain(40.0)) == pytest.approx(float(truth.gain(5.0) - truth.gain(40.0)), abs=1.0)
     flat = fit_model(flights, base, smooth=2.0)
     assert flat.noise_log_scale == [0.0] * len(base.knots_deg)
+
+
+def test_antenna_direction_bearing_and_elevation(rng):
+    """The body-frame bearing is 0 at the nose, 90 at the right wing; the elevation is unchanged."""
+    d = rng.normal(0.0, 50.0, (3, 40))
+    for roll, pitch, yaw in ((0.0, 0.0, 0.0), (7.0, -4.0, 123.0), (-15.0, 9.0, 301.0)):
+        el, _ = antenna_direction_deg(d[0], d[1], d[2], roll, pitch, yaw)
+        np.testing.assert_allclose(el, antenna_elevation_deg(d[0], d[1], d[2], roll, pitch, yaw), atol=1e-9)
+    # nose east (yaw 90), rover east: dead ahead; nose north, rover east: right wing; rover west: left
+    one = np.array([1.0])
+    assert antenna_direction_deg(10 * one, 0 * one, -5 * one, yaw_deg=90.0)[1][0] == pytest.approx(0.0, abs=1e-9)
+    assert antenna_direction_deg(10 * one, 0 * one, -5 * one)[1][0] == pytest.approx(90.0)
+    assert antenna_direction_deg(-10 * one, 0 * one, -5 * one)[1][0] == pytest.approx(-90.0)
+
+
+def test_azimuth_term_enters_the_prediction_only_when_set():
+    m = load_model()
+    d, el = np.array([100.0, 100.0]), np.array([40.0, 40.0])
+    flat = replace(m, azimuth_cos_db=[0.0] * 13, azimuth_sin_db=[0.0] * 13)
+    np.testing.assert_allclose(flat.base_db(d, el, np.array([0.0, 180.0])), flat.base_db(d, el))
+    tilted = replace(flat, azimuth_cos_db=[3.0] * 13)
+    diff = tilted.base_db(d, el, np.array([0.0, 180.0])) - flat.base_db(d, el)
+    np.testing.assert_allclose(diff, [3.0, -3.0], atol=1e-12)
+    with pytest.raises(ConfigError, match="azimuth_sin_db"):
+        replace(flat, azimuth_sin_db=[0.0])
+
+
+def test_fit_recovers_a_bearing_harmonic(rng):
+    """A 3 dB first harmonic of the bearing (nose-on strongest) at every elevation is recovered.
+
+    Tolerance: 0.5 dB on the cos term at 40 deg (2400 draws of 4 dB scatter give ~0.1 dB
+    sampling error; the ridge shrinks it by well under 0.1 dB), the sin term within 0.5 dB of 0.
+    """
+    truth = replace(load_model(), nu=30.0, azimuth_cos_db=[3.0] * 13, azimuth_sin_db=[0.0] * 13)
+    flights = []
+    for k in range(4):
+        n = 600
+        el, d, az = rng.uniform(0.0, 80.0, n), rng.uniform(30.0, 300.0, n), rng.uniform(-180.0, 180.0, n)
+        p = 55.0 + 2 * k + truth.base_db(d, el, az) + rng.normal(0.0, 4.0, n)
+        ones = np.ones(n, bool)
+        flights.append(FlightBins(f"f{k}", [], 0.0, 0.0, d, el, ones, p, np.ones(n), ones, az))
+    base = MeasurementModel(knots_deg=truth.knots_deg, nu=30.0)
+    fitted = fit_model(flights, base, smooth=2.0, azimuth_smooth=5.0)
+    assert float(np.interp(40.0, fitted.knots_deg, fitted.azimuth_cos_db)) == pytest.approx(3.0, abs=0.5)
+    assert float(np.interp(40.0, fitted.knots_deg, fitted.azimuth_sin_db)) == pytest.approx(0.0, abs=0.5)
+    high = fit_model(flights, base, smooth=2.0, azimuth_smooth=5.0, azimuth_min_deg=20.0)
+    assert np.all(np.asarray(high.azimuth_cos_db)[np.asarray(high.knots_deg) < 20.0] == 0.0)
+    assert not fit_model(flights, base, smooth=2.0).has_azimuth
+
+
+def test_core_mean_ignores_a_thin_far_tail():
+    """95 % of the mass on one cell, 5 % spread far away: the 0.9-mass mean sits on the cell."""
+    area = shapely.box(0.0, 0.0, 200.0, 200.0)
+    post = GridPosterior(replace(load_model(), mean_mass=0.9), area, 10.0)
+    near = int(np.argmin(np.hypot(post.cells[:, 0] - 15.0, post.cells[:, 1] - 15.0)))
+    far = np.hypot(post.cells[:, 0] - 15.0, post.cells[:, 1] - 15.0) > 150.0
+    p = np.full(len(post.cells), 1e-15)
+    p[far] = 0.05 / far.sum()
+    p[near] = 0.95
+    post.loglik = np.log(p)[:, None] * np.ones((1, len(post.levels)))
+    est = post.estimate()
+    assert (est.east_m, est.north_m) == pytest.approx((15.0, 15.0), abs=1e-6)
+    post.model = replace(post.model, mean_mass=1.0)
+    plain = post.estimate()
+    assert plain.east_m == pytest.approx(float(p @ post.cells[:, 0]), rel=1e-9) and plain.east_m > 20.0
+    with pytest.raises(ConfigError, match="mean_mass"):
+        replace(load_model(), mean_mass=0.0)

@@ -17,7 +17,7 @@ from search.estimators._logsum import logsumexp
 
 from search.errors import ConfigError
 from search.estimators.binning import Bin
-from search.estimators.model import MeasurementModel, antenna_elevation_deg
+from search.estimators.model import MeasurementModel, antenna_direction_deg, antenna_elevation_deg
 
 __all__ = ["Estimate", "GridPosterior", "grid_cells"]
 
@@ -74,34 +74,38 @@ class GridPosterior:
     # -- evidence ------------------------------------------------------------------------
     def geometry(self, east_m: float, north_m: float, up_m: float, roll_deg: float = 0.0,
                  pitch_deg: float = 0.0, yaw_deg: float = 0.0,
-                 cells: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Distance (m) and antenna elevation (deg) of every cell (or the given cells) from one UAV pose."""
+                 cells: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Distance (m), antenna elevation and body-frame azimuth (deg; None when the model has
+        no azimuth term) of every cell (or the given cells) from one UAV pose."""
         m = self.model
         c = self.cells if cells is None else cells
         de = c[:, 0] - east_m
         dn = c[:, 1] - north_m
         du = np.full(len(c), m.rover_height_m - up_m)
         dist = np.sqrt(de * de + dn * dn + du * du)
-        if m.use_attitude:
+        az = None
+        if m.use_attitude and m.has_azimuth:
+            el, az = antenna_direction_deg(de, dn, du, roll_deg, pitch_deg, yaw_deg)
+        elif m.use_attitude:
             el = antenna_elevation_deg(de, dn, du, roll_deg, pitch_deg, yaw_deg)
         else:
             el = np.degrees(np.arctan2(-du, np.hypot(de, dn)))
-        return dist, el
+        return dist, el, az
 
     def predicted_base_db(self, east_m: float, north_m: float, up_m: float, roll_deg: float = 0.0,
                           pitch_deg: float = 0.0, yaw_deg: float = 0.0,
                           cells: np.ndarray | None = None) -> np.ndarray:
         """Predicted power minus level for every cell (or the given cells) from one UAV pose."""
-        dist, el = self.geometry(east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, cells)
-        return self.model.base_db(dist, el)
+        dist, el, az = self.geometry(east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, cells)
+        return self.model.base_db(dist, el, az)
 
     def bin_loglik(self, b: Bin) -> np.ndarray | None:
         """The (cell x level) log-likelihood of one bin, tempered; None if the bin is unusable."""
         m = self.model
         if b.n == 0 or b.up_m < m.min_alt_m:
             return None
-        dist, el = self.geometry(b.east_m, b.north_m, b.up_m, b.roll_deg, b.pitch_deg, b.yaw_deg)
-        pred = m.base_db(dist, el)[:, None] + self.levels[None, :]
+        dist, el, az = self.geometry(b.east_m, b.north_m, b.up_m, b.roll_deg, b.pitch_deg, b.yaw_deg)
+        pred = m.base_db(dist, el, az)[:, None] + self.levels[None, :]
         locked = b.n_locked > 0 and b.locked_fraction >= m.min_locked_fraction and np.isfinite(b.power_db)
         if locked:
             w = min(1.0, b.n_locked / m.full_weight_locked)
@@ -147,15 +151,28 @@ class GridPosterior:
         return np.exp(lp - logsumexp(lp))
 
     def estimate(self, prob: float = 0.9) -> Estimate:
-        """Posterior mean and the radius around it holding ``prob`` of the posterior mass."""
+        """Posterior mean and the radius around it holding ``prob`` of the posterior mass.
+
+        With ``model.mean_mass`` < 1 the mean is taken over the most probable cells holding
+        that share of the mass only (far, thin tails of the posterior do not pull it).
+        """
         p = self.cell_posterior()
-        mean = p @ self.cells
+        mean = self._core_mean(p, self.model.mean_mass)
         r = np.hypot(self.cells[:, 0] - mean[0], self.cells[:, 1] - mean[1])
         order = np.argsort(r)
         cum = np.cumsum(p[order])
         k = min(int(np.searchsorted(cum, prob)), len(r) - 1)
         radius = float(r[order][k]) + self.cell_m / 2
         return Estimate(float(mean[0]), float(mean[1]), radius, self.n_bins)
+
+    def _core_mean(self, p: np.ndarray, mass: float) -> np.ndarray:
+        """Mean over the highest-probability cells holding *mass* of *p* (all cells at 1)."""
+        if mass >= 1.0:
+            return p @ self.cells
+        order = np.argsort(p)[::-1]
+        k = int(np.searchsorted(np.cumsum(p[order]), mass)) + 1
+        keep = order[:k]
+        return p[keep] @ self.cells[keep] / p[keep].sum()
 
     def map_cell(self) -> tuple[float, float]:
         """The most probable cell (for comparison only; the mean is the robust estimate)."""

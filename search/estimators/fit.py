@@ -24,7 +24,7 @@ from scipy.optimize import minimize
 from search.errors import InputError
 from search.estimators.binning import Bin, bin_samples
 from search.estimators.geo import flight_enu
-from search.estimators.model import MeasurementModel, antenna_elevation_deg, two_piece_t_logpdf
+from search.estimators.model import MeasurementModel, antenna_direction_deg, two_piece_t_logpdf
 from search.flightlogs import FlightLog
 
 __all__ = ["FlightBins", "prepare_flight", "prepare_arrays", "fit_model", "calibrate_tempering", "CHECKPOINTS_S"]
@@ -46,6 +46,7 @@ class FlightBins:
     power_db: np.ndarray
     weight: np.ndarray
     valid: np.ndarray
+    azimuth_deg: np.ndarray | None = None   # body-frame bearing of the rover (deg)
 
 
 def prepare_flight(log: FlightLog, frame, model: MeasurementModel) -> FlightBins:
@@ -65,29 +66,33 @@ def prepare_arrays(name, t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_de
                        quality_db, bin_s=model.bin_s, lock_quality_db=model.lock_quality_db)
     re_, rn_ = rover_east_m, rover_north_m
     k = len(bins)
-    dist, el = np.zeros(k), np.zeros(k)
+    dist, el, az = np.zeros(k), np.zeros(k), np.zeros(k)
     locked, power, weight, valid = np.zeros(k, bool), np.full(k, np.nan), np.zeros(k), np.zeros(k, bool)
     for i, b in enumerate(bins):
         de, dn, du = re_ - b.east_m, rn_ - b.north_m, model.rover_height_m - b.up_m
         dist[i] = float(np.sqrt(de * de + dn * dn + du * du))
         if model.use_attitude:
-            el[i] = float(antenna_elevation_deg(np.array([de]), np.array([dn]), np.array([du]),
-                                                b.roll_deg, b.pitch_deg, b.yaw_deg)[0])
+            e1, a1 = antenna_direction_deg(np.array([de]), np.array([dn]), np.array([du]),
+                                           b.roll_deg, b.pitch_deg, b.yaw_deg)
+            el[i], az[i] = float(e1[0]), float(a1[0])
         else:
             el[i] = float(np.degrees(np.arctan2(-du, np.hypot(de, dn))))
+            az[i] = float(np.degrees(np.arctan2(de, dn)))
         valid[i] = b.n > 0 and b.up_m >= model.min_alt_m
         locked[i] = b.n_locked > 0 and b.locked_fraction >= model.min_locked_fraction and np.isfinite(b.power_db)
         power[i] = b.power_db
         weight[i] = min(1.0, b.n_locked / model.full_weight_locked)
-    return FlightBins(name, bins, re_, rn_, dist, el, locked, power, weight, valid)
+    return FlightBins(name, bins, re_, rn_, dist, el, locked, power, weight, valid, az)
 
 
 NOISE_RIDGE = 1.0   # ridge on the log noise scale per knot (0 = the base scales)
+AZIMUTH_RIDGE = 0.1   # ridge (per dB^2) on the azimuth harmonic per knot, where the bearings are thin
 
 
 def _fit_gain_and_noise(flights: list[FlightBins], model: MeasurementModel, smooth: float,
-                        noise_smooth: float | None = None
-                        ) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray]:
+                        noise_smooth: float | None = None, azimuth_smooth: float | None = None,
+                        azimuth_min_deg: float = -90.0
+                        ) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray, np.ndarray, np.ndarray]:
     knots = np.asarray(model.knots_deg)
     nk, nf = len(knots), len(flights)
     anchor = int(np.argmin(np.abs(knots - 40.0)))   # gain(40 deg) = 0: the level absorbs the rest
@@ -95,20 +100,28 @@ def _fit_gain_and_noise(flights: list[FlightBins], model: MeasurementModel, smoo
     data = []
     for f, fb in enumerate(flights):
         m = fb.valid & fb.locked
+        az = fb.azimuth_deg if fb.azimuth_deg is not None else np.zeros_like(fb.elevation_deg)
         data.append((f, fb.elevation_deg[m], fb.power_db[m] + 10 * model.path_loss_exponent *
-                     np.log10(np.maximum(fb.distance_m[m], 1.0)), fb.weight[m]))
+                     np.log10(np.maximum(fb.distance_m[m], 1.0)), fb.weight[m], az[m]))
     if sum(len(d[1]) for d in data) < 30:
         raise InputError("fit: fewer than 30 usable locked bins")
     f_idx = np.concatenate([np.full(len(d[1]), d[0]) for d in data])
     el = np.concatenate([d[1] for d in data])
     y = np.concatenate([d[2] for d in data])
     w = np.concatenate([d[3] for d in data])
+    a_rad = np.radians(np.concatenate([d[4] for d in data]))
     # interpolation matrix of the gain profile at each bin's elevation
     eye = np.eye(nk)
     basis = np.stack([np.interp(el, knots, eye[j]) for j in range(nk)], axis=1)
     nu = model.nu
 
     nh = nk - 1 if noise_smooth is not None else 0   # the noise profile is 0 at the anchor too
+    # cos and sin harmonic per knot at or above azimuth_min_deg (0 below: there each flight sees
+    # the rover from one bearing, and a bearing term would only trade with the flight's level)
+    az_knots = np.flatnonzero(knots >= azimuth_min_deg) if azimuth_smooth is not None else np.zeros(0, int)
+    na = len(az_knots)
+    cos_b = basis[:, az_knots] * np.cos(a_rad)[:, None]
+    sin_b = basis[:, az_knots] * np.sin(a_rad)[:, None]
 
     def unpack(theta):
         levels = theta[:nf]
@@ -117,24 +130,32 @@ def _fit_gain_and_noise(flights: list[FlightBins], model: MeasurementModel, smoo
         h = np.zeros(nk)
         if nh:
             h[free] = theta[nf + nk - 1:nf + nk - 1 + nh]
+        o = nf + nk - 1 + nh
+        ac, as_ = np.zeros(nk), np.zeros(nk)
+        ac[az_knots], as_[az_knots] = theta[o:o + na], theta[o + na:o + 2 * na]
         s_lo, s_hi = np.exp(theta[-2:])
-        return levels, g, h, s_lo, s_hi
+        return levels, g, h, s_lo, s_hi, ac, as_
 
     def objective(theta):
-        levels, g, h, s_lo, s_hi = unpack(theta)
+        levels, g, h, s_lo, s_hi, ac, as_ = unpack(theta)
         r = y - levels[f_idx] - basis @ g
+        if na:
+            r = r - cos_b @ ac[az_knots] - sin_b @ as_[az_knots]
         k = np.exp(basis @ h)
         nll = -np.sum(w * two_piece_t_logpdf(r, s_lo * k, s_hi * k, nu))
         pen = smooth * np.sum(np.diff(g, 2) ** 2)
         if nh:
             pen += noise_smooth * np.sum(np.diff(h, 2) ** 2) + NOISE_RIDGE * np.sum(h * h)
+        if na:
+            pen += azimuth_smooth * (np.sum(np.diff(ac, 2) ** 2) + np.sum(np.diff(as_, 2) ** 2))
+            pen += AZIMUTH_RIDGE * (np.sum(ac * ac) + np.sum(as_ * as_))
         return nll + pen
 
     lv0 = np.array([np.median(y[f_idx == f]) if np.any(f_idx == f) else np.median(y) for f in range(nf)])
-    theta0 = np.concatenate([lv0, np.zeros(nk - 1), np.zeros(nh), np.log([8.0, 4.0])])
+    theta0 = np.concatenate([lv0, np.zeros(nk - 1), np.zeros(nh), np.zeros(2 * na), np.log([8.0, 4.0])])
     res = minimize(objective, theta0, method="L-BFGS-B", options={"maxiter": 3000})
-    levels, g, h, s_lo, s_hi = unpack(res.x)
-    return levels, g, float(s_lo), float(s_hi), h
+    levels, g, h, s_lo, s_hi, ac, as_ = unpack(res.x)
+    return levels, g, float(s_lo), float(s_hi), h, ac, as_
 
 
 def _fit_lock(flights: list[FlightBins], model: MeasurementModel, levels: np.ndarray
@@ -142,7 +163,8 @@ def _fit_lock(flights: list[FlightBins], model: MeasurementModel, levels: np.nda
     preds, ys = [], []
     for fb, lv in zip(flights, levels):
         m = fb.valid
-        preds.append(lv + model.base_db(fb.distance_m[m], fb.elevation_deg[m]))
+        az = None if fb.azimuth_deg is None else fb.azimuth_deg[m]
+        preds.append(lv + model.base_db(fb.distance_m[m], fb.elevation_deg[m], az))
         ys.append(fb.locked[m])
     x, y = np.concatenate(preds), np.concatenate(ys)
 
@@ -157,18 +179,24 @@ def _fit_lock(flights: list[FlightBins], model: MeasurementModel, levels: np.nda
 
 
 def fit_model(flights: list[FlightBins], base: MeasurementModel | None = None, *, smooth: float = 20.0,
-              noise_smooth: float | None = None, source: str = "") -> MeasurementModel:
+              noise_smooth: float | None = None, azimuth_smooth: float | None = None,
+              azimuth_min_deg: float = -90.0, source: str = "") -> MeasurementModel:
     """Fit gain, noise, lock and level prior on *flights* (tempering left as in *base*).
 
     With *noise_smooth* the residual scale gets an elevation profile (``noise_log_scale``)
     with that smoothness penalty; without it the scales are the same at every elevation.
+    With *azimuth_smooth* the gain gets a first harmonic of the body-frame bearing per
+    elevation knot (``azimuth_cos_db``, ``azimuth_sin_db``), smoothed across knots, on the
+    knots at or above *azimuth_min_deg* (0 below).
     """
     base = base or MeasurementModel()
     if not flights:
         raise InputError("fit: no flights")
-    levels, g, s_lo, s_hi, h = _fit_gain_and_noise(flights, base, smooth, noise_smooth)
+    levels, g, s_lo, s_hi, h, ac, as_ = _fit_gain_and_noise(flights, base, smooth, noise_smooth, azimuth_smooth,
+                                                       azimuth_min_deg)
     model = replace(base, gain_db=[float(v) for v in g], sigma_below_db=s_lo, sigma_above_db=s_hi,
-                    noise_log_scale=[float(v) for v in h])
+                    noise_log_scale=[float(v) for v in h], azimuth_cos_db=[float(v) for v in ac],
+                    azimuth_sin_db=[float(v) for v in as_])
     mid, width = _fit_lock(flights, model, levels)
     sd = float(np.std(levels)) if len(levels) > 1 else base.level_sd_db
     return replace(model, lock_mid_db=mid, lock_width_db=width, level_mean_db=float(np.mean(levels)),

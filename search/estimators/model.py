@@ -7,6 +7,10 @@
 * ``gain`` is a piecewise-linear profile of the elevation of the rover as seen from the UAV
   antenna, i.e. after rotating the line of sight into the body frame by roll, pitch and yaw
   (the antenna tilts with the airframe, so attitude moves the overhead null).
+* optionally (``azimuth_cos_db``, ``azimuth_sin_db``, 0 by default) the gain has a first
+  harmonic of the rover's bearing in the airframe (0 at the nose, 90 at the right wing), one
+  pair per elevation knot: the airframe and the mounting make the vehicle antenna's pattern
+  depend on direction, not only on elevation.
 * ``e`` follows a two-piece Student-t: wide below the prediction (fades and blockage make deep
   drops weak evidence), narrow above it (a strong reading is strong evidence). Both scales
   are multiplied by ``exp(noise_log_scale(elevation))``, a piecewise-linear profile on the
@@ -16,6 +20,8 @@
   predicted power (``lock_mid_db``, ``lock_width_db``); the estimator widens it by
   ``lock_width_scale`` (unlocked bins come in long, correlated runs).
 * the level prior is Gaussian plus a ``level_floor`` share of uniform mass.
+* the estimate is the posterior mean over the most probable cells holding ``mean_mass`` of
+  the mass (1: the plain posterior mean).
 * ``tempering`` scales every log-likelihood (bins are correlated in time; it is fitted so the
   90 % regions cover the truth ~90 % of the time).
 """
@@ -38,6 +44,7 @@ __all__ = [
     "DEFAULT_MODEL",
     "load_model",
     "antenna_elevation_deg",
+    "antenna_direction_deg",
     "two_piece_t_logpdf",
 ]
 
@@ -53,6 +60,8 @@ class MeasurementModel:
                                                                40.0, 50.0, 60.0, 70.0, 80.0, 90.0])
     gain_db: list[float] = field(default_factory=lambda: [0.0] * 13)
     noise_log_scale: list[float] | None = None
+    azimuth_cos_db: list[float] | None = None
+    azimuth_sin_db: list[float] | None = None
     path_loss_exponent: float = 2.0
     level_mean_db: float = 60.0
     level_sd_db: float = 3.0
@@ -66,6 +75,7 @@ class MeasurementModel:
     lock_floor: float = 0.05
     lock_width_scale: float = 1.0
     level_floor: float = 0.02
+    mean_mass: float = 1.0
     tempering: float = 1.0
     bin_s: float = 1.0
     lock_quality_db: float = 60.0
@@ -85,6 +95,11 @@ class MeasurementModel:
             self.noise_log_scale = [0.0] * len(self.knots_deg)
         if len(self.noise_log_scale) != len(self.knots_deg):
             raise ConfigError("model: noise_log_scale must have one value per knot")
+        for name in ("azimuth_cos_db", "azimuth_sin_db"):
+            if getattr(self, name) is None:
+                setattr(self, name, [0.0] * len(self.knots_deg))
+            if len(getattr(self, name)) != len(self.knots_deg):
+                raise ConfigError(f"model: {name} must have one value per knot")
         if np.any(np.diff(self.knots_deg) <= 0):
             raise ConfigError("model: knots_deg must increase")
         for name in ("sigma_below_db", "sigma_above_db", "nu", "lock_width_db", "level_step_db",
@@ -95,20 +110,37 @@ class MeasurementModel:
             raise ConfigError("model: lock_floor must be in [0, 0.5)")
         if not 0 <= self.level_floor < 1:
             raise ConfigError("model: level_floor must be in [0, 1)")
+        if not 0 < self.mean_mass <= 1:
+            raise ConfigError("model: mean_mass must be in (0, 1]")
 
     # -- predictions ---------------------------------------------------------------------
     def gain(self, elevation_deg: np.ndarray) -> np.ndarray:
         """Elevation gain profile (dB), flat beyond the end knots."""
         return np.interp(elevation_deg, self.knots_deg, self.gain_db)
 
+    @property
+    def has_azimuth(self) -> bool:
+        """Whether the gain has an azimuth (body-frame bearing) term."""
+        return bool(np.any(self.azimuth_cos_db) or np.any(self.azimuth_sin_db))
+
+    def azimuth_gain(self, elevation_deg: np.ndarray, azimuth_deg: np.ndarray) -> np.ndarray:
+        """Azimuth term of the gain (dB): first harmonic of the body-frame bearing, per elevation knot."""
+        a = np.radians(azimuth_deg)
+        return (np.interp(elevation_deg, self.knots_deg, self.azimuth_cos_db) * np.cos(a)
+                + np.interp(elevation_deg, self.knots_deg, self.azimuth_sin_db) * np.sin(a))
+
     def noise_scale(self, elevation_deg: np.ndarray) -> np.ndarray:
         """Factor on both residual scales at an antenna elevation (1 at the profile's zeros)."""
         return np.exp(np.interp(elevation_deg, self.knots_deg, self.noise_log_scale))
 
-    def base_db(self, distance_m: np.ndarray, elevation_deg: np.ndarray) -> np.ndarray:
-        """Predicted power without the transmit level: ``-10 n log10 d + gain(el)``."""
+    def base_db(self, distance_m: np.ndarray, elevation_deg: np.ndarray,
+                azimuth_deg: np.ndarray | None = None) -> np.ndarray:
+        """Predicted power without the transmit level: ``-10 n log10 d + gain(el) [+ azimuth term]``."""
         d = np.maximum(distance_m, 1.0)
-        return -10.0 * self.path_loss_exponent * np.log10(d) + self.gain(elevation_deg)
+        out = -10.0 * self.path_loss_exponent * np.log10(d) + self.gain(elevation_deg)
+        if azimuth_deg is not None and self.has_azimuth:
+            out = out + self.azimuth_gain(elevation_deg, azimuth_deg)
+        return out
 
     def level_grid(self, mean_db: float | None = None) -> np.ndarray:
         """Transmit levels the estimator marginalises over."""
@@ -198,6 +230,29 @@ def two_piece_t_logpdf(r: np.ndarray, s_lo, s_hi, nu: float) -> np.ndarray:
     c = (gammaln((nu + 1) / 2) - gammaln(nu / 2) - 0.5 * math.log(nu * math.pi)
          + np.log(2.0 / (np.asarray(s_lo) + np.asarray(s_hi))))
     return c - (nu + 1) / 2 * np.log1p((r / s) ** 2 / nu)
+
+
+def antenna_direction_deg(d_east: np.ndarray, d_north: np.ndarray, d_up: np.ndarray,
+                          roll_deg: float = 0.0, pitch_deg: float = 0.0, yaw_deg: float = 0.0
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Elevation (as :func:`antenna_elevation_deg`) and body-frame azimuth (deg) of the line of sight.
+
+    The azimuth is the bearing in the airframe's horizontal plane, 0 at the nose, 90 at the
+    right wing (the body x-y plane of aerospace yaw-pitch-roll, NED).
+    """
+    n, e, d = d_north, d_east, -d_up
+    cy, sy = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    cp, sp = math.cos(math.radians(pitch_deg)), math.sin(math.radians(pitch_deg))
+    cr, sr = math.cos(math.radians(roll_deg)), math.sin(math.radians(roll_deg))
+    x1 = cy * n + sy * e
+    y1 = -sy * n + cy * e
+    xb = cp * x1 - sp * d
+    z2 = sp * x1 + cp * d
+    yb = cr * y1 + sr * z2
+    zb = -sr * y1 + cr * z2
+    rng = np.sqrt(n * n + e * e + d * d)
+    el = np.degrees(np.arcsin(np.clip(zb / np.maximum(rng, 1e-9), -1.0, 1.0)))
+    return el, np.degrees(np.arctan2(yb, xb))
 
 
 def antenna_elevation_deg(d_east: np.ndarray, d_north: np.ndarray, d_up: np.ndarray,
