@@ -10,6 +10,8 @@ and the field. The shipped profiles live in ``channel/profiles/``.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -214,6 +216,13 @@ class Profile:
         if self.fit:
             out["fit"] = dict(self.fit)
         return out
+
+    def digest(self) -> str:
+        """A short SHA-256 of the channel this profile describes (every section but the name,
+        description, source and fit record), so a model fitted on it can say which channel it saw."""
+        body = {k: v for k, v in self.to_dict().items() if k not in ("profile", "fit")}
+        text = json.dumps(body, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def _check_value(where: str, sec: str, key: str, f: dataclasses.Field, value: Any) -> Any:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -80,3 +82,14 @@ def test_twin2023_against_the_shared_twin_flight(shared_data):
     assert len(err) >= 5
     assert np.sqrt(np.mean(np.square(err))) < 1.5
     assert np.median(sim["quality_db"][air]) == pytest.approx(72.2, abs=0.5)
+
+
+def test_digest_names_the_channel_not_its_labels():
+    """Two profiles that differ only in name, description or fit record share a digest; any
+    channel parameter changes it."""
+    p = load_profile("testbed")
+    relabelled = dataclasses.replace(p, name="other", description="same channel", fit={})
+    assert relabelled.digest() == p.digest()
+    assert len(p.digest()) == 16
+    assert p.replace(shadowing={"sigma_db": p.shadowing.sigma_db + 0.1}).digest() != p.digest()
+    assert load_profile("twin2023").digest() != p.digest()
