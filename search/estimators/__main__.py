@@ -19,7 +19,9 @@ Settings chosen by cross-validation (:data:`CANDIDATES`): the level prior's unif
 (``level_floor``) and the widening of the lock logistic (``lock_width_scale``). The
 criterion is the mean final (600 s) error of the inner held-out flights, replayed on an
 8 m grid; the held-out flight's own errors never enter it. The elevation profile of the
-noise scale is fitted (maximum likelihood, ``NOISE_SMOOTH``), not chosen.
+noise scale is fitted (maximum likelihood, ``NOISE_SMOOTH``), not chosen; so is the excess
+loss on distance knots (``EXCESS_KNOTS_M``, ``EXCESS_SMOOTH``). The off-lock power term
+(``OFFLOCK``) is off: measured no better held out.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ __all__ = ["main", "fit_flights", "fit_profile", "lofo", "select_settings", "CAN
 DEFAULT_FLIGHTS = "../shared/data/afar2023/flights/testbed_*.csv"
 SMOOTH = 2.0
 NOISE_SMOOTH = 5.0
+EXCESS_KNOTS_M: list[float] | None = [125.0, 175.0, 225.0, 275.0, 325.0, 375.0]   # excess-loss knots (None: no term)
+EXCESS_SMOOTH = 10.0
+OFFLOCK = False   # fit the unlocked bins' power model (measured no better held out: off)
 BASE = {"novelty_radius_m": 20.0, "novelty_count": 5.0}
 CANDIDATES: tuple[dict[str, float], ...] = (
     {"level_floor": 0.02, "lock_width_scale": 1.0},
@@ -71,7 +76,8 @@ def _fit(fbs: list, source: str = ""):
     from search.estimators.fit import fit_model
     from search.estimators.model import MeasurementModel
 
-    return fit_model(fbs, MeasurementModel(**BASE), smooth=SMOOTH, noise_smooth=NOISE_SMOOTH, source=source)
+    return fit_model(fbs, MeasurementModel(**BASE), smooth=SMOOTH, noise_smooth=NOISE_SMOOTH, offlock=OFFLOCK,
+                     excess_knots_m=EXCESS_KNOTS_M, excess_smooth=EXCESS_SMOOTH, source=source)
 
 
 def _final_error_m(fb, model, area, deadline_s: float, cell_m: float) -> float:

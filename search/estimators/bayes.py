@@ -112,6 +112,8 @@ class GridPosterior:
             ll = w * m.locked_loglik(b.power_db - pred, el[:, None]) + m.lock_logprob(pred, True)
         else:
             ll = m.lock_logprob(pred, False)
+            if m.has_offlock and np.isfinite(b.power_unlocked_db):
+                ll = ll + m.offlock_weight * m.offlock_loglik(b.power_unlocked_db, pred)
         return m.tempering * ll
 
     def novelty_weight(self, b: Bin) -> float:

@@ -2,7 +2,8 @@
 
 Consecutive sounder readings (30.5 per second) are strongly correlated; treating them as
 independent makes any likelihood wildly over-confident. A bin keeps the median power of its
-locked readings, the fraction that locked, and the mean vehicle state.
+locked readings, the fraction that locked, the mean vehicle state, and the median power of the
+readings that did not lock (on the real flights it still rises with the signal).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ class Bin:
     n_locked: int
     power_db: float          # median of the locked readings (nan when none)
     quality_db: float        # mean quality of all readings
+    power_unlocked_db: float = float("nan")   # median power of the readings that did not lock (nan when none)
 
     @property
     def locked_fraction(self) -> float:
@@ -43,7 +45,8 @@ def _make_bin(t, e, n, u, roll, pitch, yaw, p, q, lock_quality_db) -> Bin:
                up_m=float(np.mean(u)), roll_deg=float(np.mean(roll)), pitch_deg=float(np.mean(pitch)),
                yaw_deg=yaw_mean, n=int(len(t)), n_locked=int(locked.sum()),
                power_db=float(np.median(p[locked])) if locked.any() else float("nan"),
-               quality_db=float(np.mean(q)))
+               quality_db=float(np.mean(q)),
+               power_unlocked_db=float(np.median(p[~locked])) if not locked.all() else float("nan"))
 
 
 def bin_samples(t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, power_db, quality_db,

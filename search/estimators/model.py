@@ -11,6 +11,10 @@
   harmonic of the rover's bearing in the airframe (0 at the nose, 90 at the right wing), one
   pair per elevation knot: the airframe and the mounting make the vehicle antenna's pattern
   depend on direction, not only on elevation.
+* optionally (``excess_knots_m``, ``excess_loss_db``; none by default) an excess loss
+  piecewise-linear in the distance (flat beyond the end knots, 0 at the first) is subtracted,
+  fitted jointly with the gain (the testbed channel's profile has one: foliage and ground
+  clutter beyond ~150 m).
 * ``e`` follows a two-piece Student-t: wide below the prediction (fades and blockage make deep
   drops weak evidence), narrow above it (a strong reading is strong evidence). Both scales
   are multiplied by ``exp(noise_log_scale(elevation))``, a piecewise-linear profile on the
@@ -19,6 +23,12 @@
 * a bin that did not lock carries only ``P(unlocked | predicted power)``, a logistic in the
   predicted power (``lock_mid_db``, ``lock_width_db``); the estimator widens it by
   ``lock_width_scale`` (unlocked bins come in long, correlated runs).
+* optionally (``offlock_weight`` > 0; 0 by default, and wherever the fit found no signal) an
+  unlocked bin also carries the median power of its readings that did not lock: on the real
+  flights it rises with the signal (~0.6 dB per dB of predicted power, ~30 dB below it) above a
+  noise floor. Its mean is the power sum ``floor + (intercept + slope * predicted)`` (dB) and
+  its residual a Student-t of scale ``offlock_sigma_db``; on simulated channels, where such
+  readings are pure noise, the fit leaves the weight at 0.
 * the level prior is Gaussian plus a ``level_floor`` share of uniform mass.
 * the estimate is the posterior mean over the most probable cells holding ``mean_mass`` of
   the mass (1: the plain posterior mean).
@@ -62,6 +72,8 @@ class MeasurementModel:
     noise_log_scale: list[float] | None = None
     azimuth_cos_db: list[float] | None = None
     azimuth_sin_db: list[float] | None = None
+    excess_knots_m: list[float] | None = None
+    excess_loss_db: list[float] | None = None
     path_loss_exponent: float = 2.0
     level_mean_db: float = 60.0
     level_sd_db: float = 3.0
@@ -75,6 +87,11 @@ class MeasurementModel:
     lock_floor: float = 0.05
     lock_width_scale: float = 1.0
     level_floor: float = 0.02
+    offlock_weight: float = 0.0
+    offlock_floor_db: float = -50.0
+    offlock_intercept_db: float = -30.0
+    offlock_slope: float = 0.0
+    offlock_sigma_db: float = 5.0
     mean_mass: float = 1.0
     tempering: float = 1.0
     bin_s: float = 1.0
@@ -100,16 +117,25 @@ class MeasurementModel:
                 setattr(self, name, [0.0] * len(self.knots_deg))
             if len(getattr(self, name)) != len(self.knots_deg):
                 raise ConfigError(f"model: {name} must have one value per knot")
+        if (self.excess_knots_m is None) != (self.excess_loss_db is None):
+            raise ConfigError("model: excess_knots_m and excess_loss_db go together")
+        if self.excess_knots_m is not None:
+            if len(self.excess_knots_m) != len(self.excess_loss_db) or len(self.excess_knots_m) < 2:
+                raise ConfigError("model: excess_knots_m and excess_loss_db must have the same length (>= 2)")
+            if np.any(np.diff(self.excess_knots_m) <= 0):
+                raise ConfigError("model: excess_knots_m must increase")
         if np.any(np.diff(self.knots_deg) <= 0):
             raise ConfigError("model: knots_deg must increase")
         for name in ("sigma_below_db", "sigma_above_db", "nu", "lock_width_db", "level_step_db",
-                     "bin_s", "tempering", "lock_width_scale"):
+                     "bin_s", "tempering", "lock_width_scale", "offlock_sigma_db"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"model: {name} must be > 0 (got {getattr(self, name)})")
         if not 0 <= self.lock_floor < 0.5:
             raise ConfigError("model: lock_floor must be in [0, 0.5)")
         if not 0 <= self.level_floor < 1:
             raise ConfigError("model: level_floor must be in [0, 1)")
+        if not self.offlock_weight >= 0:
+            raise ConfigError("model: offlock_weight must be >= 0")
         if not 0 < self.mean_mass <= 1:
             raise ConfigError("model: mean_mass must be in (0, 1]")
 
@@ -138,6 +164,8 @@ class MeasurementModel:
         """Predicted power without the transmit level: ``-10 n log10 d + gain(el) [+ azimuth term]``."""
         d = np.maximum(distance_m, 1.0)
         out = -10.0 * self.path_loss_exponent * np.log10(d) + self.gain(elevation_deg)
+        if self.excess_knots_m is not None:
+            out = out - np.interp(d, self.excess_knots_m, self.excess_loss_db)
         if azimuth_deg is not None and self.has_azimuth:
             out = out + self.azimuth_gain(elevation_deg, azimuth_deg)
         return out
@@ -175,12 +203,30 @@ class MeasurementModel:
         p_lock = self.lock_floor + (1.0 - 2.0 * self.lock_floor) * p_lock
         return np.log(p_lock if locked else 1.0 - p_lock)
 
+    @property
+    def has_offlock(self) -> bool:
+        """Whether unlocked bins' power counts (``offlock_weight`` > 0)."""
+        return self.offlock_weight > 0
+
+    def offlock_mean_db(self, predicted_db: np.ndarray) -> np.ndarray:
+        """Expected median power of the unlocked readings: power sum of the floor and the signal term."""
+        c = math.log(10.0) / 10.0
+        sig = self.offlock_intercept_db + self.offlock_slope * np.asarray(predicted_db, dtype=np.float64)
+        return np.logaddexp(c * self.offlock_floor_db, c * sig) / c
+
+    def offlock_loglik(self, power_db: float, predicted_db: np.ndarray) -> np.ndarray:
+        """Log-density of an unlocked bin's unlocked-reading median power (not weighted)."""
+        s = self.offlock_sigma_db
+        return two_piece_t_logpdf(power_db - self.offlock_mean_db(predicted_db), s, s, self.nu)
+
     # -- persistence ---------------------------------------------------------------------
     def to_toml(self) -> str:
         """Serialise as TOML (a flat ``[model]`` table)."""
         lines = ["# foxhunt measurement model (search.estimators); produced by", "#   " + (self.source or "hand-written"),
                  "[model]"]
         for k, v in asdict(self).items():
+            if v is None:   # optional terms left out (TOML has no null)
+                continue
             if isinstance(v, bool):
                 lines.append(f"{k} = {'true' if v else 'false'}")
             elif isinstance(v, str):
