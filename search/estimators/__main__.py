@@ -142,12 +142,16 @@ def fit_flights(paths: list[Path], field, *, calibrate: bool = True, source: str
 
 def fit_profile(profile: str, field, n_flights: int = 12, seed: int = 1, *, calibrate: bool = True):
     """Fit a model on synthetic survey flights of a simulated *profile* (see :mod:`.simfit`)."""
+    from channel import load_profile
     from search.estimators.fit import calibrate_tempering, checkpoint_logliks, fit_model
     from search.estimators.model import MeasurementModel
     from search.estimators.simfit import simulate_flights
 
     base = MeasurementModel(**BASE)
-    cmd = f"python -m search.estimators fit --profile {profile} --n-flights {n_flights} --seed {seed}"
+    channel = load_profile(profile)
+    # the digest lets tests/test_search_sim_models.py tell that the profile has changed since
+    cmd = (f"python -m search.estimators fit --profile {profile} --n-flights {n_flights} --seed {seed}; "
+           f"channel profile {channel.name} sha256 {channel.digest()}")
     # homoscedastic: the shipped sim-*.toml were fitted so (their channels scatter alike at all elevations)
     model = fit_model(simulate_flights(profile, n_flights, seed, base), base, smooth=SMOOTH, source=cmd)
     cov = {}
