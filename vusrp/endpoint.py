@@ -38,7 +38,7 @@ import zmq
 from .errors import ConfigError, FrameError
 from .security import CurveKeys, check_bind_address
 from .wire import (FORMAT_NAMES, HEADER, HEADER_SIZE, MAGIC, VERSION, VERSION_INLINE, Flag, Format, FrameHeader, Kind,
-                   decode_parts, encode_frame, sample_bytes)
+                   decode_parts, sample_bytes)
 
 __all__ = [
     "EndpointOptions",
@@ -67,6 +67,24 @@ _Again = zmq.Again
 # receive timeouts (ms) a receiver waits in, longest first: a wait of any length becomes a few of these,
 # so ZMQ_RCVTIMEO (a system call to set) stays the same from one call to the next
 _WAIT_STEPS_MS = (1000, 500, 200, 100, 50, 20, 10, 5, 2, 1)
+# a CREDIT frame is this header with num_samps and flags filled in (what encode_frame writes for
+# FrameHeader(kind=CREDIT, flags=..., num_samps=...); tests/test_vusrp_endpoint_fastpath.py checks it)
+_CREDIT_FMT, _CREDIT_RATE = int(Format.FC32), 1.0
+_BACKEND_SEND = zmq.backend.Socket.send
+_SUGAR_SEND = zmq.Socket.send
+
+
+def _send_method(sock: zmq.Socket):
+    """*sock*'s ``send``, without pyzmq's Python-level wrapper where that wrapper is pyzmq's own.
+
+    ``zmq.Socket.send`` only adds the ``routing_id`` and ``group`` arguments (for draft socket
+    types) before calling the compiled ``send``; calling the compiled one directly saves about
+    0.7-0.9 us per call, which is per message part on the hot path. A socket class that overrides
+    ``send`` keeps its own.
+    """
+    if type(sock).send is _SUGAR_SEND and isinstance(sock, zmq.backend.Socket):
+        return _BACKEND_SEND.__get__(sock, type(sock))
+    return sock.send
 
 
 @dataclass(frozen=True)
@@ -172,6 +190,7 @@ class _Socket:
                 ctx.term()
             raise
         self.socket = sock
+        self._send = _send_method(sock)
         self._poller = zmq.Poller()
         self._poller.register(sock, zmq.POLLIN)
 
@@ -288,27 +307,43 @@ class StreamSender(_Socket):
     def realtime(self) -> bool:
         return self.options.clock == "realtime"
 
-    def _take_credit(self, timeout_ms: int) -> None:
-        """Read credit frames; wait up to *timeout_ms* for the first one (0: just drain)."""
+    def _take_credit(self, timeout_ms: int, need: int = 0) -> None:
+        """Read credit frames; wait up to *timeout_ms* for the first one (0: just drain, -1: forever).
+
+        With *need*, stop reading once the credit reaches it: a queued grant is then read when
+        the credit next runs short, and the read that would find the queue empty, a ``zmq.Again``
+        costing about 8 us (pyzmq builds the exception and its traceback), is not made at all.
+        An EOB acknowledgement still drains the queue (a sender of many short bursts gets one per
+        burst, and leaving them queued would fill the socket's receive queue).
+        """
         if timeout_ms and not self._poller.poll(timeout_ms):
             return
         stats = self.stats
+        recv = self.socket.recv
         while True:
             try:
-                first, second = self._recv_parts(_NOBLOCK)
-                header, _ = decode_parts(first, second)
+                # _recv_parts(NOBLOCK), inlined: a credit frame is one part
+                first = recv(_NOBLOCK, False)
+                second = None
+                if first.more:
+                    second = recv(0, False)
+                    if second.more:
+                        self._refuse_rest(second)
+                header = decode_parts(first, second)[0]
             except _Again:
                 return
             except FrameError as exc:
                 self._bad(str(exc))
                 continue
-            if header.kind != _CREDIT:
-                self._bad(f"a sender got a {Kind(header.kind).name} frame")
+            if header[0] != _CREDIT:
+                self._bad(f"a sender got a {Kind(header[0]).name} frame")
                 continue
-            self.credit += header.num_samps
+            self.credit += header[4]
             stats.credits += 1
-            if header.flags & _EOB:
+            if header[2] & _EOB:
                 self.bursts_acked += 1
+            if need and self.credit >= need and not header[2] & _EOB:
+                return  # (after an EOB acknowledgement read on: many short bursts queue many of them)
 
     def wait_credit(self, timeout_s: float | None = None) -> int:
         """Block until the receiver has granted credit (lockstep); return the credit."""
@@ -362,7 +397,7 @@ class StreamSender(_Socket):
             samples = np.array(samples, copy=True, order="C")  # some of it goes zero-copy
         if self._realtime:
             return self._send_realtime(samples, total, sob, eob)
-        send = self.socket.send
+        send = self._send
         stats = self.stats
         fmt, sid, rate, freq = int(self.fmt), self.stream_id, self.rate_hz, self.center_freq_hz
         deadline = None
@@ -372,17 +407,17 @@ class StreamSender(_Socket):
             if count > spp:
                 count = spp
             if self.credit < count:
-                self._take_credit(0)  # only touch the socket when the credit runs short
+                self._take_credit(0, count)  # only touch the socket when the credit runs short
                 while self.credit == 0:
                     if timeout_s is None:
-                        self._take_credit(-1)
+                        self._take_credit(-1, count)
                         continue
                     if deadline is None:
                         deadline = time.monotonic() + timeout_s
                     remaining = int(max(0.0, deadline - time.monotonic()) * 1000)
                     if remaining == 0:
                         return sent
-                    self._take_credit(remaining)
+                    self._take_credit(remaining, count)
                 if self.credit < count:
                     count = self.credit
             last = sent + count >= total
@@ -394,7 +429,7 @@ class StreamSender(_Socket):
             else:
                 send(_PACK(MAGIC, VERSION, _DATA, fmt, flags, sid, count, self._seq, self.next_ticks, 0, rate, freq),
                      _SNDMORE)
-                send(chunk, copy=False)
+                send(chunk, 0, False)  # zero-copy
             if flags & _EOB:
                 self.bursts_sent += 1
             self.credit -= count
@@ -408,10 +443,11 @@ class StreamSender(_Socket):
 
     def _send_realtime(self, samples: np.ndarray, total: int, sob: bool, eob: bool) -> int:
         """Paced by the wall clock, never blocking: a frame that finds the queue full is dropped and counted."""
-        send = self.socket.send
+        send = self._send
         stats = self.stats
         fmt, sid, rate, freq = int(self.fmt), self.stream_id, self.rate_hz, self.center_freq_hz
         inline_samps, spp = self._inline_samps, self.spp
+        poll = self._poller.poll
         sent = 0
         while True:
             count = min(spp, total - sent)
@@ -420,7 +456,8 @@ class StreamSender(_Socket):
             flags = (_SOB if sob and not sent else 0) | (_EOB if last and eob else 0) | (_GAP if lost else 0)
             chunk = samples if count == total else samples[sent:sent + count]
             self._pace(self.next_ticks)
-            self._take_credit(0)  # unused, but never left unread (see the module docstring)
+            if poll(0):  # a poll costs less than the zmq.Again of a read that finds nothing
+                self._take_credit(0)  # unused, but never left unread (see the module docstring)
             try:
                 if count <= inline_samps:
                     send(_PACK(MAGIC, VERSION_INLINE, _DATA, fmt, flags | _INLINE, sid, count, self._seq,
@@ -429,7 +466,7 @@ class StreamSender(_Socket):
                     # refused only as a whole message, at its first part
                     send(_PACK(MAGIC, VERSION, _DATA, fmt, flags, sid, count, self._seq, self.next_ticks, lost, rate,
                                freq), _NOBLOCK | _SNDMORE)
-                    send(chunk, copy=False)
+                    send(chunk, 0, False)  # zero-copy
                 self.bursts_sent += bool(flags & _EOB)
                 self._pending_lost = 0
                 self._seq += 1
@@ -498,12 +535,13 @@ class StreamReceiver(_Socket):
             self._grant(self.window)
 
     def _grant(self, count: int, flags: int = 0) -> None:
+        send = self._send
         while count > 0 or flags:
-            step = min(count, 0xFFFFFFFF)
-            header = FrameHeader(kind=Kind.CREDIT, flags=flags, num_samps=step)
+            step = count if count < 0xFFFFFFFF else 0xFFFFFFFF
             try:
-                self.socket.send_multipart(encode_frame(header), flags=zmq.NOBLOCK)
-            except zmq.Again:
+                # encode_frame(FrameHeader(kind=Kind.CREDIT, flags=flags, num_samps=step)), packed directly
+                send(_PACK(MAGIC, VERSION, _CREDIT, _CREDIT_FMT, flags, 0, step, 0, 0, 0, _CREDIT_RATE, 0.0), _NOBLOCK)
+            except _Again:
                 # No sender attached yet: keep the credit until one is.
                 self._to_grant += count
                 return
@@ -579,10 +617,10 @@ class StreamReceiver(_Socket):
             try:
                 # a blocking receive with a timeout: cheaper than NOBLOCK + Again + poll per frame;
                 # _recv_parts, inlined (this is the hot path)
-                first = recv(copy=False)
+                first = recv(0, False)
                 second = None
                 if first.more:
-                    second = recv(copy=False)
+                    second = recv(0, False)
                     if second.more:
                         self._refuse_rest(second)
                 header, samples = decode_parts(first, second, self.max_samps)
