@@ -131,13 +131,14 @@ def test_a_lockstep_stream_with_a_small_window_stays_lossless_and_in_order(free_
         ctx.term()
 
 
-@pytest.mark.parametrize("window,bursts", [(1 << 22, 800), (2000, 2500), (30, 300)])
+@pytest.mark.parametrize("window,bursts", [(1 << 22, 800), (1 << 22, 3000), (2000, 2500), (30, 300)])
 def test_many_short_bursts_are_all_acknowledged(free_port, window, bursts):
     """One EOB acknowledgement per burst, the sender running short of credit throughout or never.
 
-    (At most about 1000 bursts while the sender never reads: past the sockets' high-water mark a
-    receiver's acknowledgement finds the queue full, and keeps the credit but not the EOB flag;
-    that was so before the credit shortcuts, too.)
+    3000 bursts in a window that never runs short: past the lockstep high-water mark (1000) the
+    acknowledgements would fill the sender's queue if it did not read them every
+    ``ACK_DRAIN_BURSTS``; before that drain an acknowledgement that found the queue full lost
+    its EOB flag and the sender's close waited out its linger time.
     """
     addr = f"inproc://fastpath-bursts-{free_port}"
     ctx = zmq.Context()
@@ -182,5 +183,46 @@ def test_a_realtime_sender_still_reads_the_credit_it_is_granted(free_port):
         assert tx.stats.bad_frames == 0
     finally:
         tx.close(0)
+        rx.close()
+        ctx.term()
+
+
+def test_an_acknowledgement_that_finds_the_queue_full_is_sent_later(free_port, monkeypatch):
+    """A sender that does not read its acknowledgements (drain turned off) lets 3000 of them pile
+    up past the high-water mark (over inproc the two ends' 1000 each); the receiver keeps those it
+    could not send, with their EOB flag, and sends them once the sender has read the queue: every
+    burst is acknowledged."""
+    import vusrp.endpoint as endpoint
+
+    monkeypatch.setattr(endpoint, "ACK_DRAIN_BURSTS", 1 << 30)
+    addr = f"inproc://fastpath-owed-{free_port}"
+    ctx = zmq.Context()
+    tx, rx = _pair(addr, ctx, window=1 << 22, spp=1024)
+    bursts = 3000
+    try:
+        rx.start()
+        tx.wait_credit(5.0)
+        burst = np.ones(10, np.complex64)
+        frames = []
+        consumer = threading.Thread(target=lambda: frames.extend(rx.recv_frame(10.0) for _ in range(bursts)))
+        consumer.start()
+        for _ in range(bursts):
+            tx.send(burst, sob=True, eob=True, timeout_s=10.0)
+        consumer.join(20.0)
+        assert len(frames) == bursts and all(f is not None and f[0].flags & Flag.EOB for f in frames)
+        assert tx.bursts_acked == 0 and rx._acks_owed > 0  # the queue did fill
+        done = threading.Event()
+        receiver = threading.Thread(target=lambda: [rx.recv_frame(0.05) for _ in iter(done.is_set, True)])
+        receiver.start()
+        try:
+            assert tx.wait_acknowledged(10.0) and tx.bursts_acked == bursts
+        finally:
+            done.set()
+            receiver.join(5.0)
+        assert rx._acks_owed == 0
+        tx.wait_credit(0)
+        assert tx.credit == 1 << 22
+    finally:
+        tx.close()
         rx.close()
         ctx.term()

@@ -49,6 +49,7 @@ __all__ = [
     "DEFAULT_WINDOW",
     "DEFAULT_MAX_SAMPS",
     "DEFAULT_INLINE_BYTES",
+    "ACK_DRAIN_BURSTS",
 ]
 
 log = logging.getLogger(__name__)
@@ -56,6 +57,9 @@ log = logging.getLogger(__name__)
 DEFAULT_SPP = 16384  # samples per data frame
 DEFAULT_WINDOW = 1 << 22  # lockstep credit window in samples (32 MiB of fc32 in flight at most)
 DEFAULT_MAX_SAMPS = 1 << 21  # largest frame a receiver accepts (ZMQ_MAXMSGSIZE follows from it)
+# a sender that never runs short of credit reads its EOB acknowledgements once this many are
+# outstanding, well before they fill its receive queue (a lockstep high-water mark of 1000)
+ACK_DRAIN_BURSTS = 256
 _REALTIME_HWM = 8  # frames queued per direction before a realtime sender drops
 _RETRY_GRANT_MS = 50  # how often a receiver retries a grant that found no sender attached
 DEFAULT_INLINE_BYTES = 16384  # frames with at most this many sample bytes go inline (one part; docs/wire.md)
@@ -432,6 +436,8 @@ class StreamSender(_Socket):
                 send(chunk, 0, False)  # zero-copy
             if flags & _EOB:
                 self.bursts_sent += 1
+                if self.bursts_sent - self.bursts_acked >= ACK_DRAIN_BURSTS:
+                    self._take_credit(0)  # read the acknowledgements before they fill the queue
             self.credit -= count
             self._seq += 1
             self.next_ticks += count
@@ -521,6 +527,7 @@ class StreamReceiver(_Socket):
         self.window = int(window)
         self._grant_threshold = max(1, self.window // 8)
         self._to_grant = 0
+        self._acks_owed = 0  # EOB acknowledgements that found the sender's queue full
         self._started = False
         self._rcvtimeo = -1  # the socket's ZMQ_RCVTIMEO, cached (setting it is a system call)
         self._last_seq: dict[int, int] = {}
@@ -534,7 +541,9 @@ class StreamReceiver(_Socket):
             self._started = True
             self._grant(self.window)
 
-    def _grant(self, count: int, flags: int = 0) -> None:
+    def _grant(self, count: int, flags: int = 0) -> bool:
+        """Send *count* samples of credit (with *flags* on the first frame); False if the sender
+        has no room, the credit and an EOB acknowledgement then being kept for later."""
         send = self._send
         while count > 0 or flags:
             step = count if count < 0xFFFFFFFF else 0xFFFFFFFF
@@ -542,13 +551,22 @@ class StreamReceiver(_Socket):
                 # encode_frame(FrameHeader(kind=Kind.CREDIT, flags=flags, num_samps=step)), packed directly
                 send(_PACK(MAGIC, VERSION, _CREDIT, _CREDIT_FMT, flags, 0, step, 0, 0, 0, _CREDIT_RATE, 0.0), _NOBLOCK)
             except _Again:
-                # No sender attached yet: keep the credit until one is.
+                # No sender attached yet, or its queue is full: keep the credit (and the
+                # acknowledgement) until it has room.
                 self._to_grant += count
-                return
+                if flags & _EOB:
+                    self._acks_owed += 1
+                return False
             count -= step
             flags = 0
+        return True
 
     def _flush_grants(self) -> None:
+        while self._acks_owed:
+            self._acks_owed -= 1
+            count, self._to_grant = self._to_grant, 0
+            if not self._grant(count, _EOB):
+                return
         if self._to_grant:
             count, self._to_grant = self._to_grant, 0
             self._grant(count)
@@ -575,8 +593,8 @@ class StreamReceiver(_Socket):
 
     def _wait_ms(self, deadline: float | None) -> int:
         """The receive timeout for the next wait: one of ``_WAIT_STEPS_MS`` up to *deadline*, or -1 (forever)."""
-        if self._to_grant >= self._grant_threshold:
-            limit = _RETRY_GRANT_MS  # a grant found no sender attached: retry it soon
+        if self._acks_owed or self._to_grant >= self._grant_threshold:
+            limit = _RETRY_GRANT_MS  # a grant found no sender attached, or its queue full: retry it soon
         elif deadline is None:
             return -1
         else:
@@ -604,7 +622,7 @@ class StreamReceiver(_Socket):
         # the usual case first: no grant pending and a wait of a second or more (or forever)
         wait = -1 if timeout_s is None else _WAIT_STEPS_MS[0] if timeout_s >= 1.0 else None
         while True:
-            if self._to_grant >= self._grant_threshold:
+            if self._acks_owed or self._to_grant >= self._grant_threshold:
                 self._flush_grants()
                 wait = None
             # Credit below the threshold stays here while waiting: the sender then still holds
@@ -625,7 +643,7 @@ class StreamReceiver(_Socket):
                         self._refuse_rest(second)
                 header, samples = decode_parts(first, second, self.max_samps)
             except _Again:
-                if wait == 0 and self._to_grant < self._grant_threshold:
+                if wait == 0 and self._to_grant < self._grant_threshold and not self._acks_owed:
                     return None
                 if deadline is not None and time.monotonic() >= deadline:
                     return None
@@ -651,7 +669,8 @@ class StreamReceiver(_Socket):
                 stats.lost_samples += lost_samps
             self._to_grant += num_samps
             if flags & _EOB:
-                # acknowledge the end of the burst now, with all the credit owed
-                count, self._to_grant = self._to_grant, 0
-                self._grant(count, _EOB)
+                # acknowledge the end of the burst now, with all the credit owed (after any
+                # acknowledgement still owed from a full queue)
+                self._acks_owed += 1
+                self._flush_grants()
             return header, samples
