@@ -163,3 +163,22 @@ def test_bins_keep_the_median_power_of_unlocked_readings(rng):
         s = (key == k) & (cols[7] < 60.0)
         ref = float(np.median(cols[6][s])) if s.any() else math.nan
         assert y.power_unlocked_db == pytest.approx(ref, nan_ok=True)
+
+
+def test_the_inner_grid_crosses_fit_and_estimator_settings_and_splits_them_back():
+    """The inner cross-validation's grid holds every (fit setting, estimator setting) pair, fit
+    settings outermost, and a chosen pair splits into the fit's keywords and the model's fields."""
+    from dataclasses import fields
+
+    from search.estimators.__main__ import CANDIDATES, FIT_CANDIDATES, _split, settings_grid
+    from search.estimators.model import MeasurementModel
+
+    grid = settings_grid()
+    assert len(grid) == len(FIT_CANDIDATES) * len(CANDIDATES)
+    assert grid[0] == {**FIT_CANDIDATES[0], **CANDIDATES[0]}
+    assert grid[len(CANDIDATES)] == {**FIT_CANDIDATES[1], **CANDIDATES[0]}
+    model_fields = {f.name for f in fields(MeasurementModel)}
+    for chosen in grid:
+        fit_kw, model_kw = _split(chosen)
+        assert set(fit_kw) == {"excess_smooth"} and set(model_kw) <= model_fields
+        assert {**fit_kw, **model_kw} == chosen

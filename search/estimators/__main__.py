@@ -15,13 +15,16 @@ Commands
     leave-one-flight-out on those others (``--settings inner``, the default) or take the
     shipped model's, replay causally on it; print the table of errors.
 
-Settings chosen by cross-validation (:data:`CANDIDATES`): the level prior's uniform share
-(``level_floor``) and the widening of the lock logistic (``lock_width_scale``). The
+Settings chosen by cross-validation, jointly (:func:`settings_grid`): the smoothness of the
+excess loss on distance knots (:data:`FIT_CANDIDATES`, ``excess_smooth``; a setting of the
+fit, so one fit per inner fold and value), the level prior's uniform share (``level_floor``)
+and the widening of the lock logistic (``lock_width_scale``) (:data:`CANDIDATES`). The
 criterion is the mean final (600 s) error of the inner held-out flights, replayed on an
 8 m grid; the held-out flight's own errors never enter it. The elevation profile of the
-noise scale is fitted (maximum likelihood, ``NOISE_SMOOTH``), not chosen; so is the excess
-loss on distance knots (``EXCESS_KNOTS_M``, ``EXCESS_SMOOTH``). The off-lock power term
-(``OFFLOCK``) is off: measured no better held out.
+noise scale is fitted (maximum likelihood, ``NOISE_SMOOTH``), not chosen; so are the
+excess-loss values on ``EXCESS_KNOTS_M``. ``--settings shipped`` takes the shipped model's
+estimator settings and the default ``EXCESS_SMOOTH``. The off-lock power term (``OFFLOCK``)
+is off: measured no better held out.
 """
 
 from __future__ import annotations
@@ -37,13 +40,14 @@ import numpy as np
 
 from search.errors import SearchError
 
-__all__ = ["main", "fit_flights", "fit_profile", "lofo", "select_settings", "CANDIDATES"]
+__all__ = ["main", "fit_flights", "fit_profile", "lofo", "select_settings", "settings_grid", "CANDIDATES",
+           "FIT_CANDIDATES"]
 
 DEFAULT_FLIGHTS = "../shared/data/afar2023/flights/testbed_*.csv"
 SMOOTH = 2.0
 NOISE_SMOOTH = 5.0
 EXCESS_KNOTS_M: list[float] | None = [125.0, 175.0, 225.0, 275.0, 325.0, 375.0]   # excess-loss knots (None: no term)
-EXCESS_SMOOTH = 10.0
+EXCESS_SMOOTH = 10.0  # the default of a plain fit; calibrated fits choose among FIT_CANDIDATES
 OFFLOCK = False   # fit the unlocked bins' power model (measured no better held out: off)
 BASE = {"novelty_radius_m": 20.0, "novelty_count": 5.0}
 CANDIDATES: tuple[dict[str, float], ...] = (
@@ -52,7 +56,20 @@ CANDIDATES: tuple[dict[str, float], ...] = (
     {"level_floor": 0.02, "lock_width_scale": 2.0},
     {"level_floor": 0.0, "lock_width_scale": 2.0},
 )
+# settings of the fit itself, chosen jointly with CANDIDATES by the inner cross-validation
+FIT_CANDIDATES: tuple[dict[str, float], ...] = (
+    {"excess_smooth": 1.0},
+    {"excess_smooth": 10.0},
+    {"excess_smooth": 30.0},
+)
 INNER_CELL_M = 8.0
+
+
+def _split(chosen: dict) -> tuple[dict, dict]:
+    """Chosen settings as (keyword arguments of the fit, fields of the model)."""
+    fit_keys = {k for c in FIT_CANDIDATES for k in c}
+    return ({k: v for k, v in chosen.items() if k in fit_keys},
+            {k: v for k, v in chosen.items() if k not in fit_keys})
 
 
 def _expand(patterns: list[str]) -> list[Path]:
@@ -72,12 +89,12 @@ def _prepare(paths: list[Path], field) -> list:
     return [prepare_flight(read_flight(p), field.frame, base) for p in paths]
 
 
-def _fit(fbs: list, source: str = ""):
+def _fit(fbs: list, source: str = "", excess_smooth: float = EXCESS_SMOOTH):
     from search.estimators.fit import fit_model
     from search.estimators.model import MeasurementModel
 
     return fit_model(fbs, MeasurementModel(**BASE), smooth=SMOOTH, noise_smooth=NOISE_SMOOTH, offlock=OFFLOCK,
-                     excess_knots_m=EXCESS_KNOTS_M, excess_smooth=EXCESS_SMOOTH, source=source)
+                     excess_knots_m=EXCESS_KNOTS_M, excess_smooth=excess_smooth, source=source)
 
 
 def _final_error_m(fb, model, area, deadline_s: float, cell_m: float) -> float:
@@ -93,22 +110,30 @@ def _final_error_m(fb, model, area, deadline_s: float, cell_m: float) -> float:
     return float(np.hypot(est.east_m - fb.rover_east_m, est.north_m - fb.rover_north_m))
 
 
-def select_settings(fbs: list, field, tempering: float, candidates=CANDIDATES,
-                    cell_m: float = INNER_CELL_M) -> tuple[dict[str, float], list[float]]:
-    """The candidate with the smallest mean final error, leave-one-flight-out over *fbs*.
+def settings_grid(candidates=CANDIDATES, fit_candidates=FIT_CANDIDATES) -> list[dict[str, float]]:
+    """Every combination of a fit setting and an estimator setting, fit settings outermost."""
+    return [{**f, **c} for f in fit_candidates for c in candidates]
 
-    Returns the chosen settings and each candidate's mean error (in *candidates*' order).
+
+def select_settings(fbs: list, field, tempering: float, candidates=CANDIDATES, fit_candidates=FIT_CANDIDATES,
+                    cell_m: float = INNER_CELL_M) -> tuple[dict[str, float], list[float]]:
+    """The combination of :func:`settings_grid` with the smallest mean final error,
+    leave-one-flight-out over *fbs* (one fit per fold and fit setting).
+
+    Returns the chosen settings and each combination's mean error (in the grid's order).
     """
     from search.estimators.replay import DEADLINES_S
 
-    errs = np.zeros((len(candidates), len(fbs)))
+    errs = np.zeros((len(fit_candidates), len(candidates), len(fbs)))
     for i, fb in enumerate(fbs):
-        mi = _fit([x for j, x in enumerate(fbs) if j != i])
-        for c, cand in enumerate(candidates):
-            m = replace(mi, tempering=tempering, **cand)
-            errs[c, i] = _final_error_m(fb, m, field.rover_area, max(DEADLINES_S), cell_m)
-    score = errs.mean(axis=1)
-    return dict(candidates[int(np.argmin(score))]), [float(x) for x in score]
+        rest = [x for j, x in enumerate(fbs) if j != i]
+        for f, fit_kw in enumerate(fit_candidates):
+            mi = _fit(rest, **fit_kw)
+            for c, cand in enumerate(candidates):
+                m = replace(mi, tempering=tempering, **cand)
+                errs[f, c, i] = _final_error_m(fb, m, field.rover_area, max(DEADLINES_S), cell_m)
+    score = errs.mean(axis=2).ravel()
+    return settings_grid(candidates, fit_candidates)[int(np.argmin(score))], [float(x) for x in score]
 
 
 def fit_flights(paths: list[Path], field, *, calibrate: bool = True, source: str = "", progress=None,
@@ -126,17 +151,19 @@ def fit_flights(paths: list[Path], field, *, calibrate: bool = True, source: str
     cov: dict = {}
     if calibrate and len(fbs) >= 3:
         chosen, scores = select_settings(fbs, field, load_model().tempering)
-        model = replace(model, **chosen)
+        fit_kw, model_kw = _split(chosen)
+        model = replace(_fit(fbs, source=source, **fit_kw), **model_kw)
         items = []
         for i, fb in enumerate(fbs):
-            mi = replace(_fit([x for j, x in enumerate(fbs) if j != i]), **chosen)
+            mi = replace(_fit([x for j, x in enumerate(fbs) if j != i], **fit_kw), **model_kw)
             post, lls = checkpoint_logliks(fb, mi, field.rover_area)
             items.append((post, lls, (fb.rover_east_m, fb.rover_north_m)))
             if progress:
                 progress(i + 1, len(fbs))
         t, cov = calibrate_tempering(items)
         model = replace(model, tempering=t)
-        cov = {"tempering": cov, "settings_mean_final_m": dict(zip(map(str, CANDIDATES), scores))}
+        cov = {"tempering": cov, "settings": chosen,
+               "settings_mean_final_m": dict(zip(map(str, settings_grid()), scores))}
     return model, cov
 
 
@@ -190,7 +217,8 @@ def lofo(paths: list[Path], field, estimator: str = "bayes", tempering: float | 
             chosen, scores = select_settings(others, field, t)
         else:
             chosen, scores = {k: getattr(shipped, k) for k in CANDIDATES[0]}, []
-        model = replace(_fit(others), tempering=t, **chosen)
+        fit_kw, model_kw = _split(chosen)
+        model = replace(_fit(others, **fit_kw), tempering=t, **model_kw)
         rec = replay_flight(read_flight(p), field, estimator, model)
         rec["model_tempering"] = model.tempering
         rec["settings"] = chosen
