@@ -140,30 +140,29 @@ def fit_flights(paths: list[Path], field, *, calibrate: bool = True, source: str
                 fbs: list | None = None):
     """Fit a model on *paths*; with *calibrate*, choose the settings and the tempering leave-one-flight-out.
 
-    The settings (:data:`CANDIDATES`) are chosen first, at the current shipped tempering;
+    The settings (:func:`settings_grid`) are chosen first, at the current shipped tempering;
     then the tempering is calibrated for coverage with them.
     """
     from search.estimators.fit import calibrate_tempering, checkpoint_logliks
     from search.estimators.model import load_model
 
     fbs = fbs if fbs is not None else _prepare(paths, field)
-    model = _fit(fbs, source=source)
-    cov: dict = {}
-    if calibrate and len(fbs) >= 3:
-        chosen, scores = select_settings(fbs, field, load_model().tempering)
-        fit_kw, model_kw = _split(chosen)
-        model = replace(_fit(fbs, source=source, **fit_kw), **model_kw)
-        items = []
-        for i, fb in enumerate(fbs):
-            mi = replace(_fit([x for j, x in enumerate(fbs) if j != i], **fit_kw), **model_kw)
-            post, lls = checkpoint_logliks(fb, mi, field.rover_area)
-            items.append((post, lls, (fb.rover_east_m, fb.rover_north_m)))
-            if progress:
-                progress(i + 1, len(fbs))
-        t, cov = calibrate_tempering(items)
-        model = replace(model, tempering=t)
-        cov = {"tempering": cov, "settings": chosen,
-               "settings_mean_final_m": dict(zip(map(str, settings_grid()), scores))}
+    if not (calibrate and len(fbs) >= 3):
+        return _fit(fbs, source=source), {}
+    chosen, scores = select_settings(fbs, field, load_model().tempering)
+    fit_kw, model_kw = _split(chosen)
+    model = replace(_fit(fbs, source=source, **fit_kw), **model_kw)
+    items = []
+    for i, fb in enumerate(fbs):
+        mi = replace(_fit([x for j, x in enumerate(fbs) if j != i], **fit_kw), **model_kw)
+        post, lls = checkpoint_logliks(fb, mi, field.rover_area)
+        items.append((post, lls, (fb.rover_east_m, fb.rover_north_m)))
+        if progress:
+            progress(i + 1, len(fbs))
+    t, coverage = calibrate_tempering(items)
+    model = replace(model, tempering=t)
+    cov = {"tempering": coverage, "settings": chosen,
+           "settings_mean_final_m": dict(zip(map(str, settings_grid()), scores))}
     return model, cov
 
 
