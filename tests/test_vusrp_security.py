@@ -8,7 +8,7 @@ import zmq
 
 from vusrp.endpoint import EndpointOptions, StreamReceiver, StreamSender
 from vusrp.errors import SecurityError
-from vusrp.security import CurveKeys, check_bind_address, create_keys, is_loopback_address
+from vusrp.security import CurveKeys, check_bind_address, create_keys, is_loopback_address, remove_ipc_file
 from vusrp.wire import FrameHeader, encode_frame
 
 
@@ -136,3 +136,44 @@ def test_devices_stream_over_curve_and_a_device_with_the_wrong_keys_gets_nothing
             dev.close()
     with pytest.raises(SecurityError, match="does not exist"):
         vusrp.open(f"type=zmq,addr={addr},curve={tmp_path / 'nowhere'}")
+
+
+# ---- ipc socket files: libzmq >= 4.2 leaves the binder's file; the endpoints remove it --------------------
+def test_closing_an_ipc_endpoint_removes_its_socket_file_and_only_the_binder_does(tmp_path):
+    path = tmp_path / "stream.sock"
+    addr = f"ipc://{path}"
+    sender = StreamSender(addr, EndpointOptions(bind=True, linger_ms=0), rate_hz=1e6, spp=256)
+    receiver = StreamReceiver(addr, EndpointOptions(bind=False, linger_ms=0))
+    assert path.exists()
+    receiver.close(0)
+    assert path.exists()  # the connecting end never removes it
+    sender.close(0)
+    assert not path.exists()
+    # and a raw pyzmq bind does leave it (what the removal is for)
+    ctx = zmq.Context.instance()
+    raw = ctx.socket(zmq.DEALER)
+    raw.bind(addr)
+    raw.close(0)
+    assert path.exists()
+    assert remove_ipc_file(addr) and not path.exists()
+
+
+def test_remove_ipc_file_leaves_everything_else_alone(tmp_path):
+    plain = tmp_path / "not-a-socket"
+    plain.write_text("keep me")
+    assert not remove_ipc_file(f"ipc://{plain}")
+    assert plain.read_text() == "keep me"
+    assert not remove_ipc_file(f"ipc://{tmp_path / 'missing.sock'}")
+    assert not remove_ipc_file("ipc://@abstract-name")
+    assert not remove_ipc_file("tcp://127.0.0.1:5555")
+    assert not remove_ipc_file("inproc://x")
+
+
+def test_a_gnu_radio_style_sink_removes_its_ipc_file(tmp_path):
+    from vusrp.gr import GrSink
+
+    path = tmp_path / "gr.sock"
+    sink = GrSink(f"ipc://{path}", "push", EndpointOptions(bind=True, linger_ms=0), rate_hz=1e6)
+    assert path.exists()
+    sink.close()
+    assert not path.exists()

@@ -34,6 +34,7 @@ import numpy as np
 import zmq
 
 from .endpoint import EndpointOptions, StreamReceiver, StreamSender
+from .security import remove_ipc_file
 from .wire import HEADER_SIZE
 
 __all__ = ["BenchResult", "throughput", "compare", "latency", "run_suite", "TRANSPORTS", "BENCH_WINDOW"]
@@ -233,6 +234,7 @@ def throughput(transport: str, spp: int, total_samples: int = 1 << 25, impl: str
         else:
             wall, cpu, received = _from_process(impl, addr, spp, frames)
             expected = (frames - 1) * spp  # the first frame only starts the clocks
+            remove_ipc_file(addr)  # raw pyzmq leaves the binder's socket file behind
         result = BenchResult(transport, spp, impl, received / wall / 1e6, received / cpu / 1e6 if cpu else 0.0,
                              wall, cpu, expected, received)
         if not result.lossless:
@@ -325,6 +327,8 @@ def latency(transport: str, spp: int = 1024, trips: int = 200, impl: str = "vusr
     thread.join()
     for s in sockets:
         s.close(0)
+    for addr in (addr_a, addr_b):
+        remove_ipc_file(addr)
     return statistics.median(times) * 1e6
 
 

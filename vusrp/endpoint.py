@@ -36,7 +36,7 @@ import numpy as np
 import zmq
 
 from .errors import ConfigError, FrameError
-from .security import CurveKeys, check_bind_address
+from .security import CurveKeys, check_bind_address, remove_ipc_file
 from .wire import (FORMAT_NAMES, HEADER, HEADER_SIZE, MAGIC, VERSION, VERSION_INLINE, Flag, Format, FrameHeader, Kind,
                    decode_parts, sample_bytes)
 
@@ -240,6 +240,8 @@ class _Socket:
         if sock is None or sock.closed:
             return
         sock.close(self.options.linger_ms if linger_ms is None else linger_ms)
+        if self.options.bind:
+            remove_ipc_file(self.addr)
         if self._auth is not None:
             self._auth.stop()
         if self._own_context:

@@ -30,7 +30,7 @@ import zmq
 
 from .endpoint import EndpointOptions, EndpointStats
 from .errors import ConfigError
-from .security import check_bind_address
+from .security import check_bind_address, remove_ipc_file
 from .wire import Flag, Format, FrameHeader, Kind
 
 __all__ = ["GrSource", "GrSink", "SOURCE_PATTERNS", "SINK_PATTERNS", "GR_SPP"]
@@ -74,9 +74,11 @@ def _open(context: zmq.Context, kind: int, addr: str, options: EndpointOptions, 
     return sock
 
 
-def _close(sock: zmq.Socket, linger_ms: int) -> None:
+def _close(sock: zmq.Socket, linger_ms: int, addr: str, bound: bool) -> None:
     if not sock.closed:
         sock.close(linger_ms)
+        if bound:
+            remove_ipc_file(addr)
     auth = getattr(sock, "_vusrp_auth", None)
     if auth is not None:
         auth.stop()
@@ -158,7 +160,7 @@ class GrSource:
             return header, samples
 
     def close(self) -> None:
-        _close(self.socket, 0)
+        _close(self.socket, 0, self.addr, self.options.bind)
         if self._own_context:
             self.context.term()
 
@@ -275,6 +277,6 @@ class GrSink:
                     return False
 
     def close(self) -> None:
-        _close(self.socket, self.options.linger_ms)
+        _close(self.socket, self.options.linger_ms, self.addr, self.options.bind)
         if self._own_context:
             self.context.term()

@@ -10,13 +10,17 @@
   against the public keys in ``DIR/authorized/`` (a ZAP handler, pyzmq's
   ``ThreadAuthenticator``); the connecting end is the client. ``python -m vusrp keys DIR``
   writes a server and a client key pair and authorises the client.
+* An ``ipc://`` bind leaves its socket file behind when the socket closes (libzmq >= 4.2:
+  whoever binds cleans up); the endpoints remove it on close (:func:`remove_ipc_file`).
 """
 
 from __future__ import annotations
 
 import ipaddress
 import logging
+import os
 import shutil
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,7 +30,7 @@ from zmq.auth.thread import ThreadAuthenticator
 
 from .errors import SecurityError
 
-__all__ = ["check_bind_address", "CurveKeys", "create_keys", "is_loopback_address"]
+__all__ = ["check_bind_address", "CurveKeys", "create_keys", "is_loopback_address", "remove_ipc_file"]
 
 log = logging.getLogger(__name__)
 _WILDCARDS = ("*", "0.0.0.0", "::", "[::]")
@@ -50,6 +54,29 @@ def is_loopback_address(addr: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def remove_ipc_file(addr: str) -> bool:
+    """Remove the socket file of an ``ipc://`` address this process bound; True if one was removed.
+
+    Anything but an ``ipc://`` path to a socket file is left alone (other transports, the
+    abstract namespace ``ipc://@name``, a path that is not a socket).
+    """
+    if not addr.startswith("ipc://"):
+        return False
+    path = addr[len("ipc://"):]
+    if not path or path.startswith("@") or path == "*":
+        return False
+    try:
+        if not stat.S_ISSOCK(os.lstat(path).st_mode):
+            return False
+        os.unlink(path)
+    except FileNotFoundError:
+        return False
+    except OSError as exc:  # a read-only or foreign directory: the file stays, the close goes on
+        log.debug("could not remove the ipc socket file %s: %s", path, exc)
+        return False
+    return True
 
 
 def check_bind_address(addr: str, allow_wildcard: bool = False) -> None:
