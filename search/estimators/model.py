@@ -278,6 +278,30 @@ def two_piece_t_logpdf(r: np.ndarray, s_lo, s_hi, nu: float) -> np.ndarray:
     return c - (nu + 1) / 2 * np.log1p((r / s) ** 2 / nu)
 
 
+def _body_frame_deg(d_east: np.ndarray, d_north: np.ndarray, d_up: np.ndarray, roll_deg: float,
+                    pitch_deg: float, yaw_deg: float, azimuth: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """Elevation and (with *azimuth*) body-frame azimuth of the line of sight, in degrees.
+
+    Rotates the NED line of sight into the body frame: body = R1(roll) R2(pitch) R3(yaw) ned.
+    Without *azimuth* only the body-z row is formed (the estimator's hot path needs no more).
+    """
+    n, e, d = d_north, d_east, -d_up
+    cy, sy = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    cp, sp = math.cos(math.radians(pitch_deg)), math.sin(math.radians(pitch_deg))
+    cr, sr = math.cos(math.radians(roll_deg)), math.sin(math.radians(roll_deg))
+    x1 = cy * n + sy * e
+    y1 = -sy * n + cy * e
+    z2 = sp * x1 + cp * d
+    zb = -sr * y1 + cr * z2
+    rng = np.sqrt(n * n + e * e + d * d)
+    el = np.degrees(np.arcsin(np.clip(zb / np.maximum(rng, 1e-9), -1.0, 1.0)))
+    if not azimuth:
+        return el, None
+    xb = cp * x1 - sp * d
+    yb = cr * y1 + sr * z2
+    return el, np.degrees(np.arctan2(yb, xb))
+
+
 def antenna_direction_deg(d_east: np.ndarray, d_north: np.ndarray, d_up: np.ndarray,
                           roll_deg: float = 0.0, pitch_deg: float = 0.0, yaw_deg: float = 0.0
                           ) -> tuple[np.ndarray, np.ndarray]:
@@ -286,19 +310,7 @@ def antenna_direction_deg(d_east: np.ndarray, d_north: np.ndarray, d_up: np.ndar
     The azimuth is the bearing in the airframe's horizontal plane, 0 at the nose, 90 at the
     right wing (the body x-y plane of aerospace yaw-pitch-roll, NED).
     """
-    n, e, d = d_north, d_east, -d_up
-    cy, sy = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
-    cp, sp = math.cos(math.radians(pitch_deg)), math.sin(math.radians(pitch_deg))
-    cr, sr = math.cos(math.radians(roll_deg)), math.sin(math.radians(roll_deg))
-    x1 = cy * n + sy * e
-    y1 = -sy * n + cy * e
-    xb = cp * x1 - sp * d
-    z2 = sp * x1 + cp * d
-    yb = cr * y1 + sr * z2
-    zb = -sr * y1 + cr * z2
-    rng = np.sqrt(n * n + e * e + d * d)
-    el = np.degrees(np.arcsin(np.clip(zb / np.maximum(rng, 1e-9), -1.0, 1.0)))
-    return el, np.degrees(np.arctan2(yb, xb))
+    return _body_frame_deg(d_east, d_north, d_up, roll_deg, pitch_deg, yaw_deg, azimuth=True)
 
 
 def antenna_elevation_deg(d_east: np.ndarray, d_north: np.ndarray, d_up: np.ndarray,
@@ -310,15 +322,4 @@ def antenna_elevation_deg(d_east: np.ndarray, d_north: np.ndarray, d_up: np.ndar
     (aerospace yaw-pitch-roll, NED); the antenna axis is the body z axis, so with level flight
     this is the geometric depression angle ``atan(h / r)``.
     """
-    # NED components of the line of sight.
-    n, e, d = d_north, d_east, -d_up
-    cy, sy = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
-    cp, sp = math.cos(math.radians(pitch_deg)), math.sin(math.radians(pitch_deg))
-    cr, sr = math.cos(math.radians(roll_deg)), math.sin(math.radians(roll_deg))
-    # body = R1(roll) R2(pitch) R3(yaw) ned; only the body-z row is needed.
-    x1 = cy * n + sy * e
-    y1 = -sy * n + cy * e
-    z2 = sp * x1 + cp * d
-    zb = -sr * y1 + cr * z2
-    rng = np.sqrt(n * n + e * e + d * d)
-    return np.degrees(np.arcsin(np.clip(zb / np.maximum(rng, 1e-9), -1.0, 1.0)))
+    return _body_frame_deg(d_east, d_north, d_up, roll_deg, pitch_deg, yaw_deg, azimuth=False)[0]
