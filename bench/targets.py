@@ -28,6 +28,7 @@ import json
 import math
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -77,6 +78,9 @@ def _mission(field: Field, profile: str, e: float, n: float, seed: int, strategy
     for key, dl in (("fast", cfg.fast_deadline_s), ("final", cfg.final_deadline_s)):
         d = rec[key]
         row[f"{key}_m"] = d["error_m"]
+        if d.get("lat") is not None:  # where the estimate was (ENU m): the error's direction
+            ee, en, _ = field.to_enu(d["lat"], d["lon"], 0.0)
+            row[f"{key}_east_m"], row[f"{key}_north_m"] = round(float(ee), 2), round(float(en), 2)
         row[f"{key}_r90_m"] = d["radius90_m"]
         row[f"{key}_inside90"] = (None if d["error_m"] is None or d["radius90_m"] is None
                                   else bool(d["error_m"] <= d["radius90_m"]))
@@ -122,18 +126,36 @@ def _check(part: str, s: dict) -> dict:
     return {k: {"target": v, "measured": got[k], "met": got[k] is not None and got[k] <= v} for k, v in t.items()}
 
 
+_FIELD: list[Field] = []
+
+
+def _mission_job(job: tuple) -> dict:
+    """One mission in a worker process (the field is loaded once per process)."""
+    if not _FIELD:
+        _FIELD.append(Field.load())
+    return _mission(_FIELD[0], *job)
+
+
 def run_profile(profile: str, n: int, rover_seed: int, seed0: int, strategy: str = "foxhunt",
-                log=print) -> dict:
-    """Fly *n* random-rover missions on *profile*; return rows, summary and target check."""
+                log=print, workers: int = 1) -> dict:
+    """Fly *n* random-rover missions on *profile*; return rows, summary and target check.
+
+    With *workers* > 1 the missions run on a process pool; each is seeded on its own, so the
+    rows are the same as one process gives, in the same order.
+    """
     field = Field.load()
     rovers = draw_rovers(field, n, np.random.default_rng(rover_seed))
+    jobs = [(profile, e, nn, seed0 + k, strategy) for k, (e, nn) in enumerate(rovers)]
+    pool = ProcessPoolExecutor(workers) if workers > 1 else None
+    done = pool.map(_mission_job, jobs) if pool else (_mission(field, *job) for job in jobs)
     rows = []
-    for k, (e, nn) in enumerate(rovers):
-        row = _mission(field, profile, e, nn, seed0 + k, strategy)
+    for k, ((e, nn), row) in enumerate(zip(rovers, done)):
         rows.append(row)
         log(f"{profile} {k + 1}/{n}: rover ({e:.0f}, {nn:.0f}) fast {row['fast_m']:.1f} m final "
             f"{row['final_m']:.1f} m (r90 {row['final_r90_m']:.0f}, crb {row.get('final_crb_m') or float('nan'):.1f}) "
             f"viol {row['violations']} cpu {row['cpu_s']:.1f} s")
+    if pool:
+        pool.shutdown()
     s = _summary(rows)
     return {"rows": rows, "summary": s, "targets": _check(profile, s)}
 
@@ -207,6 +229,7 @@ def main(argv=None) -> int:
     p.add_argument("--rover-seed", type=int, default=2023, help="seed of the rover draw")
     p.add_argument("--seed", type=int, default=100, help="first mission seed (one per mission)")
     p.add_argument("--strategy", default="foxhunt")
+    p.add_argument("--workers", type=int, default=1, help="processes for the missions (same rows as 1)")
     p.add_argument("--quick", action="store_true", help="4 + 3 missions, no replay")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
@@ -228,7 +251,7 @@ def main(argv=None) -> int:
             results[part] = run_replay(log)
         else:
             n = args.testbed if part == "testbed" else args.twin
-            results[part] = run_profile(part, n, args.rover_seed, args.seed, args.strategy, log)
+            results[part] = run_profile(part, n, args.rover_seed, args.seed, args.strategy, log, args.workers)
     doc = {"strategy": args.strategy, "rover_seed": args.rover_seed, "first_seed": args.seed, "results": results}
     if args.out:
         args.out.write_text(json.dumps(doc, indent=2))
