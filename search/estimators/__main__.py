@@ -8,8 +8,8 @@ Commands
     ``search/estimators/data/testbed2023.toml``).
 ``fit --profile NAME [--n-flights 12] [--seed 1] [--out PATH]``
     Fit on synthetic survey flights flown through the mission engine on a simulated channel
-    profile (the tempering calibrated on 6 further flights); default output
-    ``search/estimators/data/sim-NAME.toml``.
+    profile, with the airframe's bearing term (``SIM_AZIMUTH_SMOOTH``; the tempering calibrated
+    on 6 further flights); default output ``search/estimators/data/sim-NAME.toml``.
 ``lofo --flights F.csv ... [--estimator NAME] [--settings inner|shipped] [--json]``
     For each flight: fit on the others, choose the estimator settings by an inner
     leave-one-flight-out on those others (``--settings inner``, the default) or take the
@@ -63,6 +63,11 @@ FIT_CANDIDATES: tuple[dict[str, float], ...] = (
     {"excess_smooth": 30.0},
 )
 INNER_CELL_M = 8.0
+# A simulated profile's model fits the airframe's bearing term (first harmonic per elevation knot): the
+# survey flights see the rover from every bearing, and the channel's airframe tables vary 12 dB with it
+# (measured on 96 testbed missions: fast 15.7 -> 12.3 m, final 11.45 -> 10.28 m). The real-flight fit
+# leaves it out: there it did not carry over to a held-out flight (README, replay round 2).
+SIM_AZIMUTH_SMOOTH = 5.0
 
 
 def _split(chosen: dict) -> tuple[dict, dict]:
@@ -178,8 +183,9 @@ def fit_profile(profile: str, field, n_flights: int = 12, seed: int = 1, *, cali
     # the digest lets tests/test_search_sim_models.py tell that the profile has changed since
     cmd = (f"python -m search.estimators fit --profile {profile} --n-flights {n_flights} --seed {seed}; "
            f"channel profile {channel.name} sha256 {channel.digest()}")
-    # homoscedastic: the shipped sim-*.toml were fitted so (their channels scatter alike at all elevations)
-    model = fit_model(simulate_flights(profile, n_flights, seed, base), base, smooth=SMOOTH, source=cmd)
+    # homoscedastic (their channels scatter alike at all elevations), with the bearing term
+    model = fit_model(simulate_flights(profile, n_flights, seed, base), base, smooth=SMOOTH,
+                      azimuth_smooth=SIM_AZIMUTH_SMOOTH, source=cmd)
     cov = {}
     if calibrate:
         items = []
