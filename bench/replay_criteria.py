@@ -168,10 +168,10 @@ def main(argv=None) -> int:
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
-    cpu0 = time.time()
+    t0 = time.time()
     inner, outer = nested_tables(paths, args.workers, log)
     res = held_out_by_criterion(inner, outer, len(paths))
-    doc = {"flights": [q.stem for q in paths], "wall_s": time.time() - cpu0,
+    doc = {"flights": [q.stem for q in paths], "wall_s": time.time() - t0,
            "criteria": {k: {"summary": _summary(v), "flights": v} for k, v in res["criteria"].items()},
            "fixed": {k: {"summary": _summary(v), "flights": v} for k, v in res["fixed"].items()}}
     if args.out:
