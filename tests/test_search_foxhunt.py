@@ -107,10 +107,20 @@ def test_outside_mode_flies_high_legs_for_a_posterior_beyond_the_fence():
     beyond = cells[:, 1] > ua.bounds[3] + 40.0          # 40 m north of the fence
     post.loglik[:] = np.where(beyond, 0.0, -50.0)[:, None]
     assert s.outside_probability() > 0.99 and s.outside_mode()
-    legs = [s.plan_leg(-150.0, 180.0, 40.0) for _ in range(3)]
-    for leg in legs:
-        assert leg is not None and leg[2] in s.outside_altitudes
-        assert s.inner_outside.covers(shapely.Point(leg[0], leg[1]))
+    # altitude by depth: each leg ends where the outside mass is seen 40 degrees up
+    te_, tn_ = s.outside_target()
+    assert tn_ > ua.bounds[3] + 40.0
+    for leg in [s.plan_leg(-150.0, 180.0, 40.0) for _ in range(3)]:
+        assert leg is not None and s.inner_outside.covers(shapely.Point(leg[0], leg[1]))
+        h = math.hypot(te_ - leg[0], tn_ - leg[1])
+        assert leg[2] == pytest.approx(min(field.max_alt_m - 1.0, max(field.min_alt_m + 1.0, h * math.tan(math.radians(40.0)))))
+    # the fixed altitudes with outside_elevation_deg=0
+    fixed = FoxhuntStrategy(field, np.random.default_rng(4), model="sim-testbed", hypotheses=40,
+                            outside_elevation_deg=0)
+    fixed.estimator.posterior.loglik[:] = post.loglik
+    for leg in [fixed.plan_leg(-150.0, 180.0, 40.0) for _ in range(3)]:
+        assert leg is not None and leg[2] in fixed.outside_altitudes
+        assert fixed.inner_outside.covers(shapely.Point(leg[0], leg[1]))
     # and back inside: the ordinary altitudes
     post.loglik[:] = np.where(beyond, -50.0, 0.0)[:, None]
     assert not s.outside_mode()
@@ -119,6 +129,8 @@ def test_outside_mode_flies_high_legs_for_a_posterior_beyond_the_fence():
         FoxhuntStrategy(field, np.random.default_rng(1), outside_altitudes="")
     with pytest.raises(ConfigError, match="outside_mass=1.5"):
         FoxhuntStrategy(field, np.random.default_rng(1), outside_mass=1.5)
+    with pytest.raises(ConfigError, match="outside_elevation_deg=95"):
+        FoxhuntStrategy(field, np.random.default_rng(1), outside_elevation_deg=95)
 
 
 def test_outside_mode_stays_off_on_a_clean_channel_model():

@@ -17,8 +17,9 @@ rover uninformative, which the information score sees.
 Options: ``model`` (auto), ``alt_m`` (take-off altitude, 40), ``speed_mps`` (9.5),
 ``cell_m`` (5), ``hypotheses`` (150), ``altitudes`` ("25,40,60,90"), ``legs_m`` ("40,80,140"),
 and for a rover far beyond the fence (see :meth:`FoxhuntStrategy.outside_mode`)
-``outside_altitudes`` ("90"), ``outside_mass`` (0.5), ``outside_depth_m`` (25),
-``outside_margin_m`` (6), ``outside_min_sigma_db`` (2).
+``outside_elevation_deg`` (40; 0: the fixed ``outside_altitudes``), ``outside_altitudes`` ("90"),
+``outside_mass`` (0.5), ``outside_depth_m`` (25), ``outside_margin_m`` (6),
+``outside_min_sigma_db`` (2).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ __all__ = ["FoxhuntStrategy"]
 _DEFAULTS = {"model": "auto", "alt_m": "40", "speed_mps": "9.5", "cell_m": "5", "hypotheses": "150",
              "altitudes": "25,40,60,90", "legs_m": "40,80,140", "outside_altitudes": "90",
              "outside_mass": "0.5", "outside_margin_m": "6",
-             "outside_depth_m": "25", "outside_min_sigma_db": "2"}
+             "outside_depth_m": "25", "outside_min_sigma_db": "2", "outside_elevation_deg": "40"}
 
 
 def _floats(text: str, key: str) -> list[float]:
@@ -71,15 +72,20 @@ class FoxhuntStrategy(Strategy):
             outside_margin_m = float(o["outside_margin_m"])
             self.outside_depth_m = float(o["outside_depth_m"])
             self.outside_min_sigma_db = float(o["outside_min_sigma_db"])
+            self.outside_elevation_deg = float(o["outside_elevation_deg"])
         except ValueError as exc:
             raise ConfigError(f"foxhunt strategy: bad numeric option ({exc})") from exc
         check_flight_limits("foxhunt", field, self.alt_m, self.speed_mps)
         if self.n_hyp < 10:
             raise ConfigError("foxhunt strategy: hypotheses must be >= 10")
+        if not 0 <= self.outside_elevation_deg < 90:
+            raise ConfigError(f"foxhunt strategy: outside_elevation_deg={self.outside_elevation_deg} must be in "
+                              "[0, 90) (0: the fixed outside_altitudes)")
         if not 0 < self.outside_mass <= 1 or self.outside_depth_m < 0 or outside_margin_m < 0:
             raise ConfigError(f"foxhunt strategy: outside_mass={self.outside_mass} must be in (0, 1], "
                               f"outside_depth_m={self.outside_depth_m} and outside_margin_m={outside_margin_m} >= 0")
         lo, hi = field.min_alt_m + 1.0, field.max_alt_m - 1.0
+        self._alt_limits = (lo, hi)
         self.altitudes = [min(hi, max(lo, a)) for a in _floats(o["altitudes"], "altitudes")]
         self.outside_altitudes = [min(hi, max(lo, a)) for a in _floats(o["outside_altitudes"], "outside_altitudes")]
         self.legs_m = [x for x in _floats(o["legs_m"], "legs_m") if x > 0]
@@ -129,8 +135,9 @@ class FoxhuntStrategy(Strategy):
         model in use is a fading one: its mean residual scale is at least
         ``outside_min_sigma_db`` (2 dB). On a clean channel (the twin's 0.5 dB models) low
         readings are trustworthy and the information score's own altitudes do better.
-        Then legs end at the ``outside_altitudes`` (default 90 m) and ``outside_margin_m`` (6 m)
-        inside the fence.
+        Then legs end ``outside_margin_m`` (6 m) inside the fence, at the altitude from which the
+        posterior mean of that mass is seen ``outside_elevation_deg`` (40) above the horizon, within
+        the flight limits (with ``outside_elevation_deg=0``: at the fixed ``outside_altitudes``, 90 m).
 
         A rover far beyond the fence is seen at low elevation from a low UAV, where the elevation
         gain is steep and least certain and the range along the fence normal is confounded
@@ -142,19 +149,38 @@ class FoxhuntStrategy(Strategy):
             return False
         return self.outside_probability() > self.outside_mass
 
+    def outside_target(self) -> tuple[float, float]:
+        """Posterior mean (E, N) of the cells more than ``outside_depth_m`` beyond the fence."""
+        p = self.estimator.posterior
+        w = p.cell_posterior()[self._outside_cells]
+        c = p.cells[self._outside_cells]
+        t = (w @ c) / max(float(w.sum()), 1e-12)
+        return float(t[0]), float(t[1])
+
+    def _outside_altitudes(self, te: float, tn: float, target: tuple[float, float] | None) -> list[float]:
+        """Leg-end altitudes in outside mode: the one that sees *target* at ``outside_elevation_deg``
+        from (te, tn), within the flight limits, or the fixed ``outside_altitudes``."""
+        if target is None:
+            return self.outside_altitudes
+        lo, hi = self._alt_limits
+        h = math.hypot(target[0] - te, target[1] - tn)
+        return [min(hi, max(lo, h * math.tan(math.radians(self.outside_elevation_deg))))]
+
     def _candidates(self, e: float, n: float) -> list[tuple[float, float, float]]:
         out = []
         outside = self.outside_mode()
-        alts = self.outside_altitudes if outside else self.altitudes
         inner = self.inner_outside if outside else self.inner
         self.outside_legs += int(outside)
+        # altitude by depth: the elevation gain peaks at 30-45 degrees, so a leg towards a rover
+        # 100 m beyond the fence ends high and one towards a rover 30 m beyond ends low
+        target = self.outside_target() if outside and self.outside_elevation_deg > 0 else None
         for k in range(16):
             a = 2 * math.pi * (k + self.rng.uniform(-0.3, 0.3)) / 16
             for leg in self.legs_m:
                 te, tn = e + leg * math.sin(a), n + leg * math.cos(a)
                 if not inner.covers(shapely.Point(te, tn)):
                     continue
-                for alt in alts:
+                for alt in (self._outside_altitudes(te, tn, target) if outside else self.altitudes):
                     out.append((te, tn, alt))
         return out
 
