@@ -29,6 +29,7 @@ import math
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -126,14 +127,9 @@ def _check(part: str, s: dict) -> dict:
     return {k: {"target": v, "measured": got[k], "met": got[k] is not None and got[k] <= v} for k, v in t.items()}
 
 
-_FIELD: list[Field] = []
-
-
 def _mission_job(job: tuple) -> dict:
-    """One mission in a worker process (the field is loaded once per process)."""
-    if not _FIELD:
-        _FIELD.append(Field.load())
-    return _mission(_FIELD[0], *job)
+    """One mission in a worker process (loading the field takes under 1 ms)."""
+    return _mission(Field.load(), *job)
 
 
 def run_profile(profile: str, n: int, rover_seed: int, seed0: int, strategy: str = "foxhunt",
@@ -146,16 +142,14 @@ def run_profile(profile: str, n: int, rover_seed: int, seed0: int, strategy: str
     field = Field.load()
     rovers = draw_rovers(field, n, np.random.default_rng(rover_seed))
     jobs = [(profile, e, nn, seed0 + k, strategy) for k, (e, nn) in enumerate(rovers)]
-    pool = ProcessPoolExecutor(workers) if workers > 1 else None
-    done = pool.map(_mission_job, jobs) if pool else (_mission(field, *job) for job in jobs)
     rows = []
-    for k, ((e, nn), row) in enumerate(zip(rovers, done)):
-        rows.append(row)
-        log(f"{profile} {k + 1}/{n}: rover ({e:.0f}, {nn:.0f}) fast {row['fast_m']:.1f} m final "
-            f"{row['final_m']:.1f} m (r90 {row['final_r90_m']:.0f}, crb {row.get('final_crb_m') or float('nan'):.1f}) "
-            f"viol {row['violations']} cpu {row['cpu_s']:.1f} s")
-    if pool:
-        pool.shutdown()
+    with ProcessPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        done = pool.map(_mission_job, jobs) if pool else (_mission(field, *job) for job in jobs)
+        for k, ((e, nn), row) in enumerate(zip(rovers, done)):
+            rows.append(row)
+            log(f"{profile} {k + 1}/{n}: rover ({e:.0f}, {nn:.0f}) fast {row['fast_m']:.1f} m final "
+                f"{row['final_m']:.1f} m (r90 {row['final_r90_m']:.0f}, "
+                f"crb {row.get('final_crb_m') or float('nan'):.1f}) viol {row['violations']} cpu {row['cpu_s']:.1f} s")
     s = _summary(rows)
     return {"rows": rows, "summary": s, "targets": _check(profile, s)}
 
