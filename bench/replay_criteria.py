@@ -35,14 +35,13 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from search.estimators import __main__ as est_cli  # noqa: E402
-from search.estimators.bayes import GridPosterior  # noqa: E402
 from search.estimators.model import load_model  # noqa: E402
 from search.field import Field  # noqa: E402
 
 __all__ = ["main", "CRITERIA", "nested_tables", "held_out_by_criterion"]
 
 FLIGHTS = REPO.parent / "shared" / "data" / "afar2023" / "flights"
-DEADLINES = ("180", "600")
+DEADLINES_S = (180.0, 600.0)
 OUTER_CELL_M = 4.0  # replay_flight's grid
 
 
@@ -81,16 +80,15 @@ def _eval_task(job):
     fb, area = _STATE["fbs"][k], _STATE["field"].rover_area
     out = []
     for cand in est_cli.CANDIDATES:
-        post = GridPosterior(replace(model, tempering=_STATE["tempering"], **cand), area, cell_m)
-        at = int(np.argmin(np.hypot(post.cells[:, 0] - fb.rover_east_m, post.cells[:, 1] - fb.rover_north_m)))
-        res, j = {}, 0
-        for dl in DEADLINES:
-            while j < len(fb.bins) and fb.bins[j].t_s <= float(dl):
-                post.update(fb.bins[j])
-                j += 1
+        m = replace(model, tempering=_STATE["tempering"], **cand)
+        res, at = {}, None
+        for dl, post in est_cli.posteriors_at(fb, m, area, DEADLINES_S, cell_m):
+            if at is None:
+                at = int(np.argmin(np.hypot(post.cells[:, 0] - fb.rover_east_m, post.cells[:, 1] - fb.rover_north_m)))
             e = post.estimate()
-            res[dl] = {"err": float(np.hypot(e.east_m - fb.rover_east_m, e.north_m - fb.rover_north_m)),
-                       "r90": e.radius90_m, "logdens": float(post.cell_log_posterior()[at] - 2 * np.log(cell_m))}
+            res[str(int(dl))] = {"err": float(np.hypot(e.east_m - fb.rover_east_m, e.north_m - fb.rover_north_m)),
+                                 "r90": e.radius90_m,
+                                 "logdens": float(post.cell_log_posterior()[at] - 2 * np.log(cell_m))}
         out.append(res)
     return key, k, out
 

@@ -40,8 +40,8 @@ import numpy as np
 
 from search.errors import SearchError
 
-__all__ = ["main", "fit_flights", "fit_profile", "lofo", "select_settings", "settings_grid", "CANDIDATES",
-           "FIT_CANDIDATES"]
+__all__ = ["main", "fit_flights", "fit_profile", "lofo", "select_settings", "settings_grid", "posteriors_at",
+           "CANDIDATES", "FIT_CANDIDATES"]
 
 DEFAULT_FLIGHTS = "../shared/data/afar2023/flights/testbed_*.csv"
 SMOOTH = 2.0
@@ -102,15 +102,23 @@ def _fit(fbs: list, source: str = "", excess_smooth: float = EXCESS_SMOOTH):
                      excess_knots_m=EXCESS_KNOTS_M, excess_smooth=excess_smooth, source=source)
 
 
-def _final_error_m(fb, model, area, deadline_s: float, cell_m: float) -> float:
-    """Error of the posterior mean after the bins recorded by *deadline_s* (a flight's t_s starts at 0)."""
+def posteriors_at(fb, model, area, deadlines_s, cell_m: float):
+    """Yield ``(deadline, posterior)`` after the bins recorded by each deadline, in increasing order
+    (a flight's t_s starts at 0); the one posterior is updated in place between yields."""
     from search.estimators.bayes import GridPosterior
 
     post = GridPosterior(model, area, cell_m)
-    for b in fb.bins:
-        if b.t_s > deadline_s:
-            break
-        post.update(b)
+    j = 0
+    for dl in sorted(deadlines_s):
+        while j < len(fb.bins) and fb.bins[j].t_s <= dl:
+            post.update(fb.bins[j])
+            j += 1
+        yield dl, post
+
+
+def _final_error_m(fb, model, area, deadline_s: float, cell_m: float) -> float:
+    """Error of the posterior mean after the bins recorded by *deadline_s*."""
+    _, post = next(posteriors_at(fb, model, area, [deadline_s], cell_m))
     est = post.estimate()
     return float(np.hypot(est.east_m - fb.rover_east_m, est.north_m - fb.rover_north_m))
 
