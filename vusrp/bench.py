@@ -137,6 +137,7 @@ def _vusrp_threads(addr: str, spp: int, frames: int) -> tuple[float, float, int]
         if got is None:
             break
         received += got[1].shape[0]
+        del got  # dropped before the next receive, as the raw loop drops its frame
     thread.join()
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
     sender.close(0)
@@ -199,13 +200,14 @@ def _from_process(impl: str, addr: str, spp: int, frames: int) -> tuple[float, f
         else:
             receiver = StreamReceiver(addr, EndpointOptions(bind=False, linger_ms=1000), window=_window(spp),
                                       context=ctx)
-            first = receiver.recv_frame(60.0)  # starts the clocks (process start-up is not timed)
+            started = receiver.recv_frame(60.0) is not None  # starts the clocks (start-up is not timed)
             cpu0, start = time.process_time(), time.perf_counter()
-            while first is not None and received < (frames - 1) * spp:
+            while started and received < (frames - 1) * spp:
                 got = receiver.recv_frame(10.0)
                 if got is None:
                     break
                 received += got[1].shape[0]
+                del got  # dropped before the next receive, as the raw loop drops its frame
             wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
             receiver.close()  # after the EOB acknowledgement went out
         child_cpu = parent_end.recv() if parent_end.poll(60) else float("nan")
