@@ -4,8 +4,9 @@
 level prior's floor, the lock logistic's widening) for each held-out flight by an inner
 leave-one-flight-out on the other seven, with one criterion: the inner flights' mean final
 error. This script runs that nested leave-one-flight-out once with every inner and outer table
-recorded, then reports the held-out result that each of several selection criteria would give,
-and every fixed setting's. With eight flights the spread between reasonable criteria is the
+recorded, then reports the held-out result that each of several selection criteria would give
+(among them the held-out measurement likelihood with the rover at its true position), and
+every fixed setting's. With eight flights the spread between reasonable criteria is the
 selection noise of the held-out figure. It is a measurement, not a tuning loop: the shipped
 criterion stays the inner mean final error whatever this prints.
 
@@ -13,8 +14,8 @@ Each fit on a 6-flight subset serves two outer folds, so the 168 inner fits of t
 are 84 here (plus 24 outer fits), on ``--workers`` processes. The first criterion reproduces
 ``python -m search.estimators lofo`` exactly (same fits, same replays, same grids).
 
-Run ``python bench/replay_criteria.py [--workers 2] [--json] [--out F.json]``; about 40
-CPU-minutes.
+Run ``python bench/replay_criteria.py [--workers 2] [--json] [--out F.json]``; about 32
+CPU-minutes (measured 2026-12-17: 16 minutes on 2 workers).
 """
 
 from __future__ import annotations
@@ -29,16 +30,18 @@ from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
+import shapely
 
 REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from search.estimators import __main__ as est_cli  # noqa: E402
+from search.estimators._logsum import logsumexp  # noqa: E402
 from search.estimators.model import load_model  # noqa: E402
 from search.field import Field  # noqa: E402
 
-__all__ = ["main", "CRITERIA", "nested_tables", "held_out_by_criterion"]
+__all__ = ["main", "CRITERIA", "HYBRID", "nested_tables", "held_out_by_criterion", "measurement_loglik_at_truth"]
 
 FLIGHTS = REPO.parent / "shared" / "data" / "afar2023" / "flights"
 DEADLINES_S = (180.0, 600.0)
@@ -60,6 +63,17 @@ CRITERIA = {
                                                                         for x in rs])),
 }
 
+
+def _meas_ll(rs):
+    return -float(np.mean([x["600"]["meas_loglik"] for x in rs]))
+
+
+CRITERIA["held-out measurement log-likelihood at the truth"] = _meas_ll
+# a two-stage criterion (the whole grid at once, see held_out_by_criterion): the excess loss's
+# smoothness, a setting of the measurement model, by the measurement likelihood at the truth;
+# the estimator's settings then by the mean final error
+HYBRID = "smoothness by measurement likelihood, the rest by mean final error"
+
 _STATE: dict = {}
 
 
@@ -74,8 +88,19 @@ def _fit_task(job):
     return (subset, fit_kw["excess_smooth"]), est_cli._fit([_STATE["fbs"][j] for j in subset], **fit_kw)
 
 
+def measurement_loglik_at_truth(fb, model, deadline_s: float) -> float:
+    """Log-likelihood of a flight's bins up to *deadline_s* with the rover at its true position,
+    the transmit level marginalised over the model's prior (tempering and novelty weights as in
+    the posterior): how well the measurement model predicts the flight's readings."""
+    half = 0.5
+    cell = shapely.box(fb.rover_east_m - half, fb.rover_north_m - half, fb.rover_east_m + half, fb.rover_north_m + half)
+    _, post = next(est_cli.posteriors_at(fb, model, cell, [deadline_s], 2 * half))
+    return float(logsumexp(post.loglik[0] + post.log_prior_level))
+
+
 def _eval_task(job):
-    """Errors, 90 % radii and log posterior density at the truth (per m^2) at both deadlines."""
+    """Errors, 90 % radii and log posterior density at the truth (per m^2) at both deadlines,
+    and the measurement log-likelihood at the truth (final deadline)."""
     key, model, k, cell_m = job
     fb, area = _STATE["fbs"][k], _STATE["field"].rover_area
     out = []
@@ -89,6 +114,7 @@ def _eval_task(job):
             res[str(int(dl))] = {"err": float(np.hypot(e.east_m - fb.rover_east_m, e.north_m - fb.rover_north_m)),
                                  "r90": e.radius90_m,
                                  "logdens": float(post.cell_log_posterior()[at] - 2 * np.log(cell_m))}
+        res["600"]["meas_loglik"] = measurement_loglik_at_truth(fb, m, max(DEADLINES_S))
         out.append(res)
     return key, k, out
 
@@ -139,6 +165,17 @@ def held_out_by_criterion(inner: dict, outer: dict, n: int) -> dict:
             s, c = min(grid, key=inner_score)  # ties: the first in the grid's order, as select_settings
             per.append(outcome(i, s, c))
         out["criteria"][name] = per
+    per = []
+    for i in range(n):
+        others = [k for k in range(n) if k != i]
+
+        def rows(s, c, others=others):
+            return [inner[(frozenset(o for o in others if o != k), s, k)][c] for k in others]
+
+        s_best = min(smooths, key=lambda s: min(_meas_ll(rows(s, c)) for c in range(n_cand)))
+        c_best = min(range(n_cand), key=lambda c: _mean_err(rows(s_best, c)))
+        per.append(outcome(i, s_best, c_best))
+    out["criteria"][HYBRID] = per
     for s, c in grid:
         out["fixed"][json.dumps({"excess_smooth": s, **est_cli.CANDIDATES[c]})] = [outcome(i, s, c) for i in range(n)]
     return out
