@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ChannelError, InputError
+from .errors import ChannelError, ConfigError, InputError
 
 __all__ = ["main", "build_parser"]
 
@@ -75,11 +75,23 @@ def main(argv: list[str] | None = None) -> int:
         ap.print_help()
         return 0
     try:
+        _check_counts(args)
         return {"profiles": _profiles, "show": _show, "replay": _replay, "fit": _fit,
                 "validate": _validate}[args.command](args)
     except ChannelError as exc:
         print(f"foxhunt channel {args.command}: error: {exc}", file=sys.stderr)
         return 2
+
+
+def _check_counts(args: argparse.Namespace) -> None:
+    """Refuse a negative ``--seed`` or ``--n-seeds`` below 1 before any flight is read or fitted.
+
+    numpy would raise a bare ``ValueError`` (a traceback) at the first replay, minutes into a fit.
+    """
+    for attr, option, lo in (("seed", "--seed", 0), ("n_seeds", "--n-seeds", 1)):
+        value = getattr(args, attr, None)
+        if value is not None and value < lo:
+            raise ConfigError(f"{option} = {value}: must be an integer >= {lo}")
 
 
 def _profiles(args) -> int:

@@ -26,6 +26,7 @@ __all__ = ["Flight", "read_flight", "read_sidecar", "REQUIRED_COLUMNS", "write_m
 REQUIRED_COLUMNS = ("t_s", "lat_deg", "lon_deg", "alt_m", "roll_deg", "pitch_deg", "yaw_deg")
 OPTIONAL_COLUMNS = ("speed_mps", "vz_mps", "power_db", "quality_db")
 DEFAULT_ROVER_HEIGHT_M = 1.5
+ROVER_RANGES = (("rover_lat_deg", -90, 90), ("rover_lon_deg", -180, 360))  # sidecar and rover=(lat, lon)
 
 
 @dataclass
@@ -85,7 +86,7 @@ def read_sidecar(csv_path: str | Path) -> dict:
         raise InputError(f"{path}: cannot read the JSON sidecar: {exc}") from exc
     if not isinstance(meta, dict):
         raise InputError(f"{path}: the sidecar must be a JSON object")
-    for key, lo, hi in (("rover_lat_deg", -90, 90), ("rover_lon_deg", -180, 360)):
+    for key, lo, hi in ROVER_RANGES:
         v = meta.get(key)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
             raise InputError(f"{path}: {key} = {v!r}: must be a number in [{lo}, {hi}]")
@@ -104,6 +105,8 @@ def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None) -
     one from ``vz_mps`` when present.
     """
     path = Path(path)
+    if rover is not None:
+        rover = _check_rover(path, rover)
     try:
         fh = path.open(newline="", encoding="utf-8")
     except OSError as exc:
@@ -137,7 +140,9 @@ def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None) -
                         v = float(text)
                     except ValueError:
                         raise InputError(f"{path}:{line}: column {col}: {text!r} is not a number") from None
-                    if not math.isfinite(v) and col in REQUIRED_COLUMNS:
+                    # vz_mps/speed_mps may be missing values (vz_mps then comes from the altitudes); a
+                    # non-finite measurement would count as locked and turn the medians into NaN
+                    if not math.isfinite(v) and col not in ("speed_mps", "vz_mps"):
                         raise InputError(f"{path}:{line}: column {col}: {text!r} is not finite")
                     vals.append(v)
                 rows.append(vals)
@@ -174,6 +179,27 @@ def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None) -
                       vu_mps=vu if vu is not None else _smooth_gradient(col["alt_m"], t))
     return Flight(path=path, frame=frame, track=track, lat_deg=col["lat_deg"], lon_deg=col["lon_deg"],
                   rover_pose=rover_pose, power_db=col.get("power_db"), quality_db=col.get("quality_db"), meta=meta)
+
+
+def _check_rover(path: Path, rover) -> tuple[float, float]:
+    """``rover=(lat, lon)`` as floats, with the sidecar's checks (NaN fails every comparison).
+
+    Raises
+    ------
+    InputError
+        It is not two numbers, or one is out of the sidecar's range (or not finite).
+    """
+    try:
+        pair = tuple(rover)
+    except TypeError:
+        pair = ()
+    if len(pair) != 2:
+        raise InputError(f"{path}: rover = {rover!r}: must be (lat_deg, lon_deg)")
+    for v, (key, lo, hi) in zip(pair, ROVER_RANGES):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not lo <= v <= hi:
+            raise InputError(f"{path}: rover position (rover= / --rover) {key} = {v!r}: "
+                             f"must be a number in [{lo}, {hi}]")
+    return float(pair[0]), float(pair[1])
 
 
 def _line_of(row_index: int) -> int:

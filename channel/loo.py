@@ -21,7 +21,8 @@ from .errors import InputError
 from .flights import Flight
 from .link import Link
 from .profile import Profile
-from .validate import LOST_QUALITY_DB, MIN_ALT_M, _pooled, compare, simulate_rows
+from .replay import check_seed
+from .validate import LOST_QUALITY_DB, MIN_ALT_M, _pooled, check_n_seeds, compare, simulate_rows
 
 __all__ = ["leave_one_out", "free_space_baseline", "summarize"]
 
@@ -36,7 +37,9 @@ def free_space_baseline(profile: Profile, train: list[Flight]) -> Profile:
                  "airframe_azimuth_high_db": ()},
         ground={"enabled": False}, shadowing={"sigma_db": 0.0}, fading={"enabled": False},
         dropout={"rate_hz": 0.0, "rate_per_mps": 0.0, "rate_per_dps": 0.0},
-        receiver={"track_level_db": -200.0}, impairments={"cfo_sigma_hz": 0.0, "clock_ppm": 0.0, "clip_level": 0.0})
+        # no loss of lock at all: the fitted overhead table would otherwise still drop periods near 90 deg
+        receiver={"track_level_db": -200.0, "overhead_elevation_deg": (), "overhead_unlock": ()},
+        impairments={"cfo_sigma_hz": 0.0, "clock_ppm": 0.0, "clip_level": 0.0})
     offsets = []
     for f in train:
         link = Link(base, f.rover_pose, np.random.default_rng(0))
@@ -79,6 +82,9 @@ def leave_one_out(flights: list[Flight], *, seed: int = 0, n_seeds: int = 3, ite
         fit_profile,  # fit imports validate; keep the import graph one-way at load time
     )
 
+    # refuse bad counts now, not after the first (minutes-long) fold fit
+    check_seed(seed)
+    check_n_seeds(n_seeds)
     if len(flights) < 2:
         raise InputError("leave-one-out validation needs at least 2 flights")
     for f in flights:

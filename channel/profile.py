@@ -369,7 +369,9 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, float):
-        return repr(round(v, 6)) if math.isfinite(v) else '"nan"'
+        # repr of the Python float: the shortest text that reads back to the same value (rounding
+        # would turn small rates off and change the digest; numpy's repr is not TOML)
+        return repr(float(v)) if math.isfinite(v) else '"nan"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, dict):

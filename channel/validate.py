@@ -19,11 +19,12 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
+from .errors import ConfigError
 from .flights import Flight
-from .replay import replay_flight
+from .replay import check_seed, replay_flight
 
 __all__ = ["flight_metrics", "compare", "validate_flights", "MIN_ALT_M", "LOST_QUALITY_DB", "ELEVATION_BIN_DEG",
-           "DISTANCE_BIN_M", "fluctuation_1s_db", "binned_median"]
+           "DISTANCE_BIN_M", "fluctuation_1s_db", "binned_median", "check_n_seeds"]
 
 MIN_ALT_M = 5.0
 LOST_QUALITY_DB = 55.0
@@ -133,12 +134,27 @@ def simulate_rows(flight: Flight, profile, seeds) -> list[dict]:
     return out
 
 
+def check_n_seeds(n_seeds: int, name: str = "n_seeds") -> int:
+    """``n_seeds`` as an ``int`` if it is a valid replay count (an integer >= 1).
+
+    Raises
+    ------
+    ConfigError
+        It is below 1 or not an integer (no replay leaves nothing to pool).
+    """
+    if isinstance(n_seeds, bool) or not isinstance(n_seeds, (int, np.integer)) or n_seeds < 1:
+        raise ConfigError(f"{name} = {n_seeds!r}: must be an integer >= 1")
+    return int(n_seeds)
+
+
 def validate_flights(flights: list[Flight], profile, *, seed: int = 0, n_seeds: int = 3, progress=None) -> dict:
     """Per-flight and overall comparison of ``profile`` replays with the real measurements.
 
     Each flight is replayed ``n_seeds`` times (seeds ``seed + 1000*i + k``); the simulated side
     pools the replays, so a per-realisation transmit-level draw averages out.
     """
+    check_seed(seed)
+    check_n_seeds(n_seeds)
     per, real_all, sim_all = {}, [], []
     for i, f in enumerate(flights):
         if f.power_db is None or f.quality_db is None:
