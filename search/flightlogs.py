@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import re
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -29,6 +30,12 @@ __all__ = [
 
 _COLUMNS = ("t_s", "lat_deg", "lon_deg", "alt_m", "roll_deg", "pitch_deg", "yaw_deg",
             "power_db", "quality_db")
+
+#: One sounder measurement: a 4095-chip m-sequence at 125 kchip/s (32.76 ms).
+_SOUNDER_PERIOD_S = 4095 / 125e3
+
+#: A ``.mat`` track whose median point lies farther than this from the field's home is refused.
+_NEAR_HOME_M = 5000.0
 
 
 @dataclass
@@ -116,7 +123,24 @@ def _with_truth(log: FlightLog, meta: dict) -> FlightLog:
 
 
 def read_flight_csv(path: str | Path) -> FlightLog:
-    """Read a flight in the shared CSV format (header row, one row per measurement) and its sidecar."""
+    """Read a flight in the shared CSV format (header row, one row per measurement) and its sidecar.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file; ``F.json`` beside ``F.csv`` is read as the sidecar.
+
+    Returns
+    -------
+    FlightLog
+
+    Raises
+    ------
+    search.errors.InputError
+        The file cannot be read, lacks a required column, has a row whose field count differs
+        from the header's, a value that is not a finite number, or ``t_s`` going back in time;
+        the message names ``path:line`` and the column.
+    """
     path = Path(path)
     try:
         with path.open(newline="") as fh:
@@ -135,6 +159,11 @@ def read_flight_csv(path: str | Path) -> FlightLog:
         raise InputError(f"{path}: cannot read flight CSV ({exc})") from exc
     if not rows:
         raise InputError(f"{path}: no data rows after the header")
+    # a row with more or fewer fields than the header is shifted or truncated: its values are not
+    # the columns the header names
+    for r, line in zip(rows, lines):
+        if len(r) != len(header):
+            raise InputError(f"{path}:{line}: row has {len(r)} fields, header has {len(header)}")
     cols: dict[str, np.ndarray] = {}
     for name in _COLUMNS:
         if name not in idx:
@@ -145,11 +174,12 @@ def read_flight_csv(path: str | Path) -> FlightLog:
         for k, r in enumerate(rows):
             try:
                 vals[k] = float(r[j])
-            except IndexError:
-                raise InputError(f"{path}:{lines[k]}: row has {len(r)} fields, column {name} is field "
-                                 f"{j + 1}") from None
             except ValueError:
                 raise InputError(f"{path}:{lines[k]}: column {name}: bad value {r[j]!r}") from None
+            # float() accepts nan/inf: a NaN t_s slips past the order check and stops the replay's
+            # binning, a NaN position gives NaN estimates
+            if not math.isfinite(vals[k]):
+                raise InputError(f"{path}:{lines[k]}: column {name}: value {r[j]!r} is not finite")
         cols[name] = vals
     back = np.flatnonzero(np.diff(cols["t_s"]) < 0)
     if len(back):
@@ -160,13 +190,53 @@ def read_flight_csv(path: str | Path) -> FlightLog:
     return _with_truth(log, read_sidecar(path))
 
 
-def read_flight_mat(path: str | Path) -> FlightLog:
-    """Read an MPACT-Lab AFAR ``.mat`` file (mX/mY = lat/lon... see notes) and its sidecar.
+def _median_distance_m(lat: np.ndarray, lon: np.ndarray, home: tuple[float, float]) -> float:
+    """Great-circle distance (m) from *home* to the track's median point; inf if not a position."""
+    mlat, mlon = float(np.nanmedian(lat)), float(np.nanmedian(lon))
+    if not (math.isfinite(mlat) and math.isfinite(mlon) and abs(mlat) <= 90 and abs(mlon) <= 180):
+        return math.inf
+    p1, p2 = math.radians(home[0]), math.radians(mlat)
+    dl = math.radians(mlon - home[1])
+    a = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
+    return 2 * 6371008.8 * math.asin(min(1.0, math.sqrt(a)))
 
-    The variables are ``mX`` (latitude, deg), ``mY`` (longitude, deg), ``mZ`` (altitude, m),
+
+def _default_home() -> tuple[float, float]:
+    from search.field import Field  # imported here: the field pulls in shapely and channel
+
+    home = Field.load().home
+    return home.lat, home.lon
+
+
+def read_flight_mat(path: str | Path, *, home: tuple[float, float] | None = None) -> FlightLog:
+    """Read an MPACT-Lab AFAR ``.mat`` file and its sidecar.
+
+    The variables are ``mX`` (longitude, deg), ``mY`` (latitude, deg), ``mZ`` (altitude, m),
     ``mpower``, ``mquality``, ``mRoll``, ``mPitch``, ``mYaw`` (deg) and ``timestamp_power``
-    (seconds, any origin). If ``mX`` looks like a longitude (negative at the AFAR site, larger
-    in magnitude than 90) the two are swapped.
+    (seconds, any origin); MPACT-Lab's ``data_gener_afar_sensors.m`` reads
+    ``lat_all = matdata.mY; lon_all = matdata.mX``.
+
+    At the AFAR site both orders are valid coordinates (35.7 N, 78.7 W), so the order is checked
+    physically: the track's median point must lie within 5 km of the field's *home*. The
+    MPACT-Lab order is used when it does; the transposed order (``mX`` latitude, as some
+    converters write) only when it alone does.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.mat`` file; ``F.json`` beside ``F.mat`` is read as the sidecar.
+    home : tuple of float, optional
+        ``(lat_deg, lon_deg)`` of the field's home; default: the shipped AFAR 2023 field's.
+
+    Returns
+    -------
+    FlightLog
+
+    Raises
+    ------
+    search.errors.InputError
+        The file cannot be read, lacks a variable, has variables of different lengths, or its
+        track lies near *home* in neither order (the message names the file).
     """
     import scipy.io
 
@@ -185,9 +255,7 @@ def read_flight_mat(path: str | Path) -> FlightLog:
             return np.zeros(n or 0)
         return np.atleast_1d(np.asarray(mat[key], dtype=np.float64)).ravel()
 
-    lat, lon = col("mX"), col("mY")
-    if np.nanmedian(np.abs(lat)) > 90:
-        lat, lon = lon, lat
+    lat, lon = col("mY"), col("mX")
     n = len(lat)
     if "timestamp_power" in mat:
         ts = col("timestamp_power")
@@ -202,6 +270,14 @@ def read_flight_mat(path: str | Path) -> FlightLog:
             cols[k] = np.zeros(n)
         elif len(v) != n:
             raise InputError(f"{path}: variable for {k} has {len(v)} entries, expected {n}")
+    home = _default_home() if home is None else (float(home[0]), float(home[1]))
+    if n and _median_distance_m(lat, lon, home) > _NEAR_HOME_M:
+        if _median_distance_m(lon, lat, home) > _NEAR_HOME_M:
+            raise InputError(f"{path}: the track (median mY={np.nanmedian(lat):.6f}, mX={np.nanmedian(lon):.6f}) "
+                             f"lies more than {_NEAR_HOME_M / 1000:.0f} km from the field's home "
+                             f"({home[0]:.6f}, {home[1]:.6f}) with mY/mX as latitude/longitude and with "
+                             "them swapped; wrong field or not a position")
+        cols["lat_deg"], cols["lon_deg"] = lon, lat  # transposed file: mX holds the latitude
     log = FlightLog(name=path.stem, **cols)
     return _with_truth(log, read_sidecar(path))
 
@@ -223,9 +299,17 @@ def _read_text(path: Path, what: str) -> str:
         raise InputError(f"{path}: cannot read {what} ({exc})") from exc
 
 
+def _check_sorted(t: np.ndarray, lines: list[int], path: Path) -> None:
+    """Raise unless the timestamps *t* (read from *lines* of *path*) are non-decreasing."""
+    back = np.flatnonzero(np.diff(t) < 0)
+    if len(back):
+        k = int(back[0]) + 1
+        raise InputError(f"{path}:{lines[k]}: timestamp goes back in time ({t[k]:.6f} after {t[k - 1]:.6f})")
+
+
 def _read_value_log(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """AERPAW radio log: ``[YYYY-mm-dd HH:MM:SS.ffffff] COUNTER VALUE`` per line."""
-    ts, vals = [], []
+    """AERPAW radio log: ``[YYYY-mm-dd HH:MM:SS.ffffff] COUNTER VALUE`` per line, in time order."""
+    ts, vals, lines = [], [], []
     for k, line in enumerate(_read_text(path, "AERPAW radio log").splitlines(), 1):
         if not line.strip():
             continue
@@ -237,14 +321,20 @@ def _read_value_log(path: Path) -> tuple[np.ndarray, np.ndarray]:
             vals.append(float(parts[-1]))
         except ValueError as exc:
             raise InputError(f"{path}:{k}: bad value {parts[-1]!r}") from exc
+        if not math.isfinite(vals[-1]):
+            raise InputError(f"{path}:{k}: value {parts[-1]!r} is not finite")
         ts.append(_parse_ts(m.group("ts"), f"{path}:{k}"))
-    return np.array(ts), np.array(vals)
+        lines.append(k)
+    t = np.array(ts)
+    _check_sorted(t, lines, path)  # the power/quality match below relies on it
+    return t, np.array(vals)
 
 
 def _read_vehicle_log(path: Path) -> dict[str, np.ndarray]:
     """Vehicle log as CSV with a header naming lat/lon/alt (+ roll/pitch/yaw) and a time column.
 
-    The time column is ``timestamp`` (ISO 8601 or UNIX seconds) or a ``[timestamp]`` line prefix.
+    The time column is ``timestamp`` (ISO 8601 or UNIX seconds) or a ``[timestamp]`` line prefix;
+    rows must be in time order and values finite.
     """
     numbered = [(k, ln) for k, ln in enumerate(_read_text(path, "AERPAW vehicle log").splitlines(), 1) if ln.strip()]
     lines = [ln for _, ln in numbered]
@@ -267,6 +357,7 @@ def _read_vehicle_log(path: Path) -> dict[str, np.ndarray]:
         if need not in names:
             raise InputError(f"{path}: vehicle log header lacks {need!r} (has {header})")
     out: dict[str, list[float]] = {n: [] for n in ("t", "lat", "lon", "alt", "roll", "pitch", "yaw")}
+    rows: list[int] = []
     for k, line in numbered[1:]:
         ts, parts = split(line)
         if len(parts) != len(names):
@@ -282,13 +373,20 @@ def _read_vehicle_log(path: Path) -> dict[str, np.ndarray]:
             t = _parse_ts(ts, f"{path}:{k}")
         else:
             raise InputError(f"{path}:{k}: no timestamp")
+        if not math.isfinite(t):
+            raise InputError(f"{path}:{k}: timestamp {t!r} is not finite")
         out["t"].append(t)
+        rows.append(k)
         for n in ("lat", "lon", "alt", "roll", "pitch", "yaw"):
             try:
                 out[n].append(float(row.get(n, 0.0)))
             except ValueError as exc:
                 raise InputError(f"{path}:{k}: bad {n} value {row.get(n)!r}") from exc
-    return {k: np.array(v) for k, v in out.items()}
+            if not math.isfinite(out[n][-1]):
+                raise InputError(f"{path}:{k}: {n} value {row.get(n)!r} is not finite")
+    res = {k: np.array(v) for k, v in out.items()}
+    _check_sorted(res["t"], rows, path)
+    return res
 
 
 def read_aerpaw_logs(power_log: str | Path, quality_log: str | Path, vehicle_log: str | Path,
@@ -297,6 +395,25 @@ def read_aerpaw_logs(power_log: str | Path, quality_log: str | Path, vehicle_log
 
     Power rows drive the timeline; quality is matched by nearest time and the vehicle state is
     linearly interpolated (yaw on the circle). A sidecar beside the power log gives the truth.
+
+    Parameters
+    ----------
+    power_log, quality_log, vehicle_log : str or Path
+        The three logs (see :func:`read_flight` for the names AERPAW gives them).
+    name : str, optional
+        Flight name; default: the power log's stem without ``_power_log``.
+
+    Returns
+    -------
+    FlightLog
+
+    Raises
+    ------
+    search.errors.InputError
+        A log is unreadable, empty, not in time order or has a non-finite value; a power row lies
+        outside the vehicle log's time span by more than one vehicle-log interval (a UTC vs local
+        time mix-up, say); or the nearest quality row to a power row is more than one sounder
+        period (32.76 ms) away. The message names the files.
     """
     power_log, quality_log, vehicle_log = Path(power_log), Path(quality_log), Path(vehicle_log)
     tp, p = _read_value_log(power_log)
@@ -304,17 +421,34 @@ def read_aerpaw_logs(power_log: str | Path, quality_log: str | Path, vehicle_log
     veh = _read_vehicle_log(vehicle_log)
     if len(tp) == 0 or len(tq) == 0 or len(veh["t"]) == 0:
         raise InputError("AERPAW logs: a log has no rows")
-    order = np.argsort(veh["t"], kind="stable")
-    tv = veh["t"][order]
+    tv = veh["t"]
+    # np.interp clamps outside the vehicle log: logs that do not overlap would give one fixed
+    # position without error, so allow only one vehicle-log interval past either end
+    tol_v = float(np.median(np.diff(tv))) if len(tv) > 1 else 1.0
+    outside = (tp < tv[0] - tol_v) | (tp > tv[-1] + tol_v)
+    if np.any(outside):
+        raise InputError(
+            f"AERPAW logs: {int(outside.sum())} of {len(tp)} rows of {power_log} "
+            f"(spanning {tp[0]:.3f}..{tp[-1]:.3f} s) lie outside the time span of {vehicle_log} "
+            f"({tv[0]:.3f}..{tv[-1]:.3f} s, tolerance {tol_v:.3f} s); the power log starts "
+            f"{tp[0] - tv[0]:+.1f} s from the vehicle log (different time zones?)")
     iq = np.clip(np.searchsorted(tq, tp), 0, len(tq) - 1)
     iq_prev = np.clip(iq - 1, 0, len(tq) - 1)
     iq = np.where(np.abs(tq[iq_prev] - tp) < np.abs(tq[iq] - tp), iq_prev, iq)
+    gap = np.abs(tq[iq] - tp)
+    far = gap > _SOUNDER_PERIOD_S * (1 + 1e-6)  # the relative slack absorbs float rounding of the stamps
+    if np.any(far):
+        k = int(np.argmax(far))
+        raise InputError(
+            f"AERPAW logs: {int(far.sum())} of {len(tp)} rows of {power_log} have no row of "
+            f"{quality_log} within one sounder period ({_SOUNDER_PERIOD_S * 1e3:.2f} ms); the first, "
+            f"power row {k + 1}, is {gap[k]:.3f} s from the nearest")
 
     def interp(key: str) -> np.ndarray:
-        return np.interp(tp, tv, veh[key][order])
+        return np.interp(tp, tv, veh[key])
 
-    yaw = np.degrees(np.arctan2(np.interp(tp, tv, np.sin(np.radians(veh["yaw"][order]))),
-                                np.interp(tp, tv, np.cos(np.radians(veh["yaw"][order]))))) % 360.0
+    yaw = np.degrees(np.arctan2(np.interp(tp, tv, np.sin(np.radians(veh["yaw"]))),
+                                np.interp(tp, tv, np.cos(np.radians(veh["yaw"]))))) % 360.0
     log = FlightLog(name=name or power_log.stem.replace("_power_log", ""), t_s=tp - tp[0],
                     lat_deg=interp("lat"), lon_deg=interp("lon"), alt_m=interp("alt"),
                     roll_deg=interp("roll"), pitch_deg=interp("pitch"), yaw_deg=yaw,
@@ -322,17 +456,29 @@ def read_aerpaw_logs(power_log: str | Path, quality_log: str | Path, vehicle_log
     return _with_truth(log, read_sidecar(power_log))
 
 
-def read_flight(path: str | Path) -> FlightLog:
+def read_flight(path: str | Path, *, home: tuple[float, float] | None = None) -> FlightLog:
     """Read a flight by its extension: ``.csv`` (shared format) or ``.mat`` (MPACT-Lab AFAR).
 
     For AERPAW logs pass the power log; its ``_quality_log`` and ``_vehicle_log`` siblings are found
     by name.
+
+    Parameters
+    ----------
+    path : str or Path
+        The flight file.
+    home : tuple of float, optional
+        ``(lat_deg, lon_deg)`` of the field's home, used by :func:`read_flight_mat` to check the
+        latitude/longitude order; default: the AFAR 2023 field's.
+
+    Returns
+    -------
+    FlightLog
     """
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such flight file")
     if path.suffix.lower() == ".mat":
-        return read_flight_mat(path)
+        return read_flight_mat(path, home=home)
     if path.name.endswith("_power_log.txt"):
         stem = path.name[: -len("_power_log.txt")]
         return read_aerpaw_logs(path, path.with_name(stem + "_quality_log.txt"),

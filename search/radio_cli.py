@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from search.jsonsafe import json_safe
+
 __all__ = ["tx_main", "rx_main"]
 
 _CHUNK_PERIODS = 4
@@ -29,10 +31,6 @@ _CHUNK_PERIODS = 4
 
 def _device_requested(argv: Sequence[str]) -> bool:
     return any(a == "--device" or a.startswith("--device=") for a in argv)
-
-
-def _finite(record: dict) -> dict:
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in record.items()}
 
 
 def _tx_parser() -> argparse.ArgumentParser:
@@ -155,7 +153,7 @@ class _Outputs:
             self._logs = [self._power, self._quality]
 
     def emit(self, m) -> None:
-        record = _finite(m.to_dict())
+        record = json_safe(m.to_dict())
         line = json.dumps(record, allow_nan=False)
         if not self.stdout_closed:
             text = line if self.json else (f"{m.period:6d} t={m.t_s:9.4f}s power={m.power_db:7.2f} dB "

@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from search.errors import SearchError
+from search.jsonsafe import json_safe
 
 __all__ = ["main"]
 
@@ -46,18 +48,20 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         deadlines = tuple(float(x) for x in args.deadlines.split(",") if x.strip())
-        if not deadlines or min(deadlines) <= 0:
-            raise SearchError(f"--deadlines {args.deadlines!r}: need positive seconds")
+        # NaN fails every comparison, so test for what is allowed rather than against <= 0
+        if not deadlines or not all(math.isfinite(d) and d > 0 for d in deadlines):
+            raise SearchError(f"--deadlines {args.deadlines!r}: need finite positive seconds")
         field = Field.load(args.field)
         model = load_model(args.model)
-        records = [replay_flight(read_flight(f), field, args.estimator, model, deadlines, args.cell_m)
+        home = (field.home.lat, field.home.lon)
+        records = [replay_flight(read_flight(f, home=home), field, args.estimator, model, deadlines, args.cell_m)
                    for f in args.flight]
     except (SearchError, ValueError) as exc:
         print(f"foxhunt replay: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
         doc = records[0] if len(records) == 1 else {"flights": records}
-        json.dump(doc, sys.stdout, indent=2)
+        json.dump(json_safe(doc), sys.stdout, indent=2, allow_nan=False)
         print()
         return 0
     for r in records:

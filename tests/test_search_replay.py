@@ -102,7 +102,7 @@ def test_mat_file_matches_the_csv(capsys, short_copy, tmp_path):
     log = read_flight(short_copy)
     epoch = 1702470000.0   # any origin: times are taken relative to the first row
     scipy_io.savemat(tmp_path / "flight.mat", {
-        "mX": log.lat_deg, "mY": log.lon_deg, "mZ": log.alt_m, "mpower": log.power_db,
+        "mX": log.lon_deg, "mY": log.lat_deg, "mZ": log.alt_m, "mpower": log.power_db,
         "mquality": log.quality_db, "mRoll": log.roll_deg, "mPitch": log.pitch_deg, "mYaw": log.yaw_deg,
         "timestamp_power": epoch + log.t_s})
     (tmp_path / "flight.json").write_text(short_copy.with_suffix(".json").read_text())
