@@ -473,10 +473,45 @@ def track_periods(xf, base, end, st, pr, fast_cic, d1, cic, g4, lead, n, chips, 
                       weights, zf, planes, y_re, y_im, h_re, h_im, have_h, rot_re, rot_im, d_re, d_im, out, out_el)
         row = res[count]
         row[RES_SLOT] = k
+        # a non-finite sample anywhere in the window (lags -1/+1 and the early/late pair included,
+        # not only c(0)) makes the period invalid: its discriminator would steer the loops on NaN
+        valid = _finite_out(out, out_el, need_el)
         c0r = np.float64(out[2])
         c0i = np.float64(out[3])
         pw = np.float64(out[8])
-        if not (np.isfinite(c0r) and np.isfinite(c0i) and np.isfinite(pw)):
+        c0_abs2 = 0.0
+        detected = False
+        eps = 0.0
+        if valid:
+            c0_abs2 = c0r * c0r + c0i * c0i
+            rho = c0_abs2 / pw if pw > 0 else 0.0
+            detected = rho >= pr[PR_TRACK_THR]
+            if detected:
+                eps = _code_error(out, out_el, need_el, disc_value, disc_eps, disc1_value, disc1_eps)
+                if abs(eps) * sps > 2.0 and (st[ST_FRESH] > 0 or rho >= pr[PR_RETIME_SNR]):
+                    # far from the chip instant (just acquired, or a jump seen clearly): redo this
+                    # period on time and restart the code loop there
+                    new_start = int(np.floor(start + eps * sps + 0.5))
+                    if new_start - pre - margin >= base and new_start + post + margin <= end:
+                        st[ST_PHASE] = _wrap(st[ST_PHASE] + 2.0 * np.pi * st[ST_CFO] * (new_start - start) / fs)
+                        start = new_start
+                        st[ST_T_PRED] = float(start)
+                        _mf_into(xf, start - pre - base, fast_cic, d1, cic, g4, n_y, zf, planes, y_re, y_im)
+                        have_h[0] = False
+                        _measure_slot(k, start, st[ST_CFO], st[ST_PHASE], need_el, pr, fast_cic, d1, cic, g4,
+                                      lead, n, chips, weights, zf, planes, y_re, y_im, h_re, h_im, have_h, rot_re,
+                                      rot_im, d_re, d_im, out, out_el)
+                        valid = _finite_out(out, out_el, need_el)
+                        c0r = np.float64(out[2])
+                        c0i = np.float64(out[3])
+                        pw = np.float64(out[8])
+                        c0_abs2 = c0r * c0r + c0i * c0i
+                        rho = c0_abs2 / pw if pw > 0 else 0.0
+                        detected = valid and rho >= pr[PR_TRACK_THR]
+                        eps = _code_error(out, out_el, need_el, disc_value, disc_eps, disc1_value, disc1_eps) \
+                            if detected else 0.0
+        if not valid:
+            # reported (NaN, not locked) and coasted through: a miss, the loops keep their state
             st[ST_INVALID] += 1
             st[ST_MISSES] += 1
             st[ST_LAST_C0_RE] = np.nan
@@ -492,33 +527,6 @@ def track_periods(xf, base, end, st, pr, fast_cic, d1, cic, g4, lead, n, chips, 
             if st[ST_MISSES] >= pr[PR_LOST_AFTER]:
                 break
             continue
-        c0_abs2 = c0r * c0r + c0i * c0i
-        rho = c0_abs2 / pw if pw > 0 else 0.0
-        detected = rho >= pr[PR_TRACK_THR]
-        eps = 0.0
-        if detected:
-            eps = _code_error(out, out_el, need_el, disc_value, disc_eps, disc1_value, disc1_eps)
-            if abs(eps) * sps > 2.0 and (st[ST_FRESH] > 0 or rho >= pr[PR_RETIME_SNR]):
-                # far from the chip instant (just acquired, or a jump seen clearly): redo this
-                # period on time and restart the code loop there
-                new_start = int(np.floor(start + eps * sps + 0.5))
-                if new_start - pre - margin >= base and new_start + post + margin <= end:
-                    st[ST_PHASE] = _wrap(st[ST_PHASE] + 2.0 * np.pi * st[ST_CFO] * (new_start - start) / fs)
-                    start = new_start
-                    st[ST_T_PRED] = float(start)
-                    _mf_into(xf, start - pre - base, fast_cic, d1, cic, g4, n_y, zf, planes, y_re, y_im)
-                    have_h[0] = False
-                    _measure_slot(k, start, st[ST_CFO], st[ST_PHASE], need_el, pr, fast_cic, d1, cic, g4, lead,
-                                  n, chips, weights, zf, planes, y_re, y_im, h_re, h_im, have_h, rot_re, rot_im,
-                                  d_re, d_im, out, out_el)
-                    c0r = np.float64(out[2])
-                    c0i = np.float64(out[3])
-                    pw = np.float64(out[8])
-                    c0_abs2 = c0r * c0r + c0i * c0i
-                    rho = c0_abs2 / pw if pw > 0 else 0.0
-                    detected = rho >= pr[PR_TRACK_THR]
-                    eps = _code_error(out, out_el, need_el, disc_value, disc_eps, disc1_value, disc1_eps) \
-                        if detected else 0.0
         cfo_used = st[ST_CFO]
         st[ST_FRESH] = 0.0
         snr_db = _snr_db(c0_abs2, pw, n)
@@ -565,6 +573,19 @@ def track_periods(xf, base, end, st, pr, fast_cic, d1, cic, g4, lead, n, chips, 
         if not locked:
             break
     return count
+
+
+@njit(**JIT)
+def _finite_out(out, out_el, early_late_on):
+    """Whether every correlation the period's measurement and loops use is finite."""
+    for i in range(9):  # c(-1), c(0), c(+1), the off-peak sum, the sample power
+        if not np.isfinite(out[i]):
+            return False
+    if early_late_on:
+        for i in range(4):
+            if not np.isfinite(out_el[i]):
+                return False
+    return True
 
 
 @njit(**JIT)

@@ -36,8 +36,12 @@ class SounderConfig:
         Degree of the LFSR (the sequence has ``2**pn_degree - 1`` chips), 2..20.
     pn_mask : int or None
         Feedback mask in GNU Radio's convention; ``None`` uses GNU Radio's default for the degree.
+        With ``gold_index`` only the default is allowed (``None`` or its value): the Gold family
+        pairs the default m-sequence with its decimation (:func:`sounder.pn.gold_pair`), and another
+        mask's sequence loses the family's cross-correlation bound.
     pn_seed : int
-        Initial LFSR state (non-zero).
+        Initial LFSR state (non-zero). With ``gold_index`` it seeds the family's first sequence
+        ``u`` (:func:`sounder.pn.gold`), so Gold code 0 is this configuration's m-sequence.
     gold_index : int or None
         ``None`` transmits the m-sequence; ``k`` transmits Gold code ``k`` (several rovers).
     amplitude : float
@@ -85,6 +89,12 @@ class SounderConfig:
                 raise bad("gold_index", "must be an integer or None")
             if not 0 <= self.gold_index < (1 << self.pn_degree) + 1:
                 raise bad("gold_index", f"must be in 0..{1 << self.pn_degree} for degree {self.pn_degree}")
+            from .pn import default_mask
+
+            if self.pn_mask is not None and self.pn_mask != default_mask(self.pn_degree):
+                # gold() builds v from the default m-sequence: another u breaks the Gold bound
+                raise bad("pn_mask", f"Gold codes (gold_index={self.gold_index}) use the default mask "
+                          f"{default_mask(self.pn_degree):#x} for degree {self.pn_degree}; leave pn_mask None")
         if not (isinstance(self.amplitude, (int, float)) and math.isfinite(self.amplitude) and self.amplitude > 0):
             raise bad("amplitude", "must be a positive finite number")
 
@@ -125,7 +135,7 @@ def _bits(degree: int, mask: int | None, seed: int, gold_index: int | None) -> n
     if gold_index is None:
         out = mseq(degree, mask=mask, seed=seed)
     else:
-        out = gold(degree, gold_index)
+        out = gold(degree, gold_index, mask=mask, seed=seed)
     out.setflags(write=False)
     return out
 

@@ -41,9 +41,18 @@ def format_of(path: str | Path, fmt: str | None = None) -> str:
 
 
 def _sigmf_paths(path: str | Path) -> tuple[Path, Path]:
-    p = Path(path)
-    base = p.with_suffix("") if p.suffix.lower() in (".sigmf-meta", ".sigmf-data", ".sigmf") else p
-    return base.with_suffix(".sigmf-meta"), base.with_suffix(".sigmf-data")
+    """The ``(meta, data)`` pair for a SigMF name: ``NAME``, ``NAME.sigmf``, ``NAME.sigmf-meta`` or
+    ``NAME.sigmf-data`` (suffix case-insensitive).
+
+    The suffix is cut as a string: ``Path.with_suffix`` would also cut at a dot inside ``NAME``
+    (``capture_3.4GHz`` -> ``capture_3``).
+    """
+    text = str(path)
+    for suffix in (".sigmf-meta", ".sigmf-data", ".sigmf"):
+        if text.lower().endswith(suffix):
+            text = text[: -len(suffix)]
+            break
+    return Path(text + ".sigmf-meta"), Path(text + ".sigmf-data")
 
 
 @dataclass

@@ -625,8 +625,10 @@ class FastReceiver:
                                 kappa)
             out.append(self._emit(start, row[K.RES_POWER_DB], row[K.RES_QUALITY_DB], row[K.RES_SNR_DB],
                                   row[K.RES_CFO_HZ], row[K.RES_DELAY_CHIPS], bool(row[K.RES_LOCKED]), cir))
-            if not row[K.RES_LOCKED]:
-                self._lose(start)
+        # RES_LOCKED = 0 also marks a non-finite period the loops coast through; lock is lost only
+        # when the kernel stopped on its lost_after-th consecutive miss, which is then its last row
+        if count and self._st[K.ST_MISSES] >= self.lost_after:
+            self._lose(int(res[count - 1, K.RES_START]))
         self.invalid_periods = int(self._st[K.ST_INVALID])
         return out
 
