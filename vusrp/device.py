@@ -146,6 +146,19 @@ class VirtualUSRP:
 
     # --- RX settings ------------------------------------------------------------------
     def set_rx_rate(self, rate: float, chan: int = 0) -> None:
+        """Set the RX sample rate, Hz; allowed while streaming.
+
+        A running stream restarts its timing at the new rate, as a real radio's does: samples
+        already received at the old rate are still delivered with their own times (one
+        ``recv`` never mixes rates), later ones come at the new rate with their true
+        ``time_spec``, no silence or loss is inferred across the change, and a pending timed
+        start keeps its time in seconds (see ``RXStreamer``).
+
+        Raises
+        ------
+        ConfigError
+            If *rate* is not positive.
+        """
         if not rate > 0:
             raise ConfigError(f"set_rx_rate: rate {rate} must be > 0")
         self.rx_frontend.rate_hz = float(rate)

@@ -17,7 +17,13 @@ A *frame source* has ``start()``, ``recv_frame(timeout_s) -> (FrameHeader, sampl
 * A forward time jump that is not a loss (the transmitter was silent) is received as what
   a radio hears then: the noise floor.
 * Frames at another rate are resampled; frames at another centre frequency appear at the
-  offset (see ``frontend``).
+  offset (see ``frontend``). Resampled samples sit on the RX tick grid at the time of the
+  input they come from: a loss or a time jump in the input restarts the filter (no filter
+  history across it), an end of burst flushes it, and losses are counted in RX samples.
+* ``set_rx_rate`` while streaming restarts the stream's timing, as on a real radio: samples
+  already received at the old rate are still delivered (with their times; one ``recv`` never
+  mixes rates), what follows comes at the new rate with its true ``time_spec``, and no loss
+  or silence is inferred across the change. A pending timed start keeps its time in seconds.
 """
 
 from __future__ import annotations
@@ -45,8 +51,11 @@ _MAX_SILENCE = 1 << 26  # larger forward jumps are a new timeline, not silence
 class _Chunk:
     first_tick: int
     samples: np.ndarray  # complex64 after the front end, in the cpu format
+    rate_hz: float  # the RX rate it was received at (its ticks count at this rate)
     sob: bool = False
     eob: bool = False
+    # (lost, out of sequence): report an overflow before delivering this chunk
+    overflow: tuple[int, bool] | None = None
 
 
 class RXStreamer:
@@ -75,13 +84,21 @@ class RXStreamer:
         self._streaming = False
         self._remaining: int | None = None  # num_done / num_more countdown
         self._start_tick: int | None = None
+        self._start_time: TimeSpec | None = None  # the commanded start (``_start_tick`` at ``_rate``)
         self._chunks: list[_Chunk] = []
+        self._rate = frontend.rate_hz  # the RX rate that _expected, _start_tick and the resampler use
         self._expected: int | None = None  # next tick (at the RX rate)
         self._last_seq: int | None = None
-        self._overflow: tuple[int, int, bool] | None = None  # (lost, tick of next good sample, out of sequence)
+        self._pending_loss: tuple[int, bool] | None = None  # a loss seen before its first output sample
         self._bad_seen = 0
         self._resampler: StreamingResampler | None = None
         self._resample_key: tuple[float, float] | None = None
+        self._resample_next_in = 0  # source tick that continues the resampler's input
+        self._resample_fed = 0  # inputs fed (padding included)
+        self._resample_made = 0  # outputs made (skipped ones included)
+        self._resample_skip = 0  # outputs still to drop (they precede the first input)
+        self._resample_tick = 0  # RX tick of the next output kept
+        self._resample_freq = 0.0  # centre frequency of the frames fed
         self.overflows = 0
         self.lost_samples = 0
         spp = 0
@@ -107,23 +124,27 @@ class RXStreamer:
             self._remaining = None
             return
         if not self._streaming:
-            # A fresh start: what queued while stopped is not an overflow.
+            # A fresh start: what queued while stopped is not an overflow, nor is the filter's
+            # history part of the new stream.
             self._chunks.clear()
             self.source.discard()
             self._expected = None
             self._last_seq = None
+            self._pending_loss = None
+            self._resampler = None
+            self._resample_key = None
+            self._rate = self.frontend.rate_hz
         self._streaming = True
         self.source.start()
         self._remaining = None if mode == StreamMode.start_cont else int(cmd.num_samps)
-        self._start_tick = None if cmd.stream_now else cmd.time_spec.to_ticks(self.frontend.rate_hz)
+        self._start_time = None if cmd.stream_now else cmd.time_spec
+        self._start_tick = None if cmd.stream_now else cmd.time_spec.to_ticks(self._rate)
 
     def recv(self, buffer: np.ndarray, metadata: RXMetadata, timeout: float = 0.1) -> int:
         """Fill *buffer* with samples; return how many (UHD's ``recv``)."""
         metadata.reset()
-        if self._overflow is not None:
-            lost, next_tick, out_of_sequence = self._overflow
-            self._overflow = None
-            self._report_overflow(metadata, lost, next_tick, out_of_sequence)
+        if self._chunks and self._chunks[0].overflow is not None:
+            self._report_overflow(metadata, self._chunks[0])
             return 0
         if self._new_bad_frames():
             metadata.error_code = RXMetadataErrorCode.bad_packet
@@ -136,16 +157,24 @@ class RXStreamer:
         want = out.shape[0] if self._remaining is None else min(out.shape[0], self._remaining)
         deadline = time.monotonic() + timeout
         filled = 0
+        rate = self._rate
         while filled < want:
             if not self._chunks:
-                if not self._pull(deadline, metadata, filled):
+                if not self._pull(deadline, metadata):
                     break
                 continue
             chunk = self._chunks[0]
+            if chunk.overflow is not None:
+                if filled == 0:
+                    self._report_overflow(metadata, chunk)
+                break  # the samples before the loss go out first; the overflow on the next recv
+            if filled and chunk.rate_hz != rate:
+                break  # a buffer holds one rate (samples received before a set_rx_rate go alone)
             take = min(want - filled, chunk.samples.shape[0])
             if filled == 0:
+                rate = chunk.rate_hz
                 metadata.has_time_spec = True
-                metadata.time_spec = TimeSpec.from_ticks(chunk.first_tick, self.frontend.rate_hz)
+                metadata.time_spec = TimeSpec.from_ticks(chunk.first_tick, rate)
                 metadata.start_of_burst = chunk.sob
             out[filled:filled + take] = chunk.samples[:take]
             filled += take
@@ -168,7 +197,7 @@ class RXStreamer:
                 self._streaming = False
                 self._remaining = None
         if filled and self._on_time is not None:
-            self._on_time((metadata.time_spec.to_ticks(self.frontend.rate_hz) + filled) / self.frontend.rate_hz)
+            self._on_time((metadata.time_spec.to_ticks(rate) + filled) / rate)
         return filled
 
     # internals ---------------------------------------------------------------------
@@ -180,41 +209,144 @@ class RXStreamer:
             return True
         return False
 
-    def _report_overflow(self, metadata: RXMetadata, lost: int, next_tick: int, out_of_sequence: bool) -> None:
+    def _report_overflow(self, metadata: RXMetadata, chunk: _Chunk) -> None:
+        """Report, once, the loss just before *chunk* (whose first sample is the next good one)."""
+        lost, out_of_sequence = chunk.overflow
+        chunk.overflow = None
         metadata.error_code = RXMetadataErrorCode.overflow
         metadata.lost_samples = lost
         metadata.out_of_sequence = out_of_sequence
         metadata.has_time_spec = True
-        metadata.time_spec = TimeSpec.from_ticks(next_tick, self.frontend.rate_hz)
+        metadata.time_spec = TimeSpec.from_ticks(chunk.first_tick, chunk.rate_hz)
+
+    def _queue(self, chunk: _Chunk) -> None:
+        """Append *chunk*; a loss not yet reported is reported just before it."""
+        if self._pending_loss is not None:
+            chunk.overflow = self._pending_loss
+            self.overflows += 1
+            self.lost_samples += self._pending_loss[0]
+            self._pending_loss = None
+        self._chunks.append(chunk)
 
     def _append_silence(self, first_tick: int, count: int) -> None:
         """What the radio hears while the transmitter is silent: the noise floor."""
         for offset in range(0, count, _SILENCE_CHUNK):
             n = min(_SILENCE_CHUNK, count - offset)
             y = self.frontend.process(np.zeros(n, np.complex64), first_tick + offset, self.frontend.center_freq_hz)
-            self._chunks.append(_Chunk(first_tick + offset, self.frontend.to_cpu(y, self.cpu_format)))
+            self._queue(_Chunk(first_tick + offset, self.frontend.to_cpu(y, self.cpu_format), self._rate))
+
+    def _sync_rate(self) -> None:
+        """Follow a ``set_rx_rate``: the stream's timing restarts at the new rate.
+
+        The filter's tail is delivered at the old rate; ``_expected`` is dropped, so nothing
+        (no silence, no loss) is inferred from comparing ticks of the two rates; a pending
+        timed start is converted from its time in seconds.
+        """
+        rate = self.frontend.rate_hz
+        if rate == self._rate:
+            return
+        if self._resampler is not None:
+            self.frontend.rate_hz = self._rate  # the tail was received at the old rate
+            try:
+                self._close_resampler()
+            finally:
+                self.frontend.rate_hz = rate
+        self._rate = rate
+        self._expected = None
+        if self._start_tick is not None and self._start_time is not None:
+            self._start_tick = self._start_time.to_ticks(rate)
+
+    def _open_resampler(self, header: FrameHeader) -> None:
+        """A fresh filter (zero history) whose input starts at the frame's first sample."""
+        rate = self._rate
+        up, down = rate_ratio(header.rate_hz, rate)
+        if abs(up / down - rate / header.rate_hz) > 1e-9 * rate / header.rate_hz:
+            log.warning("resampling %g -> %g Hz approximated as %d/%d", header.rate_hz, rate, up, down)
+        resampler = StreamingResampler(up, down)
+        up, down = resampler.up, resampler.down
+        origin = header.time_ticks
+        # Start the input `pad` zeros early so that every output lands on an RX tick; the
+        # zeros are what the fresh filter's history holds anyway, so no output value changes.
+        pad = origin % down
+        self._resampler, self._resample_key = resampler, (header.rate_hz, rate)
+        self._resample_fed = self._resample_made = 0
+        self._resample_skip = -(-pad * up // down)  # outputs timed before the first input
+        self._resample_tick = (origin - pad) // down * up + self._resample_skip
+        self._resample_next_in = origin
+        if pad:
+            self._resample_fed = pad
+            self._keep(resampler.process(np.zeros(pad, np.complex64)))
+
+    def _keep(self, y: np.ndarray) -> np.ndarray:
+        """Account for resampler outputs *y*; return those timed at or after the first input."""
+        self._resample_made += y.shape[0]
+        drop = min(self._resample_skip, y.shape[0])
+        self._resample_skip -= drop
+        y = y[drop:]
+        self._resample_tick += y.shape[0]
+        return y
+
+    def _flush(self) -> np.ndarray:
+        """The outputs the filter still holds for the input fed so far (zeros fed past its end)."""
+        r = self._resampler
+        total = -(-self._resample_fed * r.up // r.down)  # outputs timed before the end of the input
+        missing = total - self._resample_made
+        if missing <= 0:
+            return np.zeros(0, np.complex64)
+        # output m needs input index (m*down + delay) // up
+        need = ((total - 1) * r.down + r.delay) // r.up + 1 - self._resample_fed
+        y = r.process(np.zeros(max(need, 0), np.complex64))[:missing]
+        self._resample_fed += max(need, 0)
+        return self._keep(y)
+
+    def _close_resampler(self) -> None:
+        """Queue the filter's tail (real input, not yet out) and drop the filter."""
+        tick = self._resample_tick
+        y = self._flush()
+        freq = self._resample_freq
+        self._resampler = None
+        self._resample_key = None
+        if y.shape[0] == 0:
+            return
+        self._expected = tick + y.shape[0]
+        if self._start_tick is not None:
+            skip = min(max(self._start_tick - tick, 0), y.shape[0])
+            y, tick = y[skip:], tick + skip
+            if y.shape[0] == 0:
+                return
+            self._start_tick = self._start_time = None
+        out = self.frontend.process(y, tick, freq)
+        self._queue(_Chunk(tick, self.frontend.to_cpu(out, self.cpu_format), self._rate))
 
     def _to_rx_rate(self, header: FrameHeader, x: np.ndarray) -> tuple[int, np.ndarray]:
-        rate = self.frontend.rate_hz
-        if header.rate_hz == rate:
-            self._resampler = None
-            return header.time_ticks, x
-        key = (header.rate_hz, rate)
-        if self._resample_key != key:
-            up, down = rate_ratio(header.rate_hz, rate)
-            if abs(up / down - rate / header.rate_hz) > 1e-9 * rate / header.rate_hz:
-                log.warning("resampling %g -> %g Hz approximated as %d/%d", header.rate_hz, rate, up, down)
-            self._resampler = StreamingResampler(up, down)
-            self._resample_key = key
-            self._resample_origin = header.time_ticks
-        y = self._resampler.process(x)
-        up, down = self._resampler.up, self._resampler.down
-        # output index of the resampler -> tick at the RX rate
-        origin_in = self._resample_origin
-        produced_before = self._resampler._next_out - y.shape[0]
-        return (origin_in * up) // down + produced_before, y
+        """The frame's samples at the RX rate, and the RX tick of the first of them.
 
-    def _pull(self, deadline: float, metadata: RXMetadata, filled: int) -> bool:
+        A resampled frame's outputs lag its input by the filter's delay: they come with later
+        frames, or at an end of burst, a time discontinuity or a rate switch (the filter's tail).
+        """
+        rate = self._rate
+        if self._resampler is not None and ((header.rate_hz, rate) != self._resample_key
+                                            or header.time_ticks != self._resample_next_in):
+            # Another rate pair, or a loss or time jump in the input: the filter's history
+            # belongs to what came before (and its tail goes out first).
+            self._close_resampler()
+        if header.rate_hz == rate:
+            return header.time_ticks, x
+        if self._resampler is None:
+            self._open_resampler(header)
+        tick = self._resample_tick
+        self._resample_fed += x.shape[0]
+        self._resample_next_in = header.time_ticks + x.shape[0]
+        self._resample_freq = header.center_freq_hz
+        y = self._keep(self._resampler.process(x))
+        if header.flags & Flag.EOB:
+            # the burst ends here: its last samples must not wait for the next burst
+            y = np.concatenate([y, self._flush()])
+            self._resampler = None
+            self._resample_key = None
+        return tick, y
+
+    def _pull(self, deadline: float, metadata: RXMetadata) -> bool:
         """Read one frame into the chunk list; False when the caller must stop filling."""
         remaining = max(0.0, deadline - time.monotonic())
         got = self.source.recv_frame(remaining)
@@ -222,9 +354,8 @@ class RXStreamer:
             return False
         header, raw = got
         x = fc32_from_sc16(raw) if header.fmt == Format.SC16 else raw
+        self._sync_rate()
         tick, x = self._to_rx_rate(header, x)
-        if x.shape[0] == 0 and not header.flags & Flag.EOB:
-            return True  # the resampler is still filling
         lost = 0
         silence: tuple[int, int] | None = None
         sequence_jump = self._last_seq is not None and header.seq != self._last_seq + 1
@@ -241,18 +372,29 @@ class RXStreamer:
                 log.warning("RX: time went back %d samples (new stream?); resynchronising", -jump)
                 metadata.out_of_sequence = True
         elif header.flags & Flag.GAP:
-            lost = header.lost_samps
+            lost = round(header.lost_samps * self._rate / header.rate_hz)  # counted at the source's rate
         if sequence_jump and not lost:
             metadata.out_of_sequence = True  # frames reordered or repeated, no samples missing
         self._expected = tick + x.shape[0]
+        if lost:
+            # reported before the next sample queued (this frame's, or a later one's while the
+            # resampler fills)
+            before, oos = self._pending_loss or (0, False)
+            self._pending_loss = (before + lost, oos or sequence_jump)
         if self._start_tick is not None:
             silence = None
+            self._pending_loss = None  # before the commanded start: not part of this stream
+        if silence is not None and not lost:
+            self._append_silence(*silence)
+        if x.shape[0] == 0 and not header.flags & Flag.EOB:
+            return True  # the resampler is still filling
+        if self._start_tick is not None:
             if tick > self._start_tick:
                 # the commanded time passed before its first sample arrived: UHD's late command
                 metadata.error_code = RXMetadataErrorCode.late
                 metadata.has_time_spec = True
-                metadata.time_spec = TimeSpec.from_ticks(tick, self.frontend.rate_hz)
-                self._start_tick = None
+                metadata.time_spec = TimeSpec.from_ticks(tick, self._rate)
+                self._start_tick = self._start_time = None
                 self._streaming = False
                 self._remaining = None
                 return False
@@ -260,21 +402,10 @@ class RXStreamer:
             x, tick = x[skip:], tick + skip
             if x.shape[0] == 0:
                 return True
-            self._start_tick = None
-        if silence is not None and not lost:
-            self._append_silence(*silence)
+            self._start_tick = self._start_time = None
         y = self.frontend.process(x, tick, header.center_freq_hz)
-        chunk = _Chunk(tick, self.frontend.to_cpu(y, self.cpu_format), bool(header.flags & Flag.SOB),
-                       bool(header.flags & Flag.EOB))
-        self._chunks.append(chunk)
-        if lost:
-            self.overflows += 1
-            self.lost_samples += lost
-            if filled:
-                self._overflow = (lost, tick, sequence_jump)
-            else:
-                self._report_overflow(metadata, lost, tick, sequence_jump)
-            return False
+        self._queue(_Chunk(tick, self.frontend.to_cpu(y, self.cpu_format), self._rate,
+                           bool(header.flags & Flag.SOB), bool(header.flags & Flag.EOB)))
         return True
 
     def close(self) -> None:
