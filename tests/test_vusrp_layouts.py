@@ -195,13 +195,18 @@ def test_realtime_drops_of_either_layout_are_counted_exactly(free_port, inline_b
         assert tx.send(x) == x.shape[0]  # far faster than anyone reads: most frames are dropped
         tx.send(np.ones(1024, np.complex64), eob=True)  # a frame that carries the last loss, if any
         received = lost = 0
-        while True:
-            frame = rx.recv_frame(0.5)
-            if frame is None:
-                break
-            received += frame[1].shape[0]
-            lost += frame[0].lost_samps
-            assert bool(frame[0].flags & Flag.INLINE) == bool(inline_bytes)
+        for _ in range(2):
+            while True:
+                frame = rx.recv_frame(0.5)
+                if frame is None:
+                    break
+                received += frame[1].shape[0]
+                lost += frame[0].lost_samps
+                assert bool(frame[0].flags & Flag.INLINE) == bool(inline_bytes)
+            # if the last frame was dropped too, its loss is owed in an empty GAP+EOB frame that
+            # the sender's next call sends (here: waiting for the acknowledgement)
+            tx.wait_acknowledged(0.2)
+        assert tx._eob_owed is None
     ctx.term()
     assert tx.stats.lost_samples > 0
     assert received + tx.stats.lost_samples == x.shape[0] + 1024

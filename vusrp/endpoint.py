@@ -15,6 +15,10 @@ Clocks (the sender's ``clock`` decides):
     the receiver's queue is full (the high-water mark) the frame is dropped, the drop is
     counted, and the next frame that gets through carries ``GAP`` and the exact
     ``lost_samps``, so the receiver reports an overflow with the exact count, like UHD.
+    When the dropped frame ended a burst (or the stream ends at ``close`` with a loss not yet
+    reported), an empty frame flagged ``GAP`` and ``EOB`` carries the loss instead; it is
+    retried before the next frame, in ``wait_acknowledged`` and in ``close`` (up to the
+    linger time), so the receiver always learns the count and sees the end of the burst.
 
 The receiver always grants credit, so it works with either kind of sender. On a frame with
 ``EOB`` it returns its credit at once in a ``CREDIT`` frame flagged ``EOB`` (the end-of-burst
@@ -264,7 +268,8 @@ class StreamSender(_Socket):
     options : EndpointOptions
         Default: bind, lockstep.
     rate_hz, center_freq_hz : float
-        Written into every header (change with ``rate_hz``/``center_freq_hz`` attributes).
+        Written into every header (change with ``rate_hz``/``center_freq_hz`` attributes; a new
+        ``rate_hz`` mid-stream keeps the stream time continuous, see ``set_rate``).
     fmt : str
         ``fc32`` or ``sc16``.
     stream_id : int
@@ -293,14 +298,17 @@ class StreamSender(_Socket):
         self.inline_bytes = int(inline_bytes)
         # frames of up to this many samples go inline (-1: none, not even an empty one)
         self._inline_samps = self.inline_bytes // sample_bytes(self.fmt) if self.inline_bytes else -1
-        self.rate_hz = float(rate_hz)
+        self._rate_hz = float(rate_hz)
         self.center_freq_hz = float(center_freq_hz)
         self.stream_id = int(stream_id)
         self.spp = int(spp)
         self.credit = 0
         self.next_ticks = 0
         self._seq = 0
-        self._pending_lost = 0
+        self._pending_lost = 0  # realtime: samples dropped and not yet reported downstream
+        # realtime: (time_ticks, lost_samps) of the empty GAP+EOB frame that ends a burst whose
+        # last frame was dropped, until it gets through (its loss is part of _pending_lost)
+        self._eob_owed: tuple[int, int] | None = None
         self._pace_origin: tuple[float, int] | None = None
         self._realtime = self.options.clock == "realtime"
         self.bursts_sent = 0  # frames sent with EOB
@@ -312,6 +320,45 @@ class StreamSender(_Socket):
     @property
     def realtime(self) -> bool:
         return self.options.clock == "realtime"
+
+    @property
+    def rate_hz(self) -> float:
+        """The sample rate written into every header; setting it calls ``set_rate``."""
+        return self._rate_hz
+
+    @rate_hz.setter
+    def rate_hz(self, rate_hz: float) -> None:
+        self.set_rate(rate_hz)
+
+    def set_rate(self, rate_hz: float) -> None:
+        """Change the sample rate without moving the stream in time.
+
+        ``next_ticks`` counts samples at the old rate; it is rescaled to the new one (rounded to
+        the nearest sample), so the next frame is stamped with the time the last one ended,
+        not a time that the old count reads at the new rate. Realtime pacing is re-anchored at
+        that point: the next frame is due when it was due before the change.
+
+        Raises
+        ------
+        ConfigError
+            For a rate that is not finite and > 0.
+        """
+        rate_hz = float(rate_hz)
+        if not 0.0 < rate_hz < float("inf"):
+            raise ConfigError(f"rate_hz={rate_hz} must be finite and > 0")
+        old = self._rate_hz
+        if rate_hz == old:
+            return
+        ticks = self.next_ticks
+        new_ticks = round(ticks * rate_hz / old)
+        if self._pace_origin is not None:
+            wall0, ticks0 = self._pace_origin
+            self._pace_origin = (wall0 + (ticks - ticks0) / old, new_ticks)
+        if self._eob_owed is not None:
+            owed_ticks, lost = self._eob_owed
+            self._eob_owed = (round(owed_ticks * rate_hz / old), lost)
+        self.next_ticks = new_ticks
+        self._rate_hz = rate_hz
 
     def _take_credit(self, timeout_ms: int, need: int = 0) -> None:
         """Read credit frames; wait up to *timeout_ms* for the first one (0: just drain, -1: forever).
@@ -364,7 +411,7 @@ class StreamSender(_Socket):
             self._pace_origin = (now, ticks)
             return
         wall0, ticks0 = self._pace_origin
-        due = wall0 + (ticks - ticks0) / self.rate_hz
+        due = wall0 + (ticks - ticks0) / self._rate_hz
         if due > now:
             time.sleep(due - now)
         elif now - due > 0.1:
@@ -405,7 +452,7 @@ class StreamSender(_Socket):
             return self._send_realtime(samples, total, sob, eob)
         send = self._send
         stats = self.stats
-        fmt, sid, rate, freq = int(self.fmt), self.stream_id, self.rate_hz, self.center_freq_hz
+        fmt, sid, rate, freq = int(self.fmt), self.stream_id, self._rate_hz, self.center_freq_hz
         deadline = None
         sent = 0
         while True:
@@ -453,20 +500,25 @@ class StreamSender(_Socket):
         """Paced by the wall clock, never blocking: a frame that finds the queue full is dropped and counted."""
         send = self._send
         stats = self.stats
-        fmt, sid, rate, freq = int(self.fmt), self.stream_id, self.rate_hz, self.center_freq_hz
+        fmt, sid, rate, freq = int(self.fmt), self.stream_id, self._rate_hz, self.center_freq_hz
         inline_samps, spp = self._inline_samps, self.spp
         poll = self._poller.poll
+        owed = self._eob_owed
         sent = 0
         while True:
             count = min(spp, total - sent)
             last = sent + count >= total
-            lost = self._pending_lost
-            flags = (_SOB if sob and not sent else 0) | (_EOB if last and eob else 0) | (_GAP if lost else 0)
             chunk = samples if count == total else samples[sent:sent + count]
             self._pace(self.next_ticks)
             if poll(0):  # a poll costs less than the zmq.Again of a read that finds nothing
                 self._take_credit(0)  # unused, but never left unread (see the module docstring)
+            if owed is not None:
+                owed = self._send_owed_eob()  # the end of the last burst goes first
+            lost = self._pending_lost
+            flags = (_SOB if sob and not sent else 0) | (_EOB if last and eob else 0) | (_GAP if lost else 0)
             try:
+                if owed is not None:
+                    raise _Again  # still no room for it: this frame is dropped too, so the order holds
                 if count <= inline_samps:
                     send(_PACK(MAGIC, VERSION_INLINE, _DATA, fmt, flags | _INLINE, sid, count, self._seq,
                                self.next_ticks, lost, rate, freq) + chunk.data, _NOBLOCK)
@@ -483,14 +535,58 @@ class StreamSender(_Socket):
             except _Again:
                 self._pending_lost += count
                 stats.lost_samples += count
+                if flags & _EOB:
+                    # the receiver must still learn the loss and see the end of the burst
+                    owed = self._eob_owed = (self.next_ticks + count, self._pending_lost)
             self.next_ticks += count
             sent += count
             if last:
                 return sent
 
+    def _send_owed_eob(self) -> tuple[int, int] | None:
+        """Try (without blocking) the empty ``GAP``+``EOB`` frame that ends a burst whose last frame was dropped.
+
+        It carries every sample lost up to the end of that burst (two such bursts in a row share
+        one). Returns what is still owed: None once it is sent.
+        """
+        ticks, lost = self._eob_owed
+        flags = _EOB | (_GAP if lost else 0)
+        head = (_DATA, int(self.fmt), flags, self.stream_id, 0, self._seq, ticks, lost, self._rate_hz,
+                self.center_freq_hz)
+        try:
+            if self._inline_samps >= 0:
+                self._send(_PACK(MAGIC, VERSION_INLINE, head[0], head[1], flags | _INLINE, *head[3:]), _NOBLOCK)
+            else:  # a receiver from before wire version 2: two parts, the second empty
+                self._send(_PACK(MAGIC, VERSION, *head), _NOBLOCK | _SNDMORE)
+                self._send(b"")
+        except _Again:
+            return self._eob_owed
+        self._eob_owed = None
+        self._pending_lost -= lost
+        self._seq += 1
+        self.bursts_sent += 1
+        self.stats.frames += 1
+        return None
+
+    def _deliver_owed_eob(self, deadline: float) -> bool:
+        """Retry the owed end of burst until it is sent (True) or *deadline* (monotonic) passes."""
+        while self._send_owed_eob() is not None:
+            remaining = int(max(0.0, deadline - time.monotonic()) * 1000)
+            if remaining == 0:
+                return False
+            self._take_credit(0)  # keep the receiver's grants flowing while waiting
+            self.socket.poll(min(remaining, _RETRY_GRANT_MS), zmq.POLLOUT)
+        return True
+
     def wait_acknowledged(self, timeout_s: float) -> bool:
-        """Wait up to *timeout_s* until the receiver has acknowledged every burst sent (EOB)."""
+        """Wait up to *timeout_s* until the receiver has acknowledged every burst sent (EOB).
+
+        In realtime, an end of burst still owed (its frame was dropped) is sent first: it is
+        tried at least once, even with a *timeout_s* of 0.
+        """
         deadline = time.monotonic() + timeout_s
+        if self._eob_owed is not None and not self._deliver_owed_eob(deadline):
+            return False
         while self.bursts_acked < self.bursts_sent:
             remaining = int(max(0.0, deadline - time.monotonic()) * 1000)
             if remaining == 0:
@@ -499,12 +595,24 @@ class StreamSender(_Socket):
         return True
 
     def close(self, linger_ms: int | None = None) -> None:
-        """Wait (up to the linger time) for the last burst's acknowledgement, then close."""
+        """Wait (up to the linger time) for the last burst's acknowledgement, then close.
+
+        In realtime, a loss not yet reported downstream is sent first, in an empty ``GAP`` +
+        ``EOB`` frame (the stream ends here), retried up to the linger time (tried once with 0).
+        """
         sock = getattr(self, "socket", None)
         linger = self.options.linger_ms if linger_ms is None else linger_ms
-        unacknowledged = sock is not None and not sock.closed and self.bursts_sent > self.bursts_acked
+        is_open = sock is not None and not sock.closed
+        if is_open and self._pending_lost and self._eob_owed is None:
+            self._eob_owed = (self.next_ticks, self._pending_lost)
+        if is_open and linger == 0 and self._eob_owed is not None:
+            self._send_owed_eob()
+        unacknowledged = is_open and (self.bursts_sent > self.bursts_acked or self._eob_owed is not None)
         if unacknowledged and linger != 0 and not self.wait_acknowledged(linger / 1000 if linger > 0 else 3600.0):
             log.warning("StreamSender %s: closing without the receiver's acknowledgement of the last burst", self.addr)
+        if is_open and self._eob_owed is not None:
+            log.warning("StreamSender %s: closing with %d dropped samples never reported to the receiver",
+                        self.addr, self._pending_lost)
         super().close(linger_ms)
 
 
@@ -578,13 +686,19 @@ class StreamReceiver(_Socket):
         super().close(0 if linger_ms is None else linger_ms)
 
     def discard(self) -> int:
-        """Drop every frame queued now (returning their credit); return how many."""
+        """Drop every frame queued now (returning their credit); return how many.
+
+        A dropped frame that ends a burst is acknowledged as ``recv_frame`` would (the sender's
+        ``close`` waits for that acknowledgement).
+        """
         dropped = 0
         while True:
             try:
                 first, second = self._recv_parts(_NOBLOCK)
                 header, _ = decode_parts(first, second, self.max_samps)
             except _Again:
+                if self._acks_owed:
+                    self._flush_grants()  # now, not at the next recv_frame (there may be none)
                 return dropped
             except FrameError as exc:
                 self._bad(str(exc))
@@ -592,6 +706,8 @@ class StreamReceiver(_Socket):
             if header.kind == _DATA:
                 self._to_grant += header.num_samps
                 dropped += 1
+                if header.flags & _EOB:
+                    self._acks_owed += 1
 
     def _wait_ms(self, deadline: float | None) -> int:
         """The receive timeout for the next wait: one of ``_WAIT_STEPS_MS`` up to *deadline*, or -1 (forever)."""

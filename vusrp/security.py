@@ -1,9 +1,11 @@
 """Socket security: loopback-only binds by default, bounded messages, optional CURVE.
 
 * A bind address must be loopback (``127.0.0.0/8``, ``::1``, ``localhost``), an ``ipc://``
-  path or ``inproc://``. A wildcard (``*``, ``0.0.0.0``, ``::``) is refused unless the
-  caller passes ``allow_wildcard=True`` (device arg ``allow_wildcard=1``); any other
-  explicit interface address is taken as the user's deliberate choice.
+  path or ``inproc://``. A wildcard (``*``, or any spelling of an unspecified address that
+  libzmq binds as one: ``0.0.0.0``, ``0``, ``0.0.0.00``, ``0x0``, ``::``, ``[::0]``,
+  ``[::ffff:0.0.0.0]``, with or without a ``%zone``) is refused unless the caller passes
+  ``allow_wildcard=True`` (device arg ``allow_wildcard=1``); any other explicit interface
+  address, interface name or host name is taken as the user's deliberate choice.
 * Every receiving socket sets ``ZMQ_MAXMSGSIZE``: a peer that sends a larger message is
   disconnected by libzmq before the bytes reach Python.
 * CURVE (``curve=DIR``): the binding end is the CURVE server and authenticates clients
@@ -20,6 +22,7 @@ import ipaddress
 import logging
 import os
 import shutil
+import socket
 import stat
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +36,7 @@ from .errors import SecurityError
 __all__ = ["check_bind_address", "CurveKeys", "create_keys", "is_loopback_address", "remove_ipc_file"]
 
 log = logging.getLogger(__name__)
-_WILDCARDS = ("*", "0.0.0.0", "::", "[::]")
+_IPAddress = ipaddress.IPv4Address | ipaddress.IPv6Address
 
 
 def _tcp_host(addr: str) -> str:
@@ -42,18 +45,47 @@ def _tcp_host(addr: str) -> str:
     return host.split(";")[-1]  # "src;dst" form: the local side is after the semicolon for connect
 
 
+def _host_ip(host: str) -> _IPAddress | None:
+    """The IP address a numeric *host* stands for, as libzmq reads it; None for a name.
+
+    libzmq resolves a bind address with ``getaddrinfo(AI_NUMERICHOST)`` after dropping any
+    ``%zone`` suffix, and glibc reads IPv4 as ``inet_aton`` does, so ``0``, ``0.0``, ``0x0`` and
+    ``0.0.0.00`` all mean ``0.0.0.0``; :mod:`ipaddress` alone refuses those short forms. An
+    IPv4-mapped IPv6 address (``::ffff:a.b.c.d``) binds the IPv4 one, so it is returned as that.
+    """
+    host = host.strip("[]").split("%", 1)[0]
+    try:
+        ip = ipaddress.ip_address(host)
+    except ValueError:
+        if ":" in host:
+            return None
+        try:
+            ip = ipaddress.IPv4Address(socket.inet_aton(host))
+        except OSError:  # not numeric: an interface or host name
+            return None
+    if ip.version == 6 and ip.ipv4_mapped is not None:
+        return ip.ipv4_mapped
+    return ip
+
+
 def is_loopback_address(addr: str) -> bool:
     """True when a ZeroMQ endpoint *addr* cannot be reached from another host."""
     scheme = addr.split("://", 1)[0]
     if scheme in ("ipc", "inproc"):
         return True
-    host = _tcp_host(addr).strip("[]")
-    if host == "localhost":
+    host = _tcp_host(addr)
+    if host.strip("[]") == "localhost":
         return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+    ip = _host_ip(host)
+    return ip is not None and ip.is_loopback
+
+
+def _is_wildcard(host: str) -> bool:
+    """True when binding *host* binds every interface (``*`` or any unspecified address)."""
+    if host == "*":
+        return True
+    ip = _host_ip(host)
+    return ip is not None and ip.is_unspecified
 
 
 def remove_ipc_file(addr: str) -> bool:
@@ -85,7 +117,9 @@ def check_bind_address(addr: str, allow_wildcard: bool = False) -> None:
     Raises
     ------
     SecurityError
-        For ``tcp://*:P``, ``tcp://0.0.0.0:P`` or ``tcp://[::]:P`` without *allow_wildcard*.
+        For ``tcp://*:P``, ``tcp://0.0.0.0:P``, ``tcp://[::]:P`` or any other spelling of an
+        unspecified address (``tcp://0:P``, ``tcp://0.0.0.00:P``, ``tcp://[::ffff:0.0.0.0]:P``)
+        without *allow_wildcard*.
     """
     if "://" not in addr:
         raise SecurityError(f"address {addr!r} has no transport (tcp://, ipc://, inproc://)")
@@ -95,7 +129,7 @@ def check_bind_address(addr: str, allow_wildcard: bool = False) -> None:
     if scheme != "tcp":
         return
     host = _tcp_host(addr)
-    if host in _WILDCARDS and not allow_wildcard:
+    if not allow_wildcard and _is_wildcard(host):
         raise SecurityError(
             f"refusing to bind {addr!r} on every interface; bind 127.0.0.1 or pass allow_wildcard=1"
         )

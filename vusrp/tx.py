@@ -2,7 +2,8 @@
 
 A *frame sink* has ``send(samples, *, time_ticks, sob, eob, timeout_s, owned) -> int``
 (``endpoint.StreamSender`` is one), ``rate_hz``/``center_freq_hz`` attributes, ``stats``
-and ``close()``.
+and ``close()``; optionally ``next_ticks`` (the time after the last sample sent, in samples)
+and ``set_rate(rate_hz)``, which changes the rate keeping that time continuous.
 """
 
 from __future__ import annotations
@@ -72,7 +73,9 @@ class TXStreamer:
                 raise InputError(f"send: an sc16 stream takes int16 (n, 2) buffers, got {buffer.dtype} {buffer.shape}")
             samples = buffer.reshape(-1, 2)
         wire = self.frontend.process(samples, self.cpu_format)
-        self.sink.rate_hz = self._rate()
+        rate = self._rate()
+        if rate != self.sink.rate_hz:
+            self._set_sink_rate(rate)
         self.sink.center_freq_hz = self._freq()
         ticks = metadata.time_spec.to_ticks(self.sink.rate_hz) if metadata.has_time_spec else None
         sent = self.sink.send(wire, time_ticks=ticks, sob=metadata.start_of_burst, eob=metadata.end_of_burst,
@@ -89,6 +92,23 @@ class TXStreamer:
         if self._on_time is not None:
             self._on_time(self.sink.next_ticks / self.sink.rate_hz)
         return sent
+
+    def _set_sink_rate(self, rate_hz: float) -> None:
+        """Give the sink a new rate (``set_tx_rate``) without moving the stream back or forth in time.
+
+        The sink counts ``next_ticks`` at its old rate: left as it is, the next frame would be
+        stamped with that count read at the new rate (half the time after doubling the rate).
+        A sink with ``set_rate`` (``StreamSender``: it re-anchors its pacing too) does it itself.
+        """
+        sink = self.sink
+        set_rate = getattr(sink, "set_rate", None)
+        if set_rate is not None:
+            set_rate(rate_hz)
+            return
+        ticks = getattr(sink, "next_ticks", None)
+        if ticks is not None:
+            sink.next_ticks = round(ticks * rate_hz / sink.rate_hz)
+        sink.rate_hz = rate_hz
 
     def _now(self) -> TimeSpec:
         return TimeSpec.from_ticks(getattr(self.sink, "next_ticks", 0), self.sink.rate_hz)
