@@ -18,7 +18,8 @@ awaited one after the other (no ``asyncio.gather``).
 
 Every command passes the :class:`~search.safety.SafetyChecker` first; a rejected command is not
 executed and raises :class:`~search.errors.SafetyViolation` from the ``await`` (and counts).
-Use :meth:`Drone.can_goto` to ask first without counting.
+Use :meth:`Drone.can_goto` to ask first without counting. Non-finite arguments (NaN, infinity)
+are rejected the same way.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from typing import Any
 from .errors import SafetyViolation
 from .field import Field
 from .geo import Coordinate, VectorNED
-from .safety import SafetyChecker
+from .safety import ALT_TOLERANCE_M, SafetyChecker
 from .vehicle import Vehicle
 
 __all__ = ["Attitude", "Wait", "Drone", "VehicleView", "HEADING_TOLERANCE_DEG"]
@@ -111,7 +112,7 @@ class Drone:
         self._clock = clock
         self._elapsed = elapsed if elapsed is not None else clock
         self._on_takeoff = on_takeoff
-        self._climbing = False
+        self._climb_end_m: float | None = None   # altitude that ends the take-off climb (None: not climbing)
         self._view = None   # set by the mission loop while it delivers a measurement (see _state)
         self.home_coords: Coordinate = field.home
 
@@ -181,33 +182,49 @@ class Drone:
         self._safety.reject(self._clock(), command, reason)
         raise SafetyViolation(f"{command} rejected by the safety checker: {reason}")
 
+    def _climb_end(self, target_u: float, threshold: float | None = None) -> float:
+        """The altitude at which a climb to *target_u* stops being exempt from the floor.
+
+        The first of: within the monitor's altitude margin of the target (at least the command
+        round-off :data:`~search.safety.ALT_TOLERANCE_M`: the vehicle closes the last centimetres
+        exponentially and never quite arrives), or ``max(threshold, floor)``.
+        """
+        margin = max(self._safety.alt_tolerance_m, ALT_TOLERANCE_M)
+        floor = self._field.min_alt_m if threshold is None else max(threshold, self._field.min_alt_m)
+        return min(target_u - margin, floor)
+
     @property
     def climbing(self) -> bool:
-        """True during the take-off climb (the altitude floor is not yet enforced)."""
-        return self._climbing
+        """True during the take-off climb (the altitude floor is not yet enforced).
+
+        The climb ends when the vehicle reaches the band floor (or the take-off threshold, if
+        higher), or comes within the monitor's margin of its target altitude, not merely when
+        ``takeoff`` returns: ``takeoff(20)`` returns at 19 m, below the 20 m floor. A goto issued
+        below the floor to a legal altitude continues the climb; any other command ends it.
+        """
+        if self._climb_end_m is not None and self._vehicle.u >= self._climb_end_m:
+            self._climb_end_m = None
+        return self._climb_end_m is not None
 
     async def takeoff(self, target_alt: float, min_alt_tolerance: float = 0.95) -> None:
         """Arm, start the search clock and climb vertically from home to *target_alt* metres.
 
-        Returns once the altitude reaches ``min_alt_tolerance * target_alt``.
+        Returns once the altitude reaches ``min_alt_tolerance * target_alt`` (aerpawlib's rule);
+        the floor stays exempt until the climb ends (see :attr:`climbing`).
         """
         v = self._vehicle
-        problem = self._safety.takeoff_problem(float(target_alt), v.airborne)
+        target = float(target_alt)
+        problem = self._safety.takeoff_problem(target, v.airborne)
+        if problem is None and not math.isfinite(float(min_alt_tolerance)):
+            problem = f"min_alt_tolerance {min_alt_tolerance!r} is not finite"
         if problem:
             self._reject("takeoff", problem)
         if self._on_takeoff is not None:
             self._on_takeoff()
-        v.takeoff(float(target_alt))
-        self._climbing = True
-        threshold = float(min_alt_tolerance) * float(target_alt)
-
-        def reached() -> bool:
-            if v.u >= threshold:
-                self._climbing = False
-                return True
-            return False
-
-        await Wait(reached, f"takeoff to {target_alt} m")
+        v.takeoff(target)
+        threshold = float(min_alt_tolerance) * target
+        self._climb_end_m = self._climb_end(target, threshold)
+        await Wait(lambda: v.u >= threshold, f"takeoff to {target_alt} m")
 
     async def goto_coordinates(self, coordinates: Coordinate, tolerance: float = 2.0,
                                target_heading: float | None = None) -> None:
@@ -222,9 +239,17 @@ class Drone:
             self._reject("goto_coordinates", "not airborne (take off first)")
         target = self._field.coordinate_to_enu(coordinates)
         problem = self._safety.goto_problem((v.e, v.n, v.u), target, v.speed_mps)
+        if problem is None and target_heading is not None:
+            problem = self._safety.heading_problem(float(target_heading))
+        if problem is None and not math.isfinite(float(tolerance)):
+            problem = f"tolerance {tolerance!r} m is not finite"   # the wait would never end
         if problem:
             self._reject("goto_coordinates", problem)
-        self._climbing = False
+        if self.climbing and v.u < self._field.min_alt_m and target[2] > v.u:
+            # still below the floor, now heading up to a legal altitude: the climb goes on
+            self._climb_end_m = min(self._climb_end_m, self._climb_end(target[2]))
+        else:
+            self._climb_end_m = None
         v.goto(*target, yaw_deg=target_heading)
         tol = max(float(tolerance), 0.05)
         await Wait(lambda: v.distance_to_target_m() <= tol, f"goto within {tol} m")
@@ -234,6 +259,9 @@ class Drone:
         v = self._vehicle
         if not v.airborne:
             self._reject("set_heading", "not airborne (take off first)")
+        problem = self._safety.heading_problem(float(heading))
+        if problem:
+            self._reject("set_heading", problem)
         target = float(heading) % 360.0
         v.set_heading(target)
         if blocking:
@@ -252,11 +280,11 @@ class Drone:
         vec = velocity_vector
         if not global_relative:
             vec = vec.rotate_by_angle(-v.yaw_deg)
-        enu = (vec.east, vec.north, -vec.down)
-        problem = self._safety.velocity_problem((v.e, v.n, v.u), enu, duration)
+        enu = (float(vec.east), float(vec.north), -float(vec.down))
+        problem = self._safety.velocity_problem((v.e, v.n, v.u), enu, None if duration is None else float(duration))
         if problem:
             self._reject("set_velocity", problem)
-        self._climbing = False
+        self._climb_end_m = None
         v.set_velocity(*enu)
         if duration is not None:
             end = self._elapsed() + float(duration)

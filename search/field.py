@@ -180,7 +180,12 @@ class Field:
 
     def to_coordinate(self, east_m: float, north_m: float, up_m: float = 0.0) -> Coordinate:
         """The :class:`Coordinate` of a local ENU point (closed form, a few microseconds;
-        agrees with ``frame.to_geodetic`` to well under a millimetre)."""
+        agrees with ``frame.to_geodetic`` to well under a millimetre).
+
+        ``coordinate_to_enu(to_coordinate(e, n, u))`` returns *u* only to ~1e-9 m (the two
+        conversions differ in round-off), so limits such as the 20 m floor are compared with a
+        tolerance (:data:`search.safety.ALT_TOLERANCE_M`), never exactly.
+        """
         f = self.frame
         lat, lon, h = enu_to_geodetic(float(east_m), float(north_m), float(up_m), f.lat0_deg, f.lon0_deg, f.h0_m)
         return Coordinate(lat, lon, h)

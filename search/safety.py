@@ -7,7 +7,13 @@ one that would
   ``tolerance_m`` of GPS slack so the home point on the fence line is usable);
 * leave the allowed altitude band (``min_alt_m``..``max_alt_m``, 20-110 m for AFAR), except the
   take-off climb and the landing;
-* exceed the speed limit (``max_speed_mps``, 10 m/s for AFAR).
+* exceed the speed limit (``max_speed_mps``, 10 m/s for AFAR);
+* carry a non-finite number (NaN or infinity in a position, velocity, heading, altitude or
+  duration) or a negative duration: the vehicle would fly to, or become, NaN.
+
+Command altitudes are compared with the band within :data:`ALT_TOLERANCE_M` (1 micrometre): a
+point built with ``Field.to_coordinate(e, n, 20)`` comes back from ``Field.coordinate_to_enu``
+about 1e-9 m low, and the legal floor must stay usable.
 
 While flying it also watches the vehicle: a velocity command whose stopping point would cross the
 fence or the altitude band is cut short (the vehicle brakes and holds) and counts as a violation;
@@ -17,6 +23,7 @@ being outside the area or band counts once per excursion. Every rejection and ev
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import shapely
@@ -25,7 +32,19 @@ from shapely.geometry import LineString
 from .field import Field
 from .vehicle import Vehicle
 
-__all__ = ["Violation", "SafetyChecker"]
+__all__ = ["ALT_TOLERANCE_M", "Violation", "SafetyChecker"]
+
+ALT_TOLERANCE_M = 1e-6
+"""Round-off slack (m) on the altitude band in command checks (geodetic round trips lose ~1e-9 m)."""
+
+
+def _finite(*values: float) -> bool:
+    """Whether every value is a finite number (NaN compares False with everything, so check first)."""
+    return all(math.isfinite(v) for v in values)
+
+
+def _fmt(values) -> str:
+    return "(" + ", ".join(f"{float(v) + 0.0:g}" for v in values) + ")"   # + 0.0: no "-0"
 
 
 @dataclass(frozen=True)
@@ -50,7 +69,8 @@ class SafetyChecker:
     tolerance_m : float, default 1.0
         Horizontal slack on the fence (the AFAR home point sits 0.1 m outside its UAV area).
     alt_tolerance_m : float, default 0.5
-        Vertical slack on the altitude band for the monitor (not for commands).
+        Vertical slack on the altitude band for the monitor (commands get only the round-off
+        slack :data:`ALT_TOLERANCE_M`).
     """
 
     def __init__(self, field: Field, *, tolerance_m: float = 1.0, alt_tolerance_m: float = 0.5) -> None:
@@ -68,12 +88,21 @@ class SafetyChecker:
         return bool(shapely.contains_xy(self._area, east_m, north_m)) or bool(
             self._area.covers(shapely.Point(east_m, north_m)))
 
+    def in_band(self, up_m: float) -> bool:
+        """Whether a commanded altitude lies in the band, within :data:`ALT_TOLERANCE_M`."""
+        f = self.field
+        return f.min_alt_m - ALT_TOLERANCE_M <= up_m <= f.max_alt_m + ALT_TOLERANCE_M
+
     def goto_problem(self, start: tuple[float, float, float], target: tuple[float, float, float],
                      speed_mps: float) -> str | None:
         """Why a goto from *start* to *target* (ENU) at *speed_mps* would be rejected, or None."""
         f = self.field
         te, tn, tu = target
-        if not (f.min_alt_m <= tu <= f.max_alt_m):
+        if not _finite(te, tn, tu):
+            return f"target {_fmt(target)} is not finite"
+        if not _finite(speed_mps):
+            return f"speed {speed_mps!r} m/s is not finite"
+        if not self.in_band(tu):
             return f"target altitude {tu:.1f} m outside {f.min_alt_m:g}-{f.max_alt_m:g} m"
         if speed_mps > f.max_speed_mps + 1e-9:
             return f"speed {speed_mps:.2f} m/s over the {f.max_speed_mps:g} m/s limit"
@@ -88,12 +117,17 @@ class SafetyChecker:
         """Why a velocity command would be rejected up front, or None."""
         f = self.field
         ve, vn, vu = velocity_enu
+        if not _finite(ve, vn, vu):
+            return f"velocity {_fmt(velocity_enu)} m/s (E, N, U) is not finite"
+        if duration_s is not None and not (_finite(duration_s) and duration_s >= 0):
+            # a negative duration would also run the path check backwards
+            return f"duration {duration_s!r} s must be finite and >= 0"
         speed = (ve * ve + vn * vn) ** 0.5
         if speed > f.max_speed_mps + 1e-9:
             return f"speed {speed:.2f} m/s over the {f.max_speed_mps:g} m/s limit"
         if duration_s is not None:
             end = (start[0] + ve * duration_s, start[1] + vn * duration_s, start[2] + vu * duration_s)
-            if not (f.min_alt_m <= end[2] <= f.max_alt_m):
+            if not self.in_band(end[2]):
                 return f"altitude after {duration_s:g} s would be {end[2]:.1f} m, outside {f.min_alt_m:g}-{f.max_alt_m:g} m"
             if not self._area.covers(LineString([start[:2], end[:2]])) and speed > 0:
                 return f"path over {duration_s:g} s leaves the UAV area"
@@ -104,8 +138,16 @@ class SafetyChecker:
         f = self.field
         if airborne:
             return "already airborne"
-        if not (f.min_alt_m <= alt_m <= f.max_alt_m):
+        if not _finite(alt_m):
+            return f"take-off altitude {alt_m!r} m is not finite"
+        if not self.in_band(alt_m):
             return f"take-off altitude {alt_m:.1f} m outside {f.min_alt_m:g}-{f.max_alt_m:g} m"
+        return None
+
+    def heading_problem(self, heading_deg: float) -> str | None:
+        """Why a heading command (degrees, any finite value: it is taken modulo 360) would be rejected, or None."""
+        if not _finite(heading_deg):
+            return f"heading {heading_deg!r} deg is not finite"
         return None
 
     # ---- counting -------------------------------------------------------------------------

@@ -67,24 +67,85 @@ def bin_samples(t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, power_
 
 
 class Binner:
-    """Streaming binner: feed readings one by one, get a :class:`Bin` when one closes."""
+    """Streaming binner: feed readings one by one, get a :class:`Bin` when one closes.
 
-    def __init__(self, bin_s: float = 1.0, lock_quality_db: float = 60.0) -> None:
+    Parameters
+    ----------
+    bin_s : float
+        Bin length (s); bins are keyed by ``floor(t / bin_s)`` as in :func:`bin_samples`.
+    lock_quality_db : float
+        Quality at or above which a reading counts as locked.
+    period_s : float, "auto" or None
+        The reading spacing. ``None`` (default): a bin closes when the first reading of a later
+        bin arrives, i.e. one reading late. With a spacing a bin closes *with its last reading*:
+        once the next reading, ``period_s`` later, would fall in a later bin. So a bin ending at a
+        deadline is available before the deadline, as in the batch replay (which uses every bin
+        whose last reading is at or before it). ``"auto"`` uses the smallest positive spacing seen
+        so far (no early close before the second reading; dropped readings only make the real
+        spacing longer, so they never split a bin).
+
+    Notes
+    -----
+    On readings at least ``period_s`` apart the bins equal :func:`bin_samples`'s for every
+    ``period_s`` setting. A reading that arrives closer than ``period_s`` after a bin closed early,
+    in that same bin, starts a new bin with the same key (nothing is dropped).
+    """
+
+    def __init__(self, bin_s: float = 1.0, lock_quality_db: float = 60.0, *,
+                 period_s: float | str | None = None) -> None:
+        if period_s is not None and period_s != "auto" and not (float(period_s) > 0 and np.isfinite(period_s)):
+            raise ValueError(f"Binner: period_s={period_s!r} must be None, 'auto' or a positive finite number")
         self.bin_s = bin_s
         self.lock_quality_db = lock_quality_db
+        self.period_s = period_s
+        self._spacing: float | None = None if period_s in (None, "auto") else float(period_s)
+        self._last_t: float | None = None
         self._key: int | None = None
         self._rows: list[tuple[float, ...]] = []
 
+    def _key_of(self, t_s: float) -> int:
+        return int(np.floor(t_s / self.bin_s))
+
+    def _observe(self, t_s: float) -> None:
+        """Track the smallest positive spacing (``period_s="auto"``)."""
+        if self.period_s == "auto" and self._last_t is not None:
+            dt = t_s - self._last_t
+            if dt > 0 and (self._spacing is None or dt < self._spacing):
+                self._spacing = dt
+        self._last_t = t_s
+
+    def _push(self, row: tuple[float, ...], early: bool) -> list[Bin]:
+        t_s = row[0]
+        key = self._key_of(t_s)
+        closed = []
+        if self._key is not None and key != self._key:
+            closed.append(self.flush())
+        self._observe(t_s)
+        self._key = key
+        self._rows.append(row)
+        # the next reading (one spacing later) would open a later bin: this one is complete
+        if early and self._spacing is not None and self._key_of(t_s + self._spacing) != key:
+            closed.append(self.flush())
+        return [b for b in closed if b is not None]
+
+    def push(self, t_s: float, east_m: float, north_m: float, up_m: float, roll_deg: float,
+             pitch_deg: float, yaw_deg: float, power_db: float, quality_db: float) -> list[Bin]:
+        """Add one reading; return every bin it closed, oldest first (with ``period_s`` a reading
+        after a gap can close the previous bin and its own)."""
+        row = (t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, power_db, quality_db)
+        return self._push(row, early=True)
+
     def add(self, t_s: float, east_m: float, north_m: float, up_m: float, roll_deg: float,
             pitch_deg: float, yaw_deg: float, power_db: float, quality_db: float) -> Bin | None:
-        """Add one reading; return the bin it closed, if any."""
-        key = int(np.floor(t_s / self.bin_s))
-        closed = None
-        if self._key is not None and key != self._key:
-            closed = self.flush()
-        self._key = key
-        self._rows.append((t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, power_db, quality_db))
-        return closed
+        """Add one reading; return the bin it closed, if any.
+
+        Closes at most one bin: where :meth:`push` would close two, the reading's own bin is
+        left open (it closes with the next reading, nothing is lost).
+        """
+        row = (t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, power_db, quality_db)
+        early = self._key is None or self._key_of(t_s) == self._key
+        closed = self._push(row, early=early)
+        return closed[-1] if closed else None
 
     def flush(self) -> Bin | None:
         """Close the current bin (if it has readings) and return it."""

@@ -6,6 +6,11 @@ them all until ``select_after_bins`` bins have been used, then keeps only the on
 highest marginal likelihood (the environment identifies itself: the twin's clean free-space
 channel and the testbed's fading one read very differently).
 
+A bin is folded in with its *last* reading (the binner knows the reading spacing, see
+:class:`~search.estimators.binning.Binner`), not when the next bin's first reading arrives: the
+estimate reported just before a deadline then holds every reading up to it, the same bins the
+batch replay uses (``search.estimators.replay``).
+
 :meth:`OnlineEstimator.information_along` scores a candidate path by the expected information
 of measurements along it: with hypotheses drawn from the posterior, each path point gets
 ``0.5 log(1 + Var[predicted power] / sigma^2)``, the mutual information of a Gaussian channel,
@@ -39,9 +44,15 @@ class OnlineEstimator:
         TOML path or a model object.
     cell_m : float
         Grid spacing of the posterior.
+    select_after_bins : int
+        Bins after which only the best model by evidence is kept.
+    period_s : float, "auto" or None
+        Reading spacing given to the :class:`Binner`: ``"auto"`` (default) learns it from the
+        readings, ``None`` closes a bin only at the next bin's first reading (one reading late).
     """
 
-    def __init__(self, area, model="auto", cell_m: float = 5.0, select_after_bins: int = 40) -> None:
+    def __init__(self, area, model="auto", cell_m: float = 5.0, select_after_bins: int = 40,
+                 period_s: float | str | None = "auto") -> None:
         if isinstance(model, MeasurementModel):
             models = [model]
             names = ["custom"]
@@ -56,7 +67,7 @@ class OnlineEstimator:
         self.names = names
         self.posteriors = [GridPosterior(m, area, cell_m) for m in models]
         self.select_after_bins = select_after_bins
-        self.binner = Binner(models[0].bin_s, models[0].lock_quality_db)
+        self.binner = Binner(models[0].bin_s, models[0].lock_quality_db, period_s=period_s)
         self.bins: list[Bin] = []
         self.chosen: str | None = names[0] if len(names) == 1 else None
         self._evidence: np.ndarray | None = None   # cached until the next bin
@@ -84,11 +95,15 @@ class OnlineEstimator:
         return np.asarray(out)
 
     def add(self, t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, power_db, quality_db) -> Bin | None:
-        """Add one measurement; return the bin it closed (already folded in), if any."""
-        b = self.binner.add(t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, power_db, quality_db)
-        if b is not None:
+        """Add one measurement; return the bin it closed (already folded in), if any.
+
+        After a gap in the readings one measurement can close two bins; both are folded in and
+        the later one is returned.
+        """
+        closed = self.binner.push(t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, power_db, quality_db)
+        for b in closed:
             self.add_bin(b)
-        return b
+        return closed[-1] if closed else None
 
     def add_bin(self, b: Bin) -> None:
         self.bins.append(b)
