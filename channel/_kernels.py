@@ -120,7 +120,7 @@ def phasor_table(grid_step, dphase, rot_re, rot_im):
 
 @njit(**JIT)
 def apply_channel_rot(x, out, state, gain_re, gain_im, grid_step, dmu, dphase, rot_re, rot_im, sigma, seed,
-                      counter0, clip):
+                      counter0, clip, end_at_n=False):
     """:func:`apply_channel_kernel` with the phasor table ``rot`` (:func:`phasor_table`) given."""
     n = x.size
     mu0 = state[0]
@@ -141,8 +141,10 @@ def apply_channel_rot(x, out, state, gain_re, gain_im, grid_step, dmu, dphase, r
             xi[j + 1] = x[start + j].imag
         g0r = gain_re[k]
         g0i = gain_im[k]
-        dgr = (gain_re[k + 1] - g0r) / grid_step
-        dgi = (gain_im[k + 1] - g0i) / grid_step
+        # the segment's length: a partial last one ends at sample n on Link's grid (end_at_n)
+        seg = m if end_at_n else grid_step
+        dgr = (gain_re[k + 1] - g0r) / seg
+        dgi = (gain_im[k + 1] - g0i) / seg
         p = phase + start * dphase
         p0r = math.cos(p)
         p0i = math.sin(p)
@@ -167,7 +169,8 @@ def apply_channel_rot(x, out, state, gain_re, gain_im, grid_step, dmu, dphase, r
 
 
 @njit(**JIT)
-def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase, sigma, seed, counter0, clip):
+def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase, sigma, seed, counter0, clip,
+                         end_at_n=False):
     """Apply one block of a channel realisation.
 
     Parameters
@@ -179,7 +182,9 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
         previous block's last input sample; updated in place.
     gain_re, gain_im : float64[:]
         Complex channel gain at samples ``0, grid_step, 2 grid_step, ...`` (at least
-        ``ceil(n / grid_step) + 1`` points); linear interpolation between them.
+        ``ceil(n / grid_step) + 1`` points); linear interpolation between them. With
+        ``end_at_n`` the last point lies at sample ``n`` instead (``Link``'s grid: points at
+        ``min(i grid_step, n)``), so a partial last segment reaches it at the block's end.
     grid_step : int
     dmu : float
         Fractional-delay change per sample (the sample-clock offset), ``|dmu| < 1``.
@@ -192,6 +197,9 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
         Noise stream and the index of this block's first sample in it.
     clip : float
         Clipping level per rail (0: off).
+    end_at_n : bool
+        Where the last gain point lies: at sample ``n`` (True) or at ``ceil(n / grid_step)
+        grid_step`` (False, the default); the slope of a partial last segment follows.
 
     Notes
     -----
@@ -206,7 +214,7 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
     rot_im = np.empty(grid_step)
     phasor_table(seg, dphase, rot_re, rot_im)
     apply_channel_rot(x, out, state, gain_re, gain_im, grid_step, dmu, dphase, rot_re, rot_im, sigma, seed,
-                      counter0, clip)
+                      counter0, clip, end_at_n)
 
 
 @njit(**JIT)

@@ -30,14 +30,15 @@ BLOCK_SCALARS = ("period_s", "fs_hz", "los_amp", "diffuse_amp", "depth_db", "noi
                  "drop_rate_hz", "drop_per_mps", "drop_per_dps", "drop_max_rate_hz")
 BLOCK_FLAGS = ("grid_step", "fading_step", "drop_step", "coarse_step", "fading", "dropout", "track", "noise")
 BLOCK_TABLES = ("rot_re", "rot_im", "cos_angles", "phases", "jitter_db", "ov_elev", "ov_unlock")
-STATE = ("mu", "phase", "prev_re", "prev_im", "los_cycles", "fading_cycles", "turn_t", "turn_yaw", "counter")
+STATE = ("mu", "phase", "prev_re", "prev_im", "los_cycles", "fading_cycles", "turn_t", "turn_yaw", "turn_dps",
+         "counter")
 STATUS = ("ok", "dropout candidates not drawn", "tracking draws missing")
 
 (_PERIOD, _FS, _LOS_AMP, _DIFF_AMP, _DEPTH, _NOISE_DB, _DMU, _DPHASE, _CLIP, _REF, _TR_LEVEL, _TR_WIDTH, _TR_HOLD,
  _TR_DEPTH, _DR_RATE, _DR_MPS, _DR_DPS, _DR_MAX) = range(18)
 _GRID, _FADING_STEP, _DROP_STEP, _COARSE, _HAS_FADING, _HAS_DROPOUT, _HAS_TRACK, _HAS_NOISE = range(8)
 _T_ROT_RE, _T_ROT_IM, _T_COS, _T_PH, _T_JITTER, _T_OV_ELEV, _T_OV_UNLOCK = range(7)
-_S_LOS, _S_FADING, _S_TURN_T, _S_TURN_YAW, _S_COUNTER = 4, 5, 6, 7, 8
+_S_LOS, _S_FADING, _S_TURN_T, _S_TURN_YAW, _S_TURN_DPS, _S_COUNTER = 4, 5, 6, 7, 8, 9
 _NF = len(BLOCK_FLAGS)
 
 
@@ -48,7 +49,7 @@ def _block_gains(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_s
     end and every ``coarse_step`` samples)."""
     grid_step, fading_step, drop_step = bi[_GRID], bi[_FADING_STEP], bi[_DROP_STEP]
     k = -(-n // grid_step) + 1
-    turn_t, turn_yaw = st[_S_TURN_T], st[_S_TURN_YAW]
+    turn_t, turn_yaw, turn_dps = st[_S_TURN_T], st[_S_TURN_YAW], st[_S_TURN_DPS]
     if nodes.shape[0] == 0:
         coarse = bi[_COARSE]
         nn = -(-n // coarse) + 1
@@ -56,8 +57,8 @@ def _block_gains(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_s
         for i in range(nn):
             tt[i] = t0 + (float(min(i * coarse, n)) / n) * (t1 - t0)
         rows = np.empty((nn, 7))
-        large_scale_kernel(tt, t0, t1, poses[0], poses[1], ls_rf, ls_ri, turn_t, turn_yaw, rows)
-        turn_t, turn_yaw = tt[nn - 1], rows[nn - 1, 6]
+        large_scale_kernel(tt, t0, t1, poses[0], poses[1], ls_rf, ls_ri, turn_t, turn_yaw, turn_dps, rows)
+        turn_t, turn_yaw, turn_dps = tt[nn - 1], rows[nn - 1, 6], rows[nn - 1, 4]
         node_t = tt
         cols = rows[:, :6]
     else:
@@ -106,7 +107,7 @@ def _block_gains(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_s
     st[_S_LOS] = los[k - 1] % 1.0
     if m > 0:
         st[_S_FADING] = f_cycles[m - 1]
-    st[_S_TURN_T], st[_S_TURN_YAW] = turn_t, turn_yaw
+    st[_S_TURN_T], st[_S_TURN_YAW], st[_S_TURN_DPS] = turn_t, turn_yaw, turn_dps
     return 0, re, im, f_los, dropped
 
 
@@ -126,7 +127,7 @@ def iq_gains_block(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop
         no rows.
     bf, bi
         The rest of the realisation, packed (``BLOCK_SCALARS``, ``BLOCK_FLAGS``, ``BLOCK_TABLES``).
-    st : float64[9]
+    st : float64[10]
         The link's streaming state (``STATE``), updated in place.
     cand, drop_st
         The dropout process's drawn candidates and state (``_kernels_state.dropout_kernel``).
@@ -154,6 +155,6 @@ def iq_apply_block(x, out, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand,
         noise_sigma_kernel(counter, grid_step, bf[_FS], bf[_PERIOD], table(bf, bi, _NF, _T_JITTER), bf[_NOISE_DB],
                            sigma)
     apply_channel_rot(x, out, st[0:4], re, im, grid_step, bf[_DMU], bf[_DPHASE], table(bf, bi, _NF, _T_ROT_RE),
-                      table(bf, bi, _NF, _T_ROT_IM), sigma, seed, np.uint64(counter), bf[_CLIP])
+                      table(bf, bi, _NF, _T_ROT_IM), sigma, seed, np.uint64(counter), bf[_CLIP], True)
     st[_S_COUNTER] = counter + n
     return 0

@@ -114,7 +114,7 @@ def _body_theta(r, dx, dy, dz, down):
 
 
 @njit(**JIT)
-def large_scale_kernel(tt, t0, t1, start, end, rf, ri, prev_t, prev_yaw, out):
+def large_scale_kernel(tt, t0, t1, start, end, rf, ri, prev_t, prev_yaw, prev_dps, out):
     """Large-scale gain and motion at pose times ``tt``, the poses interpolated from a block's ends.
 
     Parameters
@@ -136,8 +136,11 @@ def large_scale_kernel(tt, t0, t1, start, end, rf, ri, prev_t, prev_yaw, out):
         tables against elevation and against body azimuth (closed over 360 degrees; empty:
         none), blended from low to high elevation; the shadowing field (``sigma = 0``: none;
         ``wave_vectors`` flattened n x 3); the floor added to the maximum Doppler.
-    prev_t, prev_yaw : float
-        The time and yaw of the previous evaluation (NaN: none), for the first turn rate.
+    prev_t, prev_yaw, prev_dps : float
+        The time, yaw and turn rate of the previous evaluation (``prev_t`` NaN: none), for the
+        first turn rate. A node at the time of the one before it (a block's first node is the
+        previous block's last) keeps that node's rate: a zero time step says nothing of the yaw
+        rate, and a 0 there would hide the turn from the block's first dropout check.
     out : float64[:, 7]
         Rows ``NODE_COLUMNS`` plus the interpolated yaw (unwrapped from the start pose):
         ``amp_db, doppler_hz, max_doppler_hz, speed_mps, turn_dps, elevation_deg, yaw_deg``.
@@ -263,7 +266,8 @@ def large_scale_kernel(tt, t0, t1, start, end, rf, ri, prev_t, prev_yaw, out):
         out[n, 6] = pose[5]
         if n == 0:
             pt, py = (t, pose[5]) if math.isnan(prev_t) else (prev_t, prev_yaw)
+            pr = prev_dps
         else:
-            pt, py = tt[n - 1], out[n - 1, 6]
+            pt, py, pr = tt[n - 1], out[n - 1, 6], out[n - 1, 4]
         dtt = t - pt
-        out[n, 4] = (((pose[5] - py) + 180.0) % 360.0 - 180.0) / dtt if dtt > 0 else 0.0
+        out[n, 4] = (((pose[5] - py) + 180.0) % 360.0 - 180.0) / dtt if dtt > 0 else pr

@@ -128,6 +128,13 @@ def interpolate_pose(a: Pose, b: Pose, t_s: float) -> Pose:
                 ve_mps=lin(a.ve_mps, b.ve_mps), vn_mps=lin(a.vn_mps, b.vn_mps), vu_mps=lin(a.vu_mps, b.vu_mps))
 
 
+def _check_finite(name: str, arr: np.ndarray) -> None:
+    """Raise :class:`InputError` naming ``name`` and the first index where ``arr`` is not finite."""
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        raise InputError(f"PoseTrack: {name}[{bad[0]}] = {float(arr.flat[bad[0]])!r} is not finite")
+
+
 class PoseTrack:
     """Timestamped poses as arrays, interpolated at any time (vectorised).
 
@@ -137,6 +144,13 @@ class PoseTrack:
         Strictly increasing times and positions.
     roll_deg, pitch_deg, yaw_deg, ve_mps, vn_mps, vu_mps : array_like, optional
         Attitude and velocity; velocity defaults to the finite difference of positions.
+        Every column given has the shape of ``t_s`` and finite values.
+
+    Raises
+    ------
+    InputError
+        A column of the wrong shape or with a non-finite value (named, with its index), or
+        times that do not increase.
     """
 
     FIELDS = ("east_m", "north_m", "up_m", "roll_deg", "pitch_deg", "yaw_deg", "ve_mps", "vn_mps", "vu_mps")
@@ -146,6 +160,7 @@ class PoseTrack:
         t = np.asarray(t_s, dtype=np.float64)
         if t.ndim != 1 or t.size == 0:
             raise InputError("PoseTrack: t_s must be a non-empty 1-D array")
+        _check_finite("t_s", t)
         if t.size > 1 and not np.all(np.diff(t) > 0):
             bad = int(np.argmax(~(np.diff(t) > 0)))
             raise InputError(f"PoseTrack: t_s must be strictly increasing (index {bad + 1})")
@@ -157,13 +172,18 @@ class PoseTrack:
             arr = zeros if value is None else np.asarray(value, dtype=np.float64)
             if arr.shape != t.shape:
                 raise InputError(f"PoseTrack: {name} has shape {arr.shape}, expected {t.shape}")
+            _check_finite(name, arr)
             setattr(self, name, arr)
         for name, value, pos in (("ve_mps", ve_mps, self.east_m), ("vn_mps", vn_mps, self.north_m),
                                  ("vu_mps", vu_mps, self.up_m)):
             if value is None:
                 arr = np.gradient(pos, t) if t.size > 1 else zeros
             else:
+                # checked like the positions: a wrong length would only fail later, inside numpy
                 arr = np.asarray(value, dtype=np.float64)
+                if arr.shape != t.shape:
+                    raise InputError(f"PoseTrack: {name} has shape {arr.shape}, expected {t.shape}")
+                _check_finite(name, arr)
             setattr(self, name, arr)
         # unwrap yaw so linear interpolation goes the short way round
         self._yaw_unwrapped = np.degrees(np.unwrap(np.radians(self.yaw_deg)))

@@ -90,14 +90,76 @@ class LinkState:
         return {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in self.__dict__.items()}
 
 
-def _as_arrays(poses) -> dict[str, np.ndarray]:
+_COLUMNS = ("t_s",) + PoseTrack.FIELDS
+_REQUIRED = ("t_s", "east_m", "north_m", "up_m")  # a dict's other columns default to a Pose's (0)
+
+
+def _as_arrays(poses, where: str) -> dict[str, np.ndarray]:
+    """Receiver poses (a Pose, a sequence of them, a PoseTrack or a dict of columns) as float64
+    columns ``("t_s",) + PoseTrack.FIELDS`` of one length, every value finite.
+
+    Raises
+    ------
+    InputError
+        Naming the missing, unknown, misshapen or non-finite column (``where``: the caller), or
+        the entry of a sequence that is not a Pose.
+    """
     if isinstance(poses, Pose):
         poses = [poses]
     if isinstance(poses, PoseTrack):
-        return {"t_s": poses.t_s, **{f: getattr(poses, f) for f in PoseTrack.FIELDS}}
-    if isinstance(poses, dict):
-        return {k: np.atleast_1d(np.asarray(v, dtype=np.float64)) for k, v in poses.items()}
-    return {f: np.array([getattr(p, f) for p in poses], dtype=np.float64) for f in ("t_s",) + PoseTrack.FIELDS}
+        a = {"t_s": poses.t_s, **{f: getattr(poses, f) for f in PoseTrack.FIELDS}}
+    elif isinstance(poses, dict):
+        missing = [k for k in _REQUIRED if k not in poses]
+        unknown = sorted(str(k) for k in poses if k not in _COLUMNS)
+        if missing or unknown:
+            raise InputError(f"{where}: pose columns: missing {missing}, unknown {unknown} (known: {list(_COLUMNS)})")
+        a = {}
+        for k in _COLUMNS:
+            try:
+                a[k] = np.atleast_1d(np.asarray(poses[k], dtype=np.float64)) if k in poses else None
+            except (TypeError, ValueError) as exc:
+                raise InputError(f"{where}: pose column {k}: not numbers ({exc})") from None
+        shape = a["t_s"].shape
+        for k in _COLUMNS:
+            if a[k] is None:
+                a[k] = np.zeros(shape)
+            elif a[k].ndim != 1 or a[k].shape != shape:
+                raise InputError(f"{where}: pose column {k} has shape {a[k].shape}, expected {shape} (as t_s)")
+    else:
+        try:
+            poses = list(poses)
+        except TypeError:
+            raise InputError(f"{where}: expected Poses, a PoseTrack or a dict of columns, "
+                             f"got {type(poses).__name__}") from None
+        for i, p in enumerate(poses):
+            if not isinstance(p, Pose):
+                raise InputError(f"{where}: pose {i} must be a channel.Pose, got {type(p).__name__}")
+        a = {f: np.array([getattr(p, f) for p in poses], dtype=np.float64) for f in _COLUMNS}
+    for k, v in a.items():
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            raise InputError(f"{where}: pose column {k}[{bad[0]}] = {float(v[bad[0]])!r} is not finite")
+    return a
+
+
+def _block_times(where: str, start, end) -> tuple[float, float]:
+    """An IQ block's ``(t0, t1)`` from its end poses, checked: Poses with finite fields, ``t0 <= t1``.
+
+    Raises
+    ------
+    InputError
+        Naming the pose and the field (a NaN time would otherwise reach the kernels' state).
+    """
+    for name, p in (("rx_pose_start", start), ("rx_pose_end", end)):
+        if not isinstance(p, Pose):
+            raise InputError(f"{where}: {name} must be a channel.Pose, got {type(p).__name__}")
+        if not (math.isfinite(p.t_s) and all(map(math.isfinite, _POSE_VALUES(p)))):
+            bad = next(f for f in _COLUMNS if not math.isfinite(getattr(p, f)))
+            raise InputError(f"{where}: {name}.{bad}={getattr(p, bad)!r} is not finite")
+    t0, t1 = float(start.t_s), float(end.t_s)
+    if t1 < t0:
+        raise InputError(f"{where}: rx_pose_end.t_s={t1!r} is before rx_pose_start.t_s={t0!r} (t1 < t0)")
+    return t0, t1
 
 
 class Link:
@@ -161,8 +223,8 @@ class Link:
         # streaming state shared by both fidelities
         # the streaming state of both paths in one array (_kernels_block.STATE): the fractional
         # delay, carrier phase and last sample, the LOS and fading cycles (NaN: not started), the
-        # last turn-rate evaluation (NaN: none) and the noise counter
-        self._st = np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, 0.0])
+        # last turn-rate evaluation (time NaN: none; its time, yaw and rate) and the noise counter
+        self._st = np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, 0.0, 0.0])
         self._block_args: tuple | None = None  # the rest of the realisation packed for _kernels_block
         self._nodes: dict[int, tuple] = {}  # geometry grid of apply_iq: node index -> large-scale values
         self._az_tables: tuple | None = None
@@ -205,13 +267,14 @@ class Link:
         self._st[_ST_FADING] = value
 
     @property
-    def _last_turn(self) -> tuple[float, float] | None:
-        t, yaw = float(self._st[_ST_TURN]), float(self._st[_ST_TURN + 1])
-        return None if math.isnan(t) else (t, yaw)
+    def _last_turn(self) -> tuple[float, float, float] | None:
+        """The last turn-rate evaluation ``(t_s, yaw_deg, turn_dps)`` (None: none yet)."""
+        t, yaw, rate = (float(v) for v in self._st[_ST_TURN:_ST_TURN + 3])
+        return None if math.isnan(t) else (t, yaw, rate)
 
     @_last_turn.setter
-    def _last_turn(self, value: tuple[float, float]) -> None:
-        self._st[_ST_TURN:_ST_TURN + 2] = value
+    def _last_turn(self, value: tuple[float, float, float]) -> None:
+        self._st[_ST_TURN:_ST_TURN + 3] = value
 
     # ---- the realisation at receiver poses ------------------------------------------------
     def _large_scale(self, a: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -298,14 +361,23 @@ class Link:
         return self._az_tables
 
     def _turn_rates(self, a: dict[str, np.ndarray]) -> np.ndarray:
+        """Yaw rates (deg/s) at times ``a["t_s"]``: backward differences from the evaluation
+        before each (across calls too). A time equal to the one before it (a block's first node
+        is the previous block's last) keeps that evaluation's rate: a zero time step says nothing
+        of the yaw rate, and a 0 there would hide the turn from the block's first dropout check
+        (the reference of ``_kernels_scale.large_scale_kernel``'s turn rate)."""
         t, yaw = a["t_s"], a["yaw_deg"]
-        prev_t, prev_yaw = self._last_turn if self._last_turn is not None else (t[0], yaw[0])
+        prev_t, prev_yaw, prev_rate = self._last_turn if self._last_turn is not None else (t[0], yaw[0], 0.0)
         tt = np.concatenate([[prev_t], t])
         yy = np.concatenate([[prev_yaw], yaw])
         dy = (np.diff(yy) + 180.0) % 360.0 - 180.0
         dt = np.diff(tt)
-        rate = np.where(dt > 0, dy / np.where(dt > 0, dt, 1.0), 0.0)
-        self._last_turn = (float(t[-1]), float(yaw[-1]))
+        step = dt > 0
+        raw = dy / np.where(step, dt, 1.0)
+        # each time takes the rate of the last one at or before it with a time step (none: prev_rate)
+        src = np.maximum.accumulate(np.where(step, np.arange(t.size), -1))
+        rate = np.where(src >= 0, raw[np.maximum(src, 0)], prev_rate)
+        self._last_turn = (float(t[-1]), float(yaw[-1]), float(rate[-1]))
         return rate
 
     def _evaluate(self, a: dict[str, np.ndarray], *, period_s: float) -> dict[str, np.ndarray]:
@@ -398,7 +470,7 @@ class Link:
 
     def state(self, rx_pose: Pose) -> LinkState:
         """The realisation at one receiver pose (advances the fading and dropout processes)."""
-        c = self._evaluate(_as_arrays(rx_pose), period_s=self.sounder.period_s)
+        c = self._evaluate(_as_arrays(rx_pose, "Link.state"), period_s=self.sounder.period_s)
         snr = snr_chip_db(c["signal_db"], self.noise_bin_db, self.sounder)
         return LinkState(t_s=float(rx_pose.t_s), **{k: (bool(v[0]) if k == "dropped" else float(v[0]))
                                                     for k, v in c.items()},
@@ -407,10 +479,14 @@ class Link:
     def measure_many(self, rx_poses) -> dict[str, np.ndarray]:
         """Measurement fidelity for a sequence of periods (poses, a PoseTrack or a dict of arrays).
 
+        A dict needs the columns ``t_s, east_m, north_m, up_m``; the attitude and velocity
+        columns default to a :class:`Pose`'s (0). Every value must be finite (else
+        :class:`InputError`, naming the column).
+
         Returns arrays ``t_s, power_db, quality_db, snr_db, locked`` and the geometry
         ``distance_m, elevation_deg, signal_db, dropped``.
         """
-        a = _as_arrays(rx_poses)
+        a = _as_arrays(rx_poses, "Link.measure_many")
         if a["t_s"].size == 0:
             raise InputError("Link.measure_many: no poses")
         c = self._evaluate(a, period_s=self.sounder.period_s)
@@ -443,13 +519,15 @@ class Link:
         The block's samples are spread evenly from ``rx_pose_start.t_s`` to ``rx_pose_end.t_s``
         (poses interpolated between them). Successive calls continue one stream: the carrier
         phase, the fractional delay, the fading and the noise carry over, so processing in
-        chunks equals processing at once.
+        chunks equals processing at once. The poses must be finite and ``rx_pose_start.t_s <=
+        rx_pose_end.t_s`` (else :class:`InputError`, the link's state untouched).
         """
         x = np.asarray(tx_iq)
         if x.ndim != 1:
             raise InputError(f"Link.apply_iq: expected a 1-D sample array, got shape {x.shape}")
         if not np.iscomplexobj(x) and x.size:
             raise InputError(f"Link.apply_iq: expected complex samples, got {x.dtype}")
+        _block_times("Link.apply_iq", rx_pose_start, rx_pose_end)
         x = np.ascontiguousarray(x, dtype=np.complex64)
         n = x.size
         out = np.empty(n, dtype=np.complex64)
@@ -472,8 +550,10 @@ class Link:
             sigma = np.sqrt(10.0 ** ((self.iq_noise_db + jitter) / 10.0) / 2.0)
         else:
             sigma = np.zeros(n_seg)
+        # the grid's last point lies at sample n (end_at_n): a partial last segment reaches it
         _kernels.apply_channel_kernel(x, out, self._iq_state, gain["re"], gain["im"], GRID_STEP, dmu, dphase,
-                                      sigma, self.noise_seed, self._iq_counter, self.profile.impairments.clip_level)
+                                      sigma, self.noise_seed, self._iq_counter, self.profile.impairments.clip_level,
+                                      True)
         self._iq_counter = np.uint64(self._iq_counter + np.uint64(n))
         return out
 
@@ -491,6 +571,7 @@ class Link:
         """
         if n < 1:
             raise InputError(f"Link.iq_gains: n={n} must be at least 1")
+        _block_times("Link.iq_gains", rx_pose_start, rx_pose_end)
         if not self.use_kernels:
             return self._iq_gains_numpy(n, rx_pose_start, rx_pose_end)
         status, re, im, f_los, dropped = _kblock.iq_gains_block(n, *self._block_call(n, rx_pose_start, rx_pose_end))
@@ -680,9 +761,10 @@ class Link:
             return self._node_values(self._interpolated(tt, t0, t1, start, end))
         rows = np.empty((tt.size, 7))
         ends = [np.array([getattr(q, f) for f in PoseTrack.FIELDS], dtype=np.float64) for q in (start, end)]
-        prev_t, prev_yaw = self._last_turn if self._last_turn is not None else (math.nan, math.nan)
-        _kscale.large_scale_kernel(tt, t0, t1, ends[0], ends[1], *self._kernel_args(), prev_t, prev_yaw, rows)
-        self._last_turn = (float(tt[-1]), float(rows[-1, 6]))
+        prev_t, prev_yaw, prev_rate = self._last_turn if self._last_turn is not None else (math.nan, math.nan, 0.0)
+        _kscale.large_scale_kernel(tt, t0, t1, ends[0], ends[1], *self._kernel_args(), prev_t, prev_yaw, prev_rate,
+                                   rows)
+        self._last_turn = (float(tt[-1]), float(rows[-1, 6]), float(rows[-1, 4]))
         return rows[:, :6]
 
     def _block_nodes(self, n: int, t0: float, t1: float, start: Pose, end: Pose) -> dict[str, np.ndarray]:
