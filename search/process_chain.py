@@ -22,6 +22,7 @@ A node that exits early is a failure naming the node and the tail of its log.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import shutil
@@ -47,6 +48,8 @@ __all__ = ["ProcessChain", "NodeFailed", "TRANSPORTS"]
 TRANSPORTS = ("ipc", "tcp")
 _MAX_MESSAGE_BYTES = 4096
 _UAV, _ROVER = "uav1", "rover1"
+
+log = logging.getLogger("search.process_chain")
 
 
 class NodeFailed(SearchError):
@@ -83,6 +86,10 @@ class ProcessChain:
     """
 
     fidelity = "iq"
+    # receiver messages that were not valid (not a JSON object, a missing or malformed field): counted
+    # and skipped, like the strategy node's bad_messages; class defaults so a bare instance has them too
+    bad_messages: int = 0
+    last_bad_message: str | None = None
 
     def __init__(self, *, profile: str, seed: int, rover_pose: Pose, uav_pose: Pose, seconds: float,
                  sounder: SounderConfig = SounderConfig(), receiver_mode: str = "fast", gain_rx_db: float = 30.0,
@@ -174,11 +181,28 @@ class ProcessChain:
         raw = self._meas.recv()
         try:
             msg = json.loads(raw)
-        except (ValueError, UnicodeDecodeError):
+        except (ValueError, UnicodeDecodeError) as exc:
+            self._bad(f"not JSON: {exc}")
             return None
-        return msg if isinstance(msg, dict) else None
+        if not isinstance(msg, dict):
+            self._bad(f"not a JSON object: {type(msg).__name__}")
+            return None
+        return msg
+
+    def _bad(self, why: str) -> None:
+        """Count one bad receiver message and log it (a bad message never ends the mission)."""
+        self.bad_messages += 1
+        self.last_bad_message = why
+        log.warning("process chain: bad receiver message %d: %s", self.bad_messages, why)
 
     def _handle(self, msg: dict, out: list[ChainMeasurement]) -> None:
+        try:
+            self._handle_one(msg, out)
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:  # OverflowError: int(Infinity)
+            self._bad(f"{msg.get('type')!r} message: {type(exc).__name__}: {exc}")
+
+    def _handle_one(self, msg: dict, out: list[ChainMeasurement]) -> None:
+        # every field is converted before any state changes: a bad message leaves no trace but its count
         kind = msg.get("type")
         if kind == "m":
             def num(key: str) -> float:
@@ -190,8 +214,9 @@ class ProcessChain:
         elif kind == "progress":
             self._consumed = max(self._consumed, int(msg["samples"]))
         elif kind == "gap":
+            lost = int(msg.get("lost_samples", 0))
             self.gaps.append(msg)
-            self.lost_samples += int(msg.get("lost_samples", 0))
+            self.lost_samples += lost
 
     def _check_nodes(self) -> None:
         for name, proc in self._procs.items():

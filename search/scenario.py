@@ -289,6 +289,8 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
         raise ConfigError(f"{path}: [[rover]]: 1 to {MAX_ROVERS} rovers are required")
     rovers = []
     for i, r in enumerate(rovers_raw):
+        if not isinstance(r, dict):  # rover = [1]: a TypeError in _known otherwise
+            raise where.error("rover", i, None, f"{r!r} must be a table ([[rover]] with name, east_m, ...)")
         _known(where, r, "rover", i, {"name", "gold", "east_m", "north_m", "up_m", "host"})
         rname = _get(where, r, "rover", i, "name", str, f"rover{i + 1}")
         if not _NAME.match(rname):
@@ -306,6 +308,8 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
         raise ConfigError(f"{path}: [[uav]]: 1 to {MAX_UAVS} UAVs are required")
     uavs = []
     for i, u in enumerate(uavs_raw):
+        if not isinstance(u, dict):
+            raise where.error("uav", i, None, f"{u!r} must be a table ([[uav]] with name, waypoints, ...)")
         _known(where, u, "uav", i, {"name", "alt_m", "speed_mps", "waypoints", "host"})
         uname = _get(where, u, "uav", i, "name", str, f"uav{i + 1}")
         if not _NAME.match(uname):
@@ -330,16 +334,26 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
     if len(set(names)) != len(names):
         raise ConfigError(f"{path}: rover and UAV names must be unique, got {names}")
     st = data.get("strategy", {})
+    if not isinstance(st, dict):
+        raise where.error("strategy", None, None, f"{st!r} must be a table ([strategy] with name, ...)")
     _known(where, st, "strategy", None, {"name", "raise_at_s"})
     strategy = StrategySpec(_get(where, st, "strategy", None, "name", str, "centroid", choices=STRATEGIES),
                             _get(where, st, "strategy", None, "raise_at_s", float, math.inf, lo=0.0))
     sv = data.get("supervise", {})
+    if not isinstance(sv, dict):
+        raise where.error("supervise", None, None, f"{sv!r} must be a table ([supervise] with restart, ...)")
     _known(where, sv, "supervise", None, {"restart", "max_restarts", "backoff_s", "nodes"})
     nodes = sv.get("nodes", {})
     if not isinstance(nodes, dict):
         raise where.error("supervise", None, "nodes", "must be a table of node = policy")
+    # the names the supervisor gives its nodes (run_cli): a misspelt one would be silently ignored
+    node_names = (["strategy", "channel"] + [f"tx-{r.name}" for r in rovers]
+                  + [n for u in uavs for n in (f"vehicle-{u.name}", f"rx-{u.name}")])
     for node, pol in nodes.items():
-        if pol not in POLICIES:
+        if node not in node_names:
+            raise where.error("supervise.nodes", None, node, f"{node!r} is not a node of this scenario "
+                              f"(nodes: {', '.join(node_names)})")
+        if not isinstance(pol, str) or pol not in POLICIES:
             raise where.error("supervise.nodes", None, node, f"{pol!r} must be one of {', '.join(POLICIES)}")
     supervise = SuperviseSpec(_get(where, sv, "supervise", None, "restart", str, "on-failure", choices=POLICIES),
                               _get(where, sv, "supervise", None, "max_restarts", int, 3, lo=0, hi=100),

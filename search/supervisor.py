@@ -8,6 +8,8 @@ stdout and stderr appended to ``logs/NAME.log``. The supervisor polls the proces
   and the others are stopped; a run with no final node (a host of a multi-host scenario that
   does not hold the strategy) is complete once every node that is not a *service* (the vehicle
   emulators, which serve poses until stopped) is done;
+* a node with policy ``always`` is restarted after a clean exit too, while it has restarts left;
+  once they are used up, a clean exit leaves it done (never failed);
 * a node that exits non-zero (or is killed) is restarted after ``backoff_s`` if its policy
   allows (``on-failure``, ``always``) and it has restarts left; otherwise the run fails: every
   node is stopped and the error names the node, its exit status and the end of its log;
@@ -250,6 +252,9 @@ class Supervisor:
                         node.state = "restarting"
                         node.restart_at = now + node.spec.backoff_s
                         self._event(node, "restarting", attempt=node.restarts)
+                        continue
+                    if rc == 0:  # "always" with no restarts left: a clean exit is still done, not a failure
+                        node.state = "done"
                         continue
                     node.state = "failed"
                     self.write_status()
