@@ -3,7 +3,9 @@
 ``TxInput`` wraps a vusrp ``StreamReceiver`` (it connects to the transmitter's bound
 address) and keeps the received samples on the transmitter's own timeline (the frames'
 ``time_ticks``): a forward time jump without loss is silence (zeros), a loss (``GAP`` or a
-sequence jump) is zeros *and* counted, a step back in time is a new transmitter process.
+sequence jump) is zeros *and* counted, a step back in time is a new transmitter process: its
+samples before the tick already buffered are dropped and counted as ``skipped_samples`` (they
+were received, not lost upstream), so ``samples + skipped_samples`` is every sample received.
 
 ``RxOutput`` wraps a vusrp ``StreamSender`` (it binds the address the receiver connects to).
 In lockstep a receiver that grants no credit for ``timeout_s`` is *detached*: its samples are
@@ -38,6 +40,7 @@ class TxInputStats:
     lost_samples: int = 0  # announced by the transmitter (GAP) or inferred from a sequence jump
     silence_samples: int = 0  # time jumps without loss
     resyncs: int = 0  # time went backwards: a new transmitter process
+    skipped_samples: int = 0  # received at ticks already buffered (time went backwards), dropped
     rate_mismatch: int = 0  # frames at another rate than the emulator's, dropped
 
 
@@ -104,10 +107,11 @@ class TxInput:
                 self._chunks.append((self.end_tick, np.zeros(jump, np.complex64)))
             elif tick < self.end_tick:
                 skip = self.end_tick - tick
+                self.stats.skipped_samples += min(skip, x.size)  # never dropped uncounted
                 if skip >= x.size:
                     self.stats.resyncs += 1
-                    log.warning("TX %s: time went back to tick %d (a restarted transmitter?); skipping",
-                                self.name, tick)
+                    log.warning("TX %s: time went back to tick %d (a restarted transmitter?); skipping "
+                                "%d samples (%d so far)", self.name, tick, x.size, self.stats.skipped_samples)
                     continue
                 x, tick = x[skip:], self.end_tick
             if header.flags & Flag.SOB:

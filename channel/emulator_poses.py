@@ -12,6 +12,10 @@ order and more than once (a vehicle re-sends its trajectory for a restarted emul
 the track only covers up to the last pose before the first missing number, so a lockstep run
 never interpolates across a pose it has not seen yet.
 Every field is validated; a bad message is counted, logged and skipped, never fatal.
+A pose more than ``MAX_POSE_LEAD_S`` ahead of both the track's newest pose and the emulator's
+current time is refused (counted as ``ahead``; a numbered one keeps its number open for a
+re-send), so one stray far-future pose cannot move the horizon and make every real pose stale.
+A pose earlier than the newest one (numbered poses included) is dropped and counted as ``stale``.
 """
 
 from __future__ import annotations
@@ -27,13 +31,18 @@ import zmq
 from .errors import InputError
 from .geometry import Pose, interpolate_pose
 
-__all__ = ["MAX_POSE_BYTES", "MAX_TRACK_POSES", "PoseStats", "PoseTrackBuffer", "PoseInput", "parse_pose_message",
+__all__ = ["MAX_POSE_BYTES", "MAX_POSE_LEAD_S", "MAX_TRACK_POSES", "PoseStats", "PoseTrackBuffer", "PoseInput", "parse_pose_message",
            "pose_message"]
 
 log = logging.getLogger(__name__)
 
 MAX_POSE_BYTES = 4096  # a pose is ~250 bytes of JSON; libzmq drops larger messages (ZMQ_MAXMSGSIZE)
 MAX_TRACK_POSES = 100_000  # per vehicle; the oldest beyond the interpolation point are forgotten first
+# A pose may lead the newest pose of its track, or the emulator's current time, by at most this.
+# Consecutive poses are ~0.05 s apart (search.nodes.vehicle) and a lockstep window is well under a
+# second of samples, so 60 s is generous for a real track and still bounds a stray pose; the
+# track cannot know the wall clock (lockstep has none), hence a lead over what it has seen.
+MAX_POSE_LEAD_S = 60.0
 _REQUIRED = ("t_s", "east_m", "north_m", "up_m")
 _OPTIONAL = ("roll_deg", "pitch_deg", "yaw_deg", "ve_mps", "vn_mps", "vu_mps")
 _KNOWN = set(_REQUIRED) | set(_OPTIONAL) | {"vehicle", "final", "seq"}
@@ -113,6 +122,16 @@ class PoseTrackBuffer:
     next_seq: int = 0  # numbered poses: the first number not seen yet
     final_seq: int | None = None
     _pending: dict = field(default_factory=dict)  # numbered poses that arrived ahead of a gap
+    now_s: float = -math.inf  # the emulator's current time (from forget_before), to bound the lead
+    ahead: int = 0  # poses refused for leading by more than MAX_POSE_LEAD_S
+    non_monotonic: int = 0  # poses dropped for being earlier than the newest one
+
+    def _too_far_ahead(self, pose: Pose) -> bool:
+        ref = max(self.initial.t_s, self.now_s, self.times[-1] if self.times else -math.inf)
+        if pose.t_s > ref + MAX_POSE_LEAD_S:
+            self.ahead += 1
+            return True
+        return False
 
     def _append(self, pose: Pose) -> None:
         self.times.append(pose.t_s)
@@ -122,9 +141,16 @@ class PoseTrackBuffer:
             del self.poses[: MAX_TRACK_POSES // 2]
 
     def add(self, pose: Pose, seq: int | None = None, final: bool = False) -> bool:
-        """Add a pose; False (ignored) when it is older than the last one or already seen."""
+        """Add a pose; False (ignored) when it is older than the last one, already seen or too far ahead.
+
+        ``ahead`` and ``non_monotonic`` count the refusals by reason; a numbered pose that waited
+        behind a hole and turns out to be older than the newest is counted there when reached.
+        """
+        if self._too_far_ahead(pose):
+            return False  # never stored, never numbered: a re-send of the real pose still fills it
         if seq is None:
             if self.times and pose.t_s < self.times[-1]:
+                self.non_monotonic += 1
                 return False
             self._append(pose)
             self.final = self.final or final
@@ -136,14 +162,18 @@ class PoseTrackBuffer:
         if len(self._pending) >= MAX_TRACK_POSES:
             return False
         self._pending[seq] = pose
+        stored = True
         while self.next_seq in self._pending:
             p = self._pending.pop(self.next_seq)
             if not self.times or p.t_s >= self.times[-1]:
                 self._append(p)
+            else:  # its number is used up (a re-send is the same pose), but it is counted
+                self.non_monotonic += 1
+                stored = stored and self.next_seq != seq
             if self.next_seq == self.final_seq:
                 self.final = True
             self.next_seq += 1
-        return True
+        return stored
 
     @property
     def horizon_s(self) -> float:
@@ -166,7 +196,8 @@ class PoseTrackBuffer:
         return replace(p, t_s=t_s)  # held, not dead-reckoned: a lockstep run must not guess
 
     def forget_before(self, t_s: float) -> None:
-        """Drop poses no longer needed for interpolation at times >= *t_s*."""
+        """Drop poses no longer needed for interpolation at times >= *t_s* (the emulator's current time)."""
+        self.now_s = max(self.now_s, t_s)
         i = bisect.bisect_right(self.times, t_s) - 1
         if i > 0:
             del self.times[:i]
@@ -179,7 +210,8 @@ class PoseStats:
 
     received: int = 0
     bad: int = 0
-    stale: int = 0
+    stale: int = 0  # older than the track's newest pose, or a numbered pose already seen
+    ahead: int = 0  # more than MAX_POSE_LEAD_S ahead of the track (refused, see PoseTrackBuffer)
     unknown_vehicle: int = 0
     last_error: str = ""
 
@@ -256,8 +288,16 @@ class PoseInput:
             if track is None:
                 self.stats.unknown_vehicle += 1
                 continue
-            if not track.add(pose, seq, final):
-                self.stats.stale += 1
+            ahead, back = track.ahead, track.non_monotonic
+            ok = track.add(pose, seq, final)
+            self.stats.ahead += track.ahead - ahead
+            # back in time: this pose, or numbered ones that waited behind it (accepted before)
+            self.stats.stale += track.non_monotonic - back
+            if not ok:
+                if track.ahead == ahead and track.non_monotonic == back:
+                    self.stats.stale += 1  # already seen, or the pending store is full
+                else:
+                    self.stats.last_error = f"pose of {vehicle} at t_s={pose.t_s:g} refused"
                 continue
             self.stats.received += 1
             accepted += 1
