@@ -106,6 +106,30 @@ def _rover_at(field_: Field, lat: float, lon: float, label: str, where: str) -> 
     return Rover(label, float(lat), float(lon))
 
 
+def _position_key(lat: float, lon: float) -> tuple[float, float]:
+    """The key the summary groups a rover's records by (see :func:`_label_of`)."""
+    return round(float(lat), 9), round(float(lon), 9)
+
+
+def _check_distinct(rovers: Sequence[Rover], where: str) -> None:
+    """ConfigError if two rovers share a label or a position.
+
+    The summary keys records by position, so a repeated rover would merge two rovers' errors
+    under the last label (as repeated strategies, profiles and seeds are refused).
+    """
+    seen: dict[tuple[float, float], str] = {}
+    labels: set[str] = set()
+    for r in rovers:
+        key = _position_key(r.lat_deg, r.lon_deg)
+        if key in seen:
+            raise ConfigError(f"{where}: rover {r.label} ({r.lat_deg:.6f}, {r.lon_deg:.6f}) repeats "
+                              f"rover {seen[key]}")
+        if r.label in labels:
+            raise ConfigError(f"{where}: rover label {r.label!r} is repeated")
+        seen[key] = r.label
+        labels.add(r.label)
+
+
 def _pair(text: str, where: str) -> tuple[float, float]:
     parts = text.split(",")
     if len(parts) != 2:
@@ -165,7 +189,13 @@ def random_rovers(field_: Field, n: int, rover_seed: int) -> list[Rover]:
 
 
 def parse_rovers(text: str, field_: Field, rover_seed: int = 0) -> list[Rover]:
-    """The campaign's rovers from ``--rovers`` (see the module docstring)."""
+    """The campaign's rovers from ``--rovers`` (see the module docstring); a repeated rover raises ConfigError."""
+    rovers = _parse_rovers(text, field_, rover_seed)
+    _check_distinct(rovers, f"--rovers {str(text).strip()!r}")
+    return rovers
+
+
+def _parse_rovers(text: str, field_: Field, rover_seed: int) -> list[Rover]:
     t = str(text).strip()
     if not t:
         raise ConfigError("--rovers: empty")
@@ -217,6 +247,8 @@ class CampaignSpec:
             extra["fast_deadline_s"] = float(self.fast_deadline_s)
         if self.final_deadline_s is not None:
             extra["final_deadline_s"] = float(self.final_deadline_s)
+        # records are summarised by rover position: two rovers at one point would merge
+        _check_distinct(self.rovers, "campaign rovers")
         out = []
         for s in self.strategies:
             for r in self.rovers:
@@ -312,10 +344,11 @@ def error_stats(values: Iterable[float | None]) -> dict:
 
 
 def _label_of(rovers: Sequence[Rover]) -> Callable[[dict], str]:
-    table = {(round(r.lat_deg, 9), round(r.lon_deg, 9)): r.label for r in rovers}
+    _check_distinct(rovers, "campaign summary")   # a repeated position would drop a label
+    table = {_position_key(r.lat_deg, r.lon_deg): r.label for r in rovers}
 
     def label(rec: dict) -> str:
-        return table.get((round(rec["rover"]["lat"], 9), round(rec["rover"]["lon"], 9)), rec["rover"]["spot"])
+        return table.get(_position_key(rec["rover"]["lat"], rec["rover"]["lon"]), rec["rover"]["spot"])
 
     return label
 

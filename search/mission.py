@@ -27,7 +27,7 @@ import math
 import time
 from pathlib import Path
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -327,13 +327,17 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
         vehicle = chain.vehicle   # the vehicle emulator runs in its own process
     else:
         chain = make_chain(config.fidelity, link, sounder, **chain_kwargs)
+    # the rules forbid strategies the 2023 hiding spots: everything a strategy can reach (its
+    # constructor, the drone, the mission context, each MeasurementRecord) gets a field without them
+    strategy_field = replace(field_, spots={})
     try:   # the chain may hold processes (--processes): close it however the mission ends
         safety = SafetyChecker(field_)
-        drone = Drone(field_, vehicle, safety, clock.search, on_takeoff=clock.start_search, elapsed=clock.elapsed)
-        mission = MissionContext(field_, clock.search, clock.elapsed, fast_deadline_s=config.fast_deadline_s,
+        drone = Drone(strategy_field, vehicle, safety, clock.search, on_takeoff=clock.start_search,
+                      elapsed=clock.elapsed)
+        mission = MissionContext(strategy_field, clock.search, clock.elapsed, fast_deadline_s=config.fast_deadline_s,
                                  final_deadline_s=config.final_deadline_s)
         try:
-            strategy = cls(field_, np.random.default_rng(ss_strategy), **dict(config.options))
+            strategy = cls(strategy_field, np.random.default_rng(ss_strategy), **dict(config.options))
         except SearchError:
             raise
         except TypeError as exc:
@@ -407,7 +411,7 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
                         strategy.on_measurement(MeasurementRecord(
                             search_t, m.period, m.power_db, m.quality_db, m.snr_db, m.locked, pose.east_m, pose.north_m,
                             pose.up_m, pose.roll_deg, pose.pitch_deg, pose.yaw_deg, pose.ve_mps, pose.vn_mps,
-                            pose.vu_mps, field_))
+                            pose.vu_mps, strategy_field))
                     except Exception as exc:  # recorded like a failure of run()
                         driver.fail(exc)
             drone._view = None
@@ -467,6 +471,8 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
             "strategy_error": driver.error,
             "processes": bool(config.processes),
             "lost_samples": int(getattr(chain, "lost_samples", 0)),
+            # malformed receiver messages of a --processes chain, counted and skipped
+            "bad_messages": int(getattr(chain, "bad_messages", 0)),
         }
         timing.update({f"chain_{k}": v for k, v in chain.timing_s.items()})
         timing["total"] = time.perf_counter() - wall0

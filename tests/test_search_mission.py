@@ -51,7 +51,8 @@ class Reporter(Strategy):
 
     async def run(self, drone, mission):
         await drone.takeoff(25)
-        rover = self.field.spot(self.rover)
+        # a test strategy that knows the truth on purpose (strategies are given no spots)
+        rover = Field.load(None).spot(self.rover)
         for t, de, dn in self.plan:
             await mission.sleep(max(0.0, t - mission.t_s))
             c = rover + VectorNED(dn, de)

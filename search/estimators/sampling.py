@@ -39,8 +39,12 @@ class Sampler:
         self.rows.append((m.t_s, m.east_m, m.north_m, m.up_m, m.power_db, m.quality_db))
 
 
-def parse_options(name: str, options: dict, defaults: dict[str, float]) -> dict[str, float]:
-    """Numeric options with defaults; unknown keys and non-numbers raise ConfigError."""
+def parse_options(name: str, options: dict, defaults: dict[str, float],
+                  integers: tuple[str, ...] | frozenset[str] = ()) -> dict[str, float]:
+    """Numeric options with defaults; unknown keys, non-numbers and non-finite values raise ConfigError.
+
+    Options named in *integers* must also be whole numbers (they stay floats in the result).
+    """
     unknown = set(options) - set(defaults)
     if unknown:
         raise ConfigError(f"{name} strategy: unknown option(s) {', '.join(sorted(unknown))} "
@@ -51,6 +55,11 @@ def parse_options(name: str, options: dict, defaults: dict[str, float]) -> dict[
             out[k] = float(options.get(k, d))
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"{name} strategy: option {k}={options[k]!r} is not a number") from exc
+        # nan slips through every `not x > 0` style range check and inf through most
+        if not math.isfinite(out[k]):
+            raise ConfigError(f"{name} strategy: option {k}={options.get(k, d)!r} is not a finite number")
+        if k in integers and out[k] != int(out[k]):
+            raise ConfigError(f"{name} strategy: option {k}={options.get(k, d)!r} is not a whole number")
     return out
 
 

@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from ..errors import ConfigError
+from ..estimators.sampling import parse_options
 from ..geo import VectorNED
 from ..strategy import MeasurementRecord, Strategy
 
@@ -32,16 +33,8 @@ class AerpawStrategy(Strategy):
 
     def __init__(self, field, rng: np.random.Generator, **options) -> None:
         super().__init__(field, rng, **options)
-        unknown = set(options) - set(_DEFAULTS)
-        if unknown:
-            raise ConfigError(f"aerpaw strategy: unknown option(s) {', '.join(sorted(unknown))} "
-                              f"(known: {', '.join(_DEFAULTS)})")
-        opts = {}
-        for key, default in _DEFAULTS.items():
-            try:
-                opts[key] = float(options.get(key, default))
-            except (TypeError, ValueError) as exc:
-                raise ConfigError(f"aerpaw strategy: option {key}={options[key]!r} is not a number") from exc
+        # shared parser: refuses unknown keys, non-numbers and nan/inf (nan would fly a nan heading)
+        opts = parse_options("aerpaw", options, _DEFAULTS)
         if not (field.min_alt_m <= opts["alt_m"] <= field.max_alt_m):
             raise ConfigError(f"aerpaw strategy: alt_m={opts['alt_m']} outside {field.min_alt_m:g}-{field.max_alt_m:g} m")
         for key in ("leg_m", "dwell_s", "speed_mps"):

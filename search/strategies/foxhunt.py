@@ -48,6 +48,8 @@ def _floats(text: str, key: str) -> list[float]:
         raise ConfigError(f"foxhunt strategy: option {key}={text!r} is not a comma-separated list of numbers") from exc
     if not vals:
         raise ConfigError(f"foxhunt strategy: option {key} is empty")
+    if not all(math.isfinite(v) for v in vals):
+        raise ConfigError(f"foxhunt strategy: option {key}={text!r} has a non-finite entry")
     return vals
 
 
@@ -75,6 +77,11 @@ class FoxhuntStrategy(Strategy):
             self.outside_elevation_deg = float(o["outside_elevation_deg"])
         except ValueError as exc:
             raise ConfigError(f"foxhunt strategy: bad numeric option ({exc})") from exc
+        # nan/inf pass (or crash) the range checks below: refuse them by name
+        for key in ("alt_m", "speed_mps", "cell_m", "outside_mass", "outside_margin_m", "outside_depth_m",
+                    "outside_min_sigma_db", "outside_elevation_deg"):
+            if not math.isfinite(float(o[key])):
+                raise ConfigError(f"foxhunt strategy: option {key}={o[key]!r} is not a finite number")
         check_flight_limits("foxhunt", field, self.alt_m, self.speed_mps)
         if self.n_hyp < 10:
             raise ConfigError("foxhunt strategy: hypotheses must be >= 10")
@@ -89,6 +96,9 @@ class FoxhuntStrategy(Strategy):
         self.altitudes = [min(hi, max(lo, a)) for a in _floats(o["altitudes"], "altitudes")]
         self.outside_altitudes = [min(hi, max(lo, a)) for a in _floats(o["outside_altitudes"], "outside_altitudes")]
         self.legs_m = [x for x in _floats(o["legs_m"], "legs_m") if x > 0]
+        if not self.legs_m:
+            # an empty list would leave the planner no candidate leg
+            raise ConfigError(f"foxhunt strategy: option legs_m={o['legs_m']!r} has no positive leg length")
         self.estimator = OnlineEstimator(field.rover_area, o["model"], self.cell_m)
         # cells of the posterior grid more than outside_depth_m beyond the fence
         cells = self.estimator.posterior.cells

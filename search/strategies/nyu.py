@@ -136,11 +136,15 @@ class NyuStrategy(Strategy):
         self.o = parse_options("nyu", options, {"alt_m": 50.0, "speed_mps": 9.0, "kappa": 1.0,
                                                 "edge_fraction": 0.02, "oob_leg_m": 100.0,
                                                 "rss_at_0m_db": RSS_AT_0M_DB, "rss_per_m_db": RSS_PER_M_DB,
-                                                "min_leg_s": 10.0, "gp_restarts": 0.0})
+                                                "min_leg_s": 10.0, "gp_restarts": 0.0},
+                               integers=("gp_restarts",))
         o = self.o
         check_flight_limits("nyu", field, o["alt_m"], o["speed_mps"])
         if not o["rss_per_m_db"] > 0 or o["min_leg_s"] < 0 or o["oob_leg_m"] <= 0 or o["gp_restarts"] < 0:
             raise ConfigError("nyu strategy: rss_per_m_db and oob_leg_m must be > 0, min_leg_s and gp_restarts >= 0")
+        if not 0 <= o["edge_fraction"] <= 1:
+            # a fraction of the area's width; a negative one would put the "edge" outside the area
+            raise ConfigError(f"nyu strategy: option edge_fraction={o['edge_fraction']:g} must be in [0, 1]")
         self.sampler = Sampler(every_s=0.2)
         self.observed: list[tuple[float, float, float]] = []   # (e, n, power) registered points
         self.oob: tuple[str, float] | None = None               # (edge, rover distance past it) if triggered

@@ -100,7 +100,7 @@ class UgaStrategy(Strategy):
 
     def __init__(self, field, rng: np.random.Generator, **options) -> None:
         super().__init__(field, rng, **options)
-        o = parse_options("uga", options, _DEFAULTS)
+        o = parse_options("uga", options, _DEFAULTS, integers=("circle_n", "settle_n"))
         check_flight_limits("uga", field, o["alt_m"], o["speed_mps"])
         for key in ("hover_s", "quality_var_db2", "step_m", "guide_grid_m", "rover_grid_m", "length_scale_m",
                     "circle_r_m", "settle_m"):

@@ -122,7 +122,7 @@ class UntStrategy(Strategy):
 
     def __init__(self, field, rng: np.random.Generator, **options) -> None:
         super().__init__(field, rng, **options)
-        o = parse_options("unt", options, _DEFAULTS)
+        o = parse_options("unt", options, _DEFAULTS, integers=("buffer", "min_buffers"))
         check_flight_limits("unt", field, o["alt_m"], o["speed_mps"])
         for key in ("every_s", "min_side_m"):
             if not o[key] > 0:
