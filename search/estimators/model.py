@@ -38,6 +38,8 @@
 
 from __future__ import annotations
 
+import json
+
 import math
 import tomllib
 from dataclasses import asdict, dataclass, field
@@ -230,7 +232,8 @@ class MeasurementModel:
             if isinstance(v, bool):
                 lines.append(f"{k} = {'true' if v else 'false'}")
             elif isinstance(v, str):
-                lines.append(f"{k} = {v!r}".replace("'", '"'))
+                # a TOML basic string (JSON's escapes are TOML's): a quote in a flight's name must not end it
+                lines.append(f"{k} = {json.dumps(v, ensure_ascii=False)}")
             elif isinstance(v, list):
                 lines.append(f"{k} = [" + ", ".join(f"{float(x):.4f}" for x in v) + "]")
             elif isinstance(v, int):
