@@ -7,11 +7,16 @@ The unknowns are the rover's (east, north) and the transmit level (a nuisance). 
 
 where ``mu`` is the predicted power (:meth:`MeasurementModel.base_db` plus the level),
 ``w`` the bin's lock weight, ``k_t = (nu + 1) / (nu + 3)`` the Student-t's Fisher factor and
-``sigma^2`` the mean of the two half-scales squared; the level's Gaussian prior
+``sigma^2`` the mean of the two half-scales squared, times the square of the model's elevation
+noise profile (:meth:`MeasurementModel.noise_scale`) at the bin's antenna elevation, as in the
+estimator's :meth:`MeasurementModel.locked_loglik`; the level's Gaussian prior
 (``level_sd_db``) adds ``1 / level_sd_db^2`` to its own entry. The tempering (the model's allowance for
 correlated bins) makes this the bound the estimator's own likelihood implies; with
 ``tempering=1`` it is the bound for independent bins. Unlocked bins are left out (they carry
 little information), so the bound is slightly optimistic where the lock edge was informative.
+The geometry is the estimator's (:meth:`GridPosterior.geometry`): with ``use_attitude`` the
+antenna elevation, and the body-frame bearing for the azimuth term when ``has_azimuth``. The
+per-bin scale is taken at the true rover (its own dependence on the position is ignored).
 
 The returned figure is the RMS horizontal bound ``sqrt(trace(J^-1)[east, north])`` in metres.
 """
@@ -23,21 +28,33 @@ import math
 import numpy as np
 
 from search.estimators.binning import Bin
-from search.estimators.model import MeasurementModel, antenna_elevation_deg
+from search.estimators.model import MeasurementModel, antenna_direction_deg, antenna_elevation_deg
 
 __all__ = ["position_fisher", "crb_rms_m"]
 
 
-def _predicted(model: MeasurementModel, rover_e: float, rover_n: float, be, bn, bu, roll, pitch, yaw):
+def _geometry(model: MeasurementModel, rover_e: float, rover_n: float, be, bn, bu, roll, pitch, yaw):
+    """Distance, antenna elevation and (or None) body-frame bearing, as the estimator computes them."""
     de, dn = rover_e - be, rover_n - bn
     du = model.rover_height_m - bu
     dist = np.sqrt(de * de + dn * dn + du * du)
-    if model.use_attitude:
+    az = None
+    if model.use_attitude and model.has_azimuth:
+        pairs = [antenna_direction_deg(np.array([a]), np.array([b]), np.array([c]), r, p, y)
+                 for a, b, c, r, p, y in zip(de, dn, du, roll, pitch, yaw)]
+        el = np.array([e1[0] for e1, _ in pairs], dtype=np.float64)
+        az = np.array([a1[0] for _, a1 in pairs], dtype=np.float64)
+    elif model.use_attitude:
         el = np.array([antenna_elevation_deg(np.array([a]), np.array([b]), np.array([c]), r, p, y)[0]
-                       for a, b, c, r, p, y in zip(de, dn, du, roll, pitch, yaw)])
+                       for a, b, c, r, p, y in zip(de, dn, du, roll, pitch, yaw)], dtype=np.float64)
     else:
         el = np.degrees(np.arctan2(-du, np.hypot(de, dn)))
-    return model.base_db(dist, el)
+    return dist, el, az
+
+
+def _predicted(model: MeasurementModel, rover_e: float, rover_n: float, be, bn, bu, roll, pitch, yaw):
+    dist, el, az = _geometry(model, rover_e, rover_n, be, bn, bu, roll, pitch, yaw)
+    return model.base_db(dist, el, az)
 
 
 def position_fisher(bins: list[Bin], model: MeasurementModel, rover_east_m: float, rover_north_m: float,
@@ -56,9 +73,11 @@ def position_fisher(bins: list[Bin], model: MeasurementModel, rover_east_m: floa
     gn = (f(rover_east_m, rover_north_m + step_m) - f(rover_east_m, rover_north_m - step_m)) / (2 * step_m)
     g = np.column_stack([ge, gn, np.ones_like(ge)])
     nu = model.nu
-    sigma2 = 0.5 * (model.sigma_below_db ** 2 + model.sigma_above_db ** 2)
-    scale = (nu + 1) / (nu + 3) / sigma2 * (model.tempering if tempered else 1.0)
-    j = scale * (g * w[:, None]).T @ g
+    _, el, _ = _geometry(model, rover_east_m, rover_north_m, *cols)
+    k = model.noise_scale(el)   # the estimator's per-bin factor on both residual scales
+    sigma2 = 0.5 * (model.sigma_below_db ** 2 + model.sigma_above_db ** 2) * k * k
+    scale = (nu + 1) / (nu + 3) * (model.tempering if tempered else 1.0)
+    j = scale * (g * (w / sigma2)[:, None]).T @ g
     j[2, 2] += 1.0 / model.level_sd_db ** 2   # the level prior the estimator uses (a Bayesian bound on it)
     return j
 

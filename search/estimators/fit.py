@@ -12,7 +12,9 @@ Steps (all on 1-s bins above ``min_alt_m``):
    median power of the unlocked bins' readings against the predicted power (power sum of a
    floor and a linear term, Student-t residual), kept only where it explains the readings
    better than a constant by ``OFFLOCK_MIN_GAIN`` nats per bin (else ``offlock_weight`` = 0);
-3. the level prior: mean and spread of the per-flight levels;
+3. the level prior: mean and spread of the per-flight levels, over the flights with at least
+   ``LEVEL_MIN_LOCKED_BINS`` usable locked bins (a flight with none at all is refused: its
+   level would be only the starting guess);
 4. the tempering factor: the posterior is evaluated on every flight at checkpoints and the
    factor is chosen so that the 90 % regions hold the truth in ~90 % of the cases (with
    leave-one-flight-out models when ``calibrate_lofo`` is set).
@@ -91,6 +93,7 @@ def prepare_arrays(name, t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_de
     return FlightBins(name, bins, re_, rn_, dist, el, locked, power, weight, valid, az, power_unl)
 
 
+LEVEL_MIN_LOCKED_BINS = 10   # usable locked bins a flight needs for its level to enter the level prior
 NOISE_RIDGE = 1.0   # ridge on the log noise scale per knot (0 = the base scales)
 EXCESS_RIDGE = 0.01   # ridge (per dB^2) on the distance excess loss per knot
 AZIMUTH_RIDGE = 0.1   # ridge (per dB^2) on the azimuth harmonic per knot, where the bearings are thin
@@ -258,6 +261,13 @@ def fit_model(flights: list[FlightBins], base: MeasurementModel | None = None, *
     base = base or MeasurementModel()
     if not flights:
         raise InputError("fit: no flights")
+    n_locked = [int(np.count_nonzero(fb.valid & fb.locked)) for fb in flights]
+    for fb, n in zip(flights, n_locked):
+        if n == 0:
+            raise InputError(f"fit: flight {fb.name} has no usable locked bins (its level cannot be fitted)")
+    prior = np.array([n >= LEVEL_MIN_LOCKED_BINS for n in n_locked])
+    if not prior.any():
+        raise InputError(f"fit: no flight has {LEVEL_MIN_LOCKED_BINS} usable locked bins for the level prior")
     levels, g, s_lo, s_hi, h, ac, as_, ex = _fit_gain_and_noise(flights, base, smooth, noise_smooth, azimuth_smooth,
                                                            azimuth_min_deg, excess_knots_m, excess_smooth)
     model = replace(base, gain_db=[float(v) for v in g], sigma_below_db=s_lo, sigma_above_db=s_hi,
@@ -266,11 +276,12 @@ def fit_model(flights: list[FlightBins], base: MeasurementModel | None = None, *
                     excess_knots_m=[float(v) for v in excess_knots_m] if excess_knots_m else None,
                     excess_loss_db=[float(v) for v in ex] if excess_knots_m else None)
     mid, width = _fit_lock(flights, model, levels)
-    sd = float(np.std(levels)) if len(levels) > 1 else base.level_sd_db
+    prior_levels = levels[prior]   # levels fitted on too few bins stay out of the prior
+    sd = float(np.std(prior_levels)) if len(prior_levels) > 1 else base.level_sd_db
     off = {"offlock_weight": 0.0}
     if offlock:
         off.update(_fit_offlock(flights, model, levels))
-    return replace(model, **off, lock_mid_db=mid, lock_width_db=width, level_mean_db=float(np.mean(levels)),
+    return replace(model, **off, lock_mid_db=mid, lock_width_db=width, level_mean_db=float(np.mean(prior_levels)),
                    level_sd_db=max(2.0, sd), source=source or base.source)
 
 
