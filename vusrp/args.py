@@ -88,6 +88,12 @@ class DeviceArgs(Mapping[str, str]):
             return False
         raise ConfigError(f"device args: {key}={raw!r} must be 0 or 1")
 
+    def check_keys(self, known, what: str) -> None:
+        """Raise ``ConfigError`` naming the first key not in *known* (a misspelt key is not ignored)."""
+        for key in self._pairs:
+            if key not in known:
+                raise ConfigError(f"device args: {key}= is not a {what} argument; known: {', '.join(sorted(known))}")
+
 
 def parse_args(args: str | Mapping[str, str]) -> DeviceArgs:
     """Parse ``"k=v,k=v"`` (or a mapping) into ``DeviceArgs``.
@@ -95,12 +101,18 @@ def parse_args(args: str | Mapping[str, str]) -> DeviceArgs:
     Raises
     ------
     ConfigError
-        On an item without ``=``, an empty key or a repeated key.
+        On an item without ``=``, an empty key, an empty value or a repeated key.
     """
     if isinstance(args, DeviceArgs):
         return args
     if isinstance(args, Mapping):
-        return DeviceArgs({str(k): str(v) for k, v in args.items()})
+        mapped = {str(k).strip(): str(v).strip() for k, v in args.items()}
+        for key, value in mapped.items():
+            if not key:
+                raise ConfigError("device args: an empty key")
+            if not value:
+                raise ConfigError(f"device args: {key}= has an empty value")
+        return DeviceArgs(mapped)
     pairs: dict[str, str] = {}
     for position, item in enumerate(args.split(",")):
         item = item.strip()
@@ -112,5 +124,7 @@ def parse_args(args: str | Mapping[str, str]) -> DeviceArgs:
             raise ConfigError(f"device args: item {position} {item!r} is not key=value")
         if key in pairs:
             raise ConfigError(f"device args: {key}= given twice")
+        if not value.strip():
+            raise ConfigError(f"device args: {key}= has an empty value")
         pairs[key] = value.strip()
     return DeviceArgs(pairs)

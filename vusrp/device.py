@@ -104,12 +104,25 @@ class DeviceClock:
             self._virtual = secs
 
 
+# the keys each device type reads (the table above); any other key is refused
+_COMMON_KEYS = frozenset({"type", "clock", "rate", "freq", "gain_ref_db", "tx_gain_ref_db", "noise_dbfs", "adc_bits",
+                          "seed", "spp"})
+_NETWORK_KEYS = frozenset({"addr", "rx_addr", "tx_addr", "bind", "rx_bind", "tx_bind", "hwm", "max_samps",
+                           "allow_wildcard", "curve"})
+KNOWN_KEYS = {
+    "zmq": _COMMON_KEYS | _NETWORK_KEYS | {"window", "stream_id"},
+    "gr": _COMMON_KEYS | _NETWORK_KEYS | {"pattern"},
+    "file": _COMMON_KEYS | {"path"},
+}
+
+
 class VirtualUSRP:
     """A virtual MultiUSRP with one RX and one TX channel (open it with ``vusrp.open``)."""
 
     def __init__(self, args: DeviceArgs, rng: np.random.Generator | None = None) -> None:
         self.args = args
         self.device_type = args.str("type", "zmq", ("zmq", "gr", "file"))
+        args.check_keys(KNOWN_KEYS[self.device_type], f"type={self.device_type}")
         self.clock_mode = args.str("clock", "lockstep", CLOCKS)
         self.clock = DeviceClock(self.clock_mode == "realtime")
         rate = args.float("rate", 1e6, minimum=1.0, maximum=1e9)

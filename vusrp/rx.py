@@ -150,7 +150,7 @@ class RXStreamer:
             metadata.error_code = RXMetadataErrorCode.bad_packet
             return 0
         if not self._streaming:
-            time.sleep(max(0.0, min(timeout, 1.0)))
+            time.sleep(max(0.0, timeout))  # UHD waits the whole timeout
             metadata.error_code = RXMetadataErrorCode.timeout
             return 0
         out = buffer.reshape(-1) if self.cpu_format == "fc32" else buffer.reshape(-1, 2)

@@ -128,7 +128,8 @@ class SigMFRecorder:
             meta = {"core:label": label}
             if comment:
                 meta["core:comment"] = comment
-            handle.add_annotation(start, length=count or 1, metadata=meta)
+            # a gap holds no samples: write no sample_count (old recordings' count 1 still reads)
+            handle.add_annotation(start, length=count or None, metadata=meta)
         handle.tofile(str(self.meta), overwrite=True)
         return self.meta
 
@@ -169,10 +170,24 @@ class SigMFSource:
         per = 8 if self.fmt == Format.FC32 else 4
         if size % per:
             raise InputError(f"SigMF data {raw} is {size} bytes, not whole {datatype} samples")
+        expected_hash = handle.get_global_field("core:sha512")
+        if expected_hash:
+            from sigmf import hashing
+
+            if hashing.calculate_sha512(filename=str(raw)) != expected_hash:
+                raise InputError(f"SigMF data {raw} does not match the core:sha512 of {meta} (truncated or corrupt)")
+        total = size // per
+        for what, items in (("capture", handle.get_captures()), ("annotation", handle.get_annotations())):
+            for item in items:
+                start = item.get("core:sample_start", 0)
+                if start > total:
+                    raise InputError(f"SigMF recording {meta}: {what} sample_start {start} is past the end of "
+                                     f"{raw} ({total} samples)")
         self._data = np.memmap(raw, dtype=dtype, mode="r") if size else np.zeros(0, dtype)
         if self.fmt == Format.SC16:
             self._data = self._data.reshape(-1, 2)
         self.total = self._data.shape[0]
+        self._end_gap_sent = False
         self.realtime = realtime
         self.spp = int(spp)
         self.stats = EndpointStats()
@@ -198,6 +213,17 @@ class SigMFSource:
     def recv_frame(self, timeout_s: float | None = None) -> tuple[FrameHeader, np.ndarray] | None:
         """The next chunk of the recording, or None at its end (after *timeout_s*)."""
         if self._index >= self.total:
+            lost = self._gaps.get(self.total, 0)
+            if lost and not self._end_gap_sent:
+                # an overflow annotated at the very end: report it as a zero-sample GAP|EOB frame
+                self._end_gap_sent = True
+                self._ticks += lost
+                flags = Flag.GAP | Flag.EOB | (Flag.SOB if self.total == 0 else Flag(0))
+                header = FrameHeader(Kind.DATA, self.fmt, flags, 0, 0, self._seq, self._ticks, lost,
+                                     self.rate_hz, self._freq_at(self.total))
+                self._seq += 1
+                self.stats.frames += 1
+                return header, np.asarray(self._data[self.total:self.total])
             if timeout_s:
                 time.sleep(min(timeout_s, 0.05))
             return None
