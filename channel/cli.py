@@ -84,11 +84,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _check_counts(args: argparse.Namespace) -> None:
-    """Refuse a negative ``--seed`` or ``--n-seeds`` below 1 before any flight is read or fitted.
+    """Refuse a negative ``--seed`` or ``--iterations``, or ``--n-seeds`` below 1, before any flight is read or fitted.
 
     numpy would raise a bare ``ValueError`` (a traceback) at the first replay, minutes into a fit.
     """
-    for attr, option, lo in (("seed", "--seed", 0), ("n_seeds", "--n-seeds", 1)):
+    for attr, option, lo in (("seed", "--seed", 0), ("n_seeds", "--n-seeds", 1), ("iterations", "--iterations", 0)):
         value = getattr(args, attr, None)
         if value is not None and value < lo:
             raise ConfigError(f"{option} = {value}: must be an integer >= {lo}")

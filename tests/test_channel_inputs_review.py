@@ -121,6 +121,8 @@ def test_negative_seed_and_zero_replays_are_config_errors(tmp_path: Path) -> Non
     ("validate", ["--profile", "free", "--seed", "-1"], "--seed"),
     ("validate", ["--profile", "free", "--n-seeds", "0"], "--n-seeds"),
     ("validate", ["--loo", "--n-seeds", "0"], "--n-seeds"),
+    ("fit", ["--iterations", "-1", "--out", "{tmp}/p.toml"], "--iterations"),
+    ("validate", ["--loo", "--iterations", "-2"], "--iterations"),
 ])
 def test_cli_bad_seed_or_count_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str,
                                        extra: list[str], option: str) -> None:
