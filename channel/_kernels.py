@@ -29,6 +29,7 @@ from numba import njit
 from sounder._jit import JIT, JIT_EXACT
 
 from ._kernels_trig import sincos as _sincos
+from .fading import FAR_ORIGIN_S
 
 __all__ = [
     "GOLDEN",
@@ -359,7 +360,10 @@ def iq_grid_kernel(n, t0, t1, grid_step, fading_step, drop_step, period_s, fs_hz
             f_idx[i] = float(min(i * fading_step, n))
             fm = _interp(t0 + (f_idx[i] / n) * span, node_t, node_maxdop)
             if i == 0:
-                c0 = fm * t0 if math.isnan(fad0) else fad0
+                if math.isnan(fad0):  # fading.start_cycles
+                    c0 = fm * t0 if abs(t0) < FAR_ORIGIN_S else 0.0
+                else:
+                    c0 = fad0
                 f_cycles[0] = c0
             else:
                 acc += 0.5 * (fm + prev) * ((f_idx[i] - f_idx[i - 1]) / fs_hz)

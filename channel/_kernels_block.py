@@ -13,6 +13,8 @@ every call; what is left per block in Python is a few microseconds.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -95,7 +97,8 @@ def _block_gains(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_s
             level[q] = bf[_REF] + amp[f]
             if nd > 0 and dropped_c[min(f * grid_step // drop_step, nd - 1)]:
                 level[q] = bf[_REF] + (amp[f] - bf[_DEPTH])
-            if kp[q] >= track_u.shape[1] or kp[q] < -track_u.shape[1]:
+            j = kp[q] - int(track_st[3])  # the column of its draws (read only for a new period)
+            if (math.isnan(track_st[1]) or kp[q] > track_st[1]) and (j < -track_u.shape[1] or j >= track_u.shape[1]):
                 return 2, re, im, f_los, dropped
         loss = np.empty(n_per)
         tracking_kernel(kp, level, first_elev[:n_per], True, track_u, bf[_TR_LEVEL], bf[_TR_WIDTH], bf[_TR_HOLD],

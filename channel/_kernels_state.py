@@ -22,7 +22,8 @@ from ._kernels import _interp
 __all__ = ["DROP_STATE", "TRACK_STATE", "dropout_kernel", "tracking_kernel"]
 
 DROP_STATE = ("next_index", "n_complete", "until_s", "pending_start_s")
-TRACK_STATE = ("tracking", "last_period", "loss_db")  # last_period NaN: no period seen yet
+TRACK_STATE = ("tracking", "last_period", "loss_db", "first_draw_period")
+# last_period NaN: no period seen yet; first_draw_period: the period whose draws are column 0 of u
 
 MAX_SPEED_MPS = 25.0
 MAX_TURN_DPS = 90.0
@@ -92,7 +93,8 @@ def tracking_kernel(period, signal_db, elevation_deg, use_elevation, u, level_db
     signal_db, elevation_deg : float64[:]
         The level and the elevation of each entry (``use_elevation`` False: no elevation).
     u : float64[3, :]
-        Per period: the redraw uniform, the state uniform, the loss uniform.
+        Per period: the redraw uniform, the state uniform, the loss uniform; column ``j`` holds
+        period ``state[3] + j``.
     level_db, width_db, hold_s, depth_db, period_s : float
         ``P(track) = 1 / (1 + exp(-(signal - level) / width))`` (``level <= -200``: 1), redrawn
         with probability ``dt / hold_s`` per new period (``hold_s <= 0``: always); off lock the
@@ -100,26 +102,28 @@ def tracking_kernel(period, signal_db, elevation_deg, use_elevation, u, level_db
     ov_elev, ov_unlock : float64[:]
         ``P(track)`` is multiplied by ``1 - interp(elevation, ov_elev, ov_unlock)`` (0 below the
         table; empty: none).
-    state : float64[3]
-        ``TRACK_STATE``, updated in place.
+    state : float64[4]
+        ``TRACK_STATE``, updated in place (``state[3]`` is only read).
     out : float64[:]
     """
     tracking = state[0] != 0.0
     last = state[1]
     loss = state[2]
+    base = int(state[3])
     for i in range(period.size):
         k = period[i]
         if math.isnan(last) or k > last:
             steps = 1 if math.isnan(last) else k - int(last)
-            if hold_s <= 0.0 or u[0, k] < (steps * period_s) / hold_s:
+            j = k - base
+            if hold_s <= 0.0 or u[0, j] < (steps * period_s) / hold_s:
                 p = 1.0
                 if level_db > -200.0:
                     p = 1.0 / (1.0 + math.exp(-(signal_db[i] - level_db) / width_db))
                 if ov_unlock.size > 0 and use_elevation:
                     e = elevation_deg[i]
                     p = p * (1.0 - (0.0 if e < ov_elev[0] else _interp(e, ov_elev, ov_unlock)))
-                tracking = u[1, k] < p
-            loss = 0.0 if tracking else depth_db * u[2, k]
+                tracking = u[1, j] < p
+            loss = 0.0 if tracking else depth_db * u[2, j]
             last = float(k)
         out[i] = loss
     state[0] = 1.0 if tracking else 0.0

@@ -10,7 +10,24 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["RicianFading"]
+from .errors import ChannelError
+
+__all__ = ["FAR_ORIGIN_S", "MAX_FADING_CYCLES", "RicianFading", "start_cycles"]
+
+# A stream whose first time lies this far from 0 (a clock set to UNIX or GPS time) starts its
+# Doppler cycles, and its loss-of-lock draws, at that first time instead of at t = 0: counted
+# from 0 the phases would pass the range of the vectorised sine (about 1.6e9 rad) and the
+# draws would take hours and gigabytes. Nearer to 0 every seed's stream is as it always was.
+FAR_ORIGIN_S = 32768.0
+# Beyond this many cycles (2 pi times it is 1.3e9 rad, inside that range) a link refuses to go
+# on instead of producing NaN: about 20 days of continuous running at 10 m/s.
+MAX_FADING_CYCLES = 2.0e8
+
+
+def start_cycles(max_doppler_hz: float, t_s: float) -> float:
+    """The Doppler cycles of a fading process first evaluated at ``t_s``: as if at this Doppler
+    since t = 0, or 0 for a first time beyond ``FAR_ORIGIN_S``."""
+    return max_doppler_hz * t_s if abs(t_s) < FAR_ORIGIN_S else 0.0
 
 
 class RicianFading:
@@ -39,9 +56,12 @@ class RicianFading:
     def advance(self, t_s: float, max_doppler_hz: float) -> float:
         """Move the process to ``t_s`` at the current maximum Doppler; returns the cycles at ``t_s``."""
         if self._t_last is None:
-            self._cycles = max_doppler_hz * t_s  # as if at this Doppler since t = 0
+            self._cycles = start_cycles(max_doppler_hz, t_s)
         elif t_s > self._t_last:
             self._cycles += max_doppler_hz * (t_s - self._t_last)
+            if abs(self._cycles) > MAX_FADING_CYCLES:
+                raise ChannelError(f"RicianFading: {self._cycles:.3g} Doppler cycles, beyond {MAX_FADING_CYCLES:.3g} "
+                                   "(about 20 days at 10 m/s); start a new link")
         self._t_last = t_s if self._t_last is None else max(self._t_last, t_s)
         return self._cycles
 

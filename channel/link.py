@@ -26,7 +26,7 @@ from .antenna import pattern_gain_db, pattern_table_columns
 from .dropout import DropoutProcess
 from .errors import ChannelError, ConfigError, InputError
 from .estimator import REF_POWER_DB, estimate, iq_noise_to_bin_db, snr_chip_db
-from .fading import RicianFading
+from .fading import FAR_ORIGIN_S, MAX_FADING_CYCLES, RicianFading, start_cycles
 from .geometry import Pose, PoseTrack, body_to_enu_matrix, ray_angles_in_body
 from .profile import Profile, load_profile
 from .propagation import (
@@ -209,8 +209,9 @@ class Link:
         self.noise_seed = np.uint64(noise_rng.integers(0, 2 ** 63))
         self._est_rng = est_rng
         self._track_rng = track_rng
-        self._track_st = np.array([1.0, math.nan, 0.0])  # _kernels_state.TRACK_STATE
+        self._track_st = np.array([1.0, math.nan, 0.0, 0.0])  # _kernels_state.TRACK_STATE
         self._track_u = np.empty((3, 0))
+        self._track_started = False
         self.wavelength_m = wavelength_m(p.link.carrier_hz)
         if p.noise.enabled:
             bw = p.noise.bandwidth_hz or sounder.sample_rate_hz
@@ -265,6 +266,13 @@ class Link:
     @_iq_fading_cycles.setter
     def _iq_fading_cycles(self, value: float) -> None:
         self._st[_ST_FADING] = value
+
+    def _check_fading_range(self, where: str) -> None:
+        """Refuse to go on once the IQ fading phase leaves the vectorised sine's range (NaN)."""
+        c = self._iq_fading_cycles
+        if c is not None and abs(c) > MAX_FADING_CYCLES:
+            raise ChannelError(f"{where}: the fading has run {c:.3g} Doppler cycles, beyond {MAX_FADING_CYCLES:.3g} "
+                               "(about 20 days at 10 m/s); start a new link")
 
     @property
     def _last_turn(self) -> tuple[float, float, float] | None:
@@ -405,14 +413,30 @@ class Link:
                  signal_db=REF_POWER_DB + iq_gain)
         return c
 
-    def _track_draws(self, k_max: int) -> None:
+    def _track_draws(self, k_first: int, k_max: int) -> None:
         """Extend the per-period draws of the tracking process up to period ``k_max``.
 
         They are drawn in period order, in blocks, from the realisation's generator, so period
         ``k`` gets the same draws however the periods are visited (per period by ``measure``,
-        per IQ block by ``apply_iq``).
+        per IQ block by ``apply_iq``). ``k_first`` is the first period of the call: the first
+        call places the draws' start (period 0, or ``k_first`` when it starts at or beyond
+        ``fading.FAR_ORIGIN_S`` or below -1). Draws of periods before the last one the
+        process has seen are never read again and are released, so memory stays bounded.
         """
-        while self._track_u.shape[1] <= k_max:
+        st = self._track_st
+        if not self._track_started:
+            self._track_started = True
+            # period -1 (measure's half-period shift at t = 0) has always read the last
+            # column drawn (numba wraps the index); kept, so every seed's stream stays as it was
+            st[3] = 0.0 if -1 <= k_first and k_first * self.sounder.period_s < FAR_ORIGIN_S else float(k_first)
+        base = int(st[3])
+        if not math.isnan(st[1]):
+            old = (int(st[1]) - base) // TRACK_BLOCK * TRACK_BLOCK
+            if old > 0:
+                self._track_u = self._track_u[:, old:].copy()
+                base += old
+                st[3] = float(base)
+        while base + self._track_u.shape[1] <= k_max:
             self._track_u = np.concatenate([self._track_u, self._track_rng.uniform(size=(3, TRACK_BLOCK))], axis=1)
 
     def _tracking_on(self) -> bool:
@@ -437,7 +461,7 @@ class Link:
         out = np.zeros(period.size)
         if not self._tracking_on() or period.size == 0:
             return out
-        self._track_draws(int(period.max()))
+        self._track_draws(int(period[0]), int(period.max()))
 
         def per_period(v):  # a value per entry (a scalar applies to all)
             return np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=np.float64), period.shape))
@@ -583,6 +607,7 @@ class Link:
         """The arguments of ``_kernels_block`` for an ``n``-sample block (``n >= 1``) after its
         ``x``/``n``: draws what the block's dropouts and loss of lock may need, ahead."""
         t0, t1 = float(start.t_s), float(end.t_s)
+        self._check_fading_range("Link.apply_iq")
         if self.geometry_step_s > 0.0:
             nodes = self._geometry_rows(t0, t1, start, end)
         else:
@@ -590,7 +615,7 @@ class Link:
         if self.dropout.max_rate_hz > 0.0:  # the block's dropout times lie in [t0, t1)
             self.dropout.ensure(t0, t1 + abs(t1 - t0) + 1e-6)
         if self._block_flags_track:
-            self._track_draws(math.floor(t1 / self.sounder.period_s) + 1)
+            self._track_draws(math.floor(t0 / self.sounder.period_s), math.floor(t1 / self.sounder.period_s) + 1)
         poses = np.array((_POSE_VALUES(start), _POSE_VALUES(end)), dtype=np.float64)
         return (t0, t1, poses, *self._kernel_args(), nodes, *self._packed_block(), self._st, self.dropout.candidates,
                 self.dropout.state, self._track_u, self._track_st)
@@ -636,6 +661,7 @@ class Link:
         k = -(-n // GRID_STEP) + 1
         idx = np.minimum(np.arange(k) * GRID_STEP, n).astype(np.float64)
         t0, t1 = float(rx_pose_start.t_s), float(rx_pose_end.t_s)
+        self._check_fading_range("Link.apply_iq")
         span = t1 - t0
         t_fine = t0 + (idx / n) * span
         p = self.profile
@@ -675,8 +701,8 @@ class Link:
             f_idx = np.append(np.arange(0, n, FADING_STEP, dtype=np.float64), float(n))
             f_max = np.interp(t0 + (f_idx / n) * span, nt, nodes["max_doppler_hz"])
             steps = 0.5 * (f_max[1:] + f_max[:-1]) * (np.diff(f_idx) / self.sounder.sample_rate_hz)
-            if self._iq_fading_cycles is None:  # as if at this Doppler since t = 0, like measure()
-                self._iq_fading_cycles = float(f_max[0] * t0)
+            if self._iq_fading_cycles is None:  # like measure()
+                self._iq_fading_cycles = start_cycles(float(f_max[0]), t0)
             cycles = self._iq_fading_cycles + np.concatenate([[0.0], np.cumsum(steps)])
             self._iq_fading_cycles = float(cycles[-1])
             fad = self.fading

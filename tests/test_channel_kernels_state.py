@@ -128,7 +128,7 @@ def test_tracking_kernel_equals_reference(rng, level, width, hold, depth, overhe
     ov_e, ov_u = (np.array([65.0, 75.0, 85.0, 90.0]), np.array([0.1, 0.4, 0.8, 0.9])) if overhead else \
         (np.empty(0), np.empty(0))
     want, end = ref_tracking(period, sig, elev, u, level, width, hold, depth, 0.03276, ov_e, ov_u, (True, None, 0.0))
-    st = np.array([1.0, math.nan, 0.0])
+    st = np.array([1.0, math.nan, 0.0, 0.0])
     got, i = [], 0
     while i < n:
         j = min(n, i + int(rng.integers(1, 100)))
@@ -142,11 +142,28 @@ def test_tracking_kernel_equals_reference(rng, level, width, hold, depth, overhe
     assert (want > 0).any() and (want == 0).any()
 
 
+def test_tracking_kernel_reads_draws_from_their_first_period(rng):
+    """With ``state[3] = b`` column ``j`` of the draws is period ``b + j``: the same losses as
+    the full table from period 0 (periods far from 0 need no draws before them)."""
+    n, b = 2000, 7_000_000
+    period = b + np.cumsum(rng.integers(0, 3, n)).astype(np.int64)
+    sig = rng.uniform(-8.0, 8.0, n)
+    elev = rng.uniform(0.0, 90.0, n)
+    u = rng.uniform(size=(3, int(period.max() - b) + 1))
+    ov_e, ov_u = np.array([65.0, 85.0]), np.array([0.2, 0.9])
+    want, end = ref_tracking(period - b, sig, elev, u, 0.0, 1.5, 0.3, 40.0, 0.03276, ov_e, ov_u, (True, None, 0.0))
+    st = np.array([1.0, math.nan, 0.0, float(b)])
+    got = np.empty(n)
+    KS.tracking_kernel(period, sig, elev, True, u, 0.0, 1.5, 0.3, 40.0, 0.03276, ov_e, ov_u, st, got)
+    np.testing.assert_array_equal(got, want)
+    assert st[1] == end[1] + b and st[3] == b
+
+
 def test_tracking_kernel_edges():
     """No entries (state kept), one entry, and no elevation (the overhead table ignored)."""
     u = np.random.default_rng(2).uniform(size=(3, 10))
     ov_e, ov_u = np.array([0.0, 90.0]), np.array([1.0, 1.0])  # overhead unlock everywhere
-    st = np.array([1.0, math.nan, 0.0])
+    st = np.array([1.0, math.nan, 0.0, 0.0])
     KS.tracking_kernel(np.empty(0, np.int64), np.empty(0), np.empty(0), True, u, 0.0, 1.0, 0.0, 40.0, 0.03, ov_e,
                        ov_u, st, np.empty(0))
     assert st[0] == 1.0 and math.isnan(st[1])
