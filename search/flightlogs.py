@@ -235,8 +235,9 @@ def read_flight_mat(path: str | Path, *, home: tuple[float, float] | None = None
     Raises
     ------
     search.errors.InputError
-        The file cannot be read, lacks a variable, has variables of different lengths, or its
-        track lies near *home* in neither order (the message names the file).
+        The file cannot be read, lacks a variable, has variables of different lengths, holds a
+        non-finite value (naming the variable and index), has timestamps going back in time, or
+        its track lies near *home* in neither order (the message names the file).
     """
     import scipy.io
 
@@ -265,11 +266,20 @@ def read_flight_mat(path: str | Path, *, home: tuple[float, float] | None = None
     cols = dict(t_s=t_s, lat_deg=lat, lon_deg=lon, alt_m=col("mZ"), power_db=col("mpower"),
                 quality_db=col("mquality"), roll_deg=col("mRoll", n), pitch_deg=col("mPitch", n),
                 yaw_deg=col("mYaw", n))
+    source = dict(t_s="timestamp_power", lat_deg="mY", lon_deg="mX", alt_m="mZ", power_db="mpower",
+                  quality_db="mquality", roll_deg="mRoll", pitch_deg="mPitch", yaw_deg="mYaw")
     for k, v in cols.items():
         if len(v) == 0:
             cols[k] = np.zeros(n)
         elif len(v) != n:
             raise InputError(f"{path}: variable for {k} has {len(v)} entries, expected {n}")
+        bad = np.flatnonzero(~np.isfinite(cols[k]))
+        if bad.size:  # as the CSV reader: a NaN position or time would freeze a replay
+            raise InputError(f"{path}: variable {source[k]}: {bad.size} non-finite value(s), the first at "
+                             f"index {int(bad[0])} ({cols[k][bad[0]]!r})")
+    back = np.flatnonzero(np.diff(cols["t_s"]) < 0)
+    if back.size:
+        raise InputError(f"{path}: variable timestamp_power goes back in time at index {int(back[0]) + 1}")
     home = _default_home() if home is None else (float(home[0]), float(home[1]))
     if n and _median_distance_m(lat, lon, home) > _NEAR_HOME_M:
         if _median_distance_m(lon, lat, home) > _NEAR_HOME_M:

@@ -2,7 +2,8 @@
 
 * ``.mat``: MPACT-Lab stores longitude in ``mX`` and latitude in ``mY``
   (``data_gener_afar_sensors.m``: ``lat_all = matdata.mY; lon_all = matdata.mX``); the reader
-  checks the track against the field's home and refuses a file whose track lies near neither order.
+  checks the track against the field's home and refuses a file whose track lies near neither order;
+  non-finite values and timestamps going back are errors naming the variable and the index.
 * CSV: non-finite values and rows with more fields than the header are errors naming path:line.
 * AERPAW: logs that do not overlap in time, quality rows far from every power row and unsorted
   logs are errors naming the files.
@@ -41,6 +42,35 @@ def _savemat(path: Path, mx: np.ndarray, my: np.ndarray) -> Path:
     scipy_io.savemat(path, {"mX": mx, "mY": my, "mZ": np.full(N, 30.0), "mpower": np.full(N, -20.0),
                             "mquality": np.full(N, 70.0), "timestamp_power": 1000.0 + 0.03276 * np.arange(N)})
     return path
+
+
+def _mat_vars() -> dict[str, np.ndarray]:
+    lat, lon = _track()
+    return {"mX": lon, "mY": lat, "mZ": np.full(N, 30.0), "mpower": np.full(N, -20.0), "mquality": np.full(N, 70.0),
+            "mYaw": np.full(N, 10.0), "timestamp_power": 1000.0 + 0.03276 * np.arange(N)}
+
+
+def _savemat_with(path: Path, **over) -> Path:
+    scipy_io = pytest.importorskip("scipy.io")
+    scipy_io.savemat(path, {**_mat_vars(), **over})
+    return path
+
+
+@pytest.mark.parametrize("key,index,value", [("mpower", 7, np.nan), ("mZ", 0, np.inf), ("mY", 39, np.nan),
+                                             ("timestamp_power", 3, np.nan), ("mYaw", 5, -np.inf)])
+def test_mat_refuses_non_finite_values_naming_variable_and_index(tmp_path, key, index, value):
+    arr = _mat_vars()[key].copy()
+    arr[index] = value
+    path = _savemat_with(tmp_path / "bad.mat", **{key: arr})
+    with pytest.raises(InputError, match=rf"bad\.mat: variable {key}: 1 non-finite value\(s\), the first at index {index}"):
+        read_flight(path)
+
+
+def test_mat_refuses_timestamps_going_back(tmp_path):
+    ts = 1000.0 + 0.03276 * np.arange(N)
+    ts[20] = ts[18]
+    with pytest.raises(InputError, match=r"back\.mat: variable timestamp_power goes back in time at index 20"):
+        read_flight(_savemat_with(tmp_path / "back.mat", timestamp_power=ts))
 
 
 # -- .mat: mX = longitude, mY = latitude ---------------------------------------------------
