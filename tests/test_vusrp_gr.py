@@ -300,3 +300,30 @@ def test_gr_rejects_a_wrong_pattern_and_sc16():
         dev.get_rx_stream(StreamArgs("fc32"))
     with pytest.raises(vusrp.ConfigError, match="fc32"):
         vusrp.open("type=gr,addr=tcp://127.0.0.1:1").get_tx_stream(StreamArgs("sc16"))
+
+
+def test_gr_source_time_stays_continuous_across_a_rate_change(free_port):
+    """Raw items carry no time, so the source counts them; after ``set_rx_rate`` the items
+    already received keep their duration (before, they were restamped at the new rate and the
+    time went back: 1000 items at 1 MS/s, then 2 MS/s, read 0.5 ms instead of 1 ms)."""
+    addr = f"tcp://127.0.0.1:{free_port}"
+    peer = _peer(zmq.PUSH, addr, bind=True)
+    dev = vusrp.open(f"type=gr,addr={addr},pattern=pull,bind=0,rate=1e6,{IDEAL_RX}")
+    try:
+        rs = dev.get_rx_stream(StreamArgs("fc32"))
+        rs.issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+        out = np.zeros(1000, np.complex64)
+        md = RXMetadata()
+        peer.send(DATA[:1000])
+        assert rs.recv(out, md, 5.0) == 1000 and md.time_spec.get_real_secs() == 0.0
+        dev.set_rx_rate(2e6)
+        peer.send(DATA[1000:2000])
+        peer.send(DATA[2000:3000])
+        times = []
+        for _ in range(2):
+            assert rs.recv(out, md, 5.0) == 1000
+            times.append(md.time_spec.get_real_secs())
+        assert times == [pytest.approx(1e-3, abs=1e-12), pytest.approx(1.5e-3, abs=1e-12)]
+    finally:
+        dev.close()
+        peer.close()

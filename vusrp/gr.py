@@ -3,7 +3,8 @@
 gr-zeromq's stream blocks (``push_sink``/``pull_source``, ``pub_sink``/``sub_source``,
 ``rep_sink``/``req_source``, with ``pass_tags=False``) put raw items in each message and
 nothing else: no time, rate or frequency. So the receiving side counts samples for the
-time and takes rate and frequency from the device's settings, and a loss cannot be seen
+time (at each rate the items keep the duration they had: a rate change does not move the time)
+and takes rate and frequency from the device's settings, and a loss cannot be seen
 (the reason vusrp has its own wire format). ``req``/``rep`` follow gr-zeromq's protocol:
 the requester sends the number of items it wants as a native 32-bit integer, the replier
 answers with at most that many.
@@ -109,6 +110,7 @@ class GrSource:
         self._poller = zmq.Poller()
         self._poller.register(self.socket, zmq.POLLIN)
         self._ticks = 0
+        self._ticks_rate_hz: float | None = None  # the rate _ticks counts at
         self._seq = 0
         self._request_pending = False
 
@@ -151,8 +153,14 @@ class GrSource:
             samples = np.frombuffer(body, dtype=np.complex64)
             if samples.size == 0:
                 continue
+            rate = self._rate()
+            if self._ticks_rate_hz is not None and rate != self._ticks_rate_hz:
+                # a new rate (set_rx_rate): the items so far keep their duration, so the time
+                # goes on where it was instead of jumping by the ratio of the rates
+                self._ticks = round(self._ticks * rate / self._ticks_rate_hz)
+            self._ticks_rate_hz = rate
             header = FrameHeader(Kind.DATA, Format.FC32, Flag(0), 0, samples.size, self._seq, self._ticks, 0,
-                                 self._rate(), self._freq())
+                                 rate, self._freq())
             self._seq += 1
             self._ticks += samples.size
             self.stats.frames += 1
