@@ -175,7 +175,7 @@ class Drone:
         """Why ``goto_coordinates(coordinates)`` would be rejected now, or ``None`` (not counted)."""
         v = self._vehicle
         target = self._field.coordinate_to_enu(coordinates)
-        return self._safety.goto_problem((v.e, v.n, v.u), target, v.speed_mps)
+        return self._safety.goto_problem((v.e, v.n, v.u), target, v.speed_mps, alt_m=float(coordinates.alt))
 
     # ---- commands -------------------------------------------------------------------------
     def _reject(self, command: str, reason: str) -> None:
@@ -238,7 +238,7 @@ class Drone:
         if not v.airborne:
             self._reject("goto_coordinates", "not airborne (take off first)")
         target = self._field.coordinate_to_enu(coordinates)
-        problem = self._safety.goto_problem((v.e, v.n, v.u), target, v.speed_mps)
+        problem = self._safety.goto_problem((v.e, v.n, v.u), target, v.speed_mps, alt_m=float(coordinates.alt))
         if problem is None and target_heading is not None:
             problem = self._safety.heading_problem(float(target_heading))
         if problem is None and not math.isfinite(float(tolerance)):

@@ -94,16 +94,23 @@ class SafetyChecker:
         return f.min_alt_m - ALT_TOLERANCE_M <= up_m <= f.max_alt_m + ALT_TOLERANCE_M
 
     def goto_problem(self, start: tuple[float, float, float], target: tuple[float, float, float],
-                     speed_mps: float) -> str | None:
-        """Why a goto from *start* to *target* (ENU) at *speed_mps* would be rejected, or None."""
+                     speed_mps: float, *, alt_m: float | None = None) -> str | None:
+        """Why a goto from *start* to *target* (ENU) at *speed_mps* would be rejected, or None.
+
+        *alt_m* is the target's altitude above home when the command gave one (a
+        :class:`~search.geo.Coordinate`'s ``alt``, what the autopilot holds); the band applies to
+        it. ENU up lies below it by the earth's curvature, 7 mm at 300 m from home, so a
+        hand-built ``Coordinate(lat, lon, 20)`` there is legal. Default: the target's up.
+        """
         f = self.field
         te, tn, tu = target
-        if not _finite(te, tn, tu):
+        alt = tu if alt_m is None else alt_m
+        if not _finite(te, tn, tu, alt):
             return f"target {_fmt(target)} is not finite"
         if not _finite(speed_mps):
             return f"speed {speed_mps!r} m/s is not finite"
-        if not self.in_band(tu):
-            return f"target altitude {tu:.1f} m outside {f.min_alt_m:g}-{f.max_alt_m:g} m"
+        if not self.in_band(alt):
+            return f"target altitude {alt:.1f} m outside {f.min_alt_m:g}-{f.max_alt_m:g} m"
         if speed_mps > f.max_speed_mps + 1e-9:
             return f"speed {speed_mps:.2f} m/s over the {f.max_speed_mps:g} m/s limit"
         if not self.area_covers(te, tn):

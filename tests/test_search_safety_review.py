@@ -79,6 +79,39 @@ def test_the_climb_to_the_floor_is_not_flagged_but_the_floor_still_holds() -> No
     assert log[0]["t_s"] > 28.0
 
 
+class FarCorner(Strategy):
+    """Flies at the 20 m floor to a hand-built ``Coordinate(lat, lon, 20)`` far from home."""
+
+    name = "far-corner"
+
+    async def run(self, drone, mission):
+        from search.geo import Coordinate
+
+        await drone.takeoff(30)
+        corner = mission.field.to_coordinate(-297.0, 212.0, 0.0)
+        self.target = Coordinate(corner.lat, corner.lon, 20.0)
+        self.accepted = drone.can_goto(self.target)
+        await drone.goto_coordinates(self.target)
+        self.reached_u = drone.enu[2]
+
+
+def test_a_hand_built_coordinate_at_the_floor_far_from_home_is_legal(afar: Field) -> None:
+    """The band applies to a Coordinate's altitude above home: 365 m from home its ENU up is
+    10 mm lower (the earth's curvature), which the 1-micrometre round-off slack refused."""
+    from search.geo import Coordinate
+
+    corner = afar.to_coordinate(-297.0, 212.0, 0.0)
+    up = afar.coordinate_to_enu(Coordinate(corner.lat, corner.lon, 20.0))[2]
+    assert 20.0 - up > 0.005                        # what made it a false violation
+    res = fly(FarCorner, final_deadline_s=120, fast_deadline_s=60)
+    assert res.strategy.accepted and res.record["violations"] == 0, res.record["violation_log"]
+    assert res.strategy.reached_u == pytest.approx(up, abs=0.05)
+    s = SafetyChecker(afar)                         # ENU alone keeps the round-off-only slack
+    assert "outside 20-110" in s.goto_problem((-290.0, 212.0, 30.0), (-297.0, 212.0, up), 5.0)
+    assert s.goto_problem((-290.0, 212.0, 30.0), (-297.0, 212.0, up), 5.0, alt_m=20.0) is None
+    assert "outside 20-110" in s.goto_problem((-290.0, 212.0, 30.0), (-297.0, 212.0, up), 5.0, alt_m=19.99)
+
+
 # ---- 2. non-finite command arguments -------------------------------------------------------
 NAN, INF = float("nan"), float("inf")
 
