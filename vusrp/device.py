@@ -80,28 +80,38 @@ class MetaRange:
 
 
 class DeviceClock:
-    """The device time: wall clock (realtime) or the streams' sample time (lockstep)."""
+    """The device time: wall clock (realtime) or the streams' sample time (lockstep).
+
+    Held as a :class:`TimeSpec` (whole plus fractional seconds), not one float: at UNIX time
+    (1.7e9 s) a float resolves 0.24 us, 15 samples at 61.44 MS/s, and ``get_time_now()`` would
+    no longer be the next sample's tick. ``sets`` counts ``set`` calls (streams re-anchor on it).
+    """
 
     def __init__(self, realtime: bool) -> None:
         self.realtime = realtime
-        self._offset = 0.0 - time.monotonic() if realtime else 0.0
-        self._virtual = 0.0
+        self._offset = TimeSpec(0.0) - TimeSpec(time.monotonic()) if realtime else TimeSpec(0.0)
+        self._virtual = TimeSpec(0.0)
+        self.sets = 0
 
     def now(self) -> TimeSpec:
         if self.realtime:
-            return TimeSpec(time.monotonic() + self._offset)
-        return TimeSpec(self._virtual)
+            return self._offset + time.monotonic()
+        return self._virtual
 
     def set(self, t: TimeSpec) -> None:
         if self.realtime:
-            self._offset = t.get_real_secs() - time.monotonic()
+            self._offset = t - time.monotonic()
         else:
-            self._virtual = t.get_real_secs()
+            self._virtual = t + 0.0  # a copy
+        self.sets += 1
 
-    def advance_to(self, secs: float) -> None:
+    def advance_to(self, t: TimeSpec | float) -> None:
         """Lockstep: time moves with the samples streamed (never backwards)."""
-        if not self.realtime and secs > self._virtual:
-            self._virtual = secs
+        if self.realtime:
+            return
+        t = t if isinstance(t, TimeSpec) else TimeSpec(t)
+        if self._virtual < t:
+            self._virtual = t
 
 
 # the keys each device type reads (the table above); any other key is refused
@@ -327,7 +337,7 @@ class VirtualUSRP:
         if self.device_type == "gr" and stream_args.cpu_format != "fc32":
             raise ConfigError("type=gr carries raw fc32 items: use StreamArgs('fc32')")
         streamer = TXStreamer(self._open_sink(stream_args.cpu_format), stream_args, self.tx_frontend,
-                              lambda: self._tx_rate, lambda: self._tx_freq, self.clock.advance_to)
+                              lambda: self._tx_rate, lambda: self._tx_freq, self.clock.advance_to, clock=self.clock)
         self._tx_streamers.append(streamer)
         return streamer
 

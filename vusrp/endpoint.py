@@ -35,6 +35,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 import zmq
@@ -350,13 +351,14 @@ class StreamSender(_Socket):
         if rate_hz == old:
             return
         ticks = self.next_ticks
-        new_ticks = round(ticks * rate_hz / old)
+        scale = Fraction(rate_hz) / Fraction(old)  # exact: ticks at UNIX time are ~1e17
+        new_ticks = round(ticks * scale)
         if self._pace_origin is not None:
             wall0, ticks0 = self._pace_origin
             self._pace_origin = (wall0 + (ticks - ticks0) / old, new_ticks)
         if self._eob_owed is not None:
             owed_ticks, lost = self._eob_owed
-            self._eob_owed = (round(owed_ticks * rate_hz / old), lost)
+            self._eob_owed = (round(owed_ticks * scale), lost)
         self.next_ticks = new_ticks
         self._rate_hz = rate_hz
 
@@ -404,6 +406,10 @@ class StreamSender(_Socket):
         if self.credit == 0:
             self._take_credit(-1 if timeout_s is None else max(0, int(timeout_s * 1000)))
         return self.credit
+
+    def anchor_pacing(self, ticks: int) -> None:
+        """Realtime: tick *ticks* is due now (the device clock was set: ``set_time_now``)."""
+        self._pace_origin = (time.monotonic(), int(ticks))
 
     def _pace(self, ticks: int) -> None:
         now = time.monotonic()

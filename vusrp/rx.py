@@ -32,6 +32,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 
@@ -71,11 +72,11 @@ class RXStreamer:
     frontend : RxFrontEnd
         The receive chain (its rate and frequency are the device's current settings).
     on_time : callable
-        Told the time (seconds) of the next sample after each ``recv`` (the lockstep clock).
+        Told the time (a :class:`TimeSpec`) of the next sample after each ``recv`` (the lockstep clock).
     """
 
     def __init__(self, source, stream_args: StreamArgs, frontend: RxFrontEnd,
-                 on_time: Callable[[float], None] | None = None) -> None:
+                 on_time: Callable[[TimeSpec], None] | None = None) -> None:
         self.source = source
         self.stream_args = stream_args
         self.cpu_format = stream_args.cpu_format
@@ -197,7 +198,7 @@ class RXStreamer:
                 self._streaming = False
                 self._remaining = None
         if filled and self._on_time is not None:
-            self._on_time((metadata.time_spec.to_ticks(rate) + filled) / rate)
+            self._on_time(TimeSpec.from_ticks(metadata.time_spec.to_ticks(rate) + filled, rate))
         return filled
 
     # internals ---------------------------------------------------------------------
@@ -271,7 +272,11 @@ class RXStreamer:
         self._resampler, self._resample_key = resampler, (header.rate_hz, rate)
         self._resample_fed = self._resample_made = 0
         self._resample_skip = -(-pad * up // down)  # outputs timed before the first input
-        self._resample_tick = (origin - pad) // down * up + self._resample_skip
+        # The RX tick of the padded start from the exact rates: with an approximated up/down
+        # (61.44 -> 1 MS/s as 16/983) scaling the absolute tick by it would put a stream at
+        # 1.7e9 s 19 hours off. Equal to (origin - pad) // down * up when the ratio is exact.
+        start = Fraction(origin - pad) * Fraction(rate) / Fraction(header.rate_hz)
+        self._resample_tick = round(start) + self._resample_skip
         self._resample_next_in = origin
         if pad:
             self._resample_fed = pad

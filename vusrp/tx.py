@@ -11,6 +11,7 @@ from __future__ import annotations
 import collections
 import time
 from collections.abc import Callable
+from fractions import Fraction
 
 import numpy as np
 
@@ -35,11 +36,16 @@ class TXStreamer:
     rate_hz, center_freq_hz : callables
         Read the device's current TX rate and frequency at every send.
     on_time : callable
-        Told the time (seconds) after the last sample sent (the lockstep clock).
+        Told the time (a :class:`TimeSpec`) after the last sample sent (the lockstep clock).
+    clock : DeviceClock, optional
+        The device clock (``now()``, ``sets``). After ``set_time_now`` the next untimed burst
+        goes out at the new time (UHD's "now"), not at the sink's sample count, and a sink's
+        realtime pacing is re-anchored there (it would otherwise wait out the jump).
     """
 
     def __init__(self, sink, stream_args: StreamArgs, frontend: TxFrontEnd, rate_hz: Callable[[], float],
-                 center_freq_hz: Callable[[], float], on_time: Callable[[float], None] | None = None) -> None:
+                 center_freq_hz: Callable[[], float], on_time: Callable[[TimeSpec], None] | None = None,
+                 clock=None) -> None:
         self.sink = sink
         self.stream_args = stream_args
         self.cpu_format = stream_args.cpu_format
@@ -49,6 +55,9 @@ class TXStreamer:
         self._on_time = on_time
         self._events: collections.deque[TXAsyncMetadata] = collections.deque(maxlen=1024)
         self._late_seen = 0
+        self._clock = clock
+        self._clock_sets = 0  # a set_time_now before the stream existed counts too
+        self._in_burst = False  # inside a burst (sent without EOB): untimed sends continue it
 
     def get_max_num_samps(self) -> int:
         """Samples per packet (the sink's frame size)."""
@@ -78,8 +87,19 @@ class TXStreamer:
             self._set_sink_rate(rate)
         self.sink.center_freq_hz = self._freq()
         ticks = metadata.time_spec.to_ticks(self.sink.rate_hz) if metadata.has_time_spec else None
+        clock = self._clock
+        if clock is not None and clock.sets != self._clock_sets:
+            self._clock_sets = clock.sets
+            now_ticks = clock.now().to_ticks(self.sink.rate_hz)
+            anchor = getattr(self.sink, "anchor_pacing", None)
+            if anchor is not None:
+                anchor(now_ticks)
+            if ticks is None and not self._in_burst:
+                ticks = max(int(getattr(self.sink, "next_ticks", 0)), now_ticks)
         sent = self.sink.send(wire, time_ticks=ticks, sob=metadata.start_of_burst, eob=metadata.end_of_burst,
                               timeout_s=timeout, owned=True)
+        if sent == samples.shape[0]:
+            self._in_burst = not metadata.end_of_burst
         stats = getattr(self.sink, "stats", None)
         late = getattr(stats, "late_frames", 0)
         if late > self._late_seen:
@@ -90,7 +110,7 @@ class TXStreamer:
             self._events.append(TXAsyncMetadata(event_code=TXMetadataEventCode.burst_ack, has_time_spec=True,
                                                 time_spec=self._now()))
         if self._on_time is not None:
-            self._on_time(self.sink.next_ticks / self.sink.rate_hz)
+            self._on_time(TimeSpec.from_ticks(self.sink.next_ticks, self.sink.rate_hz))
         return sent
 
     def _set_sink_rate(self, rate_hz: float) -> None:
@@ -106,8 +126,8 @@ class TXStreamer:
             set_rate(rate_hz)
             return
         ticks = getattr(sink, "next_ticks", None)
-        if ticks is not None:
-            sink.next_ticks = round(ticks * rate_hz / sink.rate_hz)
+        if ticks is not None:  # exact: ticks at UNIX time are ~1e17, beyond a float's integers
+            sink.next_ticks = round(Fraction(ticks) * Fraction(rate_hz) / Fraction(sink.rate_hz))
         sink.rate_hz = rate_hz
 
     def _now(self) -> TimeSpec:
