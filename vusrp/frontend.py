@@ -4,8 +4,9 @@ RX, in order (``RxFrontEnd.process``):
 
 1. **Tuning**: a transmitter at ``f_tx`` received by a chain tuned to ``f_rx`` appears at
    ``f_tx - f_rx``; the mixing phase follows the absolute sample time, so it is the same
-   whatever the chunking. Beyond the Nyquist band (``|offset| >= rate/2``) nothing of the
-   signal remains.
+   whatever the chunking (its start is reduced modulo one cycle in exact integers, so this
+   holds at UNIX-time tick counts too). Beyond the Nyquist band (``|offset| >= rate/2``)
+   nothing of the signal remains.
 2. **Noise floor**: complex white Gaussian noise referred to the input, of power
    ``noise_dbfs`` (dB full scale) at the reference gain; it scales with the gain like the
    signal, as the LNA's noise does. ``noise_dbfs=None`` turns it off.
@@ -22,7 +23,8 @@ TX (``TxFrontEnd.process``): the gain relative to its reference, then clipping a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 
@@ -68,10 +70,22 @@ class RxFrontEnd:
     noise_dbfs: float | None = -100.0
     adc_bits: int = 12
     clip: bool = True
+    # (offset_hz, rate_hz) -> offset/rate as (num, den): Fraction is slow, the pair changes rarely
+    _mix_key: tuple[float, float] | None = field(default=None, init=False, repr=False, compare=False)
+    _mix_ratio: tuple[int, int] = field(default=(0, 1), init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not 2 <= self.adc_bits <= 16:
             raise ConfigError(f"adc_bits={self.adc_bits} must be within [2, 16]")
+
+    def _cycles_ratio(self, offset_hz: float) -> tuple[int, int]:
+        """``offset_hz / rate_hz`` as an exact ``(num, den)``, recomputed only when either changes."""
+        key = (offset_hz, self.rate_hz)
+        if key != self._mix_key:
+            ratio = Fraction(offset_hz) / Fraction(self.rate_hz)  # exact: floats are dyadic rationals
+            self._mix_ratio = (ratio.numerator, ratio.denominator)
+            self._mix_key = key
+        return self._mix_ratio
 
     def offset_hz(self, source_freq_hz: float) -> float:
         """Where a source at *source_freq_hz* lands in this chain's baseband."""
@@ -84,8 +98,10 @@ class RxFrontEnd:
             y = np.zeros(x.shape[0], np.complex64)
         elif offset != 0.0:
             cycles_per_sample = offset / self.rate_hz
-            # phase of the first sample, reduced exactly-ish before the float multiply
-            start = math.fmod(first_tick * cycles_per_sample, 1.0)
+            # the first sample's phase in cycles, frac(first_tick * num / den) in integers: a float
+            # product at UNIX-time ticks (~3e15) is off by ~0.1 rad and steps at every frame edge
+            num, den = self._cycles_ratio(offset)
+            start = (int(first_tick) * num % den) / den
             phase = (start + cycles_per_sample * np.arange(x.shape[0], dtype=np.float64)) * (2 * np.pi)
             y = (x * np.exp(1j * phase)).astype(np.complex64)
         else:

@@ -5,11 +5,17 @@ A recording is ``NAME.sigmf-data`` (raw ``cf32_le`` or ``ci16_le``) plus ``NAME.
 or overflow). Lost samples are not in the data file; their annotation (label
 ``overflow``, comment ``lost=N``) at the index of the next good sample lets a replay report
 the same overflow, with the same count, at the same place.
+
+A TX recording (``SigMFSink``) starts at its first burst: each capture's
+``core:global_index`` is the stream tick of its first sample (``time = ticks / rate``); a
+replay (``SigMFSource``) still stamps its first sample tick 0. A recording of 0 samples is
+valid (an empty data file and the ``core:sha512`` of no bytes).
 """
 
 from __future__ import annotations
 
 import datetime as dt
+import hashlib
 import json
 import logging
 import re
@@ -32,6 +38,8 @@ _FORMATS = {"cf32_le": Format.FC32, "ci16_le": Format.SC16}
 _LOST = re.compile(r"lost=(\d+)")
 _REPLAY_SPP = 16384
 _MAX_FILL = 1 << 26
+_MAX_GLOBAL_INDEX = (1 << 63) - 1  # the SigMF schema's bound on core:global_index
+_EMPTY_SHA512 = hashlib.sha512(b"").hexdigest()
 
 
 def _base(path: str | Path) -> str:
@@ -69,6 +77,12 @@ class SigMFRecorder:
         The stream's sample rate and first centre frequency.
     description : str
         ``core:description``.
+
+    Attributes
+    ----------
+    start_ticks : int or None
+        The stream tick of the first sample (``set_start_ticks``), written as each
+        capture's ``core:global_index``; None when unknown (the field is left out).
     """
 
     def __init__(self, path: str | Path, fmt: str, rate_hz: float, center_freq_hz: float,
@@ -83,6 +97,7 @@ class SigMFRecorder:
         self.data.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.data, "wb")  # noqa: SIM115 - closed in close()
         self.samples_written = 0
+        self.start_ticks: int | None = None
         self._captures: list[tuple[int, float, str]] = [(0, float(center_freq_hz), _now_iso())]
         self._annotations: list[tuple[int, int, str, str]] = []
         self.closed = False
@@ -95,6 +110,24 @@ class SigMFRecorder:
             arr = np.ascontiguousarray(samples, dtype="<i2").reshape(-1, 2)
         self._file.write(memoryview(arr).cast("B"))
         self.samples_written += arr.shape[0]
+
+    def set_start_ticks(self, ticks: int) -> None:
+        """Record that the first sample is at stream tick *ticks* (``core:global_index``).
+
+        The samples must then be contiguous in ticks (fill gaps with zeros): capture *k*
+        gets ``global_index = ticks + sample_start``. A tick SigMF cannot hold (< 0 or
+        >= 2**63) is not recorded.
+        """
+        ticks = int(ticks)
+        if self.samples_written:
+            raise ConfigError(f"SigMF recorder {self.data}: set_start_ticks after {self.samples_written} samples "
+                              "were written (it sets the first sample's tick)")
+        if not 0 <= ticks <= _MAX_GLOBAL_INDEX:
+            log.warning("SigMF recorder %s: start tick %d is outside SigMF's core:global_index range; not recorded",
+                        self.data, ticks)
+            self.start_ticks = None
+            return
+        self.start_ticks = ticks
 
     def set_frequency(self, center_freq_hz: float) -> None:
         """Start a new capture segment if the centre frequency changed."""
@@ -115,15 +148,22 @@ class SigMFRecorder:
             return self.meta
         self._file.close()
         self.closed = True
+        # sigmf mmaps data_file and mmap refuses an empty file: give none and set the hash of b""
+        empty = self.data.stat().st_size == 0
         handle = SigMFFile(global_info={
             "core:datatype": _DATATYPES[self.fmt],
             "core:sample_rate": self.rate_hz,
             "core:version": "1.0.0",
             "core:description": self.description,
             "core:recorder": "vusrp",
-        }, data_file=str(self.data))
+        }, data_file=None if empty else str(self.data))
+        if empty:
+            handle.set_global_field("core:sha512", _EMPTY_SHA512)
         for start, freq, when in self._captures:
-            handle.add_capture(start, metadata={"core:frequency": freq, "core:datetime": when})
+            meta = {"core:frequency": freq, "core:datetime": when}
+            if self.start_ticks is not None and self.start_ticks + start <= _MAX_GLOBAL_INDEX:
+                meta["core:global_index"] = self.start_ticks + start
+            handle.add_capture(start, metadata=meta)
         for start, count, label, comment in self._annotations:
             meta = {"core:label": label}
             if comment:
@@ -147,10 +187,13 @@ class SigMFSource:
         meta = meta_path(path)
         if not meta.exists():
             raise InputError(f"SigMF recording {meta} not found")
+        raw = data_path(meta)
         try:
             # parse here rather than sigmffile.fromfile, which leaks its file handle on bad JSON
             metadata = json.loads(meta.read_text(encoding="utf-8"))
-            handle = SigMFFile(metadata=metadata, data_file=str(data_path(meta)), skip_checksum=True)
+            # sigmf mmaps data_file and mmap refuses an empty file, yet 0 samples is a valid recording
+            empty = raw.is_file() and raw.stat().st_size == 0
+            handle = SigMFFile(metadata=metadata, data_file=None if empty else str(raw), skip_checksum=True)
         except Exception as exc:  # the sigmf package raises several kinds for a broken file
             raise InputError(f"SigMF recording {meta} is malformed: {exc}") from exc
         datatype = handle.get_global_field("core:datatype")
@@ -165,7 +208,6 @@ class SigMFSource:
             if note.get("core:label") == "overflow" and match:
                 self._gaps[note["core:sample_start"]] = int(match.group(1))
         dtype = np.dtype("<c8") if self.fmt == Format.FC32 else np.dtype("<i2")
-        raw = data_path(meta)
         size = raw.stat().st_size
         per = 8 if self.fmt == Format.FC32 else 4
         if size % per:
@@ -263,7 +305,12 @@ class SigMFSource:
 
 
 class SigMFSink:
-    """Write what a TX streamer sends into a SigMF recording (``type=file`` TX)."""
+    """Write what a TX streamer sends into a SigMF recording (``type=file`` TX).
+
+    The recording starts at the first burst: a timed first burst at tick *T* is sample 0
+    (``core:global_index`` *T*), not *T* samples of silence after tick 0. Later forward time
+    jumps are written as silence; an untimed first burst starts the count at tick 0.
+    """
 
     def __init__(self, path: str | Path, fmt: str, rate_hz: float, center_freq_hz: float) -> None:
         self.recorder = SigMFRecorder(path, fmt, rate_hz, center_freq_hz, description="vusrp TX recording")
@@ -271,11 +318,18 @@ class SigMFSink:
         self.center_freq_hz = float(center_freq_hz)
         self.stats = EndpointStats()
         self.next_ticks = 0
+        self._started = False
         self.spp = _REPLAY_SPP
 
     def send(self, samples: np.ndarray, *, time_ticks: int | None = None, sob: bool = False, eob: bool = False,
              timeout_s: float | None = None, owned: bool = False) -> int:
-        """Append *samples*; a forward time jump is written as silence (zeros)."""
+        """Append *samples*; a forward time jump after the first burst is written as silence (zeros)."""
+        if not self._started:
+            self._started = True
+            if time_ticks is not None:
+                # anchor at the first burst: filling back to tick 0 is ~1e15 zeros at UNIX time
+                self.next_ticks = int(time_ticks)
+                self.recorder.set_start_ticks(self.next_ticks)
         if time_ticks is not None and time_ticks > self.next_ticks:
             gap = time_ticks - self.next_ticks
             if gap > _MAX_FILL:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 from .errors import ConfigError
 
@@ -32,6 +33,24 @@ __all__ = [
 ]
 
 CPU_FORMATS = ("fc32", "sc16")
+
+
+_RATE_RATIOS: dict[float, tuple[int, int]] = {}
+
+
+def _rate_ratio(tick_rate: float, where: str) -> tuple[int, int]:
+    """``(num, den)`` with ``num / den == tick_rate`` exactly (cached: a stream has few rates)."""
+    ratio = _RATE_RATIOS.get(tick_rate)
+    if ratio is not None:
+        return ratio
+    rate = float(tick_rate)
+    if not (math.isfinite(rate) and rate > 0.0):
+        raise ConfigError(f"TimeSpec.{where}: tick_rate must be finite and > 0 Hz, got {tick_rate!r}")
+    exact = Fraction(rate)  # exact: a float is a dyadic rational
+    if len(_RATE_RATIOS) >= 64:  # bounded: rates swept in a loop must not grow it forever
+        _RATE_RATIOS.clear()
+    ratio = _RATE_RATIOS[rate] = (exact.numerator, exact.denominator)
+    return ratio
 
 
 class TimeSpec:
@@ -56,13 +75,28 @@ class TimeSpec:
 
     @classmethod
     def from_ticks(cls, ticks: int, tick_rate: float) -> TimeSpec:
-        """The time of tick *ticks* at *tick_rate* (exact for integer rates)."""
+        """The time of tick *ticks* at *tick_rate*.
+
+        Whole seconds are exact at any rate; the fraction is the nearest float. A
+        non-integer rate (``200e6/3``) is taken as the exact value of its float.
+
+        Raises
+        ------
+        ConfigError
+            If *tick_rate* is not finite and > 0.
+        """
         ticks = int(ticks)
-        rate_int = int(tick_rate)
+        try:
+            rate_int = int(tick_rate)
+        except (OverflowError, ValueError):  # inf, nan: refused below
+            rate_int = 0
         if rate_int == tick_rate and rate_int > 0:
             full, rem = divmod(ticks, rate_int)
             return cls(full, rem / rate_int)
-        return cls(ticks / tick_rate)
+        # ticks / (num/den) in integers: a float quotient loses samples at UNIX-time tick counts
+        num, den = _rate_ratio(tick_rate, "from_ticks")
+        full, rem = divmod(ticks * den, num)
+        return cls(full, rem / num)
 
     def get_full_secs(self) -> int:
         """Whole seconds."""
@@ -77,10 +111,22 @@ class TimeSpec:
         return self._full + self._frac
 
     def to_ticks(self, tick_rate: float) -> int:
-        """The time in ticks of *tick_rate*, rounded to the nearest tick."""
+        """The time in ticks of *tick_rate*, rounded to the nearest tick.
+
+        Exact for the whole seconds at any rate (a non-integer rate is taken as the exact
+        value of its float), so ``from_ticks(n, r).to_ticks(r) == n`` at any time.
+
+        Raises
+        ------
+        ConfigError
+            If a non-integer *tick_rate* is not finite and > 0.
+        """
         if float(tick_rate).is_integer():
             return self._full * int(tick_rate) + round(self._frac * tick_rate)
-        return round(self.get_real_secs() * tick_rate)
+        # full secs * num/den split into whole ticks and a remainder < 1 tick, exactly
+        num, den = _rate_ratio(tick_rate, "to_ticks")
+        whole, rem = divmod(self._full * num, den)
+        return whole + round(rem / den + self._frac * tick_rate)
 
     def get_tick_count(self, tick_rate: float) -> int:
         """Ticks of the fractional part only (UHD's meaning)."""
