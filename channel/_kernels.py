@@ -404,11 +404,12 @@ def iq_finish_kernel(amp, idx, dropped_c, drop_step, depth_db, per, loss_per, lo
 
 
 @njit(**JIT_EXACT)
-def noise_sigma_kernel(counter0, grid_step, fs_hz, period_s, jitter_db, noise_db, out):
+def noise_sigma_kernel(counter0, grid_step, fs_hz, period_s, jitter_db, noise_db, out, origin_s=0.0):
     """Noise standard deviation per real component of each grid segment of a block.
 
-    Segment ``s`` starts at stream sample ``counter0 + s grid_step`` (float); its level is
-    ``noise_db`` plus the jitter of the sounder period holding that sample,
+    Segment ``s`` starts at stream sample ``counter0 + s grid_step`` (float), at stream time
+    ``origin_s + (counter0 + s grid_step) / fs_hz`` (``origin_s``: the time of sample 0); its
+    level is ``noise_db`` plus the jitter of the sounder period holding that time,
     ``jitter_db[period % jitter_db.size]`` (empty table: no jitter), as a variance per complex
     sample: ``sigma = sqrt(10^(level / 10) / 2)``.
     """
@@ -416,6 +417,6 @@ def noise_sigma_kernel(counter0, grid_step, fs_hz, period_s, jitter_db, noise_db
     for s in range(out.size):
         level = noise_db
         if m > 0:
-            t = (counter0 + s * grid_step) / fs_hz
+            t = origin_s + (counter0 + s * grid_step) / fs_hz
             level = noise_db + jitter_db[np.int64(math.floor(t / period_s)) % m]
         out[s] = math.sqrt(10.0 ** (level / 10.0) / 2.0)

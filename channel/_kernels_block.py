@@ -25,22 +25,24 @@ from ._kernels_scale import large_scale_kernel, table
 from ._kernels_state import dropout_kernel, tracking_kernel
 
 __all__ = ["BLOCK_FLAGS", "BLOCK_SCALARS", "BLOCK_TABLES", "STATE", "STATUS", "iq_apply_block",
-           "iq_gains_block"]
+           "iq_gains_block", "origin_tolerance_s"]
 
 BLOCK_SCALARS = ("period_s", "fs_hz", "los_amp", "diffuse_amp", "depth_db", "noise_db", "dmu", "dphase", "clip",
                  "ref_power_db", "track_level_db", "track_width_db", "track_hold_s", "track_depth_db",
                  "drop_rate_hz", "drop_per_mps", "drop_per_dps", "drop_max_rate_hz")
 BLOCK_FLAGS = ("grid_step", "fading_step", "drop_step", "coarse_step", "fading", "dropout", "track", "noise")
 BLOCK_TABLES = ("rot_re", "rot_im", "cos_angles", "phases", "jitter_db", "ov_elev", "ov_unlock")
+# counter: samples since the link's first block; origin_s: the stream time of counter 0 (NaN: not
+# placed yet, set at the first block as t0 - counter / fs), so the noise jitter follows stream time
 STATE = ("mu", "phase", "prev_re", "prev_im", "los_cycles", "fading_cycles", "turn_t", "turn_yaw", "turn_dps",
-         "counter")
+         "counter", "origin_s")
 STATUS = ("ok", "dropout candidates not drawn", "tracking draws missing")
 
 (_PERIOD, _FS, _LOS_AMP, _DIFF_AMP, _DEPTH, _NOISE_DB, _DMU, _DPHASE, _CLIP, _REF, _TR_LEVEL, _TR_WIDTH, _TR_HOLD,
  _TR_DEPTH, _DR_RATE, _DR_MPS, _DR_DPS, _DR_MAX) = range(18)
 _GRID, _FADING_STEP, _DROP_STEP, _COARSE, _HAS_FADING, _HAS_DROPOUT, _HAS_TRACK, _HAS_NOISE = range(8)
 _T_ROT_RE, _T_ROT_IM, _T_COS, _T_PH, _T_JITTER, _T_OV_ELEV, _T_OV_UNLOCK = range(7)
-_S_LOS, _S_FADING, _S_TURN_T, _S_TURN_YAW, _S_TURN_DPS, _S_COUNTER = 4, 5, 6, 7, 8, 9
+_S_LOS, _S_FADING, _S_TURN_T, _S_TURN_YAW, _S_TURN_DPS, _S_COUNTER, _S_ORIGIN = 4, 5, 6, 7, 8, 9, 10
 _NF = len(BLOCK_FLAGS)
 
 
@@ -130,7 +132,7 @@ def iq_gains_block(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop
         no rows.
     bf, bi
         The rest of the realisation, packed (``BLOCK_SCALARS``, ``BLOCK_FLAGS``, ``BLOCK_TABLES``).
-    st : float64[10]
+    st : float64[11]
         The link's streaming state (``STATE``), updated in place.
     cand, drop_st
         The dropout process's drawn candidates and state (``_kernels_state.dropout_kernel``).
@@ -141,10 +143,19 @@ def iq_gains_block(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop
 
 
 @njit(**JIT_EXACT)
+def origin_tolerance_s(t0_s, fs_hz):
+    """How far a block's start may lie from where the samples so far end and still continue them:
+    two samples, plus about four float spacings of the time (2.4e-7 s each at UNIX time)."""
+    return 2.0 / fs_hz + 1e-15 * abs(t0_s)
+
+
+@njit(**JIT_EXACT)
 def iq_apply_block(x, out, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_st, track_u, track_st, seed):
     """``Link.apply_iq`` in one call: the gain grid of :func:`iq_gains_block`, the noise level of
-    each segment, then ``apply_channel_rot`` from ``x`` (complex64, length >= 1) into ``out``.
-    Returns the status (``STATUS``; nonzero: nothing applied)."""
+    each segment (its jitter from the sounder period of the segment's stream time, ``origin_s +
+    sample / fs``; ``origin_s`` placed at the first block), then ``apply_channel_rot`` from ``x``
+    (complex64, length >= 1) into ``out``. Returns the status (``STATUS``; nonzero: nothing
+    applied, the state untouched)."""
     n = x.size
     status, re, im, _, _ = _block_gains(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_st, track_u,
                                         track_st)
@@ -154,9 +165,13 @@ def iq_apply_block(x, out, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand,
     n_seg = re.size - 1
     sigma = np.zeros(n_seg)
     counter = st[_S_COUNTER]
+    # placed at the first block and after a gap in the stream time (Link._place_iq_origin);
+    # 0.0 for a contiguous stream from t = 0: bit for bit as before
+    if math.isnan(st[_S_ORIGIN]) or abs(t0 - (st[_S_ORIGIN] + counter / bf[_FS])) > origin_tolerance_s(t0, bf[_FS]):
+        st[_S_ORIGIN] = t0 - counter / bf[_FS]
     if bi[_HAS_NOISE] != 0:
         noise_sigma_kernel(counter, grid_step, bf[_FS], bf[_PERIOD], table(bf, bi, _NF, _T_JITTER), bf[_NOISE_DB],
-                           sigma)
+                           sigma, st[_S_ORIGIN])
     apply_channel_rot(x, out, st[0:4], re, im, grid_step, bf[_DMU], bf[_DPHASE], table(bf, bi, _NF, _T_ROT_RE),
                       table(bf, bi, _NF, _T_ROT_IM), sigma, seed, np.uint64(counter), bf[_CLIP], True)
     st[_S_COUNTER] = counter + n

@@ -23,6 +23,16 @@ Clocks (``--clock``):
     transmitter late by more than ``--slack`` s contributes silence (counted); the outputs drop
     at the high-water mark, counted and reported with ``GAP`` and the exact count.
 
+Silence: a transmitter's forward time jump is not stored (``emulator_io``: ``take`` reads
+zeros there). A silence of up to ``NEW_TIMELINE_SAMPLES`` samples and ``NEW_TIMELINE_S`` s on
+every transmitter is sent as blocks, as before: the receivers hear the channel's thermal noise
+through it. A longer one (a transmitter whose clock was set to UNIX time after streaming from
+0) is a new timeline: the tick jumps to the next received sample and every link starts again,
+with the same seeds, as an emulator started there would (a link's draws of the skipped time
+would take hours); the receivers see the jump in frame time (vusrp's RX streamer, too, takes a
+jump beyond 2**26 samples as a new timeline). ``--max-seconds`` counts the samples processed,
+not a skipped silence. Counters: ``silence_skips``, ``silence_skipped_samples``, ``new_timelines``.
+
 Counters go to ``--stats FILE`` (JSON, rewritten every second and at exit) and to stderr at exit.
 SIGINT/SIGTERM stop it cleanly. Exit status: 0 done, 2 bad configuration, 1 runtime failure.
 """
@@ -53,11 +63,17 @@ from .geometry import Pose
 from .link import Link
 from .profile import Profile, load_profile
 
-__all__ = ["TxSpec", "RxSpec", "EmulatorConfig", "Emulator", "parse_endpoint_spec", "build_parser", "main"]
+__all__ = ["TxSpec", "RxSpec", "EmulatorConfig", "Emulator", "parse_endpoint_spec", "build_parser", "main",
+           "NEW_TIMELINE_SAMPLES", "NEW_TIMELINE_S"]
 
 log = logging.getLogger("channel.emulator")
 
 MAX_BLOCK = 1 << 20
+# A silence jump beyond either bound is a new timeline (links started again): vusrp's RX streamer
+# fills at most 2**26 samples of silence (vusrp.rx._MAX_SILENCE), and a link's dropout and
+# loss-of-lock draws for an hour of skipped time still take well under a second.
+NEW_TIMELINE_SAMPLES = 1 << 26
+NEW_TIMELINE_S = 3600.0
 _SPEC_KEYS_TX = {"name", "addr", "east", "north", "up", "ve", "vn", "vu"}
 _SPEC_KEYS_RX = _SPEC_KEYS_TX | {"vehicle", "roll", "pitch", "yaw"}
 
@@ -185,12 +201,7 @@ class Emulator:
 
         self.config = c = config
         self.sounder = SounderConfig(sample_rate_hz=c.rate_hz)
-        rngs = np.random.default_rng(c.seed).spawn(len(c.txs) * len(c.rxs))
-        quiet = c.profile.replace(noise={"enabled": False})
-        # links[j][i]: TX i -> RX j; only the first link of a receiver carries its thermal noise
-        self.links = [[Link(c.profile if i == 0 else quiet, tx.pose, rngs[j * len(c.txs) + i], sounder=self.sounder,
-                            geometry_step_s=c.geometry_step_s)
-                       for i, tx in enumerate(c.txs)] for j in range(len(c.rxs))]
+        self.links = self._make_links()
         curve = CurveKeys(c.curve_dir) if c.curve_dir else None
         self._opened: list = []
         try:
@@ -206,7 +217,8 @@ class Emulator:
                 out = RxOutput(rx.name, rx.addr, out_opts, c.rate_hz, c.block, c.rx_timeout_s)
                 self._opened.append(out)
                 self.outputs.append(out)
-            self.tracks = {rx.name: PoseTrackBuffer(rx.pose) for rx in c.rxs}
+            # the command line's poses are at t_s = 0 whatever the streams' clock: not a time for the lead check
+            self.tracks = {rx.name: PoseTrackBuffer(rx.pose, initial_is_time=False) for rx in c.rxs}
             self._vehicle_tracks: dict[str, PoseTrackBuffer] = {}
             for rx in c.rxs:
                 if rx.vehicle:
@@ -225,11 +237,24 @@ class Emulator:
         self.blocks = 0
         self.late_samples = 0
         self.pose_waits = 0
+        self.silence_skips = 0
+        self.silence_skipped_samples = 0
+        self.new_timelines = 0
         self.stopping = False
         self.finished = False
         self._started_wall = time.monotonic()
         self._last_stats = 0.0
         self.busy_s = 0.0
+
+    def _make_links(self) -> list[list[Link]]:
+        """Every link, from ``--seed`` (the same realisations each time it is called)."""
+        c = self.config
+        rngs = np.random.default_rng(c.seed).spawn(len(c.txs) * len(c.rxs))
+        quiet = c.profile.replace(noise={"enabled": False})
+        # links[j][i]: TX i -> RX j; only the first link of a receiver carries its thermal noise
+        return [[Link(c.profile if i == 0 else quiet, tx.pose, rngs[j * len(c.txs) + i], sounder=self.sounder,
+                      geometry_step_s=c.geometry_step_s)
+                 for i, tx in enumerate(c.txs)] for j in range(len(c.rxs))]
 
     # ---- the loop -------------------------------------------------------------------------
     def _service(self, timeout_ms: int) -> None:
@@ -263,6 +288,8 @@ class Emulator:
                 return False, 0, False
             # a (re)started emulator joins the streams where they are now
             self.tick = self.start_tick = max(i.first_tick for i in live)
+            self._tell_tracks()
+        self._skip_silence()
         need = self.tick + c.block
         if all(i.ended for i in self.inputs) and len(live) == len(self.inputs):
             last = max(i.end_tick for i in self.inputs)
@@ -278,6 +305,54 @@ class Emulator:
         if any(have) and waited_s >= c.slack_s:
             return True, c.block, False
         return False, 0, False
+
+    def _tell_tracks(self) -> None:
+        """Give the pose tracks the emulator's time (the reference of their lead check)."""
+        t_s = self.tick / self.config.rate_hz
+        for track in self._vehicle_tracks.values():
+            track.forget_before(t_s)
+
+    def _silent_until(self) -> int | None:
+        """The tick every input is known to be silent until from ``self.tick``; None: not known."""
+        t0, until = self.tick, None
+        for inp in self.inputs:
+            if inp.end_tick is None:
+                if self.config.clock == "lockstep":
+                    return None
+                continue  # realtime: a transmitter not heard yet contributes silence
+            nxt = inp.next_sample_tick(t0)
+            if nxt is None:
+                if inp.ended:
+                    continue  # its burst is over (lockstep does not wait for an ended input either)
+                nxt = inp.end_tick  # silent up to what it has sent (an empty frame may end later)
+            until = nxt if until is None else min(until, nxt)
+        if until is None:  # nothing held anywhere and every input ended: silence up to the last end
+            ends = [i.end_tick for i in self.inputs if i.end_tick is not None]
+            if not ends:
+                return None
+            until = max(ends) - self.config.block  # the last block still goes out, with its EOB
+        return until
+
+    def _skip_silence(self) -> None:
+        """Jump the tick over a silence on every input beyond the new-timeline bound (module docstring)."""
+        c = self.config
+        until = self._silent_until()
+        if until is None:
+            return
+        jump = until - self.tick
+        jump_s = jump / c.rate_hz
+        if jump <= NEW_TIMELINE_SAMPLES and jump_s <= NEW_TIMELINE_S:
+            return  # sent as blocks: the receivers hear the channel's noise through it
+        for inp in self.inputs:
+            inp.skip_to(until)
+        self.links = self._make_links()  # as an emulator started at the new tick
+        self.new_timelines += 1
+        log.warning("every transmitter silent from tick %d to %d (%.6g s): a new timeline, links started "
+                    "again there (the receivers see the time jump)", self.tick, until, jump_s)
+        self.silence_skips += 1
+        self.silence_skipped_samples += jump
+        self.tick = until
+        self._tell_tracks()
 
     def step(self, n: int, eob: bool) -> None:
         """Process and send one block of *n* samples at ``self.tick``."""
@@ -313,7 +388,9 @@ class Emulator:
             self._service(0)
             ready, n, eob = self._ready(time.monotonic() - waiting_since)
             if ready:
-                if self.start_tick is not None and (self.tick - self.start_tick) / c.rate_hz >= c.max_seconds:
+                # seconds of samples processed: a skipped silence is not counted
+                if self.start_tick is not None and \
+                        (self.tick - self.start_tick - self.silence_skipped_samples) / c.rate_hz >= c.max_seconds:
                     break
                 if n == 0:
                     self.finished = True
@@ -345,6 +422,8 @@ class Emulator:
             "clock": c.clock, "rate_hz": c.rate_hz, "block": c.block, "seed": c.seed, "profile": c.profile.name,
             "pid": os.getpid(), "tick": self.tick, "start_tick": self.start_tick, "blocks": self.blocks,
             "finished": self.finished, "late_samples": self.late_samples, "busy_s": round(self.busy_s, 6),
+            "silence_skips": self.silence_skips, "silence_skipped_samples": self.silence_skipped_samples,
+            "new_timelines": self.new_timelines,
             "wall_s": round(time.monotonic() - self._started_wall, 6),
             "tx": {i.name: {**dataclasses.asdict(i.stats), "bad_frames": i.receiver.stats.bad_frames,
                             "end_tick": i.end_tick} for i in self.inputs},
@@ -397,7 +476,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--slack", type=float, default=0.2,
                     help="realtime: seconds a late transmitter is waited for (default 0.2)")
     ap.add_argument("--window", type=int, default=1 << 20, help="credit window per transmitter, samples")
-    ap.add_argument("--max-seconds", type=float, default=math.inf, help="stop after this many seconds of samples")
+    ap.add_argument("--max-seconds", type=float, default=math.inf,
+                    help="stop after this many seconds of samples processed (skipped silence not counted)")
     ap.add_argument("--stats", type=Path, default=None, metavar="FILE", help="write counters (JSON) here")
     ap.add_argument("--curve", default="", metavar="DIR", help="CURVE keys (python -m vusrp keys DIR)")
     ap.add_argument("--allow-wildcard", action="store_true", help="permit binding every interface")

@@ -2,10 +2,13 @@
 
 ``TxInput`` wraps a vusrp ``StreamReceiver`` (it connects to the transmitter's bound
 address) and keeps the received samples on the transmitter's own timeline (the frames'
-``time_ticks``): a forward time jump without loss is silence (zeros), a loss (``GAP`` or a
-sequence jump) is zeros *and* counted, a step back in time is a new transmitter process: its
-samples before the tick already buffered are dropped and counted as ``skipped_samples`` (they
-were received, not lost upstream), so ``samples + skipped_samples`` is every sample received.
+``time_ticks``): a forward time jump without loss is silence, a loss (``GAP`` or a sequence
+jump) is silence *and* counted; silence is not stored (``take`` gives zeros where no samples
+are held, so a jump to UNIX time costs nothing) and ``next_sample_tick`` tells the emulator
+where the next real sample is, so it can jump over a long silence (``channel.emulator``). A
+step back in time is a new transmitter process: its samples before the tick already buffered
+are dropped and counted as ``skipped_samples`` (they were received, not lost upstream), so
+``samples + skipped_samples`` is every sample received.
 
 ``RxOutput`` wraps a vusrp ``StreamSender`` (it binds the address the receiver connects to).
 In lockstep a receiver that grants no credit for ``timeout_s`` is *detached*: its samples are
@@ -23,6 +26,8 @@ import numpy as np
 import zmq
 
 from vusrp.endpoint import EndpointOptions, StreamReceiver, StreamSender
+
+from .errors import InputError
 from vusrp.frontend import fc32_from_sc16
 from vusrp.wire import Flag, Format
 
@@ -38,7 +43,7 @@ class TxInputStats:
     frames: int = 0
     samples: int = 0
     lost_samples: int = 0  # announced by the transmitter (GAP) or inferred from a sequence jump
-    silence_samples: int = 0  # time jumps without loss
+    silence_samples: int = 0  # time jumps without loss (not stored: read back as zeros)
     resyncs: int = 0  # time went backwards: a new transmitter process
     skipped_samples: int = 0  # received at ticks already buffered (time went backwards), dropped
     rate_mismatch: int = 0  # frames at another rate than the emulator's, dropped
@@ -67,7 +72,7 @@ class TxInput:
         return self.receiver.socket
 
     def buffered(self) -> int:
-        """Samples held and not taken yet."""
+        """Ticks received and not taken yet (silence included: how far ahead this input is)."""
         if self.end_tick is None:
             return 0
         return self.end_tick - (self.consumed_tick if self.consumed_tick is not None else self.first_tick)
@@ -104,7 +109,7 @@ class TxInput:
                     log.warning("TX %s: %d samples lost upstream before tick %d", self.name, jump, tick)
                 else:
                     self.stats.silence_samples += jump
-                self._chunks.append((self.end_tick, np.zeros(jump, np.complex64)))
+                # not stored: take() reads zeros where no chunk is (a jump may be 1.7e9 s long)
             elif tick < self.end_tick:
                 skip = self.end_tick - tick
                 self.stats.skipped_samples += min(skip, x.size)  # never dropped uncounted
@@ -123,6 +128,20 @@ class TxInput:
             if x.size:
                 self._chunks.append((tick, x))
             self.end_tick = tick + x.size
+
+    def next_sample_tick(self, t0: int) -> int | None:
+        """The first tick at or after *t0* holding a received sample; None when none is held."""
+        for tick, x in self._chunks:  # in tick order; take() has dropped those before its last block
+            if tick + x.size > t0:
+                return max(tick, t0)
+        return None
+
+    def skip_to(self, tick: int) -> None:
+        """Move past silence: everything before *tick* is taken (nothing held there, else InputError)."""
+        nxt = self.next_sample_tick(self.consumed_tick if self.consumed_tick is not None else -1 << 62)
+        if nxt is not None and nxt < tick:
+            raise InputError(f"TX {self.name}: cannot skip to tick {tick}, a sample is held at tick {nxt}")
+        self.consumed_tick = tick
 
     def take(self, t0: int, n: int) -> np.ndarray:
         """Samples ``[t0, t0 + n)`` (zeros where there are none); forgets everything before ``t0 + n``."""

@@ -15,7 +15,14 @@ Every field is validated; a bad message is counted, logged and skipped, never fa
 A pose more than ``MAX_POSE_LEAD_S`` ahead of both the track's newest pose and the emulator's
 current time is refused (counted as ``ahead``; a numbered one keeps its number open for a
 re-send), so one stray far-future pose cannot move the horizon and make every real pose stale.
+A track that knows no time yet (no pose accepted, the emulator not started: in the emulator the
+initial pose's ``t_s`` is a placeholder) refuses nothing for the lead, so a stream whose clock starts
+far from 0 (UNIX or GPS time, a restarted emulator) is not refused its every pose; the emulator
+tells the tracks its time as soon as it places its first tick.
 A pose earlier than the newest one (numbered poses included) is dropped and counted as ``stale``.
+A track holds at most ``MAX_TRACK_POSES`` poses: only poses the emulator has passed are forgotten
+to make room; a pose that still finds it full is refused and counted as ``full`` (a numbered one
+keeps its number open: the vehicle node re-sends its trajectory).
 """
 
 from __future__ import annotations
@@ -31,13 +38,13 @@ import zmq
 from .errors import InputError
 from .geometry import Pose, interpolate_pose
 
-__all__ = ["MAX_POSE_BYTES", "MAX_POSE_LEAD_S", "MAX_TRACK_POSES", "PoseStats", "PoseTrackBuffer", "PoseInput", "parse_pose_message",
-           "pose_message"]
+__all__ = ["MAX_POSE_BYTES", "MAX_POSE_LEAD_S", "MAX_POSE_T_S", "MAX_TRACK_POSES", "PoseStats", "PoseTrackBuffer",
+           "PoseInput", "parse_pose_message", "pose_message"]
 
 log = logging.getLogger(__name__)
 
 MAX_POSE_BYTES = 4096  # a pose is ~250 bytes of JSON; libzmq drops larger messages (ZMQ_MAXMSGSIZE)
-MAX_TRACK_POSES = 100_000  # per vehicle; the oldest beyond the interpolation point are forgotten first
+MAX_TRACK_POSES = 100_000  # per vehicle; only poses the emulator has passed are forgotten to make room
 # A pose may lead the newest pose of its track, or the emulator's current time, by at most this.
 # Consecutive poses are ~0.05 s apart (search.nodes.vehicle) and a lockstep window is well under a
 # second of samples, so 60 s is generous for a real track and still bounds a stray pose; the
@@ -47,6 +54,9 @@ _REQUIRED = ("t_s", "east_m", "north_m", "up_m")
 _OPTIONAL = ("roll_deg", "pitch_deg", "yaw_deg", "ve_mps", "vn_mps", "vu_mps")
 _KNOWN = set(_REQUIRED) | set(_OPTIONAL) | {"vehicle", "final", "seq"}
 _MAX_SEQ = 1 << 31
+# Pose times are stream times: UNIX or GPS seconds (1.7e9 now) must pass; 1e10 s is year 2286.
+# (2**53 / 1e9 s, the exact range of float ticks at 1 GS/s, is 104 days: too short for UNIX time.)
+MAX_POSE_T_S = 1e10
 _LIMIT_M = 1e6  # positions beyond 1000 km are not a field
 _LIMIT_DEG = 1e4
 _LIMIT_MPS = 1e3
@@ -96,9 +106,12 @@ def parse_pose_message(raw: bytes) -> tuple[str, Pose, bool, int | None]:
         v = msg[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise InputError(f"pose message: '{key}'={v!r} must be a finite number")
-        limit = _LIMIT_M if key.endswith("_m") or key == "t_s" else _LIMIT_DEG if key.endswith("_deg") else _LIMIT_MPS
-        if key == "t_s" and not 0.0 <= v <= 1e7:
-            raise InputError(f"pose message: 't_s'={v!r} must be within [0, 1e7]")
+        if key == "t_s":  # a time, not a distance: the metres limit does not apply
+            if not 0.0 <= v <= MAX_POSE_T_S:
+                raise InputError(f"pose message: 't_s'={v!r} must be within [0, {MAX_POSE_T_S:g}] s")
+            values[key] = float(v)
+            continue
+        limit = _LIMIT_M if key.endswith("_m") else _LIMIT_DEG if key.endswith("_deg") else _LIMIT_MPS
         if abs(v) > limit:
             raise InputError(f"pose message: '{key}'={v!r} is out of range (|x| <= {limit:g})")
         values[key] = float(v)
@@ -113,9 +126,15 @@ def parse_pose_message(raw: bytes) -> tuple[str, Pose, bool, int | None]:
 
 @dataclass
 class PoseTrackBuffer:
-    """The received poses of one vehicle, interpolated in time (held beyond both ends)."""
+    """The received poses of one vehicle, interpolated in time (held beyond both ends).
+
+    ``initial_is_time`` says whether the initial pose's ``t_s`` is a time the track knows (for
+    the lead check); the emulator passes False, its initial poses come from the command line
+    at ``t_s = 0`` whatever the streams' clock.
+    """
 
     initial: Pose
+    initial_is_time: bool = True
     final: bool = False
     times: list[float] = field(default_factory=list)
     poses: list[Pose] = field(default_factory=list)
@@ -125,26 +144,41 @@ class PoseTrackBuffer:
     now_s: float = -math.inf  # the emulator's current time (from forget_before), to bound the lead
     ahead: int = 0  # poses refused for leading by more than MAX_POSE_LEAD_S
     non_monotonic: int = 0  # poses dropped for being earlier than the newest one
+    full: int = 0  # poses refused because MAX_TRACK_POSES are held and none is passed yet
 
     def _too_far_ahead(self, pose: Pose) -> bool:
-        ref = max(self.initial.t_s, self.now_s, self.times[-1] if self.times else -math.inf)
+        ref = max(self.initial.t_s if self.initial_is_time else -math.inf, self.now_s,
+                  self.times[-1] if self.times else -math.inf)
+        if ref == -math.inf:
+            return False  # no time known yet: nothing to measure a lead from (a far stream clock)
         if pose.t_s > ref + MAX_POSE_LEAD_S:
             self.ahead += 1
             return True
         return False
 
-    def _append(self, pose: Pose) -> None:
+    def _append(self, pose: Pose) -> bool:
+        """Store *pose* at the end; False (counted in ``full``) when the track is full."""
+        if len(self.times) >= MAX_TRACK_POSES:
+            # forget only poses the emulator has passed; the one at or before its time stays (interpolation)
+            i = bisect.bisect_right(self.times, self.now_s) - 1
+            if i > 0:
+                del self.times[:i]
+                del self.poses[:i]
+            if len(self.times) >= MAX_TRACK_POSES:
+                self.full += 1  # every pose held is still ahead of the emulator: never drop one of them
+                return False
         self.times.append(pose.t_s)
         self.poses.append(pose)
-        if len(self.times) > MAX_TRACK_POSES:
-            del self.times[: MAX_TRACK_POSES // 2]
-            del self.poses[: MAX_TRACK_POSES // 2]
+        return True
 
     def add(self, pose: Pose, seq: int | None = None, final: bool = False) -> bool:
-        """Add a pose; False (ignored) when it is older than the last one, already seen or too far ahead.
+        """Add a pose; False (ignored) when it is older than the last one, already seen, too far
+        ahead or the track is full.
 
-        ``ahead`` and ``non_monotonic`` count the refusals by reason; a numbered pose that waited
-        behind a hole and turns out to be older than the newest is counted there when reached.
+        ``ahead``, ``non_monotonic`` and ``full`` count the refusals by reason; a numbered pose
+        that waited behind a hole and turns out to be older than the newest, or finds the track
+        full, is counted there when reached. A pose refused as ahead or full keeps its number
+        open (a re-send fills it).
         """
         if self._too_far_ahead(pose):
             return False  # never stored, never numbered: a re-send of the real pose still fills it
@@ -152,7 +186,8 @@ class PoseTrackBuffer:
             if self.times and pose.t_s < self.times[-1]:
                 self.non_monotonic += 1
                 return False
-            self._append(pose)
+            if not self._append(pose):
+                return False
             self.final = self.final or final
             return True
         if seq < self.next_seq or seq in self._pending:
@@ -166,7 +201,9 @@ class PoseTrackBuffer:
         while self.next_seq in self._pending:
             p = self._pending.pop(self.next_seq)
             if not self.times or p.t_s >= self.times[-1]:
-                self._append(p)
+                if not self._append(p):  # full: dropped, its number stays open for a re-send
+                    stored = stored and self.next_seq != seq
+                    break
             else:  # its number is used up (a re-send is the same pose), but it is counted
                 self.non_monotonic += 1
                 stored = stored and self.next_seq != seq
@@ -212,6 +249,7 @@ class PoseStats:
     bad: int = 0
     stale: int = 0  # older than the track's newest pose, or a numbered pose already seen
     ahead: int = 0  # more than MAX_POSE_LEAD_S ahead of the track (refused, see PoseTrackBuffer)
+    full: int = 0  # the track held MAX_TRACK_POSES poses still ahead of the emulator (refused)
     unknown_vehicle: int = 0
     last_error: str = ""
 
@@ -288,15 +326,21 @@ class PoseInput:
             if track is None:
                 self.stats.unknown_vehicle += 1
                 continue
-            ahead, back = track.ahead, track.non_monotonic
+            ahead, back, full = track.ahead, track.non_monotonic, track.full
             ok = track.add(pose, seq, final)
             self.stats.ahead += track.ahead - ahead
             # back in time: this pose, or numbered ones that waited behind it (accepted before)
             self.stats.stale += track.non_monotonic - back
+            self.stats.full += track.full - full
+            if track.full != full:
+                self.stats.last_error = f"track of {vehicle} full ({MAX_TRACK_POSES} poses ahead of the emulator)"
+                if self.stats.full & (self.stats.full - 1) == 0:  # 1, 2, 4, ...: a flood logs a few lines
+                    log.warning("poses %s: %s; refused %d so far (numbered ones can be re-sent)", self.addr,
+                                self.stats.last_error, self.stats.full)
             if not ok:
-                if track.ahead == ahead and track.non_monotonic == back:
+                if track.ahead == ahead and track.non_monotonic == back and track.full == full:
                     self.stats.stale += 1  # already seen, or the pending store is full
-                else:
+                elif track.full == full:
                     self.stats.last_error = f"pose of {vehicle} at t_s={pose.t_s:g} refused"
                 continue
             self.stats.received += 1

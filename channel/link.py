@@ -49,8 +49,8 @@ FADING_STEP = 1024  # samples between fading evaluations in apply_iq (>= 17 per 
 JITTER_TABLE = 1 << 16  # noise-jitter values, one per sounder period (repeats after ~36 min)
 FADING_POINTS = 16  # fading gains averaged per sounder period in measure (>= 4 per Doppler cycle at 10 m/s)
 TRACK_BLOCK = 4096  # sounder periods of tracking draws generated at a time
-_ST_LOS, _ST_FADING, _ST_TURN, _ST_COUNTER = (_kblock.STATE.index(k) for k in ("los_cycles", "fading_cycles",
-                                                                               "turn_t", "counter"))
+_ST_LOS, _ST_FADING, _ST_TURN, _ST_COUNTER, _ST_ORIGIN = (_kblock.STATE.index(k) for k in (
+    "los_cycles", "fading_cycles", "turn_t", "counter", "origin_s"))
 _POSE_VALUES = attrgetter(*PoseTrack.FIELDS)
 _NO_NODES = np.empty((0, 7))
 
@@ -224,8 +224,9 @@ class Link:
         # streaming state shared by both fidelities
         # the streaming state of both paths in one array (_kernels_block.STATE): the fractional
         # delay, carrier phase and last sample, the LOS and fading cycles (NaN: not started), the
-        # last turn-rate evaluation (time NaN: none; its time, yaw and rate) and the noise counter
-        self._st = np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, 0.0, 0.0])
+        # last turn-rate evaluation (time NaN: none; its time, yaw and rate), the noise counter and
+        # the stream time of its sample 0 (NaN: placed by the first block)
+        self._st = np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, 0.0, 0.0, math.nan])
         self._block_args: tuple | None = None  # the rest of the realisation packed for _kernels_block
         self._nodes: dict[int, tuple] = {}  # geometry grid of apply_iq: node index -> large-scale values
         self._az_tables: tuple | None = None
@@ -249,6 +250,20 @@ class Link:
     @_iq_counter.setter
     def _iq_counter(self, value) -> None:
         self._st[_ST_COUNTER] = float(value)
+
+    def _place_iq_origin(self, t0_s: float) -> float:
+        """The stream time of noise sample 0 (numpy path; the block kernel does the same).
+
+        Placed at the first block as ``t0 - counter / fs``, and again at a block that does not
+        start where the samples so far end (a gap in the stream time), so the noise jitter
+        follows the stream time; a contiguous stream from t = 0 keeps 0 (bit for bit as before).
+        """
+        fs = self.sounder.sample_rate_hz
+        counter = float(self._iq_counter)
+        origin = float(self._st[_ST_ORIGIN])
+        if math.isnan(origin) or abs(t0_s - (origin + counter / fs)) > _kblock.origin_tolerance_s(t0_s, fs):
+            self._st[_ST_ORIGIN] = t0_s - counter / fs
+        return float(self._st[_ST_ORIGIN])
 
     @property
     def _iq_los_cycles(self) -> float:
@@ -567,10 +582,11 @@ class Link:
         dphase = 2.0 * math.pi * self.cfo_hz / fs  # the LOS Doppler phase is in the gain grid
         dmu = self.profile.impairments.clock_ppm * 1e-6
         n_seg = gain["re"].size - 1
+        origin_s = self._place_iq_origin(float(rx_pose_start.t_s))
         if math.isfinite(self.iq_noise_db):
             # the noise level of the sounder period holding each segment's first sample (stream time)
             first = float(self._iq_counter) + np.arange(n_seg) * GRID_STEP
-            jitter = self.noise_jitter_db(first / fs)
+            jitter = self.noise_jitter_db(origin_s + first / fs)
             sigma = np.sqrt(10.0 ** ((self.iq_noise_db + jitter) / 10.0) / 2.0)
         else:
             sigma = np.zeros(n_seg)
