@@ -9,6 +9,11 @@ every other UAV has reached that time (or finished) and the UAV's own pose track
 each UAV's stream is in period order already. The record is one JSON object per line, sorted
 keys, flushed per line: what was written stays written if the node dies.
 
+Times need not start near 0 (a vehicle clock at GPS or UNIX time, a run joined late): a UAV's
+pose track is made from its first pose (see :func:`track_from`), and the estimates, one per
+``ESTIMATE_EVERY_S`` of measurement time, start at the first measurement's second. The tracks
+are told the time released (``forget_before``): what is behind it is forgotten.
+
 Strategies: ``centroid`` (a power-weighted centroid of the UAV positions of the locked
 measurements, per rover: a simple, real estimator) and ``raise`` (fault injection: raises
 ``RuntimeError`` at ``--raise-at`` seconds).
@@ -29,7 +34,7 @@ from channel.emulator_poses import MAX_POSE_BYTES, PoseTrackBuffer, parse_pose_m
 from channel.errors import InputError
 from channel.geometry import Pose
 
-__all__ = ["main", "MergedStreams", "CentroidEstimator"]
+__all__ = ["main", "MergedStreams", "CentroidEstimator", "track_from", "ESTIMATE_EVERY_S"]
 
 log = logging.getLogger("search.nodes.strategy")
 MAX_MESSAGE_BYTES = 4096
@@ -57,6 +62,28 @@ class CentroidEstimator:
         if not w > 0:
             return None
         return {"east_m": round(e / w, 6), "north_m": round(n / w, 6), "used": count}
+
+
+def track_from(first: Pose) -> PoseTrackBuffer:
+    """A pose track for a vehicle whose first pose received is *first* (not yet added).
+
+    The track refuses a pose leading its reference time by more than ``MAX_POSE_LEAD_S``; the
+    reference is its initial pose's time until it holds poses (the strategy never tells it a
+    current time). An initial pose at t = 0 would refuse every pose of a clock that starts more
+    than 60 s past 0, before any is accepted: so the reference is the first pose itself.
+
+    Parameters
+    ----------
+    first : Pose
+        The vehicle's first pose received (numbered poses may come out of order: a later one
+        first is fine, earlier ones are never 'ahead' of it).
+
+    Returns
+    -------
+    PoseTrackBuffer
+        An empty track; add *first* to it.
+    """
+    return PoseTrackBuffer(first)
 
 
 class MergedStreams:
@@ -123,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
         if curve is not None:
             authenticators.append(curve.configure_server(sock))
         sock.bind(addr)
-    tracks = {u: PoseTrackBuffer(Pose(0.0, 0.0, 0.0, 0.0)) for u in args.uav}
+    # made on each UAV's first pose (track_from): a track knows no time before it has one
+    tracks: dict[str, PoseTrackBuffer | None] = {u: None for u in args.uav}
     merged = MergedStreams(args.uav)
     estimator = CentroidEstimator(args.rover)
     counts = {"measurements": 0, "gaps": 0, "lost_samples": 0, "bad_messages": 0}
@@ -138,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         record.flush()
 
     def covered(uav: str, t_s: float) -> bool:
-        return tracks[uav].horizon_s >= t_s
+        track = tracks[uav]
+        return track is not None and track.horizon_s >= t_s
 
     try:
         while True:
@@ -155,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
                     log.warning("bad pose message: %s", exc)
                     continue
                 if vehicle in tracks:
+                    if tracks[vehicle] is None:
+                        tracks[vehicle] = track_from(pose)
                     tracks[vehicle].add(pose, seq, final)
             while True:
                 try:
@@ -180,6 +211,14 @@ def main(argv: list[str] | None = None) -> int:
                                                   if k in item}})
                     continue
                 t = float(item["t_s"])
+                if t >= next_estimate + ESTIMATE_EVERY_S and all(estimator.estimate(r) is None for r in args.rover):
+                    # nothing to write before a measurement counts: skip those seconds at once, not
+                    # one by one from 1 s (a UNIX-time first measurement would spin for hours)
+                    next_estimate += math.floor((t - next_estimate) / ESTIMATE_EVERY_S) * ESTIMATE_EVERY_S
+                for track in tracks.values():  # released in time order: poses before t are no longer needed
+                    if track is not None:
+                        # and a full track makes room only from what its owner has passed (else it refuses)
+                        track.forget_before(t)
                 while t >= next_estimate:
                     for rover in args.rover:
                         est = estimator.estimate(rover)

@@ -5,8 +5,8 @@
 
 The trajectory is a function of time only (constant speed along the legs, then hovering at the
 last waypoint), so a lockstep run is deterministic whatever the process timing: in lockstep
-the poses are sent as fast as the sockets take them (PUSH blocks at its high-water mark), in
-realtime at the wall clock. The poses are numbered (``seq``) and the last is sent with
+the poses are sent as fast as the sockets take them (PUSH waits at its high-water mark, but
+never past a SIGTERM), in realtime at the wall clock. The poses are numbered (``seq``) and the last is sent with
 ``"final": true``. The node then stays up and re-sends its whole trajectory now and then
 (without blocking), so that a restarted consumer (the channel emulator after a crash) gets
 every pose again; consumers ignore the poses they already have. SIGTERM/SIGINT end it (status 0).
@@ -24,6 +24,8 @@ import zmq
 
 from channel.emulator_poses import pose_message
 from channel.geometry import Pose
+
+from ._stopping import send_or_stop, sleep_or_stop
 
 __all__ = ["main", "pose_at", "DT_S"]
 
@@ -98,11 +100,14 @@ def main(argv: list[str] | None = None) -> int:
                 if delay > 0:
                     time.sleep(delay)
             for s in socks:
-                s.send(msg)
-        while not stopping:
-            time.sleep(resend_every_s)
+                # a blocking send would swallow SIGTERM at the high-water mark (consumer missing or gone)
+                if not send_or_stop(s, msg, stopping):
+                    return 0
+        while sleep_or_stop(resend_every_s, stopping):  # sliced: a long run re-sends only every seconds/100
             for s in socks:
                 for msg in messages:
+                    if stopping:
+                        return 0
                     try:
                         s.send(msg, zmq.NOBLOCK)
                     except zmq.Again:  # nobody there or not keeping up: try again next round

@@ -25,6 +25,7 @@ import logging
 import math
 import signal
 import sys
+from collections.abc import Sized
 
 import zmq
 
@@ -32,6 +33,7 @@ from channel.emulator_poses import pose_message
 
 from ..errors import SearchError
 from ..vehicle import Vehicle
+from ._stopping import send_or_stop
 
 __all__ = ["RemoteVehicle", "VehicleNodeError", "main", "STATE_FIELDS"]
 
@@ -48,6 +50,10 @@ class VehicleNodeError(SearchError):
     """The vehicle node refused a command or did not answer."""
 
 
+class _Stopped(Exception):
+    """A signal asked the node to end while it waited to push a pose (the emulator gone, queue full)."""
+
+
 def state_of(vehicle: Vehicle) -> dict:
     """The vehicle's state as a JSON-ready dict (every field that :meth:`Vehicle.step` reads or writes)."""
     return {name: getattr(vehicle, name) for name in STATE_FIELDS}
@@ -60,7 +66,9 @@ def load_state(vehicle: Vehicle, state: dict) -> None:
         object.__setattr__(vehicle, name, tuple(value) if name in _TUPLES else value)
 
 
-def _handle(vehicle: Vehicle, request: dict, push, seq: list[int], name: str) -> dict:
+def _handle(vehicle: Vehicle, request: dict, push: zmq.Socket, seq: list[int], name: str,
+            stopping: Sized = ()) -> dict:
+    """Run one request on *vehicle*; raise :class:`_Stopped` if *stopping* is set while a pose waits."""
     op = request.get("op")
     if op == "step":
         dt_s = float(request["dt_s"])
@@ -71,7 +79,9 @@ def _handle(vehicle: Vehicle, request: dict, push, seq: list[int], name: str) ->
         stamp = request.get("stamp_s")
         if stamp is not None:   # the period's exact end in samples: the emulator's block boundary
             pose = dataclasses.replace(pose, t_s=float(stamp))
-        push.send(pose_message(name, pose, seq=seq[0]))
+        # lossless, so it waits at the high-water mark, but a blocking send would swallow SIGTERM
+        if not send_or_stop(push, pose_message(name, pose, seq=seq[0]), stopping):
+            raise _Stopped
         seq[0] += 1
     elif op in _COMMANDS:
         getattr(vehicle, op)(*[float(a) if a is not None else None for a in request.get("args", [])])
@@ -114,13 +124,13 @@ def main(argv: list[str] | None = None) -> int:
     push.linger = 2000
     push.connect(args.push)
     seq = [0]
-    push.send(pose_message(args.name, vehicle.pose(), seq=seq[0]))   # where it stands at t = 0
-    seq[0] += 1
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
     signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
     served = bad = 0
     try:
+        if send_or_stop(push, pose_message(args.name, vehicle.pose(), seq=seq[0]), stopping):  # its pose at t = 0
+            seq[0] += 1
         while not stopping:
             try:
                 raw = rep.recv()
@@ -132,7 +142,9 @@ def main(argv: list[str] | None = None) -> int:
                 if not isinstance(request, dict):
                     raise ValueError("a request is a JSON object")
                 op = request.get("op")
-                reply = _handle(vehicle, request, push, seq, args.name)
+                reply = _handle(vehicle, request, push, seq, args.name, stopping)
+            except _Stopped:
+                break
             except (ValueError, KeyError, TypeError, IndexError) as exc:
                 bad += 1
                 log.warning("bad request dropped (%s); %d so far", exc, bad)
