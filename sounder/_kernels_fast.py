@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._jit import JIT
+from ._jit import JIT_CACHE_STABLE
 
 __all__ = [
     "argmax_abs2", "cic4_decimate", "cic_decimate", "deinterleave4", "despread_period", "early_late",
@@ -34,7 +34,7 @@ __all__ = [
 ]
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def cic_decimate(xf, start, d1, cic, n_out, zf):
     """``z[m] = sum_k cic[k] * x[start + d1*m + k]`` for ``m < n_out`` (any ``d1``).
 
@@ -67,7 +67,7 @@ def cic_decimate(xf, start, d1, cic, n_out, zf):
         zf[2 * m + 1] = ai
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def cic4_decimate(xf, start, n_out, zf):
     """:func:`cic_decimate` for ``d1 = 4`` and ``cic = [1, 2, 3, 4, 3, 2, 1]``, unrolled."""
     w = xf[2 * start:]
@@ -78,7 +78,7 @@ def cic4_decimate(xf, start, n_out, zf):
             + 4 * w[b + 7]
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def deinterleave4(zf, n_rows, planes):
     """``planes[0, p, r] = Re z[4r + p]``, ``planes[1, p, r] = Im z[4r + p]`` for ``r < n_rows``."""
     for r in range(n_rows):
@@ -88,7 +88,7 @@ def deinterleave4(zf, n_rows, planes):
             planes[1, p, r] = zf[b + 2 * p + 1]
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def fir_poly4(planes, g4, shift, n_out, y_re, y_im):
     """``y[j] = sum_{p, q} g4[p, q] * z[4*(j + q) + p + shift]`` for ``j < n_out`` (chip-rate FIR).
 
@@ -133,7 +133,7 @@ def fir_poly4(planes, g4, shift, n_out, y_re, y_im):
                     yi[j] += tap * b[j]
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def rotate_chips(n, ph_re, ph_im, step_re, step_im, rot_re, rot_im):
     """``rot[i] = ph * step**i`` for ``i < n`` (the derotation phasor).
 
@@ -169,7 +169,7 @@ def rotate_chips(n, ph_re, ph_im, step_re, step_im, rot_re, rot_im):
         o_im = ni / mag
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def despread_period(y_re, y_im, lead, n, chips, weights, rot_re, rot_im, d_re, d_im, out):
     """Derotate one period of chip-rate samples and form the sums the measurement needs.
 
@@ -240,7 +240,7 @@ def despread_period(y_re, y_im, lead, n, chips, weights, rot_re, rot_im, d_re, d
     out[12] = h2i
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def early_late(h_re, h_im, lead, n, chips, rot_re, rot_im, out):
     """Correlations half a chip late and early, from the half-chip samples ``h``.
 
@@ -276,7 +276,7 @@ def early_late(h_re, h_im, lead, n, chips, rot_re, rot_im, out):
     out[3] = ei
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def period_kernel(xf, start, fast_cic, d1, cic, g4, lead, n, chips, weights, ph_re, ph_im, step_re, step_im,
                   with_early_late, zf, planes, y_re, y_im, h_re, h_im, rot_re, rot_im, d_re, d_im, out, out_el):
     """One tracked period in one call: stage 1, stage 2, the derotation phasor and
@@ -306,7 +306,7 @@ def period_kernel(xf, start, fast_cic, d1, cic, g4, lead, n, chips, weights, ph_
             out_el[k] = np.nan
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def shifted_products(spec, conj_code, bins, out):
     """``out[b, k] = spec[(k + bins[b]) mod n] * conj_code[k]`` (acquisition: one carrier bin per row).
 
@@ -328,7 +328,7 @@ def shifted_products(spec, conj_code, bins, out):
             tail[k] = spec[k] * tail_code[k]
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def argmax_abs2(corr, n_rows):
     """``(row, column, |corr[row, column]|^2)`` of the largest magnitude in ``corr[:n_rows]``."""
     best = -1.0
@@ -363,7 +363,7 @@ RES_START, RES_POWER_DB, RES_QUALITY_DB, RES_SNR_DB, RES_CFO_HZ, RES_DELAY_CHIPS
 RES_SIZE = 9
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def _mf_into(xf, start, fast_cic, d1, cic, g4, n_y, zf, planes, y_re, y_im):
     """Stages 1 and 2 (on time) for the window starting at input sample *start*."""
     n_rows = planes.shape[2]
@@ -375,7 +375,7 @@ def _mf_into(xf, start, fast_cic, d1, cic, g4, n_y, zf, planes, y_re, y_im):
     fir_poly4(planes, g4, 0, n_y, y_re, y_im)
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def _interp1(x, xp, fp):
     """``numpy.interp`` for one value (clamped at the ends)."""
     m = xp.shape[0]
@@ -395,17 +395,17 @@ def _interp1(x, xp, fp):
     return fp[lo] + t * (fp[hi] - fp[lo])
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def _wrap(phase):
     return phase - 2.0 * np.pi * np.floor((phase + np.pi) / (2.0 * np.pi))
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def _db20(v):
     return 20.0 * np.log10(v) if v > 0 else -np.inf
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def _measure_slot(k, start, cfo, phase, need_el, pr, fast_cic, d1, cic, g4, lead, n, chips, weights,
                   zf, planes, y_re, y_im, h_re, h_im, have_h, rot_re, rot_im, d_re, d_im, out, out_el):
     """Derotate and despread the current period (stage-2 output in ``y``; ``h`` is computed here
@@ -432,7 +432,7 @@ def _measure_slot(k, start, cfo, phase, need_el, pr, fast_cic, d1, cic, g4, lead
             out_el[2 * i + 1] = im
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def track_periods(xf, base, end, st, pr, fast_cic, d1, cic, g4, lead, n, chips, weights,
                   cfo_grid, cfo_gain, disc_value, disc_eps, disc1_value, disc1_eps,
                   zf, planes, y_re, y_im, h_re, h_im, rot_re, rot_im, d_re, d_im, res):
@@ -575,7 +575,7 @@ def track_periods(xf, base, end, st, pr, fast_cic, d1, cic, g4, lead, n, chips, 
     return count
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def _finite_out(out, out_el, early_late_on):
     """Whether every correlation the period's measurement and loops use is finite."""
     for i in range(9):  # c(-1), c(0), c(+1), the off-peak sum, the sample power
@@ -588,7 +588,7 @@ def _finite_out(out, out_el, early_late_on):
     return True
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def _code_error(out, out_el, early_late_on, disc_value, disc_eps, disc1_value, disc1_eps):
     """Code-phase error (chips, late positive) from the half-chip or the chip-spaced discriminator."""
     c0r = np.float64(out[2])
@@ -605,7 +605,7 @@ def _code_error(out, out_el, early_late_on, disc_value, disc_eps, disc1_value, d
     return _interp1((dr * c0r + di * c0i) / den, disc1_value, disc1_eps)
 
 
-@njit(**JIT)
+@njit(**JIT_CACHE_STABLE)
 def _snr_db(c0_abs2, power_sum, n):
     """Es/N0 (dB) from the peak and the sample power of one period."""
     p_y = power_sum / n
