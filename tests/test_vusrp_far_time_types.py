@@ -124,3 +124,19 @@ def test_record_that_times_out_with_nothing_writes_an_empty_recording(tmp_path, 
         dev.close()
     assert summary == {"path": str(meta_path(tmp_path / "none")), "samples": 0, "overflows": 0, "lost_samples": 0}
     assert SigMFSource(tmp_path / "none").total == 0
+
+
+def test_sigmf_tx_recording_takes_a_rate_set_before_its_first_sample_and_refuses_one_after(tmp_path):
+    """A SigMF recording has one ``core:sample_rate``: before, a ``set_tx_rate`` mid-recording
+    kept the old rate in the metadata and the later samples were read at it."""
+    dev = vusrp.open(f"type=file,path={tmp_path}/tx,rate=1e6")
+    try:
+        ts = dev.get_tx_stream(StreamArgs("fc32"))
+        dev.set_tx_rate(2e6)
+        assert ts.send(np.full(100, 0.5, np.complex64), TXMetadata(start_of_burst=True)) == 100
+        dev.set_tx_rate(4e6)
+        with pytest.raises(ConfigError, match=r"rate changed from 2e\+06 to 4e\+06 Hz after 100 samples"):
+            ts.send(np.full(100, 0.5, np.complex64), TXMetadata(end_of_burst=True))
+    finally:
+        dev.close()
+    assert json.loads(meta_path(tmp_path / "tx").read_text())["global"]["core:sample_rate"] == 2e6

@@ -323,7 +323,22 @@ class SigMFSink:
 
     def send(self, samples: np.ndarray, *, time_ticks: int | None = None, sob: bool = False, eob: bool = False,
              timeout_s: float | None = None, owned: bool = False) -> int:
-        """Append *samples*; a forward time jump after the first burst is written as silence (zeros)."""
+        """Append *samples*; a forward time jump after the first burst is written as silence (zeros).
+
+        Raises
+        ------
+        ConfigError
+            The TX rate changed (``set_tx_rate``) after samples were written: a SigMF recording
+            has one ``core:sample_rate``, and the samples after the change would be read at the
+            old rate. Before the first sample the recording takes the new rate.
+        """
+        if self.rate_hz != self.recorder.rate_hz:
+            if self.recorder.samples_written:
+                raise ConfigError(f"SigMF TX recording {self.recorder.data}: the rate changed from "
+                                  f"{self.recorder.rate_hz:g} to {self.rate_hz:g} Hz after "
+                                  f"{self.recorder.samples_written} samples; a recording has one sample rate "
+                                  "(close it and open a new one)")
+            self.recorder.rate_hz = self.rate_hz
         if not self._started:
             self._started = True
             if time_ticks is not None:
