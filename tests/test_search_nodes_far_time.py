@@ -120,8 +120,12 @@ def test_vehicle_server_ends_on_sigterm_while_a_pose_push_is_blocked():
     assert rc == 0, "the vehicle node was still running after SIGTERM" if rc is None else rc
 
 
-def _run_strategy(tmp_path: Path, poses: list[bytes], measurements: list[dict]) -> tuple[int | None, list[dict]]:
-    """Run the strategy node (one UAV, one rover) on *poses* and *measurements*; (exit status, record)."""
+def _run_strategy(tmp_path: Path, poses: list[bytes], measurements: list[dict],
+                  resend: list[bytes] = ()) -> tuple[int | None, list[dict]]:
+    """Run the strategy node (one UAV, one rover) on *poses* and *measurements*; (exit status, record).
+
+    While it runs, *resend* is sent again every 0.3 s (as the vehicle node re-sends its trajectory).
+    """
     pull, pose_addr = f"tcp://127.0.0.1:{_port()}", f"tcp://127.0.0.1:{_port()}"
     record = tmp_path / "record.jsonl"
     proc = subprocess.Popen([sys.executable, "-m", "search.nodes.strategy", "--pull", pull, "--poses", pose_addr,
@@ -139,10 +143,12 @@ def _run_strategy(tmp_path: Path, poses: list[bytes], measurements: list[dict]) 
             to_pull.send(json.dumps(m).encode())
         to_pull.send(json.dumps({"type": "done", "uav": "uav1", "samples": len(measurements), "lost_samples": 0,
                                  "overflows": 0}).encode())
-        try:
-            rc = proc.wait(60)
-        except subprocess.TimeoutExpired:
-            rc = None
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < deadline:
+            for raw in resend:
+                to_poses.send(raw)
+            time.sleep(0.3 if resend else 0.05)
+        rc = proc.poll()
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -191,38 +197,9 @@ def test_strategy_tracks_make_room_behind_the_released_time(tmp_path):
 
     n = MAX_TRACK_POSES + 300
     poses = [pose_message("uav1", Pose(0.05 * k, 0.01 * k, 0.0, 40.0), final=k == n - 1, seq=k) for k in range(n)]
-    pull, pose_addr = f"tcp://127.0.0.1:{_port()}", f"tcp://127.0.0.1:{_port()}"
-    record = tmp_path / "record.jsonl"
-    proc = subprocess.Popen([sys.executable, "-m", "search.nodes.strategy", "--pull", pull, "--poses", pose_addr,
-                             "--uav", "uav1", "--rover", "r1", "--record", str(record)], stderr=subprocess.DEVNULL)
-    ctx = zmq.Context()
-    to_poses, to_pull = ctx.socket(zmq.PUSH), ctx.socket(zmq.PUSH)
-    try:
-        for sock, addr in ((to_poses, pose_addr), (to_pull, pull)):
-            sock.linger = 0
-            sock.sndtimeo = 30_000
-            sock.connect(addr)
-        for raw in poses:
-            to_poses.send(raw)
-        times = (1.0, 2500.0, 4999.0, 5010.0)
-        for k, t in enumerate(times):
-            to_pull.send(json.dumps(_measurement(t, k)).encode())
-        to_pull.send(json.dumps({"type": "done", "uav": "uav1", "samples": 4, "lost_samples": 0,
-                                 "overflows": 0}).encode())
-        deadline = time.monotonic() + 60
-        while proc.poll() is None and time.monotonic() < deadline:
-            for raw in poses[-400:]:  # as the vehicle node re-sends its trajectory: refused ones get in now
-                to_poses.send(raw)
-            time.sleep(0.3)
-        rc = proc.poll()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        to_poses.close()
-        to_pull.close()
-        ctx.term()
+    times = (1.0, 2500.0, 4999.0, 5010.0)
+    # the last 400 re-sent: the ones refused by a full track get in once it has made room
+    rc, lines = _run_strategy(tmp_path, poses, [_measurement(t, k) for k, t in enumerate(times)], resend=poses[-400:])
     assert rc == 0, "the strategy never got the poses past a full track" if rc is None else rc
-    lines = [json.loads(ln) for ln in record.read_text().splitlines()]
     measured = [(r["t_s"], r["east_m"]) for r in lines if r["type"] == "measurement"]
     assert measured == [(t, pytest.approx(0.2 * t, abs=1e-6)) for t in times]
