@@ -145,7 +145,7 @@ def iq_gains_block(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop
 @njit(**JIT_EXACT)
 def origin_tolerance_s(t0_s, fs_hz):
     """How far a block's start may lie from where the samples so far end and still continue them:
-    two samples, plus about four float spacings of the time (2.4e-7 s each at UNIX time)."""
+    two samples, plus about seven float spacings of the time (2.4e-7 s each at UNIX time)."""
     return 2.0 / fs_hz + 1e-15 * abs(t0_s)
 
 

@@ -344,7 +344,10 @@ class Emulator:
         if jump <= NEW_TIMELINE_SAMPLES and jump_s <= NEW_TIMELINE_S:
             return  # sent as blocks: the receivers hear the channel's noise through it
         for inp in self.inputs:
-            inp.skip_to(until)
+            inp.skip_to(until, self.tick)
+        if c.clock == "realtime":  # the outputs pace from the new tick, not across the jump
+            for out in self.outputs:
+                out.sender.anchor_pacing(until)
         self.links = self._make_links()  # as an emulator started at the new tick
         self.new_timelines += 1
         log.warning("every transmitter silent from tick %d to %d (%.6g s): a new timeline, links started "

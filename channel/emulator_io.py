@@ -136,11 +136,15 @@ class TxInput:
                 return max(tick, t0)
         return None
 
-    def skip_to(self, tick: int) -> None:
-        """Move past silence: everything before *tick* is taken (nothing held there, else InputError)."""
-        nxt = self.next_sample_tick(self.consumed_tick if self.consumed_tick is not None else -1 << 62)
+    def skip_to(self, tick: int, from_tick: int) -> None:
+        """Move the emulator from *from_tick* past silence to *tick*: held samples before
+        *from_tick* (sent before the emulator's first block) are dropped as ``take`` would; one
+        in ``[from_tick, tick)`` is an InputError (the emulator found silence there)."""
+        nxt = self.next_sample_tick(from_tick)
         if nxt is not None and nxt < tick:
             raise InputError(f"TX {self.name}: cannot skip to tick {tick}, a sample is held at tick {nxt}")
+        while self._chunks and self._chunks[0][0] + self._chunks[0][1].size <= tick:
+            self._chunks.popleft()
         self.consumed_tick = tick
 
     def take(self, t0: int, n: int) -> np.ndarray:

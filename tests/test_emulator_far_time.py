@@ -109,8 +109,8 @@ def test_a_jump_to_unix_time_stores_no_silence() -> None:
         assert inp.next_sample_tick(0) == 0 and inp.next_sample_tick(1000) == far
         np.testing.assert_array_equal(inp.take(0, 1500), np.r_[np.ones(1000), np.zeros(500)].astype(np.complex64))
         with pytest.raises(InputError, match=f"TX r0: cannot skip to tick {far + 1}"):
-            inp.skip_to(far + 1)  # would pass a held sample
-        inp.skip_to(far)
+            inp.skip_to(far + 1, 1500)  # would pass a held sample
+        inp.skip_to(far, 1500)
         np.testing.assert_array_equal(inp.take(far, 1000), np.full(1000, 2.0, np.complex64))
     finally:
         inp.close()
@@ -299,3 +299,60 @@ def test_after_a_gap_in_the_block_times_the_jitter_is_placed_on_the_new_block_ti
     _period_levels_db(link, 0.0, 2)
     got, want = _period_levels_db(link, 100 * period_s, 6)
     np.testing.assert_allclose(got, want, atol=0.2)
+
+
+def test_a_realtime_emulator_paces_from_the_new_timeline() -> None:
+    """Realtime: after a jump to UNIX time the outputs' pacing starts again at the new tick (it
+    had slept for the 1.7e9 s in between, deaf to SIGTERM)."""
+    b = 8192
+    tx = TxSpec("r0", f"tcp://127.0.0.1:{_port()}", Pose(0.0, 0.0, 0.0, 1.5))
+    rx = RxSpec("u0", f"tcp://127.0.0.1:{_port()}", Pose(0.0, 100.0, 20.0, 40.0))
+    config = EmulatorConfig(profile=load_profile("testbed"), txs=[tx], rxs=[rx], block=b, seed=1, rate_hz=RATE_HZ,
+                            clock="realtime")
+    sender = StreamSender(tx.addr, EndpointOptions(bind=True, clock="realtime"), rate_hz=RATE_HZ, spp=b)
+    emu = Emulator(config)
+    thread = threading.Thread(target=emu.run, daemon=True)
+    thread.start()
+    receiver = StreamReceiver(rx.addr, EndpointOptions(bind=False, clock="realtime"))
+    receiver.start()
+    far = int(UNIX_S * RATE_HZ) // b * b
+    try:
+        x = np.full(3 * b, 0.3, np.complex64)
+        sender.send(x, time_ticks=0, sob=True)
+        sender.anchor_pacing(far)  # what TXStreamer does after set_time_now
+        sender.send(x, time_ticks=far, eob=True)
+        ticks: list[int] = []
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and (not ticks or ticks[-1] < far + 2 * b):
+            frame = receiver.recv_frame(0.5)
+            if frame is not None:
+                ticks.append(frame[0].time_ticks)
+        assert [t for t in ticks if t >= far][:3] == [far, far + b, far + 2 * b], ticks
+        assert emu.new_timelines == 1
+    finally:
+        emu.stopping = True
+        thread.join(10)
+        assert not thread.is_alive(), "the emulator did not stop"
+        emu.close()
+        receiver.close(0)
+        sender.close(0)
+
+
+def test_a_new_timeline_drops_what_a_transmitter_sent_before_the_emulator_started() -> None:
+    """Two transmitters: one sent its whole burst at tick 0 before the emulator placed its first
+    tick at the other's UNIX time; the skip searched from tick -2^62, found that old sample and
+    the emulator exited with status 1."""
+    config = _config()
+    b = config.block
+    far = int(UNIX_S * RATE_HZ) // b * b
+    a = TxInput("a", f"tcp://127.0.0.1:{_port()}", EndpointOptions(bind=False, linger_ms=0), RATE_HZ, 1 << 20)
+    try:
+        a._chunks.append((0, np.ones(1000, np.complex64)))  # held, before the emulator's first tick
+        a.end_tick, a.first_tick = 1000, 0
+        a.skip_to(far + (1 << 27), far)
+        assert not a._chunks and a.consumed_tick == far + (1 << 27)
+        a._chunks.append((far + 5, np.ones(10, np.complex64)))
+        with pytest.raises(InputError, match="a sample is held at tick"):
+            a.skip_to(far + (1 << 28), far)  # a real sample inside the silence is still an error
+    finally:
+        a.close()

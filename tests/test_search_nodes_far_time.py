@@ -203,3 +203,17 @@ def test_strategy_tracks_make_room_behind_the_released_time(tmp_path):
     assert rc == 0, "the strategy never got the poses past a full track" if rc is None else rc
     measured = [(r["t_s"], r["east_m"]) for r in lines if r["type"] == "measurement"]
     assert measured == [(t, pytest.approx(0.2 * t, abs=1e-6)) for t in times]
+
+
+def test_a_jump_in_measurement_time_writes_two_estimate_lines_not_one_a_second(tmp_path):
+    """After a first estimate, a measurement 1e5 s later (a clock restarted at UNIX time) wrote
+    100,000 identical estimate lines (at 1.7e9 s: about 160 GB); now the one at the jump's start
+    and the one at its end."""
+    poses = [pose_message("uav1", Pose(0.0, 20.0, 30.0, 40.0), final=True, seq=0)]  # held for ever
+    jump_s = 1e5
+    rc, record = _run_strategy(tmp_path, poses, [_measurement(0.5, 0), _measurement(1.5, 1),
+                                                 _measurement(jump_s + 0.5, 2)])
+    assert rc == 0
+    times = [r["t_s"] for r in record if r["type"] == "estimate"]
+    assert times == [1.0, 2.0, jump_s]
+    assert record[-1]["estimates"]["r1"]["used"] == 3

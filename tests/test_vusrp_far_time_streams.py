@@ -134,3 +134,46 @@ def test_set_tx_rate_at_unix_time_keeps_the_stream_time_exact(free_port, old_hz,
     finally:
         rx.close()
         tx.close()
+
+
+def test_set_time_now_mid_burst_takes_effect_at_the_next_burst(free_port):
+    """Realtime, a set_time_now inside a burst: the burst goes on paced (every frame had been
+    counted late, sent unpaced) and the next untimed burst goes out at the device time."""
+    rx, tx = _pair(free_port, "rate=1e6,clock=realtime", "rate=1e6,clock=realtime,spp=1000")
+    try:
+        ts = tx.get_tx_stream(StreamArgs("fc32"))
+        rx.get_rx_stream(StreamArgs("fc32")).issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+        x = np.zeros(1000, np.complex64)
+        ts.send(x, TXMetadata(start_of_burst=True))
+        tx.set_time_now(TimeSpec(1000.0))
+        for _ in range(100):
+            ts.send(x, TXMetadata())
+        ts.send(x, TXMetadata(end_of_burst=True))
+        assert ts.sink.stats.late_frames == 0 and ts.sink.next_ticks == 102_000
+        ts.send(x, TXMetadata(start_of_burst=True, end_of_burst=True))
+        start_s = (ts.sink.next_ticks - 1000) / 1e6
+        assert 1000.0 <= start_s <= tx.get_time_now().get_real_secs()
+    finally:
+        rx.close()
+        tx.close()
+
+
+def test_set_time_now_backwards_does_not_stall_a_realtime_sender(free_port):
+    """A stream cannot go back in time: after set_time_now(0) following a burst at 3 s, an untimed
+    burst goes out at once at the stream's own time (it had waited for the 3 s jump back)."""
+    rx, tx = _pair(free_port, "rate=1e6,clock=realtime", "rate=1e6,clock=realtime,spp=1000")
+    try:
+        ts = tx.get_tx_stream(StreamArgs("fc32"))
+        rx.get_rx_stream(StreamArgs("fc32")).issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+        x = np.zeros(1000, np.complex64)
+        tx.set_time_now(TimeSpec(3.0))
+        ts.send(x, TXMetadata(start_of_burst=True, end_of_burst=True))
+        end = ts.sink.next_ticks
+        tx.set_time_now(TimeSpec(0.0))
+        before = ts.sink.stats.late_frames
+        ts.send(x, TXMetadata(start_of_burst=True, end_of_burst=True))
+        assert ts.sink.next_ticks == end + 1000 and ts.sink.stats.late_frames == before
+        assert ts.sink._pace_origin[1] == end  # due now: not 3 s of samples in the future
+    finally:
+        rx.close()
+        tx.close()

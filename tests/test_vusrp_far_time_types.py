@@ -140,3 +140,19 @@ def test_sigmf_tx_recording_takes_a_rate_set_before_its_first_sample_and_refuses
     finally:
         dev.close()
     assert json.loads(meta_path(tmp_path / "tx").read_text())["global"]["core:sample_rate"] == 2e6
+
+
+def test_sigmf_tx_start_tick_follows_a_rate_set_after_an_empty_timed_start(tmp_path):
+    """An empty timed SOB at 1 s, then set_tx_rate(2e6) before any sample: the first sample's
+    core:global_index is 1 s at the new rate (it was 1e6, read as 0.5 s)."""
+    dev = vusrp.open(f"type=file,path={tmp_path}/tx,rate=1e6")
+    try:
+        ts = dev.get_tx_stream(StreamArgs("fc32"))
+        ts.send(np.zeros(0, np.complex64), TXMetadata(has_time_spec=True, time_spec=TimeSpec(1.0), start_of_burst=True))
+        dev.set_tx_rate(2e6)
+        ts.send(np.ones(1000, np.complex64), TXMetadata(end_of_burst=True))
+    finally:
+        dev.close()
+    metadata = json.loads(meta_path(tmp_path / "tx").read_text())
+    assert metadata["global"]["core:sample_rate"] == 2e6
+    assert metadata["captures"][0]["core:global_index"] == 2_000_000

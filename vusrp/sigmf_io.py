@@ -20,6 +20,7 @@ import json
 import logging
 import re
 import time
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -338,6 +339,9 @@ class SigMFSink:
                                   f"{self.recorder.rate_hz:g} to {self.rate_hz:g} Hz after "
                                   f"{self.recorder.samples_written} samples; a recording has one sample rate "
                                   "(close it and open a new one)")
+            if self.recorder.start_ticks is not None:  # an empty timed SOB came first: its tick, at the new rate
+                self.recorder.start_ticks = round(Fraction(self.recorder.start_ticks) * Fraction(self.rate_hz)
+                                                  / Fraction(self.recorder.rate_hz))
             self.recorder.rate_hz = self.rate_hz
         if not self._started:
             self._started = True

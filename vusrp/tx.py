@@ -88,14 +88,19 @@ class TXStreamer:
         self.sink.center_freq_hz = self._freq()
         ticks = metadata.time_spec.to_ticks(self.sink.rate_hz) if metadata.has_time_spec else None
         clock = self._clock
-        if clock is not None and clock.sets != self._clock_sets:
+        # a set_time_now takes effect at the next burst start (inside a burst the stream goes on
+        # where it is, paced as it was); an untimed burst then goes out "now", and pacing is
+        # anchored where the burst really goes (a stream cannot move back: a set backwards
+        # leaves an untimed burst at the stream's own time)
+        if clock is not None and clock.sets != self._clock_sets and not self._in_burst:
             self._clock_sets = clock.sets
             now_ticks = clock.now().to_ticks(self.sink.rate_hz)
+            if ticks is None:
+                ticks = max(int(getattr(self.sink, "next_ticks", 0)), now_ticks)
             anchor = getattr(self.sink, "anchor_pacing", None)
             if anchor is not None:
-                anchor(now_ticks)
-            if ticks is None and not self._in_burst:
-                ticks = max(int(getattr(self.sink, "next_ticks", 0)), now_ticks)
+                # the tick due now: the set time, or the stream's own time if that is later
+                anchor(max(now_ticks, int(getattr(self.sink, "next_ticks", 0))))
         sent = self.sink.send(wire, time_ticks=ticks, sob=metadata.start_of_burst, eob=metadata.end_of_burst,
                               timeout_s=timeout, owned=True)
         if sent == samples.shape[0]:

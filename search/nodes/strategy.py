@@ -11,8 +11,10 @@ keys, flushed per line: what was written stays written if the node dies.
 
 Times need not start near 0 (a vehicle clock at GPS or UNIX time, a run joined late): a UAV's
 pose track is made from its first pose (see :func:`track_from`), and the estimates, one per
-``ESTIMATE_EVERY_S`` of measurement time, start at the first measurement's second. The tracks
-are told the time released (``forget_before``): what is behind it is forgotten.
+``ESTIMATE_EVERY_S`` of measurement time, are written across a jump in measurement time of more
+than ``MAX_REPEATED_ESTIMATES`` of them only at its start and end (they cannot change without a
+measurement). The tracks are told the time released (``forget_before``): what is behind it is
+forgotten.
 
 Strategies: ``centroid`` (a power-weighted centroid of the UAV positions of the locked
 measurements, per rover: a simple, real estimator) and ``raise`` (fault injection: raises
@@ -34,11 +36,13 @@ from channel.emulator_poses import MAX_POSE_BYTES, PoseTrackBuffer, parse_pose_m
 from channel.errors import InputError
 from channel.geometry import Pose
 
-__all__ = ["main", "MergedStreams", "CentroidEstimator", "track_from", "ESTIMATE_EVERY_S"]
+__all__ = ["main", "MergedStreams", "CentroidEstimator", "track_from", "ESTIMATE_EVERY_S", "MAX_REPEATED_ESTIMATES"]
 
 log = logging.getLogger("search.nodes.strategy")
 MAX_MESSAGE_BYTES = 4096
 ESTIMATE_EVERY_S = 1.0
+# A jump in measurement time needing more repeated estimate lines than this writes two instead
+MAX_REPEATED_ESTIMATES = 60
 
 
 class CentroidEstimator:
@@ -165,6 +169,12 @@ def main(argv: list[str] | None = None) -> int:
         record.write(json.dumps(obj, sort_keys=True, allow_nan=False) + "\n")
         record.flush()
 
+    def write_estimates(t_s: float) -> None:
+        for rover in args.rover:
+            est = estimator.estimate(rover)
+            if est is not None:
+                write({"type": "estimate", "t_s": t_s, "rover": rover, **est})
+
     def covered(uav: str, t_s: float) -> bool:
         track = tracks[uav]
         return track is not None and track.horizon_s >= t_s
@@ -211,19 +221,19 @@ def main(argv: list[str] | None = None) -> int:
                                                   if k in item}})
                     continue
                 t = float(item["t_s"])
-                if t >= next_estimate + ESTIMATE_EVERY_S and all(estimator.estimate(r) is None for r in args.rover):
-                    # nothing to write before a measurement counts: skip those seconds at once, not
-                    # one by one from 1 s (a UNIX-time first measurement would spin for hours)
-                    next_estimate += math.floor((t - next_estimate) / ESTIMATE_EVERY_S) * ESTIMATE_EVERY_S
                 for track in tracks.values():  # released in time order: poses before t are no longer needed
                     if track is not None:
                         # and a full track makes room only from what its owner has passed (else it refuses)
                         track.forget_before(t)
+                steps = math.floor((t - next_estimate) / ESTIMATE_EVERY_S) + 1 if t >= next_estimate else 0
+                if steps > MAX_REPEATED_ESTIMATES:
+                    # a jump in measurement time (a first measurement at UNIX time, a clock restarted):
+                    # the estimates cannot change without a measurement, so they are written once at
+                    # its start and once at its end, not once a second across it (hours, gigabytes)
+                    write_estimates(next_estimate)
+                    next_estimate += (steps - 1) * ESTIMATE_EVERY_S
                 while t >= next_estimate:
-                    for rover in args.rover:
-                        est = estimator.estimate(rover)
-                        if est is not None:
-                            write({"type": "estimate", "t_s": next_estimate, "rover": rover, **est})
+                    write_estimates(next_estimate)
                     next_estimate += ESTIMATE_EVERY_S
                 if args.name == "raise" and t >= args.raise_at:
                     raise RuntimeError(f"strategy 'raise' raised at t={t:.3f} s, as asked (--raise-at {args.raise_at})")
