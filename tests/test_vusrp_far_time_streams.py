@@ -177,3 +177,43 @@ def test_set_time_now_backwards_does_not_stall_a_realtime_sender(free_port):
     finally:
         rx.close()
         tx.close()
+
+
+def test_a_timed_send_in_an_open_burst_after_set_time_now_is_paced_from_the_set_clock(free_port):
+    """A continuous stream (no EOB), set_time_now(UNIX time), then a frame timed 0.1 s ahead: it
+    goes out (the pacing stayed at tick 0 and the send slept for decades)."""
+    rx, tx = _pair(free_port, "rate=1e6,clock=realtime", "rate=1e6,clock=realtime,spp=1000")
+    try:
+        ts = tx.get_tx_stream(StreamArgs("fc32"))
+        rx.get_rx_stream(StreamArgs("fc32")).issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+        x = np.zeros(1000, np.complex64)
+        ts.send(x, TXMetadata(start_of_burst=True))
+        ts.send(x, TXMetadata())
+        tx.set_time_now(TimeSpec(UNIX_S))
+        t = time.monotonic()
+        assert ts.send(x, TXMetadata(has_time_spec=True, time_spec=TimeSpec(UNIX_S, 0.1))) == 1000
+        assert time.monotonic() - t < 30.0  # it returns (a generous bound, not a timing test)
+        assert ts.sink.next_ticks == UNIX_S * 1_000_000 + 101_000
+    finally:
+        rx.close()
+        tx.close()
+
+
+def test_a_timed_burst_after_set_time_now_backwards_is_paced_in_device_time(free_port):
+    """After a burst at 3 s and set_time_now(0), a burst timed at 0.2 s is due 0.2 s after the
+    set, not 2.8 s in the past (every frame had gone out at once, counted late)."""
+    rx, tx = _pair(free_port, "rate=1e6,clock=realtime", "rate=1e6,clock=realtime,spp=1000")
+    try:
+        ts = tx.get_tx_stream(StreamArgs("fc32"))
+        rx.get_rx_stream(StreamArgs("fc32")).issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+        x = np.zeros(1000, np.complex64)
+        tx.set_time_now(TimeSpec(3.0))
+        ts.send(x, TXMetadata(start_of_burst=True, end_of_burst=True))
+        tx.set_time_now(TimeSpec(0.0))
+        ts.send(np.zeros(100_000, np.complex64), TXMetadata(has_time_spec=True, time_spec=TimeSpec(0.2),
+                                                            start_of_burst=True, end_of_burst=True))
+        assert ts.sink._pace_origin[1] <= 200_000  # anchored in device time, not at the stream's 3 s
+        assert ts.sink.stats.late_frames == 0
+    finally:
+        rx.close()
+        tx.close()

@@ -92,15 +92,19 @@ class TXStreamer:
         # where it is, paced as it was); an untimed burst then goes out "now", and pacing is
         # anchored where the burst really goes (a stream cannot move back: a set backwards
         # leaves an untimed burst at the stream's own time)
-        if clock is not None and clock.sets != self._clock_sets and not self._in_burst:
+        # (an untimed send inside a burst defers it; a timed one or a new SOB takes it at once)
+        if clock is not None and clock.sets != self._clock_sets and (
+                not self._in_burst or metadata.has_time_spec or metadata.start_of_burst):
             self._clock_sets = clock.sets
             now_ticks = clock.now().to_ticks(self.sink.rate_hz)
+            timed = ticks is not None
             if ticks is None:
                 ticks = max(int(getattr(self.sink, "next_ticks", 0)), now_ticks)
             anchor = getattr(self.sink, "anchor_pacing", None)
             if anchor is not None:
-                # the tick due now: the set time, or the stream's own time if that is later
-                anchor(max(now_ticks, int(getattr(self.sink, "next_ticks", 0))))
+                # due now: the set time for a timed send (stamped in device time), else where the
+                # untimed burst really goes (the set time, or the stream's own if that is later)
+                anchor(now_ticks if timed else ticks)
         sent = self.sink.send(wire, time_ticks=ticks, sob=metadata.start_of_burst, eob=metadata.end_of_burst,
                               timeout_s=timeout, owned=True)
         if sent == samples.shape[0]:
