@@ -5,6 +5,7 @@ the stream time exact. Each case failed before (the figures in the docstrings)."
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
@@ -21,6 +22,19 @@ def _pair(port: int, rx_args: str, tx_args: str):
     rx = vusrp.open(f"type=zmq,addr={addr},noise_dbfs=off,{rx_args}")
     tx = vusrp.open(f"type=zmq,addr={addr},{tx_args}")
     return rx, tx
+
+
+@contextlib.contextmanager
+def _realtime_tx(port: int):
+    """A realtime 1 MS/s TX device (1000 samples per frame) and its stream, with an RX streaming."""
+    rx, tx = _pair(port, "rate=1e6,clock=realtime", "rate=1e6,clock=realtime,spp=1000")
+    try:
+        ts = tx.get_tx_stream(StreamArgs("fc32"))
+        rx.get_rx_stream(StreamArgs("fc32")).issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+        yield tx, ts
+    finally:
+        rx.close()
+        tx.close()
 
 
 @pytest.mark.parametrize("rate_hz", [30_720_000, 61_440_000])
@@ -139,10 +153,7 @@ def test_set_tx_rate_at_unix_time_keeps_the_stream_time_exact(free_port, old_hz,
 def test_set_time_now_mid_burst_takes_effect_at_the_next_burst(free_port):
     """Realtime, a set_time_now inside a burst: the burst goes on paced (every frame had been
     counted late, sent unpaced) and the next untimed burst goes out at the device time."""
-    rx, tx = _pair(free_port, "rate=1e6,clock=realtime", "rate=1e6,clock=realtime,spp=1000")
-    try:
-        ts = tx.get_tx_stream(StreamArgs("fc32"))
-        rx.get_rx_stream(StreamArgs("fc32")).issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+    with _realtime_tx(free_port) as (tx, ts):
         x = np.zeros(1000, np.complex64)
         ts.send(x, TXMetadata(start_of_burst=True))
         tx.set_time_now(TimeSpec(1000.0))
@@ -153,18 +164,12 @@ def test_set_time_now_mid_burst_takes_effect_at_the_next_burst(free_port):
         ts.send(x, TXMetadata(start_of_burst=True, end_of_burst=True))
         start_s = (ts.sink.next_ticks - 1000) / 1e6
         assert 1000.0 <= start_s <= tx.get_time_now().get_real_secs()
-    finally:
-        rx.close()
-        tx.close()
 
 
 def test_set_time_now_backwards_does_not_stall_a_realtime_sender(free_port):
     """A stream cannot go back in time: after set_time_now(0) following a burst at 3 s, an untimed
     burst goes out at once at the stream's own time (it had waited for the 3 s jump back)."""
-    rx, tx = _pair(free_port, "rate=1e6,clock=realtime", "rate=1e6,clock=realtime,spp=1000")
-    try:
-        ts = tx.get_tx_stream(StreamArgs("fc32"))
-        rx.get_rx_stream(StreamArgs("fc32")).issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+    with _realtime_tx(free_port) as (tx, ts):
         x = np.zeros(1000, np.complex64)
         tx.set_time_now(TimeSpec(3.0))
         ts.send(x, TXMetadata(start_of_burst=True, end_of_burst=True))
@@ -174,18 +179,12 @@ def test_set_time_now_backwards_does_not_stall_a_realtime_sender(free_port):
         ts.send(x, TXMetadata(start_of_burst=True, end_of_burst=True))
         assert ts.sink.next_ticks == end + 1000 and ts.sink.stats.late_frames == before
         assert ts.sink._pace_origin[1] == end  # due now: not 3 s of samples in the future
-    finally:
-        rx.close()
-        tx.close()
 
 
 def test_a_timed_send_in_an_open_burst_after_set_time_now_is_paced_from_the_set_clock(free_port):
     """A continuous stream (no EOB), set_time_now(UNIX time), then a frame timed 0.1 s ahead: it
     goes out (the pacing stayed at tick 0 and the send slept for decades)."""
-    rx, tx = _pair(free_port, "rate=1e6,clock=realtime", "rate=1e6,clock=realtime,spp=1000")
-    try:
-        ts = tx.get_tx_stream(StreamArgs("fc32"))
-        rx.get_rx_stream(StreamArgs("fc32")).issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+    with _realtime_tx(free_port) as (tx, ts):
         x = np.zeros(1000, np.complex64)
         ts.send(x, TXMetadata(start_of_burst=True))
         ts.send(x, TXMetadata())
@@ -194,18 +193,12 @@ def test_a_timed_send_in_an_open_burst_after_set_time_now_is_paced_from_the_set_
         assert ts.send(x, TXMetadata(has_time_spec=True, time_spec=TimeSpec(UNIX_S, 0.1))) == 1000
         assert time.monotonic() - t < 30.0  # it returns (a generous bound, not a timing test)
         assert ts.sink.next_ticks == UNIX_S * 1_000_000 + 101_000
-    finally:
-        rx.close()
-        tx.close()
 
 
 def test_a_timed_burst_after_set_time_now_backwards_is_paced_in_device_time(free_port):
     """After a burst at 3 s and set_time_now(0), a burst timed at 0.2 s is due 0.2 s after the
     set, not 2.8 s in the past (every frame had gone out at once, counted late)."""
-    rx, tx = _pair(free_port, "rate=1e6,clock=realtime", "rate=1e6,clock=realtime,spp=1000")
-    try:
-        ts = tx.get_tx_stream(StreamArgs("fc32"))
-        rx.get_rx_stream(StreamArgs("fc32")).issue_stream_cmd(StreamCMD(StreamMode.start_cont))
+    with _realtime_tx(free_port) as (tx, ts):
         x = np.zeros(1000, np.complex64)
         tx.set_time_now(TimeSpec(3.0))
         ts.send(x, TXMetadata(start_of_burst=True, end_of_burst=True))
@@ -214,6 +207,4 @@ def test_a_timed_burst_after_set_time_now_backwards_is_paced_in_device_time(free
                                                             start_of_burst=True, end_of_burst=True))
         assert ts.sink._pace_origin[1] <= 200_000  # anchored in device time, not at the stream's 3 s
         assert ts.sink.stats.late_frames == 0
-    finally:
-        rx.close()
-        tx.close()
+
