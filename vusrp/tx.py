@@ -88,11 +88,9 @@ class TXStreamer:
         self.sink.center_freq_hz = self._freq()
         ticks = metadata.time_spec.to_ticks(self.sink.rate_hz) if metadata.has_time_spec else None
         clock = self._clock
-        # a set_time_now takes effect at the next burst start (inside a burst the stream goes on
-        # where it is, paced as it was); an untimed burst then goes out "now", and pacing is
-        # anchored where the burst really goes (a stream cannot move back: a set backwards
-        # leaves an untimed burst at the stream's own time)
-        # (an untimed send inside a burst defers it; a timed one or a new SOB takes it at once)
+        # a set_time_now takes effect at a burst start or a timed send (an untimed send inside a
+        # burst goes on where the stream is, paced as it was); an untimed burst then goes out
+        # "now" (a stream cannot move back: after a set backwards it goes on at its own time)
         if clock is not None and clock.sets != self._clock_sets and (
                 not self._in_burst or metadata.has_time_spec or metadata.start_of_burst):
             self._clock_sets = clock.sets
