@@ -35,13 +35,13 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from fractions import Fraction
 
 import numpy as np
 import zmq
 
 from .errors import ConfigError, FrameError
 from .security import CurveKeys, check_bind_address, remove_ipc_file
+from .types import rescale_ticks
 from .wire import (FORMAT_NAMES, HEADER, HEADER_SIZE, MAGIC, VERSION, VERSION_INLINE, Flag, Format, FrameHeader, Kind,
                    decode_parts, sample_bytes)
 
@@ -351,14 +351,13 @@ class StreamSender(_Socket):
         if rate_hz == old:
             return
         ticks = self.next_ticks
-        scale = Fraction(rate_hz) / Fraction(old)  # exact: ticks at UNIX time are ~1e17
-        new_ticks = round(ticks * scale)
+        new_ticks = rescale_ticks(ticks, old, rate_hz)
         if self._pace_origin is not None:
             wall0, ticks0 = self._pace_origin
             self._pace_origin = (wall0 + (ticks - ticks0) / old, new_ticks)
         if self._eob_owed is not None:
             owed_ticks, lost = self._eob_owed
-            self._eob_owed = (round(owed_ticks * scale), lost)
+            self._eob_owed = (rescale_ticks(owed_ticks, old, rate_hz), lost)
         self.next_ticks = new_ticks
         self._rate_hz = rate_hz
 

@@ -32,6 +32,7 @@ import zmq
 from .endpoint import EndpointOptions, EndpointStats
 from .errors import ConfigError
 from .security import check_bind_address, remove_ipc_file
+from .types import rescale_ticks
 from .wire import Flag, Format, FrameHeader, Kind
 
 __all__ = ["GrSource", "GrSink", "SOURCE_PATTERNS", "SINK_PATTERNS", "GR_SPP"]
@@ -157,7 +158,7 @@ class GrSource:
             if self._ticks_rate_hz is not None and rate != self._ticks_rate_hz:
                 # a new rate (set_rx_rate): the items so far keep their duration, so the time
                 # goes on where it was instead of jumping by the ratio of the rates
-                self._ticks = round(self._ticks * rate / self._ticks_rate_hz)
+                self._ticks = rescale_ticks(self._ticks, self._ticks_rate_hz, rate)
             self._ticks_rate_hz = rate
             header = FrameHeader(Kind.DATA, Format.FC32, Flag(0), 0, samples.size, self._seq, self._ticks, 0,
                                  rate, self._freq())

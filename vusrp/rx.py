@@ -32,13 +32,12 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from fractions import Fraction
 
 import numpy as np
 
 from .frontend import RxFrontEnd, fc32_from_sc16
 from .resample import StreamingResampler, rate_ratio
-from .types import RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode, TimeSpec
+from .types import RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode, TimeSpec, rescale_ticks
 from .wire import Flag, Format, FrameHeader
 
 __all__ = ["RXStreamer"]
@@ -275,8 +274,7 @@ class RXStreamer:
         # The RX tick of the padded start from the exact rates: with an approximated up/down
         # (61.44 -> 1 MS/s as 16/983) scaling the absolute tick by it would put a stream at
         # 1.7e9 s 19 hours off. Equal to (origin - pad) // down * up when the ratio is exact.
-        start = Fraction(origin - pad) * Fraction(rate) / Fraction(header.rate_hz)
-        self._resample_tick = round(start) + self._resample_skip
+        self._resample_tick = rescale_ticks(origin - pad, header.rate_hz, rate) + self._resample_skip
         self._resample_next_in = origin
         if pad:
             self._resample_fed = pad

@@ -20,7 +20,6 @@ import json
 import logging
 import re
 import time
-from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +27,7 @@ from sigmf import SigMFFile
 
 from .endpoint import EndpointStats
 from .errors import ConfigError, InputError
+from .types import rescale_ticks
 from .wire import Flag, Format, FrameHeader, Kind
 
 __all__ = ["SigMFRecorder", "SigMFSource", "SigMFSink", "meta_path", "data_path", "record"]
@@ -340,8 +340,8 @@ class SigMFSink:
                                   f"{self.recorder.samples_written} samples; a recording has one sample rate "
                                   "(close it and open a new one)")
             if self.recorder.start_ticks is not None:  # an empty timed SOB came first: its tick, at the new rate
-                self.recorder.start_ticks = round(Fraction(self.recorder.start_ticks) * Fraction(self.rate_hz)
-                                                  / Fraction(self.recorder.rate_hz))
+                self.recorder.start_ticks = rescale_ticks(self.recorder.start_ticks, self.recorder.rate_hz,
+                                                          self.rate_hz)
             self.recorder.rate_hz = self.rate_hz
         if not self._started:
             self._started = True

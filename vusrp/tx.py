@@ -11,13 +11,12 @@ from __future__ import annotations
 import collections
 import time
 from collections.abc import Callable
-from fractions import Fraction
 
 import numpy as np
 
 from .errors import InputError
 from .frontend import TxFrontEnd
-from .types import StreamArgs, TimeSpec, TXAsyncMetadata, TXMetadata, TXMetadataEventCode
+from .types import StreamArgs, TimeSpec, TXAsyncMetadata, TXMetadata, TXMetadataEventCode, rescale_ticks
 
 __all__ = ["TXStreamer"]
 
@@ -133,8 +132,8 @@ class TXStreamer:
             set_rate(rate_hz)
             return
         ticks = getattr(sink, "next_ticks", None)
-        if ticks is not None:  # exact: ticks at UNIX time are ~1e17, beyond a float's integers
-            sink.next_ticks = round(Fraction(ticks) * Fraction(rate_hz) / Fraction(sink.rate_hz))
+        if ticks is not None:
+            sink.next_ticks = rescale_ticks(ticks, sink.rate_hz, rate_hz)
         sink.rate_hz = rate_hz
 
     def _now(self) -> TimeSpec:

@@ -30,6 +30,7 @@ __all__ = [
     "TXMetadataEventCode",
     "TXAsyncMetadata",
     "CPU_FORMATS",
+    "rescale_ticks",
 ]
 
 CPU_FORMATS = ("fc32", "sc16")
@@ -51,6 +52,15 @@ def _rate_ratio(tick_rate: float, where: str) -> tuple[int, int]:
         _RATE_RATIOS.clear()
     ratio = _RATE_RATIOS[rate] = (exact.numerator, exact.denominator)
     return ratio
+
+
+def rescale_ticks(ticks: int, from_rate_hz: float, to_rate_hz: float) -> int:
+    """Tick *ticks* counted at *from_rate_hz* as the nearest tick at *to_rate_hz*, exactly.
+
+    The rates are taken as the exact values of their floats; a float product would be off by
+    samples at UNIX-time tick counts (~1e17).
+    """
+    return round(Fraction(int(ticks)) * Fraction(to_rate_hz) / Fraction(from_rate_hz))
 
 
 class TimeSpec:
