@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import ChannelError
 
-__all__ = ["FAR_ORIGIN_S", "MAX_FADING_CYCLES", "RicianFading", "start_cycles"]
+__all__ = ["FAR_ORIGIN_S", "MAX_FADING_CYCLES", "RicianFading", "check_cycles", "start_cycles"]
 
 # A stream whose first time lies this far from 0 (a clock set to UNIX or GPS time) starts its
 # Doppler cycles, and its loss-of-lock draws, at that first time instead of at t = 0: counted
@@ -22,6 +22,13 @@ FAR_ORIGIN_S = 32768.0
 # Beyond this many cycles (2 pi times it is 1.3e9 rad, inside that range) a link refuses to go
 # on instead of producing NaN: about 20 days of continuous running at 10 m/s.
 MAX_FADING_CYCLES = 2.0e8
+
+
+def check_cycles(cycles: float, where: str) -> None:
+    """Raise ``ChannelError`` (naming *where*) once the Doppler cycles pass ``MAX_FADING_CYCLES``."""
+    if abs(cycles) > MAX_FADING_CYCLES:
+        raise ChannelError(f"{where}: the fading has run {cycles:.3g} Doppler cycles, beyond "
+                           f"{MAX_FADING_CYCLES:.3g} (about 20 days at 10 m/s); start a new link")
 
 
 def start_cycles(max_doppler_hz: float, t_s: float) -> float:
@@ -59,9 +66,7 @@ class RicianFading:
             self._cycles = start_cycles(max_doppler_hz, t_s)
         elif t_s > self._t_last:
             self._cycles += max_doppler_hz * (t_s - self._t_last)
-            if abs(self._cycles) > MAX_FADING_CYCLES:
-                raise ChannelError(f"RicianFading: {self._cycles:.3g} Doppler cycles, beyond {MAX_FADING_CYCLES:.3g} "
-                                   "(about 20 days at 10 m/s); start a new link")
+            check_cycles(self._cycles, "RicianFading")
         self._t_last = t_s if self._t_last is None else max(self._t_last, t_s)
         return self._cycles
 

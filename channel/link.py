@@ -26,7 +26,7 @@ from .antenna import pattern_gain_db, pattern_table_columns
 from .dropout import DropoutProcess
 from .errors import ChannelError, ConfigError, InputError
 from .estimator import REF_POWER_DB, estimate, iq_noise_to_bin_db, snr_chip_db
-from .fading import FAR_ORIGIN_S, MAX_FADING_CYCLES, RicianFading, start_cycles
+from .fading import FAR_ORIGIN_S, RicianFading, check_cycles, start_cycles
 from .geometry import Pose, PoseTrack, body_to_enu_matrix, ray_angles_in_body
 from .profile import Profile, load_profile
 from .propagation import (
@@ -285,9 +285,8 @@ class Link:
     def _check_fading_range(self, where: str) -> None:
         """Refuse to go on once the IQ fading phase leaves the vectorised sine's range (NaN)."""
         c = self._iq_fading_cycles
-        if c is not None and abs(c) > MAX_FADING_CYCLES:
-            raise ChannelError(f"{where}: the fading has run {c:.3g} Doppler cycles, beyond {MAX_FADING_CYCLES:.3g} "
-                               "(about 20 days at 10 m/s); start a new link")
+        if c is not None:
+            check_cycles(c, where)
 
     @property
     def _last_turn(self) -> tuple[float, float, float] | None:
