@@ -31,7 +31,8 @@ through it. A longer one (a transmitter whose clock was set to UNIX time after s
 with the same seeds, as an emulator started there would (a link's draws of the skipped time
 would take hours); the receivers see the jump in frame time (vusrp's RX streamer, too, takes a
 jump beyond 2**26 samples as a new timeline). ``--max-seconds`` counts the samples processed,
-not a skipped silence. Counters: ``silence_skips``, ``silence_skipped_samples``, ``new_timelines``.
+not a skipped silence. Counters: ``new_timelines`` (in the stats also ``silence_skips``: every
+skip is a new timeline) and ``silence_skipped_samples``.
 
 Counters go to ``--stats FILE`` (JSON, rewritten every second and at exit) and to stderr at exit.
 SIGINT/SIGTERM stop it cleanly. Exit status: 0 done, 2 bad configuration, 1 runtime failure.
@@ -237,7 +238,6 @@ class Emulator:
         self.blocks = 0
         self.late_samples = 0
         self.pose_waits = 0
-        self.silence_skips = 0
         self.silence_skipped_samples = 0
         self.new_timelines = 0
         self.stopping = False
@@ -352,7 +352,6 @@ class Emulator:
         self.new_timelines += 1
         log.warning("every transmitter silent from tick %d to %d (%.6g s): a new timeline, links started "
                     "again there (the receivers see the time jump)", self.tick, until, jump_s)
-        self.silence_skips += 1
         self.silence_skipped_samples += jump
         self.tick = until
         self._tell_tracks()
@@ -425,7 +424,7 @@ class Emulator:
             "clock": c.clock, "rate_hz": c.rate_hz, "block": c.block, "seed": c.seed, "profile": c.profile.name,
             "pid": os.getpid(), "tick": self.tick, "start_tick": self.start_tick, "blocks": self.blocks,
             "finished": self.finished, "late_samples": self.late_samples, "busy_s": round(self.busy_s, 6),
-            "silence_skips": self.silence_skips, "silence_skipped_samples": self.silence_skipped_samples,
+            "silence_skips": self.new_timelines, "silence_skipped_samples": self.silence_skipped_samples,
             "new_timelines": self.new_timelines,
             "wall_s": round(time.monotonic() - self._started_wall, 6),
             "tx": {i.name: {**dataclasses.asdict(i.stats), "bad_frames": i.receiver.stats.bad_frames,
