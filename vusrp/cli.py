@@ -78,8 +78,8 @@ def _record(args) -> dict:
 def _replay(args) -> dict:
     from . import open as open_device
     from .sigmf_io import SigMFSource, meta_path
-    from .types import (RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode, TuneRequest,
-                        TXMetadata)
+    from .types import (RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode, TimeSpec,
+                        TuneRequest, TXMetadata)
     from .wire import Format
 
     probe = SigMFSource(args.path)
@@ -100,6 +100,7 @@ def _replay(args) -> dict:
         buffer = np.zeros((65536,) if fmt == "fc32" else (65536, 2), np.complex64 if fmt == "fc32" else np.int16)
         rmd, tmd = RXMetadata(), TXMetadata()
         first = True
+        origin = None  # the recording's first tick (its core:global_index): it goes out at tick 0, gaps kept
         while True:
             n = rx.recv(buffer, rmd, 0.5)
             if rmd.error_code == RXMetadataErrorCode.overflow:
@@ -110,8 +111,10 @@ def _replay(args) -> dict:
                 break
             tmd.start_of_burst = first
             tmd.end_of_burst = rmd.end_of_burst
+            if origin is None:
+                origin = rmd.time_spec.to_ticks(rate)
             tmd.has_time_spec = True  # the recording's timeline, gaps included
-            tmd.time_spec = rmd.time_spec
+            tmd.time_spec = TimeSpec.from_ticks(rmd.time_spec.to_ticks(rate) - origin, rate)
             done = tx.send(buffer[:n], tmd, args.timeout)
             sent += done
             if done < n:

@@ -6,10 +6,12 @@ or overflow). Lost samples are not in the data file; their annotation (label
 ``overflow``, comment ``lost=N``) at the index of the next good sample lets a replay report
 the same overflow, with the same count, at the same place.
 
-A TX recording (``SigMFSink``) starts at its first burst: each capture's
-``core:global_index`` is the stream tick of its first sample (``time = ticks / rate``); a
-replay (``SigMFSource``) still stamps its first sample tick 0. A recording of 0 samples is
-valid (an empty data file and the ``core:sha512`` of no bytes).
+A TX recording (``SigMFSink``) starts at its first burst, an RX recording (``record``) at its
+first sample: each capture's ``core:global_index`` is the stream tick of its first sample
+(``time = ticks / rate``), lost samples counted. A replay (``SigMFSource``) stamps each
+capture's first sample with its ``core:global_index`` (tick 0 and on from there when there is
+none), so a recording made with the radio clock at UNIX time replays at that time. A
+recording of 0 samples is valid (an empty data file and the ``core:sha512`` of no bytes).
 """
 
 from __future__ import annotations
@@ -82,8 +84,10 @@ class SigMFRecorder:
     Attributes
     ----------
     start_ticks : int or None
-        The stream tick of the first sample (``set_start_ticks``), written as each
-        capture's ``core:global_index``; None when unknown (the field is left out).
+        The stream tick of the first sample (``set_start_ticks``); each capture's
+        ``core:global_index`` is it plus the capture's ``sample_start`` plus the samples
+        lost (``annotate_overflow``) after sample 0 and up to the capture. None when unknown
+        (the field is left out).
     """
 
     def __init__(self, path: str | Path, fmt: str, rate_hz: float, center_freq_hz: float,
@@ -99,7 +103,9 @@ class SigMFRecorder:
         self._file = open(self.data, "wb")  # noqa: SIM115 - closed in close()
         self.samples_written = 0
         self.start_ticks: int | None = None
-        self._captures: list[tuple[int, float, str]] = [(0, float(center_freq_hz), _now_iso())]
+        self._lost_after_first = 0  # samples lost after sample 0: they move the later captures' ticks
+        # (sample_start, frequency, datetime, samples lost after sample 0 before sample_start)
+        self._captures: list[tuple[int, float, str, int]] = [(0, float(center_freq_hz), _now_iso(), 0)]
         self._annotations: list[tuple[int, int, str, str]] = []
         self.closed = False
 
@@ -115,9 +121,9 @@ class SigMFRecorder:
     def set_start_ticks(self, ticks: int) -> None:
         """Record that the first sample is at stream tick *ticks* (``core:global_index``).
 
-        The samples must then be contiguous in ticks (fill gaps with zeros): capture *k*
-        gets ``global_index = ticks + sample_start``. A tick SigMF cannot hold (< 0 or
-        >= 2**63) is not recorded.
+        The samples must then be contiguous in ticks except where ``annotate_overflow``
+        says how many are missing: capture *k* gets ``global_index = ticks + sample_start +
+        lost``. A tick SigMF cannot hold (< 0 or >= 2**63) is not recorded.
         """
         ticks = int(ticks)
         if self.samples_written:
@@ -133,11 +139,13 @@ class SigMFRecorder:
     def set_frequency(self, center_freq_hz: float) -> None:
         """Start a new capture segment if the centre frequency changed."""
         if float(center_freq_hz) != self._captures[-1][1]:
-            self._captures.append((self.samples_written, float(center_freq_hz), _now_iso()))
+            self._captures.append((self.samples_written, float(center_freq_hz), _now_iso(), self._lost_after_first))
 
     def annotate_overflow(self, lost: int) -> None:
         """Record that *lost* samples were lost just before the next sample written."""
         self._annotations.append((self.samples_written, 0, "overflow", f"lost={int(lost)}"))
+        if self.samples_written:  # a loss before sample 0 is in start_ticks (the first sample's own tick)
+            self._lost_after_first += int(lost)
 
     def annotate(self, start: int, count: int, label: str, comment: str = "") -> None:
         """Any other annotation."""
@@ -160,10 +168,10 @@ class SigMFRecorder:
         }, data_file=None if empty else str(self.data))
         if empty:
             handle.set_global_field("core:sha512", _EMPTY_SHA512)
-        for start, freq, when in self._captures:
+        for start, freq, when, lost in self._captures:
             meta = {"core:frequency": freq, "core:datetime": when}
-            if self.start_ticks is not None and self.start_ticks + start <= _MAX_GLOBAL_INDEX:
-                meta["core:global_index"] = self.start_ticks + start
+            if self.start_ticks is not None and self.start_ticks + start + lost <= _MAX_GLOBAL_INDEX:
+                meta["core:global_index"] = self.start_ticks + start + lost
             handle.add_capture(start, metadata=meta)
         for start, count, label, comment in self._annotations:
             meta = {"core:label": label}
@@ -203,6 +211,16 @@ class SigMFSource:
         self.fmt = _FORMATS[datatype]
         self.rate_hz = float(handle.get_global_field("core:sample_rate"))
         self._captures = [(c["core:sample_start"], float(c.get("core:frequency", 0.0))) for c in handle.get_captures()]
+        # the stream tick of a capture's first sample, where the recording says (core:global_index)
+        self._capture_ticks: dict[int, int] = {}
+        for c in handle.get_captures():
+            index = c.get("core:global_index")
+            if index is None:
+                continue
+            if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index <= _MAX_GLOBAL_INDEX:
+                raise InputError(f"SigMF recording {meta}: capture at sample {c['core:sample_start']} has "
+                                 f"core:global_index {index!r}, expected an integer in 0..2**63-1")
+            self._capture_ticks[c["core:sample_start"]] = index
         self._gaps: dict[int, int] = {}
         for note in handle.get_annotations():
             match = _LOST.search(note.get("core:comment", ""))
@@ -277,8 +295,10 @@ class SigMFSource:
         for start, _ in self._captures:
             if self._index < start < stop:
                 stop = start
-        lost = self._gaps.get(self._index, 0) if self._index else self._gaps.get(0, 0)
+        lost = self._gaps.get(self._index, 0)
         self._ticks += lost
+        if self._index in self._capture_ticks:  # the recording's own clock (losses already in it)
+            self._ticks = self._capture_ticks[self._index]
         flags = Flag.GAP if lost else Flag(0)
         if stop == self.total:
             flags |= Flag.EOB
@@ -372,6 +392,7 @@ def record(device, path: str | Path, num_samps: int, *, cpu_format: str = "fc32"
     """Record *num_samps* from *device*'s RX into a SigMF recording; return a summary.
 
     Overflows become ``overflow`` annotations; the recording stops early after a timeout.
+    The first sample's time (``RXMetadata.time_spec``) is written as ``core:global_index``.
     """
     from .types import RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode
 
@@ -394,6 +415,8 @@ def record(device, path: str | Path, num_samps: int, *, cpu_format: str = "fc32"
             if md.error_code == RXMetadataErrorCode.timeout and n == 0:
                 log.warning("record: timed out after %d samples", got)
                 break
+            if not rec.samples_written and n and md.has_time_spec:
+                rec.set_start_ticks(md.time_spec.to_ticks(rec.rate_hz))  # the first sample's tick
             rec.set_frequency(device.get_rx_freq())
             rec.write(buffer[:n])
             got += n
