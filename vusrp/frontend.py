@@ -91,8 +91,12 @@ class RxFrontEnd:
         """Where a source at *source_freq_hz* lands in this chain's baseband."""
         return source_freq_hz - self.center_freq_hz
 
-    def process(self, x: np.ndarray, first_tick: int, source_freq_hz: float) -> np.ndarray:
-        """Apply the chain to complex64 *x* whose first sample is at tick *first_tick*."""
+    def process(self, x: np.ndarray, first_tick: int, source_freq_hz: float,
+                rng: np.random.Generator | None = None) -> np.ndarray:
+        """Apply the chain to complex64 *x* whose first sample is at tick *first_tick*.
+
+        The noise is drawn from *rng* (default: the chain's own generator).
+        """
         offset = self.offset_hz(source_freq_hz)
         if abs(offset) >= self.rate_hz / 2:
             y = np.zeros(x.shape[0], np.complex64)
@@ -108,7 +112,8 @@ class RxFrontEnd:
             y = np.array(x, dtype=np.complex64, copy=True)
         if self.noise_dbfs is not None:
             sigma = math.sqrt(10.0 ** (self.noise_dbfs / 10.0) / 2.0)
-            noise = self.rng.standard_normal(2 * y.shape[0], dtype=np.float32) * np.float32(sigma)
+            noise = (self.rng if rng is None else rng).standard_normal(2 * y.shape[0], dtype=np.float32)
+            noise *= np.float32(sigma)
             y.view(np.float32)[:] += noise
         factor = _gain_factor(self.gain_db, self.gain_ref_db)
         if factor != 1.0:

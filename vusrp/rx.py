@@ -15,7 +15,10 @@ A *frame source* has ``start()``, ``recv_frame(timeout_s) -> (FrameHeader, sampl
 * Malformed frames dropped by the transport are reported once as ``bad_packet`` (0 samples)
   on the next ``recv``; the stream goes on.
 * A forward time jump that is not a loss (the transmitter was silent) is received as what
-  a radio hears then: the noise floor.
+  a radio hears then: the noise floor. It is made as it is read, ``_SILENCE_CHUNK`` samples
+  at a time from its own generator (seeded by one draw of the front end's when the jump is
+  seen), so a jump of 2**26 samples costs no more memory than a short one, and the frames
+  after it draw the same noise however the silence is read.
 * Frames at another rate are resampled; frames at another centre frequency appear at the
   offset (see ``frontend``). Resampled samples sit on the RX tick grid at the time of the
   input they come from: a loss or a time jump in the input restarts the filter (no filter
@@ -56,6 +59,9 @@ class _Chunk:
     eob: bool = False
     # (lost, out of sequence): report an overflow before delivering this chunk
     overflow: tuple[int, bool] | None = None
+    # a silence not made yet: `silence` samples of noise floor from `noise_rng` (samples is empty)
+    silence: int = 0
+    noise_rng: np.random.Generator | None = None
 
 
 class RXStreamer:
@@ -164,6 +170,8 @@ class RXStreamer:
                     break
                 continue
             chunk = self._chunks[0]
+            if chunk.silence:
+                chunk = self._make_silence()
             if chunk.overflow is not None:
                 if filled == 0:
                     self._report_overflow(metadata, chunk)
@@ -229,11 +237,29 @@ class RXStreamer:
         self._chunks.append(chunk)
 
     def _append_silence(self, first_tick: int, count: int) -> None:
-        """What the radio hears while the transmitter is silent: the noise floor."""
-        for offset in range(0, count, _SILENCE_CHUNK):
-            n = min(_SILENCE_CHUNK, count - offset)
-            y = self.frontend.process(np.zeros(n, np.complex64), first_tick + offset, self.frontend.center_freq_hz)
-            self._queue(_Chunk(first_tick + offset, self.frontend.to_cpu(y, self.cpu_format), self._rate))
+        """What the radio hears while the transmitter is silent: the noise floor, made when read."""
+        seed = int(self.frontend.rng.integers(0, 1 << 63))
+        empty = np.zeros((0,) if self.cpu_format == "fc32" else (0, 2), np.complex64 if self.cpu_format == "fc32"
+                         else np.int16)
+        self._queue(_Chunk(first_tick, empty, self._rate, silence=count,
+                           noise_rng=np.random.Generator(np.random.PCG64(seed))))
+
+    def _make_silence(self) -> _Chunk:
+        """Make the next ``_SILENCE_CHUNK`` samples (at most) of the silence at the queue's head."""
+        pending = self._chunks[0]
+        n = min(_SILENCE_CHUNK, pending.silence)
+        y = self.frontend.process(np.zeros(n, np.complex64), pending.first_tick, self.frontend.center_freq_hz,
+                                  rng=pending.noise_rng)
+        made = _Chunk(pending.first_tick, self.frontend.to_cpu(y, self.cpu_format), pending.rate_hz,
+                      overflow=pending.overflow)
+        pending.overflow = None
+        pending.first_tick += n
+        pending.silence -= n
+        if pending.silence:
+            self._chunks.insert(0, made)
+        else:
+            self._chunks[0] = made
+        return made
 
     def _sync_rate(self) -> None:
         """Follow a ``set_rx_rate``: the stream's timing restarts at the new rate.
