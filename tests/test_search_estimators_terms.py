@@ -182,3 +182,33 @@ def test_the_inner_grid_crosses_fit_and_estimator_settings_and_splits_them_back(
         fit_kw, model_kw = _split(chosen)
         assert set(fit_kw) == {"excess_smooth"} and set(model_kw) <= model_fields
         assert {**fit_kw, **model_kw} == chosen
+
+
+def test_lofo_with_inner_tempering_fits_each_fold_on_the_other_flights_only(monkeypatch):
+    """``lofo(tempering="inner")``: the held-out flight's model, tempering included, comes from
+    ``fit_flights`` on the other flights; ``folds`` replays only the flights named."""
+    from pathlib import Path
+
+    import search.estimators.__main__ as est
+    from search.field import Field
+
+    flights = sorted(Path("../shared/data/afar2023/flights").glob("testbed_*.csv"))[:3]
+    if not flights:
+        pytest.skip("the shared flights are not here")
+    calls = []
+
+    def fake_fit_flights(paths, field, *, fbs=None, selection_tempering=None, **kw):
+        calls.append(([p.name for p in paths], len(fbs), selection_tempering))
+        chosen = {"excess_smooth": 10.0, "level_floor": 0.0, "lock_width_scale": 2.0}
+        return replace(load_model(), tempering=0.35), {"settings": chosen, "settings_mean_final_m": {"x": 1.0}}
+
+    monkeypatch.setattr(est, "fit_flights", fake_fit_flights)
+    recs = est.lofo(flights, Field.load(), tempering="inner", folds=[1])
+    assert calls == [([flights[0].name, flights[2].name], 2, load_model().tempering)]
+    assert len(recs) == 1 and recs[0]["flight"] == flights[1].stem
+    assert recs[0]["model_tempering"] == 0.35 and recs[0]["settings"]["lock_width_scale"] == 2.0
+    for bad in ({"tempering": "outer"}, {"tempering": "inner", "settings": "shipped"}):
+        with pytest.raises(est.SearchError, match="lofo: tempering"):
+            est.lofo(flights, Field.load(), **bad)
+    with pytest.raises(SystemExit):
+        est.main(["lofo", "--tempering", "warm"])

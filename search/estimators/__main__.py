@@ -10,10 +10,13 @@ Commands
     Fit on synthetic survey flights flown through the mission engine on a simulated channel
     profile, with the airframe's bearing term (``SIM_AZIMUTH_SMOOTH``; the tempering calibrated
     on 6 further flights); default output ``search/estimators/data/sim-NAME.toml``.
-``lofo --flights F.csv ... [--estimator NAME] [--settings inner|shipped] [--json]``
+``lofo --flights F.csv ... [--estimator NAME] [--settings inner|shipped] [--tempering T|inner] [--folds I,J] [--json]``
     For each flight: fit on the others, choose the estimator settings by an inner
     leave-one-flight-out on those others (``--settings inner``, the default) or take the
-    shipped model's, replay causally on it; print the table of errors.
+    shipped model's, replay causally on it; print the table of errors. ``--tempering inner``
+    also calibrates the tempering on the others (as ``fit`` does on all flights), so nothing
+    of the held-out flight enters its model; ``--folds`` replays only those flights (to split
+    the work over processes).
 
 Settings chosen by cross-validation, jointly (:func:`settings_grid`): the smoothness of the
 excess loss on distance knots (:data:`FIT_CANDIDATES`, ``excess_smooth``; a setting of the
@@ -150,11 +153,11 @@ def select_settings(fbs: list, field, tempering: float, candidates=CANDIDATES, f
 
 
 def fit_flights(paths: list[Path], field, *, calibrate: bool = True, source: str = "", progress=None,
-                fbs: list | None = None):
+                fbs: list | None = None, selection_tempering: float | None = None):
     """Fit a model on *paths*; with *calibrate*, choose the settings and the tempering leave-one-flight-out.
 
-    The settings (:func:`settings_grid`) are chosen first, at the current shipped tempering;
-    then the tempering is calibrated for coverage with them.
+    The settings (:func:`settings_grid`) are chosen first, at *selection_tempering* (default:
+    the shipped model's); then the tempering is calibrated for coverage with them.
     """
     from search.estimators.fit import calibrate_tempering, checkpoint_logliks
     from search.estimators.model import load_model
@@ -162,7 +165,8 @@ def fit_flights(paths: list[Path], field, *, calibrate: bool = True, source: str
     fbs = fbs if fbs is not None else _prepare(paths, field)
     if not (calibrate and len(fbs) >= 3):
         return _fit(fbs, source=source), {}
-    chosen, scores = select_settings(fbs, field, load_model().tempering)
+    t_select = load_model().tempering if selection_tempering is None else selection_tempering
+    chosen, scores = select_settings(fbs, field, t_select)
     fit_kw, model_kw = _split(chosen)
     model = replace(_fit(fbs, source=source, **fit_kw), **model_kw)
     items = []
@@ -205,14 +209,18 @@ def fit_profile(profile: str, field, n_flights: int = 12, seed: int = 1, *, cali
     return model, cov
 
 
-def lofo(paths: list[Path], field, estimator: str = "bayes", tempering: float | None = None,
-         settings: str = "inner") -> list[dict]:
+def lofo(paths: list[Path], field, estimator: str = "bayes", tempering: float | str | None = None,
+         settings: str = "inner", folds: list[int] | None = None) -> list[dict]:
     """Leave-one-flight-out replay: one record per flight (see :func:`replay_flight`).
 
     Each flight is replayed with a model fitted on the other flights only. With *settings*
     ``"inner"`` the :data:`CANDIDATES` setting is chosen by :func:`select_settings` on those
     other flights (nested cross-validation); with ``"shipped"`` the shipped model's settings
-    are used. The tempering (one scalar) is the shipped model's unless given.
+    are used. The tempering (one scalar) is the shipped model's unless given; ``"inner"``
+    calibrates it on the other flights too, as ``fit`` does on all of them
+    (:func:`fit_flights`: the settings are chosen at the shipped tempering, then the
+    tempering for 90 % coverage of their inner held-out posteriors). *folds* replays only
+    those flights (indices into *paths*; every flight still serves the others' fits).
     """
     from search.estimators.model import load_model
     from search.estimators.replay import replay_flight
@@ -220,18 +228,31 @@ def lofo(paths: list[Path], field, estimator: str = "bayes", tempering: float | 
 
     if settings not in ("inner", "shipped"):
         raise SearchError(f"lofo: settings must be 'inner' or 'shipped' (got {settings!r})")
+    inner_tempering = tempering == "inner"
+    if inner_tempering and settings != "inner":
+        raise SearchError("lofo: tempering 'inner' needs settings 'inner'")
+    if isinstance(tempering, str) and not inner_tempering:
+        raise SearchError(f"lofo: tempering must be a number or 'inner' (got {tempering!r})")
     shipped = load_model()
-    t = shipped.tempering if tempering is None else tempering
+    t = shipped.tempering if tempering is None or inner_tempering else float(tempering)
     fbs = _prepare(paths, field)
     out = []
     for i, p in enumerate(paths):
+        if folds is not None and i not in folds:
+            continue
         others = [x for j, x in enumerate(fbs) if j != i]
-        if settings == "inner":
-            chosen, scores = select_settings(others, field, t)
+        if inner_tempering:
+            model, cov = fit_flights([q for j, q in enumerate(paths) if j != i], field, fbs=others,
+                                     selection_tempering=t)
+            chosen = cov["settings"]
+            scores = list(cov["settings_mean_final_m"].values())
         else:
-            chosen, scores = {k: getattr(shipped, k) for k in CANDIDATES[0]}, []
-        fit_kw, model_kw = _split(chosen)
-        model = replace(_fit(others, **fit_kw), tempering=t, **model_kw)
+            if settings == "inner":
+                chosen, scores = select_settings(others, field, t)
+            else:
+                chosen, scores = {k: getattr(shipped, k) for k in CANDIDATES[0]}, []
+            fit_kw, model_kw = _split(chosen)
+            model = replace(_fit(others, **fit_kw), tempering=t, **model_kw)
         rec = replay_flight(read_flight(p), field, estimator, model)
         rec["model_tempering"] = model.tempering
         rec["settings"] = chosen
@@ -267,6 +288,15 @@ def _table(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _tempering_arg(value: str) -> float | str:
+    if value == "inner":
+        return value
+    try:
+        return float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'inner', got {value!r}") from None
+
+
 def main(argv=None) -> int:
     """Entry point of ``python -m search.estimators``."""
     parser = argparse.ArgumentParser(prog="python -m search.estimators", description=__doc__,
@@ -283,7 +313,10 @@ def main(argv=None) -> int:
     pl = sub.add_parser("lofo", help="leave-one-flight-out replay of the flights")
     pl.add_argument("--flights", nargs="+", default=[DEFAULT_FLIGHTS])
     pl.add_argument("--estimator", default="bayes")
-    pl.add_argument("--tempering", type=float, default=None, help="override the shipped model's tempering")
+    pl.add_argument("--tempering", type=_tempering_arg, default=None,
+                    help="override the shipped model's tempering, or 'inner': calibrate it inside each fold")
+    pl.add_argument("--folds", type=lambda v: [int(x) for x in v.split(",")], default=None,
+                    help="replay only these flights (comma-separated indices into --flights)")
     pl.add_argument("--settings", choices=("inner", "shipped"), default="inner",
                     help="choose the settings by inner cross-validation (default) or take the shipped model's")
     pl.add_argument("--json", action="store_true")
@@ -315,7 +348,7 @@ def main(argv=None) -> int:
             model.save(out)
             print(f"wrote {out} (tempering {model.tempering}, coverage by tempering {cov})")
             return 0
-        records = lofo(paths, field, args.estimator, args.tempering, args.settings)
+        records = lofo(paths, field, args.estimator, args.tempering, args.settings, args.folds)
         summary = summarise(records)
         if args.json:
             json.dump({"flights": records, "summary": summary}, sys.stdout, indent=2)
