@@ -31,11 +31,12 @@ from typing import Any
 import numpy as np
 import shapely
 
-from .errors import ConfigError, InputError
+from .errors import ConfigError, InputError, SearchError
 from .field import Field
 
 __all__ = [
     "CampaignSpec",
+    "MissionFailed",
     "Rover",
     "error_stats",
     "parse_list",
@@ -46,6 +47,14 @@ __all__ = [
     "run_one",
     "summarise",
 ]
+
+
+MAX_SEED = (1 << 63) - 1   # numpy's SeedSequence takes any int >= 0; the records store int64
+MAX_SEEDS = 100_000        # seeds per campaign: a config list, built before anything flies
+
+
+class MissionFailed(SearchError):
+    """One mission of a campaign failed; the campaign stopped (the message names the mission)."""
 
 
 @dataclass(frozen=True)
@@ -82,11 +91,15 @@ def parse_seeds(text: str) -> list[int]:
             a, b = (int(x) for x in t.split("-", 1))
             if b < a:
                 raise ConfigError(f"--seeds {text!r}: range end below its start")
+            if b - a + 1 > MAX_SEEDS:
+                raise ConfigError(f"--seeds {text!r}: at most {MAX_SEEDS} seeds per campaign")
             seeds = list(range(a, b + 1))
         else:
             k = int(t)
             if k < 1:
                 raise ConfigError(f"--seeds {text!r}: need at least one seed")
+            if k > MAX_SEEDS:
+                raise ConfigError(f"--seeds {text!r}: at most {MAX_SEEDS} seeds per campaign")
             seeds = list(range(k))
     except ConfigError:
         raise
@@ -94,6 +107,8 @@ def parse_seeds(text: str) -> list[int]:
         raise ConfigError(f"--seeds {text!r}: expected K (seeds 0..K-1), A-B or A,B,C with integers") from exc
     if any(s < 0 for s in seeds):
         raise ConfigError(f"--seeds {text!r}: seeds must be >= 0")
+    if any(s > MAX_SEED for s in seeds):
+        raise ConfigError(f"--seeds {text!r}: seeds must be <= {MAX_SEED} (2**63 - 1)")
     return seeds
 
 
@@ -145,6 +160,8 @@ def _rovers_from_file(field_: Field, path: Path) -> list[Rover]:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise InputError(f"--rovers {path}: cannot read ({exc.strerror or exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise InputError(f"--rovers {path}: not UTF-8 text (byte {exc.start}: {exc.reason})") from exc
     out: list[Rover] = []
     if text.lstrip().startswith(("[", "{")):
         try:
@@ -154,7 +171,7 @@ def _rovers_from_file(field_: Field, path: Path) -> list[Rover]:
         if not isinstance(doc, list):
             raise InputError(f"--rovers {path}: expected a JSON list of [lat, lon] or {{lat, lon}}")
         for i, item in enumerate(doc):
-            where = f"--rovers {path}, item #{i}"
+            where = f"--rovers {path}, item #{i + 1}"
             try:
                 lat, lon = (item["lat"], item["lon"]) if isinstance(item, dict) else item
                 lat, lon = float(lat), float(lon)
@@ -296,24 +313,44 @@ def run_campaign(configs: Sequence, *, workers: int = 1, scheduler: Any = None,
         if progress is not None:
             progress(done, total)
 
+    def failed(i: int, exc: BaseException) -> MissionFailed:
+        cfg = configs[i]
+        what = str(exc) if isinstance(exc, SearchError) else f"{type(exc).__name__}: {exc}"
+        return MissionFailed(f"mission {i + 1} of {total} (strategy {cfg.strategy}, rover {cfg.rover}, profile "
+                             f"{cfg.profile}, seed {cfg.seed}) failed after {done} had finished; the campaign "
+                             f"stopped: {what}")
+
     if scheduler is not None:
-        _run_dask(configs, scheduler, finished)
+        _run_dask(configs, scheduler, finished, failed)
     elif workers <= 1:
         for i, cfg in enumerate(configs):
-            finished(i, run_one(cfg))
+            try:
+                rec = run_one(cfg)
+            except Exception as exc:
+                raise failed(i, exc) from exc
+            finished(i, rec)
     else:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         # spawn: the parent may hold threads (the progress bar's), which fork would copy mid-lock
-        with ProcessPoolExecutor(max_workers=int(workers), mp_context=multiprocessing.get_context("spawn")) as pool:
+        pool = ProcessPoolExecutor(max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"))
+        try:
             futures = {pool.submit(run_one, cfg): i for i, cfg in enumerate(configs)}
             for fut in as_completed(futures):
-                finished(futures[fut], fut.result())
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # the mission's own error, or its worker died (BrokenProcessPool)
+                    raise failed(futures[fut], exc) from exc
+                finished(futures[fut], rec)
+        finally:
+            # a failure must not wait for the missions not started yet (only those running finish)
+            pool.shutdown(wait=True, cancel_futures=True)
     return results  # type: ignore[return-value]
 
 
-def _run_dask(configs: list, scheduler: Any, finished: Callable[[int, dict], None]) -> None:
+def _run_dask(configs: list, scheduler: Any, finished: Callable[[int, dict], None],
+              failed: Callable[[int, BaseException], SearchError]) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError as exc:  # pragma: no cover - distributed is a test dependency
@@ -321,14 +358,21 @@ def _run_dask(configs: list, scheduler: Any, finished: Callable[[int, dict], Non
     own = not isinstance(scheduler, Client)
     try:
         client = Client(scheduler, timeout="5s") if own else scheduler
-    except (OSError, TimeoutError) as exc:
+    except (OSError, TimeoutError, ValueError) as exc:  # ValueError: not an address distributed can parse
         raise ConfigError(f"--scheduler {scheduler!r}: cannot connect ({exc})") from exc
+    futures = []
     try:
         futures = client.map(run_one, configs, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         for fut in as_completed(futures):
-            finished(index[fut.key], fut.result())
+            try:
+                rec = fut.result()
+            except Exception as exc:  # the mission's own error, or its worker was lost (KilledWorker)
+                raise failed(index[fut.key], exc) from exc
+            finished(index[fut.key], rec)
     finally:
+        if futures:
+            client.cancel(futures)  # after a failure, nothing more flies on the cluster
         if own:
             client.close()
 
@@ -380,9 +424,15 @@ def summarise(records: Sequence[dict], rovers: Sequence[Rover]) -> dict:
     return {"rovers": [{"label": r.label, "lat": r.lat_deg, "lon": r.lon_deg} for r in rovers], "groups": out}
 
 
-def plot_error_cdf(records: Sequence[dict], path: str | Path) -> Path:
+def plot_error_cdf(records: Sequence[dict], path: str | Path,
+                   deadlines_s: tuple[float | None, float | None] = (None, None)) -> Path:
     """Save the empirical error CDFs: one panel per profile, a colour per strategy, the final
-    estimate solid and the fast one dashed (a missing estimate never reaches the top)."""
+    estimate solid and the fast one dashed (a missing estimate never reaches the top).
+
+    *deadlines_s* (fast, final) are the campaign's, for the titles (None: the mission defaults).
+    """
+    from .strategy import FAST_DEADLINE_S, FINAL_DEADLINE_S
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -409,8 +459,14 @@ def plot_error_cdf(records: Sequence[dict], path: str | Path) -> Path:
         ax.set_xlabel("horizontal error (m)")
         ax.set_ylabel("fraction of missions")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7, ncol=2, loc="lower right")
-        ax.set_title(f"profile {profile}: error CDF (solid final at 600 s, dashed fast at 180 s)", fontsize=9)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, ncol=2, loc="lower right")
+        else:
+            ax.text(0.5, 0.5, "no estimates", transform=ax.transAxes, ha="center")
+        fast_s = FAST_DEADLINE_S if deadlines_s[0] is None else deadlines_s[0]
+        final_s = FINAL_DEADLINE_S if deadlines_s[1] is None else deadlines_s[1]
+        ax.set_title(f"profile {profile}: error CDF (solid final at {final_s:g} s, dashed fast at {fast_s:g} s)",
+                     fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -10,8 +10,9 @@ Locally the missions run in this process (``--workers 1``) or on a process pool;
 table (fast and final errors per rover and on average: mean, median, 90th percentile, per
 strategy and profile); ``--json`` prints ``{"missions": [records as foxhunt mission --json],
 "rovers": [...], "summary": {...}}``; ``--out DIR`` writes ``campaign.json``, ``summary.json``,
-``report.txt`` and ``cdf.png``. Every setting is checked before anything flies (exit status 2 and
-the reason).
+``report.txt`` and ``cdf.png``. Every setting, ``--out`` and ``--plot`` included, is checked
+before anything flies (exit status 2 and the reason); a mission that fails stops the campaign
+and is named (:class:`~search.campaign.MissionFailed`).
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ def _fmt(v) -> str:
 
 def report_table(summary: dict, title: str = "campaign"):
     """The rich Table of a :func:`~search.campaign.summarise` result (Table I of the paper's shape)."""
+    from rich.markup import escape
     from rich.table import Table
 
     labels = [r["label"] for r in summary["rovers"]]
@@ -71,13 +73,14 @@ def report_table(summary: dict, title: str = "campaign"):
     for key in ("fast", "final"):
         if per_rover:
             for lab in labels:
-                t.add_column(f"{key}\n{lab}", justify="right")
+                t.add_column(f"{key}\n{escape(lab)}", justify="right")
         for stat in ("mean", "median", "p90"):
             t.add_column(f"{key}\n{stat}", justify="right")
     t.add_column("missing\nfast/final", justify="right")
     t.add_column("viol-\nations", justify="right")
     for g in summary["groups"]:
-        row = [g["strategy"], g["profile"], str(g["missions"])]
+        # names are the user's text (a profile path may hold brackets): never rich markup
+        row = [escape(g["strategy"]), escape(g["profile"]), str(g["missions"])]
         for key in ("fast", "final"):
             if per_rover:
                 row += [_fmt(g[key]["per_rover"].get(lab)) for lab in labels]
@@ -123,6 +126,41 @@ def _spec_from_args(args):
     return spec, spec.configs()
 
 
+def _check_outputs(args) -> None:
+    """Refuse an ``--out`` that cannot be a folder and a ``--plot`` that cannot be written (its
+    folder missing, or a format matplotlib does not write), before the campaign flies."""
+    if args.out:
+        out = Path(args.out)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"--out {out}: cannot create the folder ({exc.strerror or exc})") from exc
+        for name in ("campaign.json", "summary.json", "report.txt", "cdf.png"):
+            if (out / name).is_dir():
+                raise InputError(f"--out {out}: {name} is a folder there; it must be a file")
+    if args.plot:
+        plot = Path(args.plot)
+        if not plot.parent.is_dir():
+            raise InputError(f"--plot {plot}: folder {plot.parent} does not exist")
+        if plot.is_dir():
+            raise InputError(f"--plot {plot}: is a folder")
+        from matplotlib.figure import Figure
+
+        kinds = Figure().canvas.get_supported_filetypes()
+        if plot.suffix.lstrip(".").lower() not in kinds:
+            raise ConfigError(f"--plot {plot}: the file name must end in one of "
+                              f"{', '.join('.' + k for k in sorted(kinds))}")
+
+
+def _plot(records, path: Path, deadlines, option: str) -> Path:
+    from .campaign import plot_error_cdf
+
+    try:
+        return plot_error_cdf(records, path, deadlines)
+    except OSError as exc:
+        raise InputError(f"{option} {path}: cannot write the plot ({exc.strerror or exc})") from exc
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``foxhunt campaign`` with *argv*; return the exit status (2 on a refused setting)."""
     args = build_parser().parse_args(argv)
@@ -131,10 +169,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     err = Console(stderr=True)
     try:
         spec, configs = _spec_from_args(args)
-        from .campaign import plot_error_cdf, run_campaign, summarise
+        from .campaign import run_campaign, summarise
 
         if args.scheduler is not None and not str(args.scheduler).strip():
             raise ConfigError("--scheduler: empty address")
+        _check_outputs(args)  # before anything flies: a bad --out or --plot must not waste the campaign
         show = not args.no_progress and err.is_terminal
         if show:
             from rich.progress import (
@@ -157,21 +196,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         title = (f"campaign: {len(records)} missions | {spec.fidelity} fidelity | seeds "
                  f"{','.join(str(s) for s in spec.seeds)} | errors in metres")
         outputs: dict[str, str] = {}
+        deadlines = (spec.fast_deadline_s, spec.final_deadline_s)
         if args.out:
             out = Path(args.out)
-            try:
-                out.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise InputError(f"--out {out}: cannot create the folder ({exc.strerror or exc})") from exc
-            (out / "campaign.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
-            (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
             text = io.StringIO()
             Console(file=text, width=240, color_system=None).print(report_table(summary, title))
-            (out / "report.txt").write_text(text.getvalue(), encoding="utf-8")
-            outputs.update(campaign=str(out / "campaign.json"), summary=str(out / "summary.json"),
-                           report=str(out / "report.txt"), cdf_plot=str(plot_error_cdf(records, out / "cdf.png")))
+            files = {"campaign": ("campaign.json", json.dumps(data, indent=1) + "\n"),
+                     "summary": ("summary.json", json.dumps(summary, indent=2) + "\n"),
+                     "report": ("report.txt", text.getvalue())}
+            for key, (name, body) in files.items():
+                try:
+                    (out / name).write_text(body, encoding="utf-8")
+                except OSError as exc:
+                    raise InputError(f"--out {out}: cannot write {name} ({exc.strerror or exc})") from exc
+                outputs[key] = str(out / name)
+            outputs["cdf_plot"] = str(_plot(records, out / "cdf.png", deadlines, "--out"))
         if args.plot:
-            outputs["plot"] = str(plot_error_cdf(records, args.plot))
+            outputs["plot"] = str(_plot(records, Path(args.plot), deadlines, "--plot"))
     except SearchError as exc:
         from rich.markup import escape
 

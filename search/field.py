@@ -159,7 +159,11 @@ class Field:
         for fname, (geom, _) in features.items():
             match = _SPOT_NAME.match(fname)
             if match and geom.geom_type == "Point":
-                spots[f"spot{match.group(1)}"] = Coordinate(float(geom.y), float(geom.x), 0.0)
+                # stored under the name Field.spot looks up (lower case, no underscores)
+                key = f"spot{match.group(1)}".lower().replace("_", "")
+                if key in spots:
+                    raise InputError(f"field file {source}: two hiding spots are both named {key!r}")
+                spots[key] = Coordinate(float(geom.y), float(geom.x), 0.0)
 
         return cls(
             name=name, source=source, home=home, frame=frame,

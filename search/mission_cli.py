@@ -14,7 +14,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .errors import ConfigError, SearchError
+from .errors import ConfigError, InputError, SearchError
 
 __all__ = ["main", "build_parser", "parse_options"]
 
@@ -143,13 +143,22 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         data = mission_json(result)
         if args.out:
-            data["outputs"] = {k: str(v) for k, v in write_outputs(args.out, result).items()}
+            try:
+                data["outputs"] = {k: str(v) for k, v in write_outputs(args.out, result).items()}
+            except OSError as exc:
+                raise InputError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from exc
         if args.plot:
             from .plots import plot_mission
 
-            data.setdefault("outputs", {})["plot"] = str(plot_mission(result, args.plot))
+            try:
+                data.setdefault("outputs", {})["plot"] = str(plot_mission(result, args.plot))
+            except (OSError, ValueError) as exc:  # ValueError: a format matplotlib does not write
+                raise InputError(f"--plot {args.plot}: cannot write the plot ({exc})") from exc
     except SearchError as exc:
-        err.print(f"[red]foxhunt mission: {exc}[/red]")
+        from rich.markup import escape
+
+        # the message quotes the user's text (paths, names), which may hold brackets: not markup
+        err.print(f"[red]foxhunt mission: {escape(str(exc))}[/red]", soft_wrap=True, highlight=False)
         return 2
     if args.json:
         print(json.dumps(data))
