@@ -51,6 +51,7 @@ __all__ = [
 
 MAX_SEED = (1 << 63) - 1   # numpy's SeedSequence takes any int >= 0; the records store int64
 MAX_SEEDS = 100_000        # seeds per campaign: a config list, built before anything flies
+DASK_WORKER_WAIT_S = 60.0  # how long a campaign waits for a Dask cluster's first worker
 
 
 class MissionFailed(SearchError):
@@ -362,6 +363,12 @@ def _run_dask(configs: list, scheduler: Any, finished: Callable[[int, dict], Non
         raise ConfigError(f"--scheduler {scheduler!r}: cannot connect ({exc})") from exc
     futures = []
     try:
+        try:
+            # a scheduler without workers would hold the missions forever, silently
+            client.wait_for_workers(1, timeout=DASK_WORKER_WAIT_S)
+        except TimeoutError as exc:
+            raise ConfigError(f"--scheduler {scheduler!r}: no worker joined the cluster within "
+                              f"{DASK_WORKER_WAIT_S:g} s") from exc
         futures = client.map(run_one, configs, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         for fut in as_completed(futures):

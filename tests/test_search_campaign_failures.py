@@ -221,3 +221,14 @@ def test_the_cdf_titles_give_the_campaigns_deadlines(tmp_path, monkeypatch):
     rec = {"profile": "testbed", "strategy": "aerpaw", "fast": {"error_m": None}, "final": {"error_m": None}}
     plot_error_cdf([rec], tmp_path / "cdf.png", (10.0, 15.0))
     assert titles == [textwrap.dedent("profile testbed: error CDF (solid final at 15 s, dashed fast at 10 s)")]
+
+
+def test_a_dask_cluster_without_workers_is_refused_not_waited_on_forever(monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    import search.campaign as campaign
+
+    monkeypatch.setattr(campaign, "DASK_WORKER_WAIT_S", 1.0)
+    with distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=None, protocol="tcp",
+                                  host="127.0.0.1", scheduler_port=0) as cluster:
+        with pytest.raises(ConfigError, match="no worker joined the cluster within 1 s"):
+            run_campaign(_configs("aerpaw", 1), scheduler=cluster.scheduler_address)
