@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-seeds", type=int, default=3, help="replays per flight")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--plot", type=Path, metavar="DIR", help="write comparison plots (PNG) here")
+    # `serve` is dispatched by main() before parsing; listed so a wrong command's choices name it
+    sub.add_parser("serve", help="run the emulator process (`foxhunt channel serve --help`)", add_help=False)
     return ap
 
 
@@ -94,12 +98,76 @@ def _check_counts(args: argparse.Namespace) -> None:
             raise ConfigError(f"{option} = {value}: must be an integer >= {lo}")
 
 
+def _jsonable(o):
+    """``o`` as plain JSON data: NaN and inf become None (``null``), numpy values Python ones."""
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _jsonable(o.tolist())
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def _json_text(o) -> str:
+    """Strict JSON (``NaN`` is no JSON token: a metric without data is written ``null``)."""
+    return json.dumps(_jsonable(o), indent=2, allow_nan=False)
+
+
+def _check_output_file(path: Path, option: str) -> None:
+    """Refuse an output file that cannot be written, before the work that produces it.
+
+    Raises
+    ------
+    InputError
+        ``path`` is a folder, its folder does not exist, or a file cannot be created there (tried
+        with a probe file, removed again) or ``path`` itself is read-only.
+    """
+    if path.is_dir():
+        raise InputError(f"{path}: cannot write {option}: it is a folder")
+    folder = path.parent
+    if not folder.is_dir():
+        raise InputError(f"{path}: cannot write {option}: folder {folder} does not exist")
+    _probe(folder, f"{path}: cannot write {option}")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise InputError(f"{path}: cannot write {option}: the file is read-only")
+
+
+def _check_plot_folder(folder: Path) -> None:
+    """Create the ``--plot`` folder and check a file can be written in it, before any replay.
+
+    Raises
+    ------
+    InputError
+        The folder cannot be created or written to.
+    """
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{folder}: cannot create plot folder: {exc.strerror or exc}") from exc
+    _probe(folder, f"{folder}: cannot write plots (--plot)")
+
+
+def _probe(folder: Path, what: str) -> None:
+    """Create and remove a file in ``folder`` (permissions alone miss read-only mounts, /proc...)."""
+    try:
+        fd, name = tempfile.mkstemp(dir=folder, prefix=".foxhunt-probe-")
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        raise InputError(f"{what}: {exc.strerror or exc}") from exc
+
+
 def _profiles(args) -> int:
     from .profile import list_profiles, load_profile
 
     rows = [(name, load_profile(name).description) for name in list_profiles()]
     if args.json:
-        print(json.dumps([{"name": n, "description": d} for n, d in rows], indent=2))
+        print(_json_text([{"name": n, "description": d} for n, d in rows]))
     else:
         width = max(len(n) for n, _ in rows)
         for n, d in rows:
@@ -112,7 +180,7 @@ def _show(args) -> int:
 
     prof = load_profile(args.profile)
     if args.json:
-        print(json.dumps(prof.to_dict(), indent=2))
+        print(_json_text(prof.to_dict()))
     else:
         sys.stdout.write(profile_to_toml(prof))
     return 0
@@ -122,6 +190,7 @@ def _replay(args) -> int:
     from .flights import read_flight, write_measurements
     from .replay import replay_flight
 
+    _check_output_file(args.out, "--out")
     flight = read_flight(args.flight, rover=tuple(args.rover) if args.rover else None)
     sim = replay_flight(flight, args.profile, args.seed)
     write_measurements(args.out, flight.t_s, sim["power_db"], sim["quality_db"])
@@ -141,6 +210,8 @@ def _fit(args) -> int:
     from .flights import read_flight
     from .profile import profile_to_toml
 
+    # the fit takes minutes: an --out that cannot be written is refused first
+    _check_output_file(args.out, "--out")
     flights = [read_flight(p) for p in args.flights]
     prof = fit_profile(flights, seed=args.seed, iterations=args.iterations, name=args.name, progress=_progress())
     cmd = "foxhunt channel fit --flights " + " ".join(str(p) for p in args.flights) + f" --out {args.out}"
@@ -148,9 +219,7 @@ def _fit(args) -> int:
         cmd += f" --seed {args.seed}"
     if args.iterations != 3:
         cmd += f" --iterations {args.iterations}"
-    from dataclasses import replace
-
-    prof = replace(prof, source=cmd)
+    prof = prof.replace(source=cmd)
     header = ("Fitted by `foxhunt channel fit` (channel/fit.py) to real flights; do not edit by hand.\n"
               f"Command: {cmd}")
     try:
@@ -158,7 +227,7 @@ def _fit(args) -> int:
     except OSError as exc:
         raise InputError(f"{args.out}: cannot write: {exc.strerror or exc}") from exc
     if args.json:
-        print(json.dumps(prof.to_dict(), indent=2))
+        print(_json_text(prof.to_dict()))
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
 
@@ -172,6 +241,8 @@ def _validate(args) -> int:
     from .loo import summarize
     from .validate import validate_flights
 
+    if args.plot:
+        _check_plot_folder(args.plot)  # before the replays, not after them
     flights = [read_flight(p) for p in args.flights]
     log = _progress()
     if args.leave_one_out:
@@ -187,18 +258,10 @@ def _validate(args) -> int:
     if args.plot:
         _plots(result, args.plot)
     if args.json:
-        print(json.dumps(result, indent=2, default=_json_default))
+        print(_json_text(result))
     else:
         _print_table(result)
     return 0
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
 
 
 def _print_rows(result: dict, title: str) -> None:
@@ -229,16 +292,18 @@ def _print_table(result: dict) -> None:
         _print_rows(result, f"profile replays ({result.get('mode', 'profile')})")
 
 
+def _plot_file(folder: Path, name: str) -> Path:
+    """The PNG of flight ``name`` (``a/flight`` where stems repeat: ``a__flight.png``, no sub-folder)."""
+    return folder / (name.replace("/", "__").replace("\\", "__") + ".png")
+
+
 def _plots(result: dict, folder: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{folder}: cannot create plot folder: {exc.strerror or exc}") from exc
+    _check_plot_folder(folder)
     for name, m in result["flights"].items():
         fig, axes = plt.subplots(1, 2, figsize=(10, 4))
         for ax, key, label in ((axes[0], "elevation_table", "elevation (deg)"),
@@ -254,5 +319,10 @@ def _plots(result: dict, folder: Path) -> None:
         fig.suptitle(f"{name}: RMSE el {m['rmse_elevation_db']:.1f} dB, d {m['rmse_distance_db']:.1f} dB; "
                      f"lost {100 * m['lost_fraction_real']:.1f}% real / {100 * m['lost_fraction_sim']:.1f}% sim")
         fig.tight_layout()
-        fig.savefig(folder / f"{name}.png", dpi=90)
-        plt.close(fig)
+        out = _plot_file(folder, name)
+        try:
+            fig.savefig(out, dpi=90)
+        except OSError as exc:
+            raise InputError(f"{out}: cannot write plot: {exc.strerror or exc}") from exc
+        finally:
+            plt.close(fig)

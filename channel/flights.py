@@ -4,8 +4,9 @@ Columns: ``t_s,time_local,lat_deg,lon_deg,alt_m,roll_deg,pitch_deg,yaw_deg,speed
 power_db,quality_db``; ``alt_m`` is above the take-off point. The sidecar (same name, ``.json``)
 gives ``rover_lat_deg``, ``rover_lon_deg`` and optionally ``rover_antenna_height_m`` (1.5 m).
 ``power_db``/``quality_db`` are optional (a planned trajectory has none) and ``time_local``,
-``speed_mps``, ``vz_mps`` may be missing. Broken files raise :class:`InputError` naming the file,
-the line and the column.
+``speed_mps``, ``vz_mps`` may be missing (the column, or a value: an empty or ``nan`` cell). A
+UTF-8 byte-order mark (a spreadsheet's export) is ignored. Broken files raise :class:`InputError`
+naming the file, the line and the column.
 """
 
 from __future__ import annotations
@@ -21,10 +22,11 @@ import numpy as np
 from .errors import InputError
 from .geometry import EnuFrame, Pose, PoseTrack
 
-__all__ = ["Flight", "read_flight", "read_sidecar", "REQUIRED_COLUMNS", "write_measurements"]
+__all__ = ["Flight", "read_flight", "read_sidecar", "REQUIRED_COLUMNS", "write_measurements", "flight_keys"]
 
 REQUIRED_COLUMNS = ("t_s", "lat_deg", "lon_deg", "alt_m", "roll_deg", "pitch_deg", "yaw_deg")
 OPTIONAL_COLUMNS = ("speed_mps", "vz_mps", "power_db", "quality_db")
+MAY_BE_MISSING = ("speed_mps", "vz_mps")  # values that may be empty or nan (vz_mps then comes from alt_m)
 DEFAULT_ROVER_HEIGHT_M = 1.5
 ROVER_RANGES = (("rover_lat_deg", -90, 90), ("rover_lon_deg", -180, 360))  # sidecar and rover=(lat, lon)
 
@@ -108,7 +110,8 @@ def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None) -
     if rover is not None:
         rover = _check_rover(path, rover)
     try:
-        fh = path.open(newline="", encoding="utf-8")
+        # utf-8-sig: a spreadsheet's byte-order mark would otherwise glue itself to the first column name
+        fh = path.open(newline="", encoding="utf-8-sig")
     except OSError as exc:
         raise InputError(f"{path}: cannot open flight file: {exc.strerror or exc}") from exc
     with fh:
@@ -126,26 +129,33 @@ def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None) -
         wanted = REQUIRED_COLUMNS + tuple(c for c in OPTIONAL_COLUMNS if c in header)
         index = [header.index(c) for c in wanted]
         rows: list[list[float]] = []
+        lines: list[int] = []  # the file line of each kept row: blank lines are skipped
         line = 1
         try:
-            for line, row in enumerate(reader, start=2):
+            for row in reader:
+                line = reader.line_num  # the physical line (a record's last), right after blank lines too
                 if not row or (len(row) == 1 and not row[0].strip()):
                     continue
-                if len(row) < len(header):
+                if len(row) != len(header):
+                    # an extra field shifts nothing we read, but says the row is not what the header says
                     raise InputError(f"{path}:{line}: {len(row)} fields, expected {len(header)}")
                 vals = []
                 for col, i in zip(wanted, index):
                     text = row[i].strip()
+                    if not text and col in MAY_BE_MISSING:
+                        vals.append(math.nan)  # an empty cell is a missing value, as nan is
+                        continue
                     try:
                         v = float(text)
                     except ValueError:
                         raise InputError(f"{path}:{line}: column {col}: {text!r} is not a number") from None
                     # vz_mps/speed_mps may be missing values (vz_mps then comes from the altitudes); a
                     # non-finite measurement would count as locked and turn the medians into NaN
-                    if not math.isfinite(v) and col not in ("speed_mps", "vz_mps"):
+                    if not math.isfinite(v) and col not in MAY_BE_MISSING:
                         raise InputError(f"{path}:{line}: column {col}: {text!r} is not finite")
                     vals.append(v)
                 rows.append(vals)
+                lines.append(line)
         except (csv.Error, UnicodeDecodeError) as exc:
             raise InputError(f"{path}:{line}: cannot parse: {exc}") from exc
     if len(rows) < 2:
@@ -155,12 +165,12 @@ def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None) -
     t = col["t_s"]
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
-        raise InputError(f"{path}:{_line_of(bad[0] + 1)}: t_s = {float(t[bad[0] + 1])!r} does not increase "
+        raise InputError(f"{path}:{lines[bad[0] + 1]}: t_s = {float(t[bad[0] + 1])!r} does not increase "
                          f"(previous {float(t[bad[0]])!r})")
     for c, lo, hi in (("lat_deg", -90, 90), ("lon_deg", -180, 360)):
         out = np.flatnonzero((col[c] < lo) | (col[c] > hi))
         if out.size:
-            raise InputError(f"{path}:{_line_of(out[0])}: column {c}: {float(col[c][out[0]])!r} out of [{lo}, {hi}]")
+            raise InputError(f"{path}:{lines[out[0]]}: column {c}: {float(col[c][out[0]])!r} out of [{lo}, {hi}]")
     if rover is None:
         meta = read_sidecar(path)
         rover_lat, rover_lon = meta["rover_lat_deg"], meta["rover_lon_deg"]
@@ -202,8 +212,47 @@ def _check_rover(path: Path, rover) -> tuple[float, float]:
     return float(pair[0]), float(pair[1])
 
 
-def _line_of(row_index: int) -> int:
-    return int(row_index) + 2  # header is line 1 (assumes no blank lines before the row)
+def flight_keys(flights: list[Flight]) -> list[str]:
+    """Unique names of ``flights`` for a result table: the file stem, and for a stem that several
+    files share, the stem after as many of its (resolved) parent folders as tell them apart
+    (``a/flight``, ``b/flight``).
+
+    Parameters
+    ----------
+    flights : list of Flight
+        The flights, in order.
+
+    Returns
+    -------
+    list of str
+        One name per flight, all different (keyed by stem alone, a second ``flight.csv`` replaced the
+        first one's results).
+
+    Raises
+    ------
+    InputError
+        The same file is given twice (its results would count twice, or overwrite themselves).
+    """
+    resolved = [Path(f.path).resolve() for f in flights]
+    seen: dict[Path, int] = {}
+    for i, r in enumerate(resolved):
+        if r in seen:
+            raise InputError(f"{flights[i].path}: the same flight file is given twice "
+                             f"(flights {seen[r] + 1} and {i + 1})")
+        seen[r] = i
+    keys = [f.name for f in flights]
+    for stem in {k for k in keys if keys.count(k) > 1}:
+        group = [i for i, k in enumerate(keys) if k == stem]
+        folders = {i: resolved[i].parent.parts[1:] for i in group}  # without the root
+        for depth in range(1, max(len(v) for v in folders.values()) + 1):
+            names = {i: "/".join([*folders[i][-depth:], stem]) for i in group}
+            if len(set(names.values())) == len(group):
+                break
+        else:  # equal stems in one folder (flight.csv, flight.txt): the full paths
+            names = {i: str(resolved[i]) for i in group}
+        for i, name in names.items():
+            keys[i] = name
+    return keys
 
 
 def _smooth_gradient(x: np.ndarray, t: np.ndarray, window_s: float = 0.5) -> np.ndarray:

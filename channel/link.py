@@ -162,6 +162,25 @@ def _block_times(where: str, start, end) -> tuple[float, float]:
     return t0, t1
 
 
+def _check_tx_pose(p: Pose) -> None:
+    """Refuse a transmitter pose with a field that is not a finite number (the receiver's are
+    checked by :func:`_as_arrays`; a NaN here made every period NaN, or silently locked).
+
+    Raises
+    ------
+    InputError
+        Naming the field: ``Link: tx_pose.<field>=<value> is not a finite number``.
+    """
+    for f in _COLUMNS:
+        v = getattr(p, f)
+        try:
+            ok = not isinstance(v, (bool, str, bytes)) and math.isfinite(v)
+        except (TypeError, OverflowError):  # not a number, or an int beyond float range
+            ok = False
+        if not ok:
+            raise InputError(f"Link: tx_pose.{f}={v!r} is not a finite number")
+
+
 class Link:
     """A channel realisation between one TX and one RX.
 
@@ -190,6 +209,7 @@ class Link:
             raise ConfigError(f"Link: rng must be a numpy.random.Generator, got {type(rng).__name__}")
         if not isinstance(tx_pose, Pose):
             raise ConfigError(f"Link: tx_pose must be a channel.Pose, got {type(tx_pose).__name__}")
+        _check_tx_pose(tx_pose)
         if not (isinstance(geometry_step_s, (int, float)) and 0.0 <= geometry_step_s <= 10.0):
             raise ConfigError(f"Link: geometry_step_s={geometry_step_s!r} must be within [0, 10] s")
         self.geometry_step_s = float(geometry_step_s)

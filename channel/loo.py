@@ -13,6 +13,7 @@ airframe, shadowing, fading, dropouts or loss of lock, and a transmit level set 
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -22,7 +23,15 @@ from .flights import Flight
 from .link import Link
 from .profile import Profile
 from .replay import check_seed
-from .validate import LOST_QUALITY_DB, MIN_ALT_M, _pooled, check_n_seeds, compare, simulate_rows
+from .validate import (
+    LOST_QUALITY_DB,
+    MIN_ALT_M,
+    _pooled,
+    check_n_seeds,
+    check_validation_flights,
+    compare,
+    simulate_rows,
+)
 
 __all__ = ["leave_one_out", "free_space_baseline", "summarize"]
 
@@ -47,7 +56,11 @@ def free_space_baseline(profile: Profile, train: list[Flight]) -> Profile:
                              period_s=link.sounder.period_s)["signal_db"]
         sel = (f.track.up_m >= MIN_ALT_M) & (f.quality_db >= LOST_QUALITY_DB)
         offsets.append(f.power_db[sel] - sig[sel])
-    level = float(np.median(np.concatenate(offsets)))
+    offsets = np.concatenate(offsets)
+    if not offsets.size:  # the median would be NaN, refused by replace with a less telling message
+        raise InputError("free-space baseline: the training flights have no locked airborne rows "
+                         f"(alt_m >= {MIN_ALT_M:g}, quality_db >= {LOST_QUALITY_DB:g})")
+    level = float(np.median(offsets))
     return base.replace(link={"tx_power_dbm": level}, name=f"{profile.name}-free-space",
                         description="free-space baseline (leave-one-out)")
 
@@ -59,7 +72,13 @@ def _real_rows(f: Flight) -> dict:
 
 
 def summarize(per: dict) -> dict:
-    """Means over flights of the per-flight errors (absolute where signed)."""
+    """Means over flights of the per-flight errors (absolute where signed; NaN where no flight has one)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # nanmean of all-NaN: NaN is the answer
+        return _summarize(per)
+
+
+def _summarize(per: dict) -> dict:
     keys = ("rmse_elevation_db", "rmse_distance_db", "rmse_elevation_locked_db", "rmse_distance_locked_db")
     out = {f"mean_{k}": float(np.nanmean([m[k] for m in per.values()])) for k in keys}
     out["mean_abs_lost_fraction_error_pts"] = float(np.nanmean([abs(m["lost_fraction_error_pts"])
@@ -76,7 +95,10 @@ def leave_one_out(flights: list[Flight], *, seed: int = 0, n_seeds: int = 3, ite
 
     Returns ``{"mode": "leave-one-out", "flights": {name: metrics}, "overall": pooled metrics,
     "summary": means over flights, "free_space": {"flights", "overall", "summary"}, "fits":
-    {name: the held-out fold's fitted profile as a dict}}``.
+    {name: the held-out fold's fitted profile as a dict}}``; ``name`` is the file stem, or
+    ``folder/stem`` where stems repeat (:func:`channel.validate.check_validation_flights`, which
+    also refuses, before any fit, a flight without measurements or airborne rows and the same file
+    twice).
     """
     from .fit import (
         fit_profile,  # fit imports validate; keep the import graph one-way at load time
@@ -87,31 +109,31 @@ def leave_one_out(flights: list[Flight], *, seed: int = 0, n_seeds: int = 3, ite
     check_n_seeds(n_seeds)
     if len(flights) < 2:
         raise InputError("leave-one-out validation needs at least 2 flights")
-    for f in flights:
-        if f.power_db is None or f.quality_db is None:
-            raise InputError(f"{f.path}: validation needs power_db and quality_db columns")
+    # keyed by stem alone, a second flight.csv replaced the first's fold; the same file twice
+    # would be fitted on itself
+    keys = check_validation_flights(flights)
     say = progress or (lambda msg: None)
     per, per_fs, fits = {}, {}, {}
     real_all, sim_all, fs_all = [], [], []
-    for i, held in enumerate(flights):
+    for i, (held, key) in enumerate(zip(flights, keys)):
         train = [f for j, f in enumerate(flights) if j != i]
-        say(f"fold {i + 1}/{len(flights)}: fit without {held.name}")
+        say(f"fold {i + 1}/{len(flights)}: fit without {key}")
         prof = fit_profile(train, seed=seed, iterations=iterations)
         free = free_space_baseline(prof, train)
         seeds = [seed + 1000 * i + 17 + k for k in range(n_seeds)]
         real = _real_rows(held)
         sims = simulate_rows(held, prof, seeds)
         fsims = simulate_rows(held, free, seeds)
-        per[held.name] = compare(_pooled([real]), _pooled(sims))
-        per_fs[held.name] = compare(_pooled([real]), _pooled(fsims))
-        fits[held.name] = prof.to_dict()
+        per[key] = compare(_pooled([real]), _pooled(sims))
+        per_fs[key] = compare(_pooled([real]), _pooled(fsims))
+        fits[key] = prof.to_dict()
         real_all.append(real)
         sim_all.extend(sims)
         fs_all.extend(fsims)
-        m = per[held.name]
-        say(f"{held.name}: RMSE el {m['rmse_elevation_db']:.2f} dB (free space "
-            f"{per_fs[held.name]['rmse_elevation_db']:.2f}), d {m['rmse_distance_db']:.2f} dB (free space "
-            f"{per_fs[held.name]['rmse_distance_db']:.2f}), lost {100 * m['lost_fraction_real']:.1f}% real / "
+        m = per[key]
+        say(f"{key}: RMSE el {m['rmse_elevation_db']:.2f} dB (free space "
+            f"{per_fs[key]['rmse_elevation_db']:.2f}), d {m['rmse_distance_db']:.2f} dB (free space "
+            f"{per_fs[key]['rmse_distance_db']:.2f}), lost {100 * m['lost_fraction_real']:.1f}% real / "
             f"{100 * m['lost_fraction_sim']:.1f}% sim")
     real_p = _pooled(real_all)
     return {"mode": "leave-one-out", "flights": per, "overall": compare(real_p, _pooled(sim_all)),

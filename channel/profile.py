@@ -4,7 +4,9 @@ A profile is a TOML file with one table per model (``[link]``, ``[noise]``, ``[a
 ``[ground]``, ``[shadowing]``, ``[fading]``, ``[dropout]``, ``[impairments]``, ``[receiver]``).
 Missing keys take the defaults below (an empty file is a noiseless free-space link); unknown
 tables or keys, wrong types and out-of-range values raise :class:`ConfigError` naming the file
-and the field. The shipped profiles live in ``channel/profiles/``.
+and the field, on load and in :meth:`Profile.replace` alike. ``[fit]``, the fit's bookkeeping,
+may hold strings, booleans, finite numbers (64-bit integers) and lists and tables of those, so it
+always writes back as TOML and as strict JSON. The shipped profiles live in ``channel/profiles/``.
 """
 
 from __future__ import annotations
@@ -13,10 +15,13 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from .errors import ConfigError
 
@@ -196,15 +201,44 @@ class Profile:
     receiver: ReceiverModel = field(default_factory=ReceiverModel)
     fit: dict = field(default_factory=dict)
 
-    def replace(self, **sections: dict) -> "Profile":
-        """A copy with some fields changed: ``p.replace(noise={"enabled": False})``."""
-        changes: dict[str, Any] = {}
+    def replace(self, **sections: Any) -> "Profile":
+        """A copy with some fields changed, validated as a loaded profile is.
+
+        Parameters
+        ----------
+        **sections
+            A model table's changes as a dict (``noise={"enabled": False}``: the other keys keep
+            their values), ``fit=`` a whole new fit record, or ``name=`` / ``description=`` /
+            ``source=`` strings. Tuples, numpy scalars and arrays stand for TOML lists and numbers.
+
+        Returns
+        -------
+        Profile
+            The changed copy (``p.replace(noise={"enabled": False})``).
+
+        Raises
+        ------
+        ConfigError
+            An unknown table or key, a wrong type or an out-of-range value (named as
+            ``Profile.replace: [table] key``), exactly as :func:`load_profile` would refuse it.
+        """
+        data = self.to_dict()
         for sec, values in sections.items():
             if sec in _SECTIONS:
-                changes[sec] = dataclasses.replace(getattr(self, sec), **values)
+                if not isinstance(values, dict):
+                    raise ConfigError(f"Profile.replace: [{sec}] must be a dict of changes, "
+                                      f"got {type(values).__name__}")
+                data[sec] = {**data[sec], **{k: _plain(v) for k, v in values.items()}}
+            elif sec == "fit":
+                data["fit"] = _plain(values)
+            elif sec in ("name", "description", "source"):
+                data["profile"][sec] = values
             else:
-                changes[sec] = values
-        return dataclasses.replace(self, **changes)
+                raise ConfigError(f"Profile.replace: {sec}: unknown table or field (known: name, description, "
+                                  f"source, {', '.join(_SECTIONS)}, fit)")
+        # dataclasses.replace skipped every check (a NaN power or an unlock probability of 7 reached
+        # the kernels): the copy goes through the loader's validation instead
+        return profile_from_dict(data, where="Profile.replace")
 
     def to_dict(self) -> dict:
         """Plain nested dict (the TOML layout)."""
@@ -225,34 +259,99 @@ class Profile:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def _is_finite_number(v: Any) -> bool:
+    """A real number (not a bool) with a finite value; a huge TOML integer is not finite as a float."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(v)  # int beyond float range: OverflowError, not a traceback
+    except OverflowError:
+        return False
+
+
 def _check_value(where: str, sec: str, key: str, f: dataclasses.Field, value: Any) -> Any:
     default = f.default
     name = f"{where}: [{sec}] {key}"
     if isinstance(default, tuple):  # lists of numbers
-        if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                  and math.isfinite(v) for v in value):
-            raise ConfigError(f"{name} = {value!r}: must be a list of finite numbers")
+        if not isinstance(value, list) or not all(_is_finite_number(v) for v in value):
+            raise ConfigError(f"{name} = {_short(value)}: must be a list of finite numbers")
         return tuple(float(v) for v in value)
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise ConfigError(f"{name} = {value!r}: must be true or false")
+            raise ConfigError(f"{name} = {_short(value)}: must be true or false")
         return value
     if isinstance(default, str):
         if not isinstance(value, str):
-            raise ConfigError(f"{name} = {value!r}: must be a string")
+            raise ConfigError(f"{name} = {_short(value)}: must be a string")
         choices = _CHOICES.get((sec, key))
         if choices and value not in choices:
             raise ConfigError(f"{name} = {value!r}: must be one of {', '.join(choices)}")
         return value
     if isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name} = {value!r}: must be an integer")
-    elif isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{name} = {value!r}: must be a finite number")
+            raise ConfigError(f"{name} = {_short(value)}: must be an integer")
+    elif not _is_finite_number(value):
+        raise ConfigError(f"{name} = {_short(value)}: must be a finite number")
     lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise ConfigError(f"{name} = {value!r}: must be in [{lo}, {hi}]")
+        raise ConfigError(f"{name} = {_short(value)}: must be in [{lo}, {hi}]")
     return type(default)(value)
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters (a 300-digit integer would drown the message)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+_INT64 = (-2 ** 63, 2 ** 63 - 1)  # TOML integers are 64-bit
+
+
+def _plain(value: Any) -> Any:
+    """Tuples, numpy arrays and numpy scalars as the lists and numbers a TOML file gives."""
+    if isinstance(value, np.ndarray):
+        return [_plain(v) for v in value.tolist()]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def _check_fit(where: str, key: str, value: Any) -> Any:
+    """A [fit] record value as plain data: strings, booleans, finite numbers (64-bit integers),
+    and lists and tables of those; anything else (a TOML date, NaN, inf) is refused, so the
+    record always writes back as TOML and as strict JSON.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``[fit] key`` (dotted for nested tables, ``[i]`` for list entries).
+    """
+    name = f"{where}: [fit] {key}"
+    if isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, int):
+        if not _INT64[0] <= value <= _INT64[1]:
+            raise ConfigError(f"{name} = {_short(value)}: integer out of the 64-bit range of TOML")
+        return int(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ConfigError(f"{name} = {value!r}: must be a finite number")
+        return float(value)
+    if isinstance(value, (list, tuple)):
+        return [_check_fit(where, f"{key}[{i}]", v) for i, v in enumerate(value)]
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise ConfigError(f"{name}: key {k!r} must be a string")
+            out[k] = _check_fit(where, f"{key}.{k}", v)
+        return out
+    raise ConfigError(f"{name} = {_short(value)}: a fit record holds strings, booleans, finite numbers "
+                      f"and lists or tables of those, not {type(value).__name__}")
 
 
 
@@ -290,10 +389,14 @@ def profile_from_dict(data: dict, where: str = "<dict>") -> Profile:
                 raise ConfigError(f"{where}: [{sec}] {key}: unknown key (known: {', '.join(known)})")
             values[key] = _check_value(where, sec, key, known[key], value)
         kwargs[sec] = cls(**values)
-    fit = data.get("fit", {})
+    fit = _plain(data.get("fit", {}))
     if not isinstance(fit, dict):
         raise ConfigError(f"{where}: [fit] must be a table")
-    kwargs["fit"] = fit
+    for key in fit:
+        if not isinstance(key, str):
+            raise ConfigError(f"{where}: [fit] key {key!r} must be a string")
+    # unchecked, a TOML date came back as datetime.date(...) (not TOML) and broke show --json
+    kwargs["fit"] = {k: _check_fit(where, k, v) for k, v in fit.items()}
     prof = Profile(**kwargs)
     ant = prof.antenna
     if len(ant.airframe_elevation_deg) != len(ant.airframe_gain_db):
@@ -363,29 +466,83 @@ def load_profile(name_or_path) -> Profile:
     return prof
 
 
-def _toml_value(v: Any) -> str:
+# TOML basic strings: backslash, quote and every control character escaped (a raw newline or
+# tab in a description made `show`/`fit` write a file that does not load back)
+_TOML_ESCAPES = {"\\": "\\\\", '"': '\\"', "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def _toml_string(text: str) -> str:
+    """``text`` as a TOML basic string (quoted, escaped the TOML way)."""
+    return '"' + "".join(_TOML_ESCAPES.get(c) or (f"\\u{ord(c):04X}" if ord(c) < 0x20 or ord(c) == 0x7F else c)
+                         for c in text) + '"'
+
+
+def _toml_key(key: str) -> str:
+    """A TOML key: bare when it can be, else quoted (a [fit] key may be any string)."""
+    return key if _BARE_KEY.fullmatch(key) else _toml_string(key)
+
+
+def _toml_value(v: Any, key: str = "value") -> str:
+    """``v`` as a TOML value (``key`` names it in the error).
+
+    Raises
+    ------
+    ConfigError
+        ``v`` is a non-finite number or has no TOML form (a profile built without validation).
+    """
+    if isinstance(v, np.generic):  # numpy's repr (np.float64(...)) is not TOML
+        v = v.item()
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return _toml_string(v)
+    if isinstance(v, int):
+        return str(int(v))
     if isinstance(v, float):
+        if not math.isfinite(v):
+            # writing "nan" turned a number into a string that reads back as something else
+            raise ConfigError(f"{key} = {v!r}: not finite, has no TOML form")
         # repr of the Python float: the shortest text that reads back to the same value (rounding
         # would turn small rates off and change the digest; numpy's repr is not TOML)
-        return repr(float(v)) if math.isfinite(v) else '"nan"'
+        return repr(float(v))
     if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+        return "[" + ", ".join(_toml_value(x, f"{key}[{i}]") for i, x in enumerate(v)) + "]"
     if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
-    return repr(v)
+        return "{ " + ", ".join(f"{_toml_key(str(k))} = {_toml_value(x, f'{key}.{k}')}" for k, x in v.items()) + " }"
+    raise ConfigError(f"{key} = {_short(v)}: {type(v).__name__} has no TOML form")
+
+
+def _toml_comment(line: str) -> str:
+    """A header line as a TOML comment: control characters but tab are not allowed there."""
+    return "".join(c if c == "\t" or (ord(c) >= 0x20 and ord(c) != 0x7F) else f"\\u{ord(c):04X}" for c in line)
 
 
 def profile_to_toml(prof: Profile, header: str = "") -> str:
-    """Serialise a profile to TOML text that :func:`load_profile` reads back to an equal profile."""
-    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
+    """Serialise a profile to TOML text that :func:`load_profile` reads back to an equal profile.
+
+    Parameters
+    ----------
+    prof : Profile
+        The profile.
+    header : str
+        Comment lines put first (each prefixed with ``#``).
+
+    Returns
+    -------
+    str
+        The TOML text.
+
+    Raises
+    ------
+    ConfigError
+        A value has no TOML form (only a profile built without validation has one).
+    """
+    lines = [f"# {_toml_comment(line)}" if line else "#" for line in header.splitlines()]
     for sec, table in prof.to_dict().items():
         if lines:
             lines.append("")
         lines.append(f"[{sec}]")
         for key, value in table.items():
-            lines.append(f"{key} = {_toml_value(value)}")
+            lines.append(f"{_toml_key(key)} = {_toml_value(value, f'[{sec}] {key}')}")
     return "\n".join(lines) + "\n"

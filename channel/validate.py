@@ -19,12 +19,12 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
-from .errors import ConfigError
-from .flights import Flight
+from .errors import ConfigError, InputError
+from .flights import Flight, flight_keys
 from .replay import check_seed, replay_flight
 
 __all__ = ["flight_metrics", "compare", "validate_flights", "MIN_ALT_M", "LOST_QUALITY_DB", "ELEVATION_BIN_DEG",
-           "DISTANCE_BIN_M", "fluctuation_1s_db", "binned_median", "check_n_seeds"]
+           "DISTANCE_BIN_M", "fluctuation_1s_db", "binned_median", "check_n_seeds", "check_validation_flights"]
 
 MIN_ALT_M = 5.0
 LOST_QUALITY_DB = 55.0
@@ -147,28 +147,63 @@ def check_n_seeds(n_seeds: int, name: str = "n_seeds") -> int:
     return int(n_seeds)
 
 
+def check_validation_flights(flights: list[Flight]) -> list[str]:
+    """Refuse flights that cannot be validated, before any replay; their result keys.
+
+    Parameters
+    ----------
+    flights : list of Flight
+        The recorded flights.
+
+    Returns
+    -------
+    list of str
+        The name of each flight's results (:func:`channel.flights.flight_keys`: the file stem, with
+        parent folders where stems repeat).
+
+    Raises
+    ------
+    InputError
+        No flight; a flight without ``power_db``/``quality_db``, or without a row at
+        ``alt_m >= MIN_ALT_M`` (its metrics would all be NaN, and "validated"); the same file twice.
+    """
+    if not flights:
+        raise InputError("validation needs at least one flight")
+    for f in flights:
+        if f.power_db is None or f.quality_db is None:
+            raise InputError(f"{f.path}: validation needs power_db and quality_db columns")
+        if not np.any(f.track.up_m >= MIN_ALT_M):
+            raise InputError(f"{f.path}: no airborne rows (alt_m >= {MIN_ALT_M:g}): nothing to validate")
+    return flight_keys(flights)
+
+
 def validate_flights(flights: list[Flight], profile, *, seed: int = 0, n_seeds: int = 3, progress=None) -> dict:
     """Per-flight and overall comparison of ``profile`` replays with the real measurements.
 
     Each flight is replayed ``n_seeds`` times (seeds ``seed + 1000*i + k``); the simulated side
-    pools the replays, so a per-realisation transmit-level draw averages out.
+    pools the replays, so a per-realisation transmit-level draw averages out. Results are keyed by
+    :func:`check_validation_flights` (the file stem; ``folder/stem`` where stems repeat).
+
+    Raises
+    ------
+    InputError
+        See :func:`check_validation_flights` (checked before the first replay).
+    ConfigError
+        A bad ``seed`` or ``n_seeds``.
     """
     check_seed(seed)
     check_n_seeds(n_seeds)
+    keys = check_validation_flights(flights)
     per, real_all, sim_all = {}, [], []
-    for i, f in enumerate(flights):
-        if f.power_db is None or f.quality_db is None:
-            from .errors import InputError
-
-            raise InputError(f"{f.path}: validation needs power_db and quality_db columns")
+    for i, (f, key) in enumerate(zip(flights, keys)):
         geo = f.geometry()
         air = f.track.up_m >= MIN_ALT_M
         real_rows = {"t_s": f.t_s, "power_db": f.power_db, "quality_db": f.quality_db,
                      "distance_m": geo["distance_m"], "elevation_deg": geo["elevation_deg"], "air": air}
         sims = simulate_rows(f, profile, [seed + 1000 * i + k for k in range(n_seeds)])
-        per[f.name] = compare(_pooled([real_rows]), _pooled(sims))
+        per[key] = compare(_pooled([real_rows]), _pooled(sims))
         real_all.append(real_rows)
         sim_all.extend(sims)
         if progress is not None:
-            progress(f.name)
+            progress(key)
     return {"flights": per, "overall": compare(_pooled(real_all), _pooled(sim_all))}

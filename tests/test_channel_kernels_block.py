@@ -23,7 +23,8 @@ def _profiles():
         "twin2023": load_profile("twin2023"),
         "no-noise-no-fading": tb.replace(noise={"enabled": False}, fading={"enabled": False}, **EVERY),
         "fast-dropouts-turns": tb.replace(dropout={"rate_hz": 5.0, "rate_per_dps": 0.2, "mean_duration_s": 0.01},
-                                          receiver={"track_hold_s": 0.0, "overhead_unlock": ()}, **EVERY),
+                                          receiver={"track_hold_s": 0.0, "overhead_elevation_deg": (),
+                                                    "overhead_unlock": ()}, **EVERY),
     }
 
 

@@ -1,17 +1,28 @@
 """Review fixes of the channel's IQ fidelity: the yaw rate at a block's first node, the slope of a
-block's last, partial gain segment, and the validation of poses, tracks and block times."""
+block's last, partial gain segment, and the validation of poses, tracks and block times; and of
+its inputs and outputs: profile TOML escaping, the [fit] record, huge integers,
+``Profile.replace``, the transmitter pose, flight CSV line numbers / BOM / empty and extra cells,
+flights without airborne rows, duplicate flights, strict ``--json`` and unwritable outputs."""
 
 from __future__ import annotations
 
+import datetime
+import json
 import math
+import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from channel import InputError, Link, Pose, PoseTrack, load_profile
+from channel import ConfigError, InputError, Link, Pose, PoseTrack, load_profile
 from channel import _kernels as K
+from channel.cli import main
+from channel.flights import read_flight
 from channel.link import DROPOUT_STEP, GRID_STEP
-from channel.profile import Profile
+from channel.loo import free_space_baseline, leave_one_out
+from channel.profile import Profile, profile_to_toml
+from channel.validate import validate_flights
 
 __all__: list[str] = []
 
@@ -287,3 +298,266 @@ def test_iq_block_times_and_poses_are_checked(use_kernels: bool) -> None:
     np.testing.assert_array_equal(link._st, st)
     np.testing.assert_array_equal(link.dropout.state, drop)
     assert link.apply_iq(x, _hover(0.0005), _hover(0.0005)).size == x.size  # a zero-length span is fine
+
+
+# ---- 4. profile TOML: escaping, the [fit] record, huge integers, Profile.replace -------------
+
+# what channel.fit.fit_profile writes into [fit]: it must keep loading to the identical record
+FIT_RECORD = {"flights": ["team1_loc1", "team2_loc3"], "seed": 0, "iterations": 3, "noise_bin_db": -39.733,
+              "residual_sigma_1s_db": 5.192, "level_per_flight_db": [2.054, -2.054]}
+
+
+def test_profile_toml_escapes_control_characters_and_odd_keys(tmp_path: Path) -> None:
+    """A newline, tab or other control character in a string (and a [fit] key that is not a bare
+    TOML key) was written raw: `show` and `fit` output did not load back."""
+    text = 'line one\nline two\ttab \r \x01 \x1f \x7f "quoted" back\\slash \u00e9'
+    prof = load_profile("free").replace(description=text, source="cmd\x02", fit={**FIT_RECORD, "odd key": {"a.b": 1}})
+    toml_text = profile_to_toml(prof, header="Command: fit --out a\x01b.toml")
+    tomllib.loads(toml_text)  # was: Illegal character '\n'
+    assert "\\n" in toml_text and "\\t" in toml_text and "\\u0001" in toml_text and "\\u007F" in toml_text
+    path = tmp_path / "p.toml"
+    path.write_text(toml_text, encoding="utf-8")
+    back = load_profile(path)
+    assert back == prof and back.description == text and back.fit["odd key"] == {"a.b": 1}
+    assert back.digest() == prof.digest() == load_profile("free").digest()
+
+
+@pytest.mark.parametrize("body,key", [
+    ("when = 2020-01-01", r"\[fit\] when"),
+    ("x = nan", r"\[fit\] x"),
+    ("y = [1, inf]", r"\[fit\] y\[1\]"),
+    ("sub = { z = 2020-01-01T10:00:00 }", r"\[fit\] sub\.z"),
+    ("big = 1" + "0" * 30, r"\[fit\] big"),
+])
+def test_fit_record_holds_plain_finite_values(tmp_path: Path, body: str, key: str,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """A date came back as ``datetime.date(...)`` (not TOML) and broke ``show --json`` with a
+    TypeError; ``nan`` came back as the string "nan". The record fit() writes loads unchanged."""
+    path = tmp_path / "p.toml"
+    path.write_text(f"[fit]\n{body}\n")
+    with pytest.raises(ConfigError, match=rf"p\.toml: {key}"):
+        load_profile(path)
+    for extra in ([], ["--json"]):
+        assert main(["show", str(path), *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("foxhunt channel show: error: ") and "[fit]" in err and "\n" not in err
+    good = tmp_path / "good.toml"
+    good.write_text(profile_to_toml(load_profile("testbed").replace(fit=FIT_RECORD)))
+    back = load_profile(good).fit
+    assert back == FIT_RECORD and repr(back) == repr(FIT_RECORD)  # ints stay ints, floats floats
+
+
+@pytest.mark.parametrize("body,key", [
+    ("[link]\ntx_power_dbm = 1" + "0" * 400, r"\[link\] tx_power_dbm"),
+    ("[link]\nexcess_distance_m = [0, 1" + "0" * 400 + "]\nexcess_loss_db = [0, 1]", r"\[link\] excess_distance_m"),
+])
+def test_huge_toml_integer_is_a_config_error(tmp_path: Path, body: str, key: str) -> None:
+    """math.isfinite(10**400) raised OverflowError (a traceback); the message stays short."""
+    path = tmp_path / "p.toml"
+    path.write_text(body + "\n")
+    with pytest.raises(ConfigError, match=rf"p\.toml: {key} = .*finite number") as exc:
+        load_profile(path)
+    assert len(str(exc.value)) < 300
+
+
+@pytest.mark.parametrize("changes,key", [
+    ({"link": {"tx_power_dbm": math.nan}}, r"\[link\] tx_power_dbm"),
+    ({"noise": {"noise_figure_db": math.inf}}, r"\[noise\] noise_figure_db"),
+    ({"receiver": {"overhead_elevation_deg": (10.0, 80.0), "overhead_unlock": (0.5, 7.0)}}, r"\[receiver\] overhead_unlock"),
+    ({"link": {"tx_powr_dbm": 1.0}}, r"\[link\] tx_powr_dbm: unknown key"),
+    ({"linkk": {"tx_power_dbm": 1.0}}, r"linkk: unknown"),
+    ({"fit": {"when": datetime.date(2020, 1, 1)}}, r"\[fit\] when"),
+    ({"description": 5}, r"\[profile\] description"),
+])
+def test_profile_replace_validates_like_loading(changes: dict, key: str) -> None:
+    """``replace`` used dataclasses.replace: a NaN power, an unlock probability of 7 or a date in
+    the fit record were accepted, an unknown key was a bare TypeError. Valid changes (tuples,
+    numpy scalars, fit records) give the same profile as before."""
+    p = load_profile("testbed")
+    with pytest.raises(ConfigError, match=rf"Profile\.replace: {key}"):
+        p.replace(**changes)
+    assert p.replace() == p and p.replace(fit=dict(p.fit)).digest() == p.digest()
+    q = p.replace(link={"excess_distance_m": (), "excess_loss_db": ()}, receiver={"track_level_db": np.float64(-20.0)},
+                  name="other", fit=FIT_RECORD)
+    assert q.link.excess_distance_m == () and q.receiver.track_level_db == -20.0 and q.name == "other"
+    assert type(q.receiver.track_level_db) is float and q.fit == FIT_RECORD
+
+
+@pytest.mark.parametrize("pose,field", [
+    (Pose(0.0, math.nan, 0.0, 1.5), "east_m"),
+    (Pose(0.0, 0.0, 0.0, math.inf), "up_m"),
+    (Pose(math.nan, 0.0, 0.0, 1.5), "t_s"),
+    (Pose(0.0, 0.0, 0.0, 1.5, vn_mps=-math.inf), "vn_mps"),
+    (Pose(0.0, "10", 0.0, 1.5), "east_m"),  # type: ignore[arg-type]
+    (Pose(0.0, 10 ** 400, 0.0, 1.5), "east_m"),
+])
+def test_link_refuses_a_non_finite_transmitter_pose(pose: Pose, field: str) -> None:
+    """Receiver poses were checked, the transmitter's not: a NaN position gave NaN geometry."""
+    with pytest.raises(InputError, match=rf"tx_pose\.{field}=.* is not a finite number"):
+        Link("testbed", pose, np.random.default_rng(0))
+
+
+# ---- 5. flight CSVs: line numbers, BOM, empty and extra cells --------------------------------
+
+CSV_HEADER = "t_s,lat_deg,lon_deg,alt_m,roll_deg,pitch_deg,yaw_deg,speed_mps,vz_mps,power_db,quality_db\n"
+CSV_SIDECAR = {"rover_lat_deg": 35.7005, "rover_lon_deg": -78.69}
+
+
+def _row(i: int, alt: float = 20.0, lat: str = "35.7", vz: str = "0.0", power: float = -30.0) -> str:
+    return f"{i * 0.03276:.5f},{lat},-78.69,{alt + 0.1 * i:.1f},0,0,0,5.0,{vz},{power},70\n"
+
+
+def _csv(folder: Path, rows: list[str], name: str = "f.csv", prefix: str = "") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    path.write_text(prefix + CSV_HEADER + "".join(rows), encoding="utf-8")
+    path.with_suffix(".json").write_text(json.dumps(CSV_SIDECAR))
+    return path
+
+
+def test_flight_error_lines_count_blank_lines(tmp_path: Path) -> None:
+    """The checks after reading assumed no blank line before the row: the line was 2 short."""
+    rows = [_row(0), _row(1), _row(2), "\n", "\n", _row(3), _row(4, lat="135.7")]  # the bad row is line 8
+    with pytest.raises(InputError, match=r"f\.csv:8: column lat_deg: 135\.7 out of"):
+        read_flight(_csv(tmp_path, rows))
+    rows = [_row(0), _row(1), "\n", "\n", "\n", _row(2), _row(2)]  # the repeated time is line 8
+    with pytest.raises(InputError, match=r"f\.csv:8: t_s = 0\.06552 does not increase"):
+        read_flight(_csv(tmp_path, rows))
+
+
+def test_flight_with_a_utf8_byte_order_mark_reads(tmp_path: Path) -> None:
+    """An Excel export starts with a BOM: it was "missing column(s) t_s (have: \\ufefft_s ...)"."""
+    f = read_flight(_csv(tmp_path, [_row(i) for i in range(5)], prefix="\ufeff"))
+    assert len(f) == 5 and f.t_s[1] == pytest.approx(0.03276)
+
+
+def test_flight_empty_vz_cell_is_a_missing_value_and_extra_fields_are_refused(tmp_path: Path) -> None:
+    """The docstring says vz_mps may be missing: an empty cell was "'' is not a number" while
+    "nan" was fine (both now drop the column for the altitudes' gradient). A row with more
+    fields than the header was accepted silently."""
+    rows = [_row(i) for i in range(6)]
+    empty = read_flight(_csv(tmp_path, rows[:3] + [_row(3, vz="")] + rows[4:], name="e.csv"))
+    nan = read_flight(_csv(tmp_path, rows[:3] + [_row(3, vz="nan")] + rows[4:], name="n.csv"))
+    np.testing.assert_array_equal(empty.track.vu_mps, nan.track.vu_mps)
+    assert np.all(np.isfinite(empty.track.vu_mps))
+    with pytest.raises(InputError, match=r"x\.csv:4: 12 fields, expected 11"):
+        read_flight(_csv(tmp_path, rows[:2] + [_row(2).rstrip("\n") + ",extra\n"] + rows[3:], name="x.csv"))
+
+
+# ---- 6. validation: airborne rows, duplicate flights, strict JSON ----------------------------
+
+def test_flight_without_airborne_rows_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    """A flight that never leaves the ground (alt_m < 5) "validated" with NaN everywhere, rc 0."""
+    ground = _csv(tmp_path, [_row(i, alt=0.0) for i in range(40)], name="ground.csv")
+    good = _csv(tmp_path, [_row(i) for i in range(40)], name="good.csv")
+    with pytest.raises(InputError, match=r"ground\.csv: no airborne rows \(alt_m >= 5\)"):
+        validate_flights([read_flight(good), read_flight(ground)], "free", n_seeds=1)
+    assert main(["validate", "--flights", str(ground), "--profile", "free", "--n-seeds", "1", "--json"]) == 2
+    assert "ground.csv: no airborne rows (alt_m >= 5)" in capsys.readouterr().err
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("fitted before the flights were checked")
+
+    monkeypatch.setattr("channel.fit.fit_profile", no_fit)
+    with pytest.raises(InputError, match=r"ground\.csv: no airborne rows"):
+        leave_one_out([read_flight(good), read_flight(ground)], n_seeds=1)
+
+
+def test_free_space_baseline_without_locked_rows_is_an_input_error(tmp_path: Path) -> None:
+    """Training flights that never lock gave the median of nothing: a NaN transmit level."""
+    lost = read_flight(_csv(tmp_path, [_row(i).replace(",70\n", ",40\n") for i in range(40)], name="lost.csv"))
+    with pytest.raises(InputError, match=r"free-space baseline: the training flights have no locked airborne rows"):
+        free_space_baseline(load_profile("testbed"), [lost])
+
+
+def test_flights_with_the_same_stem_keep_their_own_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Results were keyed by the file stem: a/flight.csv and b/flight.csv gave one row (the
+    second). Now they are told apart by their folder; the same file twice is refused."""
+    a = read_flight(_csv(tmp_path / "a", [_row(i, power=-30.0) for i in range(40)], name="flight.csv"))
+    b = read_flight(_csv(tmp_path / "b", [_row(i, power=-60.0) for i in range(40)], name="flight.csv"))
+    c = read_flight(_csv(tmp_path, [_row(i) for i in range(40)], name="other.csv"))
+    res = validate_flights([a, b, c], "free", n_seeds=1)
+    assert list(res["flights"]) == ["a/flight", "b/flight", "other"]
+    assert res["flights"]["a/flight"]["median_power_real_db"] == -30.0
+    assert res["flights"]["b/flight"]["median_power_real_db"] == -60.0
+    again = read_flight(tmp_path / "a" / "flight.csv")
+    with pytest.raises(InputError, match=r"flight\.csv: the same flight file is given twice"):
+        validate_flights([a, c, again], "free", n_seeds=1)
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("fitted a flight on itself")
+
+    monkeypatch.setattr("channel.fit.fit_profile", no_fit)
+    with pytest.raises(InputError, match=r"the same flight file is given twice"):
+        leave_one_out([a, again], n_seeds=1)
+
+
+def test_validate_json_is_strict(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A 40-row flight has no bin with enough rows: its RMSEs were written as bare NaN tokens."""
+    path = _csv(tmp_path, [_row(i) for i in range(40)])
+    assert main(["validate", "--flights", str(path), "--profile", "free", "--n-seeds", "1", "--json"]) == 0
+
+    def no_constant(token: str):
+        raise AssertionError(f"{token} is not JSON")
+
+    out = json.loads(capsys.readouterr().out, parse_constant=no_constant)
+    assert out["flights"]["f"]["rmse_elevation_db"] is None and out["summary"]["mean_rmse_distance_db"] is None
+    assert out["flights"]["f"]["rows"] == 40
+
+
+# ---- 7. CLI: outputs checked before the work, the command list ---------------------------------
+
+def _forbid(monkeypatch: pytest.MonkeyPatch, target: str) -> None:
+    def forbidden(*args, **kwargs):
+        raise AssertionError(f"{target} ran before the output was checked")
+
+    monkeypatch.setattr(target, forbidden)
+
+
+@pytest.mark.parametrize("command,target", [("fit", "channel.fit.fit_profile"),
+                                            ("replay", "channel.replay.replay_flight")])
+def test_unwritable_out_is_refused_before_the_work(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                   capsys: pytest.CaptureFixture[str], command: str,
+                                                   target: str) -> None:
+    """``fit --out`` was only tried after the whole (minutes-long) fit."""
+    path = str(_csv(tmp_path, [_row(i) for i in range(40)]))
+    _forbid(monkeypatch, target)
+    flights = ["--flights", path] if command == "fit" else ["--flight", path, "--profile", "free"]
+    for out, why in ((tmp_path / "missing" / "p.out", "does not exist"), (tmp_path, "it is a folder")):
+        assert main([command, *flights, "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"foxhunt channel {command}: error: {out}: cannot write --out") and why in err
+
+
+def test_unwritable_plot_folder_is_refused_before_validating(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """The --plot folder was only made after every replay."""
+    path = str(_csv(tmp_path, [_row(i) for i in range(40)]))
+    (tmp_path / "file").write_text("")
+    _forbid(monkeypatch, "channel.validate.validate_flights")
+    plot = tmp_path / "file" / "plots"
+    assert main(["validate", "--flights", path, "--profile", "free", "--plot", str(plot)]) == 2
+    assert f"{plot}: cannot create plot folder" in capsys.readouterr().err
+    if Path("/proc/self").is_dir():  # a folder where nothing can be created: savefig's traceback
+        assert main(["validate", "--flights", path, "--profile", "free", "--plot", "/proc/self"]) == 2
+        assert "/proc/self: cannot write plots (--plot)" in capsys.readouterr().err
+
+
+def test_a_plot_that_cannot_be_written_is_an_input_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """savefig's OSError was a traceback after all the replays."""
+    path = str(_csv(tmp_path, [_row(i) for i in range(40)]))
+    (tmp_path / "plots" / "f.png").mkdir(parents=True)  # the plot's name is taken by a folder
+    assert main(["validate", "--flights", path, "--profile", "free", "--n-seeds", "1",
+                 "--plot", str(tmp_path / "plots")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]  # after the replays' progress lines
+    assert err.startswith("foxhunt channel validate: error: ") and "f.png: cannot write plot" in err
+
+
+def test_unknown_command_lists_serve(capsys: pytest.CaptureFixture[str]) -> None:
+    """``serve`` is a command (main dispatches it before parsing) but the choices left it out."""
+    with pytest.raises(SystemExit) as exc:
+        main(["bogus"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "invalid choice: 'bogus'" in err and "'serve'" in err.split("choose from")[-1]

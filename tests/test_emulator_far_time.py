@@ -263,7 +263,8 @@ def test_pose_input_reports_full_refusals_in_its_stats(monkeypatch) -> None:
 # ---- 5: the IQ noise jitter follows the stream time ----------------------------------------------------
 def _noise_only_profile():
     return load_profile("testbed").replace(dropout={"rate_hz": 0.0, "rate_per_mps": 0.0},
-                                           receiver={"track_level_db": -300.0, "overhead_unlock": ()})
+                                           receiver={"track_level_db": -200.0, "overhead_elevation_deg": (),
+                                                     "overhead_unlock": ()})
 
 
 def _period_levels_db(link: Link, t0_s: float, n_periods: int) -> tuple[np.ndarray, np.ndarray]:
