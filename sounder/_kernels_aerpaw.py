@@ -25,11 +25,13 @@ import math
 import numpy as np
 from numba import njit
 
-from ._jit import JIT
+from ._jit import JIT, JIT_EXACT
 
-__all__ = ["costas_kernel", "fll_rrc_decimate_kernel", "roll_measure_kernel", "sincos_kernel"]
+__all__ = ["costas_kernel", "fll_rrc_decimate_kernel", "phase_wrap", "reduce_phase", "roll_measure_kernel", "sincos_kernel"]
 
 _TWO_PI = np.float32(2.0 * math.pi)
+_INF32 = np.float32(np.inf)
+_BIG_PHASE = np.float32(64.0 * math.pi)  # beyond it phase_wrap reduces with fmod (see there)
 _HALF_PI = math.pi / 2.0
 _TWO_OVER_PI = 2.0 / math.pi
 _DELTA_MAX = np.float32(0.1)  # the NCO's series step (see fll_rrc_decimate_kernel)
@@ -56,6 +58,33 @@ def sincos_kernel(phase):
     if q == 2:
         return -sn, -cs
     return -cs, sn
+
+
+@njit(**JIT_EXACT)
+def reduce_phase(phase):
+    """A phase beyond +-64*pi reduced modulo 2*pi (``fmod``), a non-finite one 0.
+
+    Only reached from an overflowed loop (a float32 sample of 1e20 or more): there GNU
+    Radio's ``phase_wrap`` loop, subtracting 2*pi from a phase that no longer changes, never
+    ends. Compiled without fastmath so its tests of the phase are kept as written.
+    """
+    if math.isfinite(phase):
+        return np.float32(np.fmod(np.float64(phase), 2.0 * math.pi))
+    return np.float32(0.0)
+
+
+@njit(**JIT, inline="always")
+def phase_wrap(phase):
+    """GNU Radio's ``phase_wrap`` (subtract or add 2*pi until within +-2*pi), for a float32 phase;
+    beyond +-64*pi (an overflowed loop) :func:`reduce_phase` first. Inside that range the loop
+    alone runs, as GNU Radio's does, so ordinary input is unchanged bit for bit."""
+    if not abs(phase) < _BIG_PHASE:  # also true for NaN
+        phase = reduce_phase(phase)
+    while phase > _TWO_PI:
+        phase -= _TWO_PI
+    while phase < -_TWO_PI:
+        phase += _TWO_PI
+    return phase
 
 
 @njit(**JIT)
@@ -175,16 +204,16 @@ def fll_rrc_decimate_kernel(x, wr, wi, hist, be_p, be_q, rrc, loop, count, decim
         e_ = four * (a_ * b_ - c_ * d_)
         sp, cp = sincos_kernel(np.float64(phase) + np.float64(freq))
         err = e_ + (c * u_ + s * v_)
+        # A sample that overflowed float32: no correction (else freq is NaN for ever). Written as
+        # a comparison: inside this fastmath kernel LLVM folded math.isfinite of this sum away.
+        if not abs(err) < _INF32:
+            err = np.float32(0.0)
         wr0 = xr * c - xi * s
         wi0 = xr * s + xi * c
         wr[p] = wr0
         wi[p] = wi0
         freq = freq + beta * err
-        phase = phase + freq + alpha * err
-        while phase > _TWO_PI:
-            phase -= _TWO_PI
-        while phase < -_TWO_PI:
-            phase += _TWO_PI
+        phase = phase_wrap(phase + freq + alpha * err)
         if freq > fmax:
             freq = fmax
         elif freq < fmin:
@@ -253,13 +282,11 @@ def costas_kernel(x, loop, out, out_freq):
         oi = xr * s + xi * c
         out[i] = complex(orr, oi)
         err = orr * oi
+        if not abs(err) < _INF32:  # an overflowed sample: no correction (its clip would be inf - inf)
+            err = np.float32(0.0)
         err = half * (abs(err + one) - abs(err - one))  # gr::branchless_clip(err, 1)
         freq = freq + beta * err
-        phase = phase + freq + alpha * err
-        while phase > _TWO_PI:
-            phase -= _TWO_PI
-        while phase < -_TWO_PI:
-            phase += _TWO_PI
+        phase = phase_wrap(phase + freq + alpha * err)
         if freq > fmax:
             freq = fmax
         elif freq < fmin:

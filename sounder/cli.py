@@ -111,7 +111,10 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
 
     try:
         iq = open_iq(args.inp, args.format)
-        rate = args.sample_rate or iq.sample_rate_hz or SounderConfig.sample_rate_hz
+        # `is None`, not falsiness: --sample-rate 0 (or a SigMF rate of 0) is an error, not "not given"
+        rate = args.sample_rate if args.sample_rate is not None else iq.sample_rate_hz
+        if rate is None:
+            rate = SounderConfig.sample_rate_hz
         config = SounderConfig(sample_rate_hz=float(rate), gold_index=args.gold)
         rx = Receiver(config, mode=args.mode, gain_rx_db=args.gain_rx, return_cir=args.cir)
         chunk = config.period_samples * 8

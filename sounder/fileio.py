@@ -10,6 +10,7 @@ Reading is streaming (memory-mapped), so hour-long recordings need no more memor
 
 from __future__ import annotations
 
+import stat
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -92,18 +93,26 @@ class IqFile:
 
 def _map_raw(data_path: Path, fmt: str, offset_bytes: int = 0) -> np.ndarray:
     try:
-        size = data_path.stat().st_size - offset_bytes
+        info = data_path.stat()
     except OSError as exc:
         raise InputError(f"{data_path}: cannot open IQ file ({exc})") from exc
+    if not stat.S_ISREG(info.st_mode):
+        # stat() succeeds on a directory (or a FIFO); memory-mapping it would not
+        what = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
+        raise InputError(f"{data_path}: cannot open IQ file (it is {what})")
+    size = info.st_size - offset_bytes
     item = 8 if fmt == "cf32" else 4
     if size % item:
         raise InputError(f"{data_path}: {size} bytes is not a whole number of {fmt} samples ({item} bytes each)")
     n = size // item
     if n == 0:
         return np.zeros(0, np.complex64) if fmt == "cf32" else np.zeros((0, 2), np.int16)
-    if fmt == "cf32":
-        return np.memmap(data_path, dtype="<c8", mode="r", offset=offset_bytes, shape=(n,))
-    return np.memmap(data_path, dtype="<i2", mode="r", offset=offset_bytes, shape=(n, 2))
+    try:
+        if fmt == "cf32":
+            return np.memmap(data_path, dtype="<c8", mode="r", offset=offset_bytes, shape=(n,))
+        return np.memmap(data_path, dtype="<i2", mode="r", offset=offset_bytes, shape=(n, 2))
+    except OSError as exc:  # e.g. no read permission
+        raise InputError(f"{data_path}: cannot open IQ file ({exc})") from exc
 
 
 def open_iq(path: str | Path, fmt: str | None = None) -> IqFile:
@@ -138,7 +147,8 @@ def read_iq(path: str | Path, fmt: str | None = None) -> np.ndarray:
 
 
 class IqWriter:
-    """Append complex64 chunks to a recording; a SigMF pair gets its metadata on :meth:`close`.
+    """Append chunks (complex, or int16 I/Q; see :meth:`write`) to a recording; a SigMF pair gets
+    its metadata on :meth:`close`.
 
     Parameters
     ----------
@@ -174,13 +184,42 @@ class IqWriter:
             raise InputError(f"{self.data_path}: cannot write ({exc})") from exc
 
     def write(self, samples: np.ndarray) -> None:
-        """Append *samples* (complex, or int16 ``(n, 2)`` for an sc16 file)."""
+        """Append *samples*; :attr:`samples_written` counts complex samples (I/Q pairs).
+
+        Accepted, for every format:
+
+        * a 1-D complex array: written as is to cf32, converted with
+          :func:`~sounder.convert.fc32_to_sc16` (rounding, saturating) to sc16;
+        * int16 I/Q of shape ``(n, 2)``, or flat interleaved of even length ``2n``: written as is
+          to sc16, converted with :func:`~sounder.convert.sc16_to_fc32` (full scale 32767) to cf32.
+
+        Raises
+        ------
+        InputError
+            Any other dtype or shape (a real float array, 2-D complex, int32 pairs, an odd number
+            of int16 values), or a NaN written to sc16; nothing is written then.
+        """
         samples = np.asarray(samples)
-        if self.sample_type == "sc16":
-            data = samples if samples.dtype == np.int16 else fc32_to_sc16(samples)
-            data = np.ascontiguousarray(data, dtype="<i2")
+        if samples.dtype.kind == "c":
+            if samples.ndim != 1:
+                raise InputError(f"{self.data_path}: write expects a 1-D complex array, got {samples.dtype} of "
+                                 f"shape {samples.shape}")
+            if self.sample_type == "sc16":
+                data = fc32_to_sc16(samples)
+            else:
+                data = np.ascontiguousarray(samples, dtype="<c8")
+        elif samples.dtype.kind == "i" and samples.dtype.itemsize == 2:
+            pairs = samples.reshape(-1, 2) if samples.ndim == 1 and samples.size % 2 == 0 else samples
+            if pairs.ndim != 2 or pairs.shape[1] != 2:
+                raise InputError(f"{self.data_path}: write expects int16 I/Q of shape (n, 2) or flat interleaved "
+                                 f"of even length, got {samples.dtype} of shape {samples.shape}")
+            pairs = np.ascontiguousarray(pairs, dtype=np.int16)
+            data = pairs if self.sample_type == "sc16" else sc16_to_fc32(pairs)
         else:
-            data = np.ascontiguousarray(samples, dtype="<c8")
+            raise InputError(f"{self.data_path}: write expects complex samples or int16 I/Q pairs, got "
+                             f"{samples.dtype} of shape {samples.shape}")
+        # one row of (n, 2) int16 or one complex64 is one sample
+        data = np.ascontiguousarray(data, dtype="<i2" if self.sample_type == "sc16" else "<c8")
         data.tofile(self._fh)
         self.samples_written += int(data.shape[0])
 

@@ -8,6 +8,7 @@ the same ``power_db``/``quality_db`` definitions and scale.
 
 from __future__ import annotations
 
+import inspect
 from typing import Literal
 
 import numpy as np
@@ -36,7 +37,15 @@ class Receiver:
     return_cir : bool
         Attach each period's correlation profile to its measurement.
     **options
-        Passed to the chosen implementation (e.g. ``lock_threshold_db``).
+        Passed to the chosen implementation, so they depend on *mode*: e.g. ``pfa`` or
+        ``lost_after`` for ``"fast"`` (:class:`~sounder.rx_fast.FastReceiver`),
+        ``lock_threshold_db`` or ``costas_bw`` for ``"aerpaw"``
+        (:class:`~sounder.rx_aerpaw.AerpawReceiver`).
+
+    Raises
+    ------
+    ConfigError
+        An unknown mode, an option the chosen mode does not take, or a bad option value.
     """
 
     def __init__(self, config: SounderConfig = SounderConfig(), mode: Mode = "fast", gain_rx_db: float = 30.0,
@@ -46,13 +55,16 @@ class Receiver:
         self.config = config
         self.mode = mode
         if mode == "aerpaw":
-            from .rx_aerpaw import AerpawReceiver
-
-            self._impl = AerpawReceiver(config, gain_rx_db=gain_rx_db, return_cir=return_cir, **options)
+            from .rx_aerpaw import AerpawReceiver as impl
         else:
-            from .rx_fast import FastReceiver  # written alongside; imported only when used
-
-            self._impl = FastReceiver(config, gain_rx_db=gain_rx_db, return_cir=return_cir, **options)
+            from .rx_fast import FastReceiver as impl  # written alongside; imported only when used
+        # an option of the other mode is a ConfigError naming it, not a TypeError from the call
+        known = set(inspect.signature(impl).parameters) - {"config", "gain_rx_db", "return_cir"}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise ConfigError(f"Receiver: mode={mode!r} ({impl.__name__}) takes no option(s) {unknown}; "
+                              f"its options are {sorted(known)}")
+        self._impl = impl(config, gain_rx_db=gain_rx_db, return_cir=return_cir, **options)
 
     @property
     def impl(self):

@@ -15,11 +15,19 @@ The chain (GNU Radio 3.10 semantics, checked against Debian's GNU Radio in
 Vector ``k`` is complete after ``(k+1) * period_samples`` input samples (the FLL's 33-sample
 delay counted), so this receiver emits one :class:`~sounder.measurement.Measurement` per
 input period at exactly the input sample where the flowgraph emits it.
+
+Non-finite input (NaN, inf) is where this receiver departs from GNU Radio, whose loops it would
+poison for good: such a sample enters the front end as 0, and every period whose correlator
+vector depends on it (:meth:`AerpawReceiver.affected_periods`; a vector also correlates the
+previous one's last ``n - 1`` samples, so one NaN usually costs two periods) reports NaN
+``power_db``, ``quality_db``, ``snr_db`` and ``delay_chips``, ``locked=False`` and no CIR,
+counted in ``invalid_periods``; the loops coast through the zeros (``cfo_hz`` is their estimate).
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 import scipy.fft
@@ -59,6 +67,18 @@ def band_edge_prototype(sps: float, rolloff: float, filter_size: int) -> np.ndar
     return (bb * np.exp(-2j * np.pi * (1 + rolloff) * kk)).astype(np.complex64)
 
 
+def _is_real(value) -> bool:
+    """A real number (int, float, numpy scalar), not a bool, string or ``None``."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _db20(value: float) -> float:
+    """``20*log10(value)``: ``-inf`` at 0, NaN for NaN (``log10`` of NaN is not ``-inf``)."""
+    if math.isnan(value):
+        return math.nan
+    return 20.0 * math.log10(value) if value > 0 else -math.inf
+
+
 class AerpawReceiver:
     """Streaming replica of AERPAW's GNU Radio sounder receiver.
 
@@ -82,7 +102,18 @@ class AerpawReceiver:
         9-15 dB there (the largest of 4095 draws), a signal reads ``36 dB + Ec/N0``, so 20 dB
         means detection down to Ec/N0 ~ -16 dB with a negligible false-alarm rate. (AERPAW's
         ``quality_db`` divides by a *coherent* mean, whose magnitude can be small by chance, so
-        noise alone sometimes reads 55-60 dB: it makes a poor lock flag.)
+        noise alone sometimes reads 55-60 dB: it makes a poor lock flag.) Must be finite.
+
+    Attributes
+    ----------
+    invalid_periods : int
+        Periods reported NaN because their correlator vector depends on a non-finite input sample.
+
+    Raises
+    ------
+    ConfigError
+        A parameter is of the wrong type (a string, ``None`` or a bool where a number is meant)
+        or out of range.
     """
 
     def __init__(self, config: SounderConfig = SounderConfig(), gain_rx_db: float = 30.0,
@@ -90,9 +121,16 @@ class AerpawReceiver:
                  costas_bw: float = 0.5, lock_threshold_db: float = 20.0) -> None:
         if not isinstance(config, SounderConfig):
             raise ConfigError(f"AerpawReceiver: config must be a SounderConfig, got {type(config).__name__}")
-        if not math.isfinite(gain_rx_db):
-            raise ConfigError(f"AerpawReceiver: gain_rx_db={gain_rx_db!r} must be finite")
-        if not (isinstance(fll_filter_size, int) and fll_filter_size >= 3):
+        for name, value in (("gain_rx_db", gain_rx_db), ("lock_threshold_db", lock_threshold_db)):
+            if not (_is_real(value) and math.isfinite(value)):
+                raise ConfigError(f"AerpawReceiver: {name}={value!r} must be a finite number")
+        for name, value in (("fll_bw", fll_bw), ("costas_bw", costas_bw)):
+            if value is None and name == "fll_bw":
+                continue
+            if not (_is_real(value) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"AerpawReceiver: {name}={value!r} must be a finite number >= 0 (rad/sample)")
+        if not (isinstance(fll_filter_size, (int, np.integer)) and not isinstance(fll_filter_size, bool)
+                and fll_filter_size >= 3):
             raise ConfigError(f"AerpawReceiver: fll_filter_size={fll_filter_size!r} must be an integer >= 3")
         if config.n_chips <= MEAN_HI:
             raise ConfigError(f"AerpawReceiver: AERPAW's quality window c[{MEAN_LO}:{MEAN_HI}] needs more than "
@@ -102,9 +140,7 @@ class AerpawReceiver:
         self.return_cir = bool(return_cir)
         self.lock_threshold_db = float(lock_threshold_db)
         fll_bw = 2 * math.pi / config.sps / 100 if fll_bw is None else float(fll_bw)
-        if not (math.isfinite(fll_bw) and fll_bw >= 0 and math.isfinite(costas_bw) and costas_bw >= 0):
-            raise ConfigError(f"AerpawReceiver: loop bandwidths must be >= 0 "
-                              f"(fll_bw={fll_bw!r}, costas_bw={costas_bw!r})")
+        fll_filter_size = int(fll_filter_size)
         proto = band_edge_prototype(config.sps, config.rolloff, fll_filter_size)
         self._be_p = np.ascontiguousarray(proto.real, dtype=np.float32)
         self._be_q = np.ascontiguousarray(proto.imag, dtype=np.float32)
@@ -132,7 +168,11 @@ class AerpawReceiver:
         # GNU Radio's FLL has history filter_size + 1: its output is its input delayed by
         # filter_size samples (zeros first), and the last filter_size inputs wait for more.
         self._delay = np.zeros(fll_filter_size, dtype=np.complex64)
+        self._fll_delay = fll_filter_size
         self._cfo_hz = 0.0  # the loops' estimate at the last correlator input
+        # Periods that depend on a non-finite input sample: merged [first, last] ranges, oldest first.
+        self._bad: list[list[int]] = []
+        self.invalid_periods = 0
 
     # ---- stages -------------------------------------------------------------------------
     def _run_front(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -154,28 +194,89 @@ class AerpawReceiver:
         cfo = (fll_freq[:n_out] * (-cfg.sample_rate_hz) + costas_freq * cfg.chip_rate_hz) / (2 * math.pi)
         return dec, cfo
 
+    def affected_periods(self, index: np.ndarray | int) -> tuple[np.ndarray, np.ndarray]:
+        """The periods whose correlator vector depends on input sample *index*.
+
+        Parameters
+        ----------
+        index : int or numpy.ndarray
+            Stream indices of input samples (0 is the first sample ever processed).
+
+        Returns
+        -------
+        first, last : numpy.ndarray
+            int64, shaped like *index*: periods ``first .. last`` (inclusive) depend on it.
+
+        Notes
+        -----
+        The FLL delays its input by ``fll_filter_size`` (``d``) samples and the RRC (``L`` taps)
+        spreads it, so input ``s`` reaches the kept samples ``j`` with ``s + d <= (j+1)*sps - 1
+        <= s + d + L - 1``; vector ``k`` correlates kept samples ``k*n - (n-1) .. k*n + n - 1``
+        (the previous vector's last ``n - 1``, then its own ``n``). The loops are not counted:
+        they see a 0 in place of a non-finite sample, a transient and not a NaN.
+        """
+        s = np.asarray(index, dtype=np.int64)
+        sps, n = self.config.sps, self._n
+        d, taps = self._fll_delay, self._rrc.size
+        j_lo = -(-(s + d + 1) // sps) - 1
+        j_hi = (s + d + taps) // sps - 1
+        return j_lo // n, (j_hi + n - 1) // n
+
+    def _mark_invalid(self, first_index: int, bad: np.ndarray) -> None:
+        """Record the periods hit by the non-finite samples at ``first_index + nonzero(bad)``."""
+        lo, hi = self.affected_periods(first_index + np.flatnonzero(bad))
+        # both ends grow with the sample index, so the ranges arrive sorted: merge the touching
+        # ones in one pass (a burst of a million NaN is one range, not a Python loop)
+        new = np.flatnonzero(lo[1:] > hi[:-1] + 1) + 1
+        starts, ends = np.r_[0, new], np.r_[new - 1, lo.size - 1]
+        for a, b in zip(lo[starts].tolist(), hi[ends].tolist()):
+            if self._bad and a <= self._bad[-1][1] + 1:
+                self._bad[-1][1] = max(self._bad[-1][1], b)
+            else:
+                self._bad.append([a, b])
+
+    def _is_invalid(self, period: int) -> bool:
+        while self._bad and self._bad[0][1] < period:
+            self._bad.pop(0)
+        return bool(self._bad) and self._bad[0][0] <= period
+
     def _measure(self) -> Measurement:
         """The formulas on the completed correlator vector."""
         n = self._n
+        cfg = self.config
+        sample_index = self._period * cfg.period_samples
+        if self._is_invalid(self._period):
+            # the vector saw zeros in place of non-finite input: not a reading of the channel
+            self.invalid_periods += 1
+            m = Measurement(
+                period=self._period, sample_index=sample_index, t_s=sample_index / cfg.sample_rate_hz,
+                power_db=math.nan, quality_db=math.nan, snr_db=math.nan, cfo_hz=self._cfo_hz,
+                delay_chips=math.nan, locked=False, cir=None)
+            self._period += 1
+            return m
         spec = scipy.fft.fft(self._corr, self._nfft)
-        v = scipy.fft.ifft(spec * self._chips_fft)[:n]  # v[t] = sum_m chip[m] * x[t + m]
+        with np.errstate(over="ignore", invalid="ignore"):  # a period with an overflowed sample reads inf/NaN
+            v = scipy.fft.ifft(spec * self._chips_fft)[:n]  # v[t] = sum_m chip[m] * x[t + m]
         arg, peak, mean_abs, pw = roll_measure_kernel(v, MEAN_LO, MEAN_HI)
-        with np.errstate(divide="ignore"):
-            peak_db = 20.0 * math.log10(peak) if peak > 0 else -math.inf
-            mean_db = 20.0 * math.log10(mean_abs) if mean_abs > 0 else -math.inf
+        peak_db, mean_db = _db20(peak), _db20(mean_abs)
         # SNR per chip after the matched filter (Ec/N0): the correlation of N chips of noise has
         # variance N*sigma^2, and the m-sequence's sidelobes (-amp each) are not noise.
         amp = peak / n
         noise = pw - amp * amp
-        snr_db = 10.0 * math.log10(n * amp * amp / noise) if noise > 0 and amp > 0 else math.inf
+        if math.isnan(noise):
+            snr_db = math.nan  # an overflow in the float32 chain: unknown, not infinite
+        elif noise > 0 and amp > 0:
+            snr_db = 0.5 * _db20(n * amp * amp / noise)  # the ratio is 0 when noise overflowed to inf
+        else:
+            snr_db = math.inf
         quality_db = peak_db - mean_db
-        if peak > 0:
+        if math.isnan(peak) or math.isnan(pw):
+            peak_to_noise_db = math.nan  # compares False: not locked
+        elif peak > 0:
             peak_to_noise_db = peak_db - 10.0 * math.log10(pw) if pw > 0 else math.inf
         else:
             peak_to_noise_db = -math.inf  # silence is not a lock
-        cfg = self.config
         cfo_hz = self._cfo_hz
-        sample_index = self._period * cfg.period_samples
         cir = None
         if self.return_cir:
             cir = np.roll(v, 2 - arg).astype(np.complex64)
@@ -188,13 +289,22 @@ class AerpawReceiver:
 
     # ---- public -------------------------------------------------------------------------
     def process(self, iq: np.ndarray) -> list[Measurement]:
-        """Feed the next chunk (any size, complex64); return the periods it completed."""
+        """Feed the next chunk (any size, complex64); return the periods it completed.
+
+        A non-finite sample enters the loops as 0 and makes the periods that depend on it NaN
+        (see the module docstring); the caller's array is not modified.
+        """
         iq = np.asarray(iq)
         if iq.ndim != 1:
             raise InputError(f"AerpawReceiver.process: expected a 1-D complex array, got shape {iq.shape}")
         if not np.iscomplexobj(iq):
             raise InputError(f"AerpawReceiver.process: expected complex samples, got {iq.dtype}")
         iq = np.ascontiguousarray(iq, dtype=np.complex64)
+        bad = ~np.isfinite(iq)
+        if bad.any():
+            # pointwise, so chunking cannot change it; NaN in the float32 loop state never leaves
+            self._mark_invalid(self.sample_index, bad)
+            iq = np.where(bad, np.complex64(0), iq)
         self.sample_index += iq.size
         d = self._delay.size
         if iq.size >= d:

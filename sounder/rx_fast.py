@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -384,23 +385,30 @@ class FastReceiver:
                  fll_gain: float = 0.3, dll_gain: float = 0.5, dll_rate_gain: float = 0.05) -> None:
         if not isinstance(config, SounderConfig):
             raise ConfigError(f"FastReceiver: config must be a SounderConfig, got {type(config).__name__}")
-        checks = {
-            "gain_rx_db": math.isfinite(gain_rx_db),
-            "max_cfo_hz": math.isfinite(max_cfo_hz) and 0 <= max_cfo_hz < config.chip_rate_hz / 4,
-            "search_chunks": isinstance(search_chunks, (int, np.integer)) and not isinstance(search_chunks, bool)
-            and search_chunks >= 1,
-            "pfa": 0 < pfa < 1,
-            "track_threshold_db": math.isfinite(track_threshold_db),
-            "lost_after": isinstance(lost_after, (int, np.integer)) and not isinstance(lost_after, bool)
-            and lost_after >= 1,
-            "fll_gain": 0 <= fll_gain <= 1,
-            "dll_gain": 0 <= dll_gain <= 1,
-            "dll_rate_gain": 0 <= dll_rate_gain <= 0.5,
-        }
-        values = locals()
-        for name, ok in checks.items():
-            if not ok:
-                raise ConfigError(f"FastReceiver: {name}={values[name]!r} is out of range")
+        # each option's type first (a str, None or bool is no number), then its range, so bad
+        # input is a ConfigError naming the option and not a TypeError from the comparison
+        real, integer = "a finite number", "an integer"
+        checks = (
+            ("gain_rx_db", gain_rx_db, real, lambda v: True),
+            ("max_cfo_hz", max_cfo_hz, real, lambda v: 0 <= v < config.chip_rate_hz / 4),
+            ("search_chunks", search_chunks, integer, lambda v: v >= 1),
+            ("pfa", pfa, real, lambda v: 0 < v < 1),
+            ("track_threshold_db", track_threshold_db, real, lambda v: True),
+            ("lost_after", lost_after, integer, lambda v: v >= 1),
+            ("fll_gain", fll_gain, real, lambda v: 0 <= v <= 1),
+            ("dll_gain", dll_gain, real, lambda v: 0 <= v <= 1),
+            ("dll_rate_gain", dll_rate_gain, real, lambda v: 0 <= v <= 0.5),
+        )
+        for name, value, kind, in_range in checks:
+            if kind is integer:
+                ok_type = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+            else:
+                ok_type = (isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+                           and math.isfinite(value))
+            if not ok_type:
+                raise ConfigError(f"FastReceiver: {name}={value!r} must be {kind}")
+            if not in_range(value):
+                raise ConfigError(f"FastReceiver: {name}={value!r} is out of range")
         self.config = config
         self.gain_rx_db = float(gain_rx_db)
         self.return_cir = bool(return_cir)
@@ -512,20 +520,27 @@ class FastReceiver:
         """Run one acquisition task on the block starting at stream index *block* (``x[0]`` is
         stream index *base*).
 
-        Returns the block's (unlocked) measurement, or ``None`` after a detection (the receiver is
-        then tracking and the block's samples belong to the first tracked period).
+        Returns the block's measurement, unlocked, or ``None`` when it detects the code and the
+        first tracked period starts less than half a period after *block* (that period then
+        stands for the block). When the first tracked period starts later, the block held most
+        of the code period before it, and that period is returned as read at the detected
+        carrier and code phase (``locked=False``: the tracking loops have not measured it), so the
+        timeline has no hole of a period. A block with a non-finite sample among those the
+        search reads is a NaN measurement, counted in ``invalid_periods``.
         """
         eng = self._engine
         n = self._n
         i0 = block - base
-        window = x[i0 - self._pre: i0 + self._p + self._post]
+        phase = self._phases[self._task % len(self._phases)]
+        # exactly the samples chip_rate() reads: the CIC's n_z outputs from this start
+        first = i0 + phase - self.design.offset
+        window = x[first: first + eng.pre + eng.post]
         if not np.all(np.isfinite(window)):
             self.invalid_periods += 1
             self._next_task()
             return self._invalid_measurement(block)
         xf = x.view(np.float32)
-        phase = self._phases[self._task % len(self._phases)]
-        y_re, y_im = eng.chip_rate(xf, i0 + phase - self.design.offset, n)
+        y_re, y_im = eng.chip_rate(xf, first, n)
         y = (y_re + 1j * y_im).astype(np.complex64)
         power_sum = float(np.vdot(y, y).real)
         spec = scipy.fft.fft(y)
@@ -533,8 +548,8 @@ class FastReceiver:
         stat, best_bin, best_lag = 0.0, 0, 0
         if power_sum > 0:
             scratch = self._acq_scratch
-            for first in range(0, bins.size, scratch.shape[0]):
-                part = bins[first: first + scratch.shape[0]]
+            for first_bin in range(0, bins.size, scratch.shape[0]):
+                part = bins[first_bin: first_bin + scratch.shape[0]]
                 shifted_products(spec, self._chips_spec, part, scratch)
                 rows = scratch[: part.size]
                 rows[...] = scipy.fft.ifft(rows, axis=1, overwrite_x=True)
@@ -544,11 +559,16 @@ class FastReceiver:
                     best_bin, best_lag = int(part[r]), int(lag)
         if stat >= self.acq_threshold:
             cfo = self._refine_cfo(y, best_bin, best_lag)
+            code_start = block + phase + self.config.sps * best_lag
             self._state = _TRACK
-            self._reset_track(float(block + phase + self.config.sps * best_lag), cfo)
+            self._reset_track(float(code_start), cfo)
             self._task = 0
             self.acquisitions += 1
-            return None
+            if 2 * (code_start - block) < self._p:
+                return None
+            delay = code_start / self.config.sps  # as tracked periods report it, with eps = 0
+            return self._unlocked_measurement(block, spec, power_sum, best_bin, best_lag, cfo,
+                                              delay - n * math.floor(delay / n))
         m = self._unlocked_measurement(block, spec, power_sum)
         self._next_task()
         return m
@@ -579,18 +599,26 @@ class FastReceiver:
                 delta += 0.5 * (a - c) / den / over
         return float((bin_ + delta) * self._bin_hz)
 
-    def _unlocked_measurement(self, block: int, spec: np.ndarray, power_sum: float) -> Measurement:
-        """AERPAW's reading of an unlocked period: the argmax over code phases at the current bin."""
-        bin_ = int(np.clip(self._centre_bin, self._bins[0], self._bins[-1]))
+    def _unlocked_measurement(self, block: int, spec: np.ndarray, power_sum: float, bin_: int | None = None,
+                              lag: int | None = None, cfo_hz: float = math.nan,
+                              delay_chips: float = math.nan) -> Measurement:
+        """AERPAW's reading of an unlocked period: the argmax over code phases at the current bin.
+
+        After a detection, *bin_* and *lag* are the detected carrier bin and code phase (the
+        peak is taken there), *cfo_hz* the refined carrier and *delay_chips* the code phase.
+        """
+        if bin_ is None:
+            bin_ = int(np.clip(self._centre_bin, self._bins[0], self._bins[-1]))
         corr = scipy.fft.ifft(np.roll(spec, -bin_) * self._chips_spec)
-        arg = int(np.argmax(np.abs(corr)))
-        kappa = self.design.kappa / self._mf_gain(bin_ * self._bin_hz)
+        arg = int(np.argmax(np.abs(corr))) if lag is None else int(lag)
+        carrier = bin_ * self._bin_hz if math.isnan(cfo_hz) else cfo_hz
+        kappa = self.design.kappa / self._mf_gain(carrier)
         rolled = np.roll(corr, PEAK_INDEX - arg) * kappa
         peak = abs(rolled[PEAK_INDEX - 1] + rolled[PEAK_INDEX] + rolled[PEAK_INDEX + 1])
         mean = abs(rolled[MEAN_LO:MEAN_HI].mean())
         cir = rolled.astype(np.complex64) if self.return_cir else None
         return self._emit(block, self._db(peak) - self.gain_rx_db, self._db(peak) - self._db(mean), math.nan,
-                          math.nan, math.nan, False, cir)
+                          cfo_hz, delay_chips, False, cir)
 
     def _invalid_measurement(self, start: int) -> Measurement:
         return self._emit(start, math.nan, math.nan, math.nan, math.nan, math.nan, False, None)
