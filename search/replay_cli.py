@@ -2,9 +2,11 @@
 
 Reads the shared flight CSV (with its JSON sidecar), an MPACT-Lab AFAR ``.mat`` file, or an
 AERPAW power log (``*_power_log.txt`` with its ``_quality_log.txt`` and ``_vehicle_log.txt``
-siblings). At each deadline (180 s and 600 s after the file's first row by default) the
-estimator has seen only the data recorded so far; with a sidecar giving the true rover the
-errors are reported too.
+siblings; the vehicle log may be a CSV or the rover search script's own text log). At each
+deadline (180 s and 600 s after the file's first row by default) the estimator has seen only
+the data recorded so far, the bin in progress included; with a sidecar giving the true rover
+the errors are reported too. What the reader had to do (rows dropped, a time zone assumed) is
+printed to stderr as notes and listed in the record's "notes".
 """
 
 from __future__ import annotations
@@ -34,6 +36,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--field", type=Path, default=None, help="field GeoJSON (default: AFAR 2023)")
     p.add_argument("--deadlines", default="180,600", help="comma-separated seconds after the first row")
     p.add_argument("--cell-m", type=float, default=4.0, help="posterior grid spacing (m)")
+    p.add_argument("--tz", default=None, metavar="ZONE",
+                   help="AERPAW logs: time zone of the radio logs' wall-clock stamps (IANA name, UTC or "
+                        "+HH:MM), needed only for a vehicle log in UNIX seconds (default: this machine's)")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     return p
 
@@ -47,15 +52,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     from search.flightlogs import read_flight
 
     try:
-        deadlines = tuple(float(x) for x in args.deadlines.split(",") if x.strip())
+        try:
+            deadlines = tuple(float(x) for x in args.deadlines.split(",") if x.strip())
+        except ValueError:
+            deadlines = ()
         # NaN fails every comparison, so test for what is allowed rather than against <= 0
         if not deadlines or not all(math.isfinite(d) and d > 0 for d in deadlines):
-            raise SearchError(f"--deadlines {args.deadlines!r}: need finite positive seconds")
+            raise SearchError(f"--deadlines {args.deadlines!r}: need comma-separated finite positive seconds")
+        if not (math.isfinite(args.cell_m) and args.cell_m > 0):
+            raise SearchError(f"--cell-m {args.cell_m!r}: need a finite positive grid spacing (m)")
         field = Field.load(args.field)
         model = load_model(args.model)
         home = (field.home.lat, field.home.lon)
-        records = [replay_flight(read_flight(f, home=home), field, args.estimator, model, deadlines, args.cell_m)
-                   for f in args.flight]
+        records = []
+        for f in args.flight:
+            log = read_flight(f, home=home, tz=args.tz)
+            for note in log.notes:
+                print(f"foxhunt replay: note: {log.name}: {note}", file=sys.stderr)
+            records.append(replay_flight(log, field, args.estimator, model, deadlines, args.cell_m))
     except (SearchError, ValueError) as exc:
         print(f"foxhunt replay: error: {exc}", file=sys.stderr)
         return 2

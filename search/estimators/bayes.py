@@ -34,8 +34,9 @@ class Estimate:
 
 def grid_cells(area, cell_m: float) -> np.ndarray:
     """Centres (E, N) of a square grid of ``cell_m`` covering a shapely polygon (centres inside)."""
-    if cell_m <= 0:
-        raise ConfigError(f"cell_m must be > 0 (got {cell_m})")
+    # NaN fails every comparison and inf leaves no cell: test for what is allowed
+    if not (np.isfinite(cell_m) and cell_m > 0):
+        raise ConfigError(f"cell_m must be a finite number > 0 (got {cell_m})")
     x0, y0, x1, y1 = area.bounds
     xs = np.arange(x0 + cell_m / 2, x1, cell_m)
     ys = np.arange(y0 + cell_m / 2, y1, cell_m)

@@ -1,7 +1,10 @@
 """Causal replay of an estimator over a recorded flight.
 
-Only rows up to each deadline (seconds after the file's first row) reach the estimator; the
-estimate at a deadline is what the estimator says after its last bin before that time.
+Only rows up to each deadline (seconds after the file's first row) reach the estimator: the
+flight is cut at the deadline (:meth:`~search.flightlogs.FlightLog.until`, which for AERPAW logs
+also re-interpolates the poses from the vehicle positions logged by then) and then binned, so
+the bin in progress at the deadline counts with the readings it has, and the estimate equals
+the one from the file cut at the deadline, bit for bit.
 """
 
 from __future__ import annotations
@@ -37,16 +40,17 @@ def replay_flight(log: FlightLog, field, estimator: str = "bayes", model: Measur
                   deadlines_s=DEADLINES_S, cell_m: float = 4.0) -> dict:
     """Run *estimator* causally over *log*; return a JSON-ready record.
 
-    The record has ``flight``, ``estimator``, ``samples``, ``duration_s``, ``truth`` (or None)
-    and ``estimates``: one entry per deadline with ``lat_deg``, ``lon_deg``, ``east_m``,
-    ``north_m``, ``radius90_m``, ``bins`` and, with a truth, ``error_m`` and ``inside90``.
+    Each deadline gets a fresh estimator fed with the bins of ``log.until(t0 + deadline)``
+    (``t0``: the first row's time): what a file cut at the deadline gives.
+
+    The record has ``flight``, ``estimator``, ``samples``, ``duration_s``, ``truth`` (or None),
+    ``notes`` (the reader's, see :attr:`~search.flightlogs.FlightLog.notes`) and ``estimates``:
+    one entry per deadline with ``lat_deg``, ``lon_deg``, ``east_m``, ``north_m``,
+    ``radius90_m``, ``bins`` and, with a truth, ``error_m``, ``inside90`` and
+    ``closest_approach_m``.
     """
     model = model or load_model()
     frame = field.frame
-    est = make_estimator(estimator, field.rover_area, model, cell_m)
-    e, n, u = flight_enu(frame, log.lat_deg, log.lon_deg, log.alt_m)
-    bins = bin_samples(log.t_s, e, n, u, log.roll_deg, log.pitch_deg, log.yaw_deg, log.power_db,
-                       log.quality_db, bin_s=model.bin_s, lock_quality_db=model.lock_quality_db)
     truth = None
     if log.has_truth:
         te, tn, _ = frame.to_enu(log.rover_lat_deg, log.rover_lon_deg, 0.0)
@@ -54,12 +58,14 @@ def replay_flight(log: FlightLog, field, estimator: str = "bayes", model: Measur
                  "east_m": float(te), "north_m": float(tn)}
     t0 = float(log.t_s[0]) if len(log) else 0.0
     out = []
-    i = 0
     for dl in sorted(deadlines_s):
-        # a bin is usable at the deadline only if all of it was recorded by then
-        while i < len(bins) and bins[i].t_s <= t0 + dl:
-            est.update(bins[i])
-            i += 1
+        # cut, then bin: the bin in progress at the deadline counts in the full file as in the cut one
+        part = log.until(t0 + dl)
+        est = make_estimator(estimator, field.rover_area, model, cell_m)
+        e, n, u = flight_enu(frame, part.lat_deg, part.lon_deg, part.alt_m)
+        for b in bin_samples(part.t_s, e, n, u, part.roll_deg, part.pitch_deg, part.yaw_deg, part.power_db,
+                             part.quality_db, bin_s=model.bin_s, lock_quality_db=model.lock_quality_db):
+            est.update(b)
         x = est.estimate()
         lat, lon, _ = frame.to_geodetic(x.east_m, x.north_m, 0.0)
         rec = {"deadline_s": float(dl), "lat_deg": float(lat), "lon_deg": float(lon),
@@ -69,8 +75,8 @@ def replay_flight(log: FlightLog, field, estimator: str = "bayes", model: Measur
             err = float(math.hypot(x.east_m - truth["east_m"], x.north_m - truth["north_m"]))
             rec["error_m"] = err
             rec["inside90"] = None if rec["radius90_m"] is None else bool(err <= x.radius90_m)
-            rec["closest_approach_m"] = closest_approach_m(log, frame, t0 + dl)
+            rec["closest_approach_m"] = closest_approach_m(part, frame, t0 + dl)
         out.append(rec)
     return {"flight": log.name, "estimator": estimator, "samples": len(log),
             "duration_s": float(log.t_s[-1] - log.t_s[0]) if len(log) else 0.0,
-            "truth": truth, "estimates": out}
+            "truth": truth, "notes": list(log.notes), "estimates": out}
