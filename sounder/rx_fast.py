@@ -520,13 +520,14 @@ class FastReceiver:
         """Run one acquisition task on the block starting at stream index *block* (``x[0]`` is
         stream index *base*).
 
-        Returns the block's measurement, unlocked, or ``None`` when it detects the code and the
-        first tracked period starts less than half a period after *block* (that period then
-        stands for the block). When the first tracked period starts later, the block held most
-        of the code period before it, and that period is returned as read at the detected
-        carrier and code phase (``locked=False``: the tracking loops have not measured it), so the
-        timeline has no hole of a period. A block with a non-finite sample among those the
-        search reads is a NaN measurement, counted in ``invalid_periods``.
+        Returns the block's measurement, unlocked, or ``None`` when it detects the code: the
+        receiver then tracks from the code start found, ``phase + sps*lag`` samples after
+        *block*. When that is more than half a period in, the code period that lay mostly in
+        the block is not reported (one period missing from the timeline at each acquisition;
+        the search's reading of it, at the detected bin before the carrier is refined, is
+        0-4 dB low, and reporting it as such made the IQ missions worse: README, sounder). A
+        block with a non-finite sample among those the search reads is a NaN measurement,
+        counted in ``invalid_periods``.
         """
         eng = self._engine
         n = self._n
@@ -564,11 +565,7 @@ class FastReceiver:
             self._reset_track(float(code_start), cfo)
             self._task = 0
             self.acquisitions += 1
-            if 2 * (code_start - block) < self._p:
-                return None
-            delay = code_start / self.config.sps  # as tracked periods report it, with eps = 0
-            return self._unlocked_measurement(block, spec, power_sum, best_bin, best_lag, cfo,
-                                              delay - n * math.floor(delay / n))
+            return None
         m = self._unlocked_measurement(block, spec, power_sum)
         self._next_task()
         return m
@@ -599,26 +596,18 @@ class FastReceiver:
                 delta += 0.5 * (a - c) / den / over
         return float((bin_ + delta) * self._bin_hz)
 
-    def _unlocked_measurement(self, block: int, spec: np.ndarray, power_sum: float, bin_: int | None = None,
-                              lag: int | None = None, cfo_hz: float = math.nan,
-                              delay_chips: float = math.nan) -> Measurement:
-        """AERPAW's reading of an unlocked period: the argmax over code phases at the current bin.
-
-        After a detection, *bin_* and *lag* are the detected carrier bin and code phase (the
-        peak is taken there), *cfo_hz* the refined carrier and *delay_chips* the code phase.
-        """
-        if bin_ is None:
-            bin_ = int(np.clip(self._centre_bin, self._bins[0], self._bins[-1]))
+    def _unlocked_measurement(self, block: int, spec: np.ndarray, power_sum: float) -> Measurement:
+        """AERPAW's reading of an unlocked period: the argmax over code phases at the current bin."""
+        bin_ = int(np.clip(self._centre_bin, self._bins[0], self._bins[-1]))
         corr = scipy.fft.ifft(np.roll(spec, -bin_) * self._chips_spec)
-        arg = int(np.argmax(np.abs(corr))) if lag is None else int(lag)
-        carrier = bin_ * self._bin_hz if math.isnan(cfo_hz) else cfo_hz
-        kappa = self.design.kappa / self._mf_gain(carrier)
+        arg = int(np.argmax(np.abs(corr)))
+        kappa = self.design.kappa / self._mf_gain(bin_ * self._bin_hz)
         rolled = np.roll(corr, PEAK_INDEX - arg) * kappa
         peak = abs(rolled[PEAK_INDEX - 1] + rolled[PEAK_INDEX] + rolled[PEAK_INDEX + 1])
         mean = abs(rolled[MEAN_LO:MEAN_HI].mean())
         cir = rolled.astype(np.complex64) if self.return_cir else None
         return self._emit(block, self._db(peak) - self.gain_rx_db, self._db(peak) - self._db(mean), math.nan,
-                          cfo_hz, delay_chips, False, cir)
+                          math.nan, math.nan, False, cir)
 
     def _invalid_measurement(self, start: int) -> Measurement:
         return self._emit(start, math.nan, math.nan, math.nan, math.nan, math.nan, False, None)

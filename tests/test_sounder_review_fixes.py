@@ -344,7 +344,7 @@ def test_search_nan_in_period_1_leaves_period_0_valid():
         assert records(ms[:bad] + ms[bad + 1:]) == records(clean[:bad] + clean[bad + 1:])
 
 
-# ---- 6. FastReceiver: no hole in the timeline after an acquisition ---------------------------------
+# ---- 6. FastReceiver: the period an acquisition spends (documented, kept) ----------------------------
 def late_signal(lag: int, noise_periods: float = 1.3, n_periods: int = 6, seed: int = 0) -> np.ndarray:
     """Noise, then from ``noise_periods`` on the waveform x0.1 (code starts at ``k*P - lag``)."""
     rng = np.random.default_rng(seed)
@@ -355,33 +355,28 @@ def late_signal(lag: int, noise_periods: float = 1.3, n_periods: int = 6, seed: 
     return x.astype(np.complex64)
 
 
-def test_acquisition_leaves_no_hole():
-    """The signal appears mid-block 1 and is detected there. Lag 777 (the reviewer's case): the
-    first tracked period starts 777 samples before block 2, most of a period into the detecting
-    block, which is then reported too, as read at the detected carrier and code phase (not
-    locked, snr NaN, the refined carrier, the code phase of the tracked period). Lag 3P/4: the
-    first tracked period starts a quarter period into the detecting block and stands for it (no
-    extra report). Either way periods are numbered without a gap, consecutive reports are at most
-    1.5 periods apart, period ``k`` starts within half a period of ``k * P`` (``t_s / period_s``
-    matches the number), and chunked processing equals one-shot processing bit for bit."""
+def test_an_acquisition_reports_no_biased_reading_of_the_detecting_block():
+    """The signal appears mid-block 1 and is detected there. Lag 777 (a reviewer's case): the
+    first tracked period starts 777 samples before block 2, so the code period that lay mostly
+    in the detecting block is not reported: one period is missing from the timeline. Reporting
+    it was tried: the search's reading there (at the detected bin, before the carrier is refined)
+    is 0-4 dB low, and six IQ missions' mean final error went from 7.6 to 11.0 m, so the
+    receiver keeps the hole, and the README says so. Lag 3P/4: the first tracked period starts a
+    quarter period into the detecting block and stands for it. Either way the reports are in
+    order, every locked one is a tracked period, and chunked equals one-shot bit for bit."""
     for lag in (777, 3 * P // 4):
         rx, ms = run(late_signal(lag))
         assert rx.acquisitions == 1
         assert_in_order(ms)
-        idx = np.array([m.sample_index for m in ms])
-        assert np.all(np.diff(idx) <= 1.5 * P), (lag, np.diff(idx))
-        assert all(abs(m.sample_index - m.period * P) <= P / 2 for m in ms), (lag, idx)
         first = next(i for i, m in enumerate(ms) if m.locked)
         tracked, before = ms[first], ms[first - 1]
         assert not before.locked and before.sample_index % P == 0  # a search block's report
+        gap = tracked.sample_index - before.sample_index
         if lag < P // 2:
-            assert 0 < tracked.sample_index - before.sample_index < P, lag  # the detecting block
-            assert math.isnan(before.snr_db) and abs(before.cfo_hz) < 5.0  # refined; the truth is 0
-            err = (before.delay_chips - tracked.delay_chips + CFG.n_chips / 2) % CFG.n_chips - CFG.n_chips / 2
-            assert abs(err) <= 1.0, (before.delay_chips, tracked.delay_chips)
-            assert before.power_db > tracked.power_db - 6.0  # most of the block holds the signal
+            assert 1.5 * P < gap < 2 * P, lag  # the detecting block's period is not reported
         else:
-            assert P < tracked.sample_index - before.sample_index < 1.5 * P, lag  # no extra report
+            assert P < gap < 1.5 * P, lag
+        assert all(m.locked for m in ms[first:])
         for sizes in ([P // 2 + 17], [100_003], [1, 4096, 65_519, 250_000, 3]):
             assert records(run(late_signal(lag), sizes)[1]) == records(ms), (lag, sizes)
 
