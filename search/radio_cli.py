@@ -12,10 +12,13 @@ them on a ZeroMQ PUB socket (``--pub ADDR``) and writing AERPAW-style power/qual
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -50,27 +53,116 @@ def _tx_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_seconds(option: str, value: float) -> None:
+    """Refuse a duration that is not a finite number >= 0 (the caller reports it: exit 2)."""
+    from search.errors import ConfigError
+
+    if not (math.isfinite(value) and value >= 0):
+        raise ConfigError(f"{option}={value!r} must be a non-negative number")
+
+
+def _status(exc: BaseException) -> int:
+    """The exit status for an error met while running: 2 for bad arguments or input, 1 for a runtime failure.
+
+    ``ConfigError``/``InputError`` (of any package: they are ``ValueError``) and ``DeviceNotFound``
+    (a ``LookupError``) say the arguments were wrong, even when found only once the stream opens;
+    a timeout or a lost peer is a failure of the run.
+    """
+    return 2 if isinstance(exc, (ValueError, LookupError)) else 1
+
+
+class _Stop(Exception):
+    """SIGTERM asked the command to stop (SIGINT comes as ``KeyboardInterrupt``)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class _StopRequest:
+    """The signal that asked the command to stop (``signum``; None while none did)."""
+
+    signum: int | None = None
+
+
+@contextlib.contextmanager
+def _stop_on_signals(signals: tuple[int, ...], raise_at_once: bool):
+    """While running, the first of *signals* stops the command cleanly (files closed, sockets too).
+
+    With *raise_at_once* the handler raises ``_Stop`` wherever the command is (``tx``: a send may
+    wait ``--timeout`` s for the receiver); otherwise it only records the signal in the yielded
+    ``_StopRequest`` and the command's loop ends at its next turn (``rx``: within one 0.2 s
+    receive, never between a measurement printed and the same one logged). Each handler is
+    one-shot: a second signal during the clean-up acts as before (SIGTERM kills, SIGINT raises
+    ``KeyboardInterrupt``). An ignored signal stays ignored; outside the main thread (no signal
+    handlers there) nothing changes.
+    """
+    request = _StopRequest()
+    if threading.current_thread() is not threading.main_thread():
+        yield request
+        return
+    # an ignored signal stays ignored (a background job's SIGINT)
+    previous = {signum: signal.getsignal(signum) or signal.SIG_DFL for signum in signals}
+    previous = {signum: old for signum, old in previous.items() if old is not signal.SIG_IGN}
+
+    def handler(signum, frame):
+        signal.signal(signum, previous[signum])
+        if raise_at_once:
+            raise _Stop(signum)
+        request.signum = signum
+
+    for signum in previous:
+        signal.signal(signum, handler)
+    try:
+        yield request
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
+
+
+def _stop_signal(exc: BaseException) -> int:
+    """The signal number a ``KeyboardInterrupt`` or ``_Stop`` stands for."""
+    return exc.signum if isinstance(exc, _Stop) else int(signal.SIGINT)
+
+
 def tx_main(argv: Sequence[str] | None = None) -> int:
-    """``foxhunt tx``: to a file (sounder) or to a device (vusrp)."""
+    """``foxhunt tx``: to a file (sounder) or to a device (vusrp).
+
+    Returns 0 when every sample went out, 1 when the run failed (the receiver took no samples
+    for ``--timeout`` s), 2 for bad arguments (found at once or when the stream opens), and
+    128 + the signal number after SIGINT/SIGTERM (one summary line, no traceback).
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
     if not _device_requested(argv):
         from sounder.cli import tx_main as file_tx_main
 
         return file_tx_main(argv)
     args = _tx_parser().parse_args(argv)
+    with _stop_on_signals((signal.SIGTERM,), raise_at_once=True):
+        try:
+            return _tx_device(args)
+        except (KeyboardInterrupt, _Stop) as exc:  # during the set-up or the clean-up
+            signum = _stop_signal(exc)
+            print(f"foxhunt tx: stopped by {signal.Signals(signum).name}", file=sys.stderr)
+            return 128 + signum
+
+
+def _tx_device(args) -> int:
     import vusrp
     from sounder import SounderConfig, SounderError, Transmitter
 
+    from search.errors import SearchError
+
     try:
-        if not (math.isfinite(args.seconds) and args.seconds >= 0):
-            raise vusrp.ConfigError(f"--seconds={args.seconds!r} must be a non-negative number")
+        _check_seconds("--seconds", args.seconds)
+        _check_seconds("--timeout", args.timeout)
         options = {"sample_rate_hz": args.sample_rate, "gold_index": args.gold}
         if args.amplitude is not None:
             options["amplitude"] = args.amplitude
         config = SounderConfig(**options)
         total = int(round(args.seconds * config.sample_rate_hz))
         device = vusrp.open(args.device)
-    except (vusrp.VusrpError, SounderError) as exc:
+    except (vusrp.VusrpError, SounderError, SearchError) as exc:
         print(f"foxhunt tx: error: {exc}", file=sys.stderr)
         return 2
     sent = 0
@@ -88,13 +180,19 @@ def tx_main(argv: Sequence[str] | None = None) -> int:
             samples = tx.generate(n)
             md.start_of_burst = sent == 0
             md.end_of_burst = sent + n >= total
+            # returns early once the receiver takes nothing for --timeout s, gone or not
             done = streamer.send(samples, md, args.timeout)
             sent += done
             if done < n:
                 raise vusrp.StreamTimeout(f"the receiver took no samples for {args.timeout} s ({sent} sent)")
-    except vusrp.VusrpError as exc:
+    except (KeyboardInterrupt, _Stop) as exc:
+        signum = _stop_signal(exc)
+        print(f"foxhunt tx: stopped by {signal.Signals(signum).name} after {sent} samples "
+              f"({sent / config.sample_rate_hz:.3f} s)", file=sys.stderr)
+        return 128 + signum
+    except (vusrp.VusrpError, SounderError, SearchError) as exc:
         print(f"foxhunt tx: error: {exc}", file=sys.stderr)
-        return 1
+        return _status(exc)
     finally:
         device.close()
     summary = {"device": args.device, "samples": sent, "seconds": sent / config.sample_rate_hz,
@@ -127,30 +225,62 @@ def _rx_parser() -> argparse.ArgumentParser:
 
 
 class _Outputs:
-    """Where measurements go: stdout, a PUB socket, AERPAW-style log files."""
+    """Where measurements go: stdout, a PUB socket, AERPAW-style log files.
+
+    Raises
+    ------
+    search.errors.ConfigError
+        ``--pub`` cannot bind (a port in use, a malformed address) or ``--log`` cannot be a
+        directory (an existing file, no permission).
+    vusrp.SecurityError
+        ``--pub`` on every interface or on an unknown transport.
+    """
 
     def __init__(self, args) -> None:
         self.json = args.json
         self.stdout_closed = False  # the reader went away (``foxhunt rx ... | head``)
         self._pub = None
+        self._pub_addr = args.pub
         self._logs: list = []
-        if args.pub:
-            import zmq
+        try:
+            if args.pub:
+                self._open_pub(args.pub)
+            if args.log:
+                self._open_logs(Path(args.log))
+        except BaseException:
+            self.close()
+            raise
 
-            from vusrp.security import check_bind_address
+    def _open_pub(self, addr: str) -> None:
+        import zmq
 
-            check_bind_address(args.pub)
-            self._pub = zmq.Context.instance().socket(zmq.PUB)
-            self._pub.linger = 1000
-            self._pub.bind(args.pub)
-        if args.log:
-            folder = Path(args.log)
+        from search.errors import ConfigError
+        from vusrp.security import check_bind_address
+
+        check_bind_address(addr)
+        self._pub = zmq.Context.instance().socket(zmq.PUB)
+        self._pub.linger = 1000
+        try:
+            self._pub.bind(addr)
+        except zmq.ZMQError as exc:
+            self._pub.close(0)
+            self._pub = None
+            raise ConfigError(f"--pub {addr}: cannot bind: {exc}") from exc
+
+    def _open_logs(self, folder: Path) -> None:
+        from search.errors import ConfigError
+
+        try:
             folder.mkdir(parents=True, exist_ok=True)
-            self._power = open(folder / "power_log.csv", "w", encoding="utf-8")  # noqa: SIM115
-            self._quality = open(folder / "quality_log.csv", "w", encoding="utf-8")  # noqa: SIM115
+            # line-buffered: every measurement is on disk at once (``tail -f``; nothing lost on a kill)
+            self._power = open(folder / "power_log.csv", "w", encoding="utf-8", buffering=1)  # noqa: SIM115
+            self._logs.append(self._power)
+            self._quality = open(folder / "quality_log.csv", "w", encoding="utf-8", buffering=1)  # noqa: SIM115
+            self._logs.append(self._quality)
             self._power.write("timestamp_unix_s,t_s,period,power_db,locked\n")
             self._quality.write("timestamp_unix_s,t_s,period,quality_db,locked\n")
-            self._logs = [self._power, self._quality]
+        except OSError as exc:
+            raise ConfigError(f"--log {folder}: cannot write the logs there: {exc}") from exc
 
     def emit(self, m) -> None:
         record = json_safe(m.to_dict())
@@ -170,8 +300,13 @@ class _Outputs:
             self._pub.send_string(line)
         if self._logs:
             stamp = time.time()
-            self._power.write(f"{stamp:.6f},{m.t_s:.6f},{m.period},{m.power_db:.3f},{int(m.locked)}\n")
-            self._quality.write(f"{stamp:.6f},{m.t_s:.6f},{m.period},{m.quality_db:.3f},{int(m.locked)}\n")
+            try:
+                self._power.write(f"{stamp:.6f},{m.t_s:.6f},{m.period},{m.power_db:.3f},{int(m.locked)}\n")
+                self._quality.write(f"{stamp:.6f},{m.t_s:.6f},{m.period},{m.quality_db:.3f},{int(m.locked)}\n")
+            except OSError as exc:  # a full disk: an error, not measurements silently missing
+                from search.errors import SearchError
+
+                raise SearchError(f"--log: cannot write {self._power.name}: {exc}") from exc
 
     @property
     def has_sinks(self) -> bool:
@@ -180,42 +315,75 @@ class _Outputs:
 
     def close(self) -> None:
         if self._pub is not None:
+            from vusrp.security import remove_ipc_file
+
             self._pub.close()
+            self._pub = None
+            remove_ipc_file(self._pub_addr)  # an ipc:// bind leaves its socket file behind
         for f in self._logs:
             f.close()
+        self._logs = []
 
 
 def rx_main(argv: Sequence[str] | None = None) -> int:
-    """``foxhunt rx``: from a file (sounder) or from a device (vusrp)."""
+    """``foxhunt rx``: from a file (sounder) or from a device (vusrp).
+
+    Returns 0 when samples were received, 1 when none were (or the run failed), 2 for bad
+    arguments (found at once or when the stream opens), and 128 + the signal number after
+    SIGINT/SIGTERM (the logs closed, one summary line, no traceback).
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
     if not _device_requested(argv):
         from sounder.cli import rx_main as file_rx_main
 
         return file_rx_main(argv)
     args = _rx_parser().parse_args(argv)
+    with _stop_on_signals((signal.SIGTERM, signal.SIGINT), raise_at_once=False) as stop:
+        try:
+            return _rx_device(args, stop)
+        except (KeyboardInterrupt, _Stop) as exc:  # during the set-up or the clean-up
+            signum = _stop_signal(exc)
+            print(f"foxhunt rx: stopped by {signal.Signals(signum).name}", file=sys.stderr)
+            return 128 + signum
+
+
+def _rx_device(args, stop: _StopRequest) -> int:
     import vusrp
     from sounder import Receiver, SounderConfig, SounderError
 
+    from search.errors import SearchError
+
+    errors = (vusrp.VusrpError, SounderError, SearchError)
+    device = outputs = None
     try:
+        _check_seconds("--seconds", args.seconds)
+        _check_seconds("--timeout", args.timeout)
         config = SounderConfig(sample_rate_hz=args.sample_rate, gold_index=args.gold)
-        receiver = Receiver(config, mode=args.mode, gain_rx_db=args.gain_rx)
         total = int(round(args.seconds * config.sample_rate_hz))
         device = vusrp.open(args.device)
         outputs = _Outputs(args)
-    except (vusrp.VusrpError, SounderError) as exc:
+    except errors as exc:
+        if device is not None:
+            device.close()
         print(f"foxhunt rx: error: {exc}", file=sys.stderr)
         return 2
     got = overflows = lost = measurements = 0
+    stopped = None
+    ended = False
+    # a file device's end of burst is the end of the recording; a network TX may start another
+    file_device = getattr(device, "device_type", None) == "file"
     try:
         device.set_rx_rate(config.sample_rate_hz)
         device.set_rx_freq(vusrp.TuneRequest(args.center_freq))
         device.set_rx_gain(args.gain_rx)
+        # the gain the device really set (it coerces to its 1 dB steps and range, as UHD does)
+        receiver = Receiver(config, mode=args.mode, gain_rx_db=device.get_rx_gain())
         streamer = device.get_rx_stream(vusrp.StreamArgs("fc32", "sc16"))
         streamer.issue_stream_cmd(vusrp.StreamCMD(vusrp.StreamMode.start_cont))
         buffer = np.zeros(config.period_samples, np.complex64)
         md = vusrp.RXMetadata()
         idle_since = time.monotonic()
-        while got < total:
+        while got < total and stop.signum is None:
             n = streamer.recv(buffer[: min(buffer.size, total - got)], md, 0.2)
             if md.error_code == vusrp.RXMetadataErrorCode.overflow:
                 overflows += 1
@@ -228,25 +396,38 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
                     measurements += 1
                 got += fill
                 continue
+            if n:
+                idle_since = time.monotonic()
+                for m in receiver.process(buffer[:n]):
+                    outputs.emit(m)
+                    measurements += 1
+                got += n
+            if file_device and md.end_of_burst:
+                ended = True  # nothing more will come: no need to wait out --timeout
+                break
             if n == 0:
                 if time.monotonic() - idle_since > args.timeout:
                     print(f"foxhunt rx: no samples for {args.timeout} s; stopping", file=sys.stderr)
                     break
                 continue
-            idle_since = time.monotonic()
-            for m in receiver.process(buffer[:n]):
-                outputs.emit(m)
-                measurements += 1
-            got += n
             if outputs.stdout_closed and not outputs.has_sinks:
                 break  # nobody is listening any more
         streamer.issue_stream_cmd(vusrp.StreamCMD(vusrp.StreamMode.stop_cont))
-    except (vusrp.VusrpError, SounderError) as exc:
+    except (KeyboardInterrupt, _Stop) as exc:  # a second SIGINT, or one outside the loop
+        stopped = _stop_signal(exc)
+    except errors as exc:
         print(f"foxhunt rx: error: {exc}", file=sys.stderr)
-        return 1
+        return _status(exc)
     finally:
         outputs.close()
         device.close()
-    print(f"foxhunt rx: {got} samples, {measurements} measurements, {overflows} overflows, {lost} lost",
+    if stopped is None:
+        stopped = stop.signum
+    if ended and got < total:
+        print(f"foxhunt rx: the recording ended after {got} of {total} samples", file=sys.stderr)
+    head = f"stopped by {signal.Signals(stopped).name}; " if stopped is not None else ""
+    print(f"foxhunt rx: {head}{got} samples, {measurements} measurements, {overflows} overflows, {lost} lost",
           file=sys.stderr)
+    if stopped is not None:
+        return 128 + stopped
     return 0 if got else 1

@@ -65,14 +65,17 @@ class DeviceArgs(Mapping[str, str]):
         return value
 
     def int(self, key: str, default: int, *, minimum: int = 0, maximum: int = 2**63 - 1) -> int:
-        """*key* as an integer within [minimum, maximum]."""
+        """*key* as an integer within [minimum, maximum] (decimal, leading zeros allowed, or 0x/0o/0b)."""
         raw = self._pairs.get(key)
         if raw is None:
             return default
         try:
-            value = int(raw, 0)
-        except ValueError as exc:
-            raise ConfigError(f"device args: {key}={raw!r} is not an integer") from exc
+            value = int(raw, 0)  # 0x.., 0o.., 0b.. too
+        except ValueError:
+            try:
+                value = int(raw, 10)  # decimal with leading zeros ("010"), which base 0 refuses
+            except ValueError as exc:
+                raise ConfigError(f"device args: {key}={raw!r} is not an integer") from exc
         if not minimum <= value <= maximum:
             raise ConfigError(f"device args: {key}={raw!r} must be within [{minimum}, {maximum}]")
         return value
@@ -106,12 +109,16 @@ def parse_args(args: str | Mapping[str, str]) -> DeviceArgs:
     if isinstance(args, DeviceArgs):
         return args
     if isinstance(args, Mapping):
-        mapped = {str(k).strip(): str(v).strip() for k, v in args.items()}
-        for key, value in mapped.items():
+        mapped: dict[str, str] = {}
+        for raw_key, raw_value in args.items():
+            key, value = str(raw_key).strip(), str(raw_value).strip()
             if not key:
                 raise ConfigError("device args: an empty key")
+            if key in mapped:  # " rate" and "rate": one key after stripping, as in the string form
+                raise ConfigError(f"device args: {key}= given twice")
             if not value:
                 raise ConfigError(f"device args: {key}= has an empty value")
+            mapped[key] = value
         return DeviceArgs(mapped)
     pairs: dict[str, str] = {}
     for position, item in enumerate(args.split(",")):

@@ -33,11 +33,12 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import zmq
 
-from .endpoint import EndpointOptions, StreamReceiver, StreamSender
+from .endpoint import DEFAULT_MAX_SAMPS, EndpointOptions, StreamReceiver, StreamSender
+from .errors import ConfigError
 from .security import remove_ipc_file
 from .wire import HEADER_SIZE
 
-__all__ = ["BenchResult", "throughput", "compare", "latency", "run_suite", "TRANSPORTS", "BENCH_WINDOW"]
+__all__ = ["BenchResult", "throughput", "compare", "latency", "check_suite", "run_suite", "TRANSPORTS", "BENCH_WINDOW"]
 
 TRANSPORTS = ("inproc", "ipc", "tcp")
 BENCH_WINDOW = 1 << 23  # samples in flight at most (64 MiB of fc32)
@@ -334,9 +335,41 @@ def latency(transport: str, spp: int = 1024, trips: int = 200, impl: str = "vusr
     return statistics.median(times) * 1e6
 
 
+def check_suite(transports, sizes, total_samples: int, rounds: int) -> None:
+    """Refuse what ``run_suite`` cannot measure, naming the argument (the command line's checks).
+
+    Raises
+    ------
+    ConfigError
+        An unknown transport, no transport or size at all, a frame size outside
+        [1, ``DEFAULT_MAX_SAMPS``], fewer than one sample per run, fewer than one round.
+    """
+    if not transports:
+        raise ConfigError("--transports: name at least one of " + ", ".join(TRANSPORTS))
+    for transport in transports:
+        if transport not in TRANSPORTS:
+            raise ConfigError(f"--transports: {transport!r} is not one of {', '.join(TRANSPORTS)}")
+    if not sizes:
+        raise ConfigError("--sizes: give at least one frame size (samples per frame)")
+    for spp in sizes:
+        if not 1 <= spp <= DEFAULT_MAX_SAMPS:
+            raise ConfigError(f"--sizes: {spp} samples per frame must be within [1, {DEFAULT_MAX_SAMPS}]")
+    if total_samples < 1:
+        raise ConfigError(f"--samples={total_samples} must be >= 1")
+    if rounds < 1:
+        raise ConfigError(f"--rounds={rounds} must be >= 1")
+
+
 def run_suite(transports=TRANSPORTS, sizes=(1024, 16384, 65536, 262144), total_samples: int = 1 << 25,
               rounds: int = 5) -> list[dict]:
-    """Every transport x size: raw and vusrp throughput (wall and per CPU-second), ratios, latencies."""
+    """Every transport x size: raw and vusrp throughput (wall and per CPU-second), ratios, latencies.
+
+    Raises
+    ------
+    ConfigError
+        For arguments it cannot measure (see ``check_suite``).
+    """
+    check_suite(tuple(transports), tuple(sizes), total_samples, rounds)
     rows = []
     for transport in transports:
         for spp in sizes:

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from collections.abc import Sequence
 
 import numpy as np
 
-from .errors import VusrpError
+from .errors import ConfigError, StreamTimeout, VusrpError
 
 __all__ = ["main"]
 
@@ -52,6 +53,7 @@ def _parser() -> argparse.ArgumentParser:
 
     keys = sub.add_parser("keys", help="write CURVE server/client key pairs into DIR and authorise the client")
     keys.add_argument("directory")
+    keys.add_argument("--force", action="store_true", help="replace keys already in DIR (refused otherwise)")
     keys.add_argument("--json", action="store_true", help="print the key paths as JSON")
     return p
 
@@ -60,8 +62,10 @@ def _record(args) -> dict:
     from . import open as open_device
     from .sigmf_io import record
 
-    if args.samples < 0:
-        raise VusrpError(f"--samples={args.samples} must be >= 0")
+    if args.samples < 1:
+        raise ConfigError(f"--samples={args.samples} must be >= 1")
+    if not (math.isfinite(args.timeout) and args.timeout >= 0):
+        raise ConfigError(f"--timeout={args.timeout!r} must be a non-negative number")
     device = open_device(args.device)
     try:
         if args.rate is not None:
@@ -70,9 +74,13 @@ def _record(args) -> dict:
             from .types import TuneRequest
 
             device.set_rx_freq(TuneRequest(args.freq))
-        return record(device, args.out, args.samples, cpu_format=args.format, timeout_s=args.timeout)
+        result = record(device, args.out, args.samples, cpu_format=args.format, timeout_s=args.timeout)
     finally:
         device.close()
+    if not result["samples"]:
+        # as foxhunt rx: a recording of nothing is a failed run, not a success
+        raise StreamTimeout(f"no samples for {args.timeout} s: recorded nothing into {result['path']}")
+    return result
 
 
 def _replay(args) -> dict:
@@ -130,11 +138,19 @@ def _replay(args) -> dict:
 
 
 def _bench(args) -> list[dict]:
-    from .bench import run_suite
+    from .bench import check_suite, run_suite
 
-    transports = tuple(t for t in args.transports.split(",") if t)
-    sizes = tuple(int(s) for s in args.sizes.split(",") if s)
-    return run_suite(transports, sizes, args.samples, rounds=args.rounds)
+    transports = tuple(t.strip() for t in args.transports.split(",") if t.strip())
+    sizes = []
+    for item in args.sizes.split(","):
+        if not item.strip():
+            continue
+        try:
+            sizes.append(int(item))
+        except ValueError:
+            raise ConfigError(f"--sizes: {item.strip()!r} is not a whole number of samples") from None
+    check_suite(transports, tuple(sizes), args.samples, args.rounds)
+    return run_suite(transports, tuple(sizes), args.samples, rounds=args.rounds)
 
 
 def _print_bench(rows: list[dict]) -> None:
@@ -154,7 +170,10 @@ def _print_bench(rows: list[dict]) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``python -m vusrp``; return the exit status (0 ok, 1 failed, 2 bad arguments)."""
+    """Run ``python -m vusrp``; return the exit status (0 ok, 1 failed, 2 bad arguments).
+
+    ``record`` fails (1) when it recorded nothing (no sender within ``--timeout``).
+    """
     args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
         if args.command == "record":
@@ -174,7 +193,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             from .security import create_keys
 
-            directory = create_keys(args.directory)
+            directory = create_keys(args.directory, force=args.force)
             paths = {"directory": str(directory), "server_public": str(directory / "server.key"),
                      "client_secret": str(directory / "client.key_secret"),
                      "authorized": str(directory / "authorized")}

@@ -32,6 +32,7 @@ Device arguments (all optional except where noted):
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -73,6 +74,16 @@ class MetaRange:
         return self._step
 
     def clip(self, value: float, clip_step: bool = False) -> float:
+        """*value* clipped to the range (and, with *clip_step*, rounded to the nearest step).
+
+        Raises
+        ------
+        ConfigError
+            For a value that is not a finite number (NaN has no nearest step; UHD refuses it too).
+        """
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{value} is not a finite number (range [{self._start}, {self._stop}])")
         value = min(max(value, self._start), self._stop)
         if clip_step and self._step:
             value = self._start + round((value - self._start) / self._step) * self._step
@@ -153,6 +164,25 @@ class VirtualUSRP:
         self._tx_streamers: list[TXStreamer] = []
         curve = args.get("curve")
         self._curve = CurveKeys(curve) if curve else None
+        self._check_stream_args()
+
+    def _check_stream_args(self) -> None:
+        """Read every stream argument once now, so a bad one is refused at ``open``.
+
+        They are used when a stream opens (``get_rx_stream``/``get_tx_stream``), and a key read
+        only by the other direction (``spp`` by TX, ``window`` by RX) would otherwise never be
+        checked at all.
+        """
+        a = self.args
+        a.int("spp", DEFAULT_SPP, minimum=1, maximum=1 << 24)
+        if self.device_type == "file":
+            a.str("path")
+            return
+        for direction, bind_default in (("rx", False), ("tx", True)):
+            self._options(direction, bind_default)
+        if self.device_type == "zmq":
+            a.int("window", DEFAULT_WINDOW, minimum=1)
+            a.int("stream_id", 0, maximum=0xFFFFFFFF)
 
     # --- identification ---------------------------------------------------------------
     def get_mboard_name(self, mboard: int = 0) -> str:
@@ -180,10 +210,10 @@ class VirtualUSRP:
         Raises
         ------
         ConfigError
-            If *rate* is not positive.
+            If *rate* is not finite and positive.
         """
-        if not rate > 0:
-            raise ConfigError(f"set_rx_rate: rate {rate} must be > 0")
+        if not 0 < rate < math.inf:
+            raise ConfigError(f"set_rx_rate: rate {rate} must be finite and > 0")
         self.rx_frontend.rate_hz = float(rate)
 
     def get_rx_rate(self, chan: int = 0) -> float:
@@ -201,8 +231,16 @@ class VirtualUSRP:
         return MetaRange(*FREQ_RANGE_HZ)
 
     def set_rx_gain(self, gain: float, *rest) -> None:
-        """``set_rx_gain(gain, chan=0)`` or ``set_rx_gain(gain, name, chan=0)``; clipped to the range."""
-        self.rx_frontend.gain_db = self.get_rx_gain_range().clip(float(gain), clip_step=True)
+        """``set_rx_gain(gain, chan=0)`` or ``set_rx_gain(gain, name, chan=0)``; clipped to the range.
+
+        The gain is coerced as a B205mini does (1 dB steps, 0-76 dB): ``get_rx_gain`` says what was set.
+
+        Raises
+        ------
+        ConfigError
+            For a gain that is not a finite number.
+        """
+        self.rx_frontend.gain_db = _clip_gain("set_rx_gain", self.get_rx_gain_range(), gain)
 
     def get_rx_gain(self, *rest) -> float:
         return self.rx_frontend.gain_db
@@ -232,8 +270,8 @@ class VirtualUSRP:
 
     # --- TX settings ------------------------------------------------------------------
     def set_tx_rate(self, rate: float, chan: int = 0) -> None:
-        if not rate > 0:
-            raise ConfigError(f"set_tx_rate: rate {rate} must be > 0")
+        if not 0 < rate < math.inf:
+            raise ConfigError(f"set_tx_rate: rate {rate} must be finite and > 0")
         self._tx_rate = float(rate)
 
     def get_tx_rate(self, chan: int = 0) -> float:
@@ -251,7 +289,14 @@ class VirtualUSRP:
         return MetaRange(*FREQ_RANGE_HZ)
 
     def set_tx_gain(self, gain: float, *rest) -> None:
-        self.tx_frontend.gain_db = self.get_tx_gain_range().clip(float(gain), clip_step=True)
+        """Set the TX gain, clipped to the range and rounded to its 0.25 dB steps.
+
+        Raises
+        ------
+        ConfigError
+            For a gain that is not a finite number.
+        """
+        self.tx_frontend.gain_db = _clip_gain("set_tx_gain", self.get_tx_gain_range(), gain)
 
     def get_tx_gain(self, *rest) -> float:
         return self.tx_frontend.gain_db
@@ -360,10 +405,27 @@ class VirtualUSRP:
         self.close()
 
 
+def _clip_gain(what: str, gain_range: MetaRange, gain) -> float:
+    try:
+        return gain_range.clip(gain, clip_step=True)
+    except (TypeError, ValueError) as exc:  # ConfigError is a ValueError; float("abc") too
+        raise ConfigError(f"{what}: gain {gain!r} must be a finite number of dB") from exc
+
+
 def _tune(request: TuneRequest | float) -> TuneResult:
-    """An ideal synthesiser: the LO lands where asked, the DSP takes up any LO offset."""
+    """An ideal synthesiser: the LO lands where asked, the DSP takes up any LO offset.
+
+    Raises
+    ------
+    ConfigError
+        For a frequency that is not finite (it would be clipped to nothing sensible).
+    """
     if not isinstance(request, TuneRequest):
         request = TuneRequest(float(request))
+    for name in ("target_freq", "rf_freq", "dsp_freq"):
+        value = getattr(request, name)
+        if not math.isfinite(value):
+            raise ConfigError(f"tune request: {name}={value} must be a finite frequency in Hz")
     lo = request.rf_freq if request.rf_freq_policy == TuneRequestPolicy.manual else request.target_freq
     lo = min(max(lo, FREQ_RANGE_HZ[0]), FREQ_RANGE_HZ[1])
     dsp = lo - request.target_freq if request.dsp_freq_policy != TuneRequestPolicy.manual else request.dsp_freq

@@ -20,6 +20,12 @@ Clocks (the sender's ``clock`` decides):
     retried before the next frame, in ``wait_acknowledged`` and in ``close`` (up to the
     linger time), so the receiver always learns the count and sees the end of the burst.
 
+A lockstep ``send`` never blocks past its ``timeout_s``: not for credit, and not for room to
+queue a frame either (a DEALER whose receiver has gone has no peer to queue to). A receiver
+outlives its senders: when one goes (the socket's connection events say so, read only while
+no frame is waiting), the next to connect gets a fresh window, so a restarted TX streams again.
+One sender at a time: two attached at once share the credit round-robin.
+
 The receiver always grants credit, so it works with either kind of sender. On a frame with
 ``EOB`` it returns its credit at once in a ``CREDIT`` frame flagged ``EOB`` (the end-of-burst
 acknowledgement); ``StreamSender.close`` waits for the acknowledgement of its last burst (up
@@ -32,12 +38,14 @@ a ``StreamSender`` per downstream RX (see README.md, "Virtual USRPs").
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 import zmq
+from zmq.utils.monitor import parse_monitor_message
 
 from .errors import ConfigError, FrameError
 from .security import CurveKeys, check_bind_address, remove_ipc_file
@@ -67,11 +75,17 @@ DEFAULT_MAX_SAMPS = 1 << 21  # largest frame a receiver accepts (ZMQ_MAXMSGSIZE 
 ACK_DRAIN_BURSTS = 256
 _REALTIME_HWM = 8  # frames queued per direction before a realtime sender drops
 _RETRY_GRANT_MS = 50  # how often a receiver retries a grant that found no sender attached
+_MONITOR_IDS = itertools.count()
+# the receiver's connection events: a sender attached, a handshake failed, a connection ended
+_PEER_EVENTS = (zmq.EVENT_HANDSHAKE_SUCCEEDED | zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
+                | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_AUTH)
 DEFAULT_INLINE_BYTES = 16384  # frames with at most this many sample bytes go inline (one part; docs/wire.md)
 _PACK = HEADER.pack
 _DATA, _CREDIT = int(Kind.DATA), int(Kind.CREDIT)
 _SOB, _EOB, _GAP, _INLINE = int(Flag.SOB), int(Flag.EOB), int(Flag.GAP), int(Flag.INLINE)
-_SNDMORE, _NOBLOCK = zmq.SNDMORE, zmq.NOBLOCK
+# plain ints: an OR of pyzmq's flag enums costs about 0.7 us (enum.Flag.__or__), per frame on the hot path
+_SNDMORE, _NOBLOCK = int(zmq.SNDMORE), int(zmq.NOBLOCK)
+_NOBLOCK_SNDMORE = _NOBLOCK | _SNDMORE
 _Again = zmq.Again
 # receive timeouts (ms) a receiver waits in, longest first: a wait of any length becomes a few of these,
 # so ZMQ_RCVTIMEO (a system call to set) stays the same from one call to the next
@@ -435,7 +449,10 @@ class StreamSender(_Socket):
         sob, eob : bool
             Start / end of burst flags (on the first / last frame).
         timeout_s : float, optional
-            Lockstep only: how long to wait for credit (None: forever).
+            Lockstep only: how long this call waits, in all, for credit or for room to queue a
+            frame (the receiver's queue full, or no receiver attached: it has gone away); it then
+            returns what it sent so far. None: wait forever, as a blocking send does (a sender
+            whose receiver has gone for good then blocks until one connects).
         owned : bool
             The caller will not modify *samples* again: send without copying.
 
@@ -481,13 +498,24 @@ class StreamSender(_Socket):
             last = sent + count >= total
             flags = (_SOB if sob and not sent else 0) | (_EOB if last and eob else 0)
             chunk = samples if count == total else samples[sent:sent + count]
-            if count <= inline_samps:
-                send(_PACK(MAGIC, VERSION_INLINE, _DATA, fmt, flags | _INLINE, sid, count, self._seq, self.next_ticks,
-                           0, rate, freq) + chunk.data)
-            else:
-                send(_PACK(MAGIC, VERSION, _DATA, fmt, flags, sid, count, self._seq, self.next_ticks, 0, rate, freq),
-                     _SNDMORE)
-                send(chunk, 0, False)  # zero-copy
+            try:
+                # NOBLOCK: a DEALER with no peer (the receiver went away) blocks a plain send for ever
+                if count <= inline_samps:
+                    send(_PACK(MAGIC, VERSION_INLINE, _DATA, fmt, flags | _INLINE, sid, count, self._seq,
+                               self.next_ticks, 0, rate, freq) + chunk.data, _NOBLOCK)
+                else:
+                    # refused only as a whole message, at its first part
+                    send(_PACK(MAGIC, VERSION, _DATA, fmt, flags, sid, count, self._seq, self.next_ticks, 0, rate,
+                               freq), _NOBLOCK_SNDMORE)
+                    send(chunk, 0, False)  # zero-copy
+            except _Again:
+                # no room: the receiver's queue is full, or no receiver is attached; the frame is
+                # tried again (credit kept) once there is room, until the deadline
+                if deadline is None and timeout_s is not None:
+                    deadline = time.monotonic() + timeout_s
+                if not self._wait_writable(deadline):
+                    return sent
+                continue
             if flags & _EOB:
                 self.bursts_sent += 1
                 if self.bursts_sent - self.bursts_acked >= ACK_DRAIN_BURSTS:
@@ -500,6 +528,17 @@ class StreamSender(_Socket):
             sent += count
             if last:
                 return sent
+
+    def _wait_writable(self, deadline: float | None) -> bool:
+        """Wait until a frame can be queued (True) or *deadline* (monotonic; None: never) passes (False)."""
+        if deadline is None:
+            self.socket.poll(-1, zmq.POLLOUT)
+            return True
+        remaining = int(max(0.0, deadline - time.monotonic()) * 1000)
+        if remaining == 0:
+            return False
+        self.socket.poll(remaining, zmq.POLLOUT)
+        return True
 
     def _send_realtime(self, samples: np.ndarray, total: int, sob: bool, eob: bool) -> int:
         """Paced by the wall clock, never blocking: a frame that finds the queue full is dropped and counted."""
@@ -530,7 +569,7 @@ class StreamSender(_Socket):
                 else:
                     # refused only as a whole message, at its first part
                     send(_PACK(MAGIC, VERSION, _DATA, fmt, flags, sid, count, self._seq, self.next_ticks, lost, rate,
-                               freq), _NOBLOCK | _SNDMORE)
+                               freq), _NOBLOCK_SNDMORE)
                     send(chunk, 0, False)  # zero-copy
                 self.bursts_sent += bool(flags & _EOB)
                 self._pending_lost = 0
@@ -562,7 +601,7 @@ class StreamSender(_Socket):
             if self._inline_samps >= 0:
                 self._send(_PACK(MAGIC, VERSION_INLINE, head[0], head[1], flags | _INLINE, *head[3:]), _NOBLOCK)
             else:  # a receiver from before wire version 2: two parts, the second empty
-                self._send(_PACK(MAGIC, VERSION, *head), _NOBLOCK | _SNDMORE)
+                self._send(_PACK(MAGIC, VERSION, *head), _NOBLOCK_SNDMORE)
                 self._send(b"")
         except _Again:
             return self._eob_owed
@@ -649,6 +688,30 @@ class StreamReceiver(_Socket):
         self.max_samps = self.options.max_samps
         # largest legal message: header + max_samps fc32 samples
         self._open(HEADER_SIZE + self.max_samps * sample_bytes(Format.FC32))
+        # The socket's connection events (see _check_peers), read only between waits, never per frame.
+        self._peers = 0  # senders attached (handshakes minus their disconnections)
+        self._failed_handshakes = 0  # connections that never attached (each still ends in a disconnection)
+        self._regrant = False  # a sender went: the next one to attach gets a fresh window
+        try:
+            self._monitor = self._open_monitor()
+        except BaseException:
+            super().close(0)
+            raise
+
+    def _open_monitor(self) -> zmq.Socket:
+        """A PAIR socket that receives this socket's connection events (``_PEER_EVENTS``)."""
+        addr = f"inproc://vusrp-receiver-events-{next(_MONITOR_IDS)}"
+        self.socket.monitor(addr, _PEER_EVENTS)
+        monitor = self.context.socket(zmq.PAIR)
+        # unbounded: libzmq blocks the socket's I/O thread on a full event queue (read only between waits)
+        monitor.rcvhwm = 0
+        monitor.linger = 0
+        try:
+            monitor.connect(addr)
+        except BaseException:
+            monitor.close(0)
+            raise
+        return monitor
 
     def start(self) -> None:
         """Grant the first window of credit (idempotent)."""
@@ -686,8 +749,57 @@ class StreamReceiver(_Socket):
             count, self._to_grant = self._to_grant, 0
             self._grant(count)
 
+    def _check_peers(self) -> None:
+        """Read the socket's connection events: a sender that attaches after one went gets a fresh window.
+
+        The credit a sender held when it went (and what it had in flight) is lost with it, and so
+        are the EOB acknowledgements still owed to it; the receiver returns what it consumes, so
+        without this the window granted to a dead sender would never be granted again and a
+        restarted sender would wait for credit for ever. A grant still queued in the socket
+        when the sender went (a connecting receiver keeps its queue across reconnections) goes
+        to the next one: it then holds at most two windows, once. Several senders attached at
+        once are not supported (a DEALER deals the credit round-robin between them).
+        """
+        monitor = self._monitor
+        while monitor.poll(0):
+            event = parse_monitor_message(monitor.recv_multipart())["event"]
+            if event == zmq.EVENT_HANDSHAKE_SUCCEEDED:
+                self._peers += 1
+                if self._regrant:
+                    self._regrant = False
+                    self._fresh_window()
+            elif event == zmq.EVENT_DISCONNECTED:
+                if self._failed_handshakes:
+                    self._failed_handshakes -= 1  # it never attached: nothing was granted to it
+                    continue
+                self._peers = max(0, self._peers - 1)
+                log.info("StreamReceiver %s: the sender went; the next one gets a fresh window", self.addr)
+                self._to_grant = 0
+                self._acks_owed = 0
+                self._last_seq.clear()  # the next sender numbers its own frames
+                if self._peers:
+                    self._fresh_window()  # another sender attached before this one's departure was read
+                else:
+                    self._regrant = True
+            else:  # a handshake failed
+                self._failed_handshakes += 1
+
+    def _fresh_window(self) -> None:
+        self._to_grant = 0
+        self._acks_owed = 0
+        if self._started:
+            self._grant(self.window)  # kept for a retry when the sender's queue has no room yet
+
     def close(self, linger_ms: int | None = None) -> None:
         """Close at once by default: credit owed to a sender that has gone is worth nothing."""
+        monitor = getattr(self, "_monitor", None)
+        if monitor is not None and not monitor.closed:
+            # before the socket (and its context: a context ends only once all its sockets are closed)
+            try:
+                self.socket.disable_monitor()
+            except zmq.ZMQError:
+                pass
+            monitor.close(0)
         super().close(0 if linger_ms is None else linger_ms)
 
     def discard(self) -> int:
@@ -715,11 +827,13 @@ class StreamReceiver(_Socket):
                     self._acks_owed += 1
 
     def _wait_ms(self, deadline: float | None) -> int:
-        """The receive timeout for the next wait: one of ``_WAIT_STEPS_MS`` up to *deadline*, or -1 (forever)."""
-        if self._acks_owed or self._to_grant >= self._grant_threshold:
-            limit = _RETRY_GRANT_MS  # a grant found no sender attached, or its queue full: retry it soon
+        """The receive timeout for the next wait: one of ``_WAIT_STEPS_MS`` up to *deadline* (None: 1 s)."""
+        if self._acks_owed or self._to_grant >= self._grant_threshold or self._regrant:
+            # a grant found no sender attached, or its queue full: retry it soon; or a sender
+            # went: look for the next one soon (it waits for its window)
+            limit = _RETRY_GRANT_MS
         elif deadline is None:
-            return -1
+            return _WAIT_STEPS_MS[0]  # not for ever: the connection events are read between waits
         else:
             limit = 1 << 30
         if deadline is not None:
@@ -742,8 +856,11 @@ class StreamReceiver(_Socket):
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         socket = self.socket
         recv = socket.recv
-        # the usual case first: no grant pending and a wait of a second or more (or forever)
-        wait = -1 if timeout_s is None else _WAIT_STEPS_MS[0] if timeout_s >= 1.0 else None
+        # the usual case first: no grant pending and a wait of a second or more (or forever, a
+        # second at a time: the connection events are read between waits)
+        wait = _WAIT_STEPS_MS[0] if timeout_s is None or timeout_s >= 1.0 else None
+        if self._regrant:
+            wait = None
         while True:
             if self._acks_owed or self._to_grant >= self._grant_threshold:
                 self._flush_grants()
@@ -766,6 +883,8 @@ class StreamReceiver(_Socket):
                         self._refuse_rest(second)
                 header, samples = decode_parts(first, second, self.max_samps)
             except _Again:
+                if self._monitor.poll(0):
+                    self._check_peers()  # only when nothing came: a sender may have gone or come
                 if wait == 0 and self._to_grant < self._grant_threshold and not self._acks_owed:
                     return None
                 if deadline is not None and time.monotonic() >= deadline:

@@ -11,7 +11,8 @@
 * CURVE (``curve=DIR``): the binding end is the CURVE server and authenticates clients
   against the public keys in ``DIR/authorized/`` (a ZAP handler, pyzmq's
   ``ThreadAuthenticator``); the connecting end is the client. ``python -m vusrp keys DIR``
-  writes a server and a client key pair and authorises the client.
+  writes a server and a client key pair and authorises the client (secret keys 0600, a new
+  ``DIR`` 0700; existing keys are replaced only with ``--force``).
 * An ``ipc://`` bind leaves its socket file behind when the socket closes (libzmq >= 4.2:
   whoever binds cleans up); the endpoints remove it on close (:func:`remove_ipc_file`).
 """
@@ -24,6 +25,7 @@ import os
 import shutil
 import socket
 import stat
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,7 +33,7 @@ import zmq
 import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
-from .errors import SecurityError
+from .errors import ConfigError, SecurityError
 
 __all__ = ["check_bind_address", "CurveKeys", "create_keys", "is_loopback_address", "remove_ipc_file"]
 
@@ -137,19 +139,63 @@ def check_bind_address(addr: str, allow_wildcard: bool = False) -> None:
         log.warning("binding %s: reachable from other hosts (consider curve=DIR)", addr)
 
 
-def create_keys(directory: str | Path) -> Path:
+# what create_keys writes, relative to its directory
+_KEY_FILES = ("server.key", "server.key_secret", "client.key", "client.key_secret", "authorized/client.key")
+
+
+def create_keys(directory: str | Path, force: bool = False) -> Path:
     """Write ``server`` and ``client`` CURVE key pairs into *directory* and authorise the client.
 
     Returns the directory. Layout: ``server.key``, ``server.key_secret``, ``client.key``,
-    ``client.key_secret``, ``authorized/client.key``.
+    ``client.key_secret``, ``authorized/client.key``. The secret key files are readable by
+    their owner only (0600), whatever the umask, from the moment they exist: they are written
+    in a private (0700) temporary directory inside *directory* and moved into place. A
+    directory made here (and ``authorized/``) is 0700; an existing one keeps its mode.
+
+    Parameters
+    ----------
+    directory : str or Path
+        Where the keys go (made if missing).
+    force : bool
+        Replace keys already there (they are refused otherwise: a key pair replaced by mistake
+        locks out every peer that holds the old one).
+
+    Raises
+    ------
+    ConfigError
+        *directory* is an existing file, it already holds keys (without *force*), or it
+        cannot be written.
     """
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    zmq.auth.create_certificates(directory, "server")
-    client_public, _ = zmq.auth.create_certificates(directory, "client")
-    authorized = directory / "authorized"
-    authorized.mkdir(exist_ok=True)
-    shutil.copy(client_public, authorized / "client.key")
+    if directory.exists() and not directory.is_dir():
+        raise ConfigError(f"curve key directory {directory} is an existing file, not a directory")
+    existing = [name for name in _KEY_FILES if os.path.lexists(directory / name)]
+    if existing and not force:
+        raise ConfigError(f"{directory} already holds CURVE keys ({', '.join(existing)}); "
+                          "pass --force (force=True) to replace them")
+    try:
+        authorized = directory / "authorized"
+        for folder in (directory, authorized):
+            if not folder.is_dir():
+                folder.mkdir(mode=0o700, parents=True)
+                os.chmod(folder, 0o700)  # mkdir's mode is reduced by the umask
+        with tempfile.TemporaryDirectory(prefix=".vusrp-keys-", dir=directory) as tmp:  # 0700
+            server_public, server_secret = zmq.auth.create_certificates(tmp, "server")
+            client_public, client_secret = zmq.auth.create_certificates(tmp, "client")
+            for secret in (server_secret, client_secret):
+                os.chmod(secret, 0o600)
+            for public in (server_public, client_public):
+                os.chmod(public, 0o644)
+            authorized_copy = Path(tmp) / "authorized-client.key"
+            shutil.copyfile(client_public, authorized_copy)
+            os.chmod(authorized_copy, 0o644)
+            moves = [(server_public, "server.key"), (server_secret, "server.key_secret"),
+                     (client_public, "client.key"), (client_secret, "client.key_secret"),
+                     (authorized_copy, "authorized/client.key")]
+            for source, name in moves:
+                os.replace(source, directory / name)
+    except OSError as exc:
+        raise ConfigError(f"cannot write CURVE keys into {directory}: {exc}") from exc
     return directory
 
 
