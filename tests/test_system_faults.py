@@ -86,7 +86,10 @@ def test_a_killed_receiver_does_not_stop_the_transmitter_or_the_other_receiver(t
             "channel", "serve", "--profile", "free", "--tx", f"name=rover1,addr={tx_addr}",
             "--rx", f"name=victim,addr={rx1},up=50", "--rx", f"name=survivor,addr={rx2},east=30,up=50",
             "--rx-timeout", "1", "--stats", str(stats)]),
-        "victim": _proc(tmp_path, "victim", ["search.nodes.rx_probe", f"type=zmq,addr={rx1}", "16000000"]),
+        # the victim takes at most 4 MS/s, so the lockstep stream (16e6 samples) cannot be over
+        # before the kill lands, however fast the machine: the kill comes after 400,000
+        "victim": _proc(tmp_path, "victim", ["search.nodes.rx_probe", f"type=zmq,addr={rx1}", "16000000",
+                                             "--max-msps", "4"]),
         "survivor": _proc(tmp_path, "survivor", ["search.nodes.rx_probe", f"type=zmq,addr={rx2}", "16000000"]),
     }
     try:

@@ -1,6 +1,6 @@
 """A receiving probe: takes N samples from a vusrp device, counts overflows and lost samples, prints JSON.
 
-``python -m search.nodes.rx_probe DEVICE_ARGS N [--timeout S] [--power]``
+``python -m search.nodes.rx_probe DEVICE_ARGS N [--timeout S] [--power] [--max-msps R]``
 
 No sounder: it measures the transport (fault and load tests, the soak), not the signal; with
 ``--power`` it also reports the mean power of what it received (dBFS). Output (stdout, one
@@ -29,6 +29,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=2e6)
     p.add_argument("--power", action="store_true")
     p.add_argument("--rss", action="store_true", help="also print the peak memory (KiB)")
+    p.add_argument("--max-msps", type=float, default=None,
+                   help="take at most this many million samples per second (a slow consumer: in lockstep the "
+                        "whole pipeline then runs at its pace)")
     args = p.parse_args(argv)
     import vusrp
 
@@ -41,8 +44,12 @@ def main(argv: list[str] | None = None) -> int:
         streamer.issue_stream_cmd(vusrp.StreamCMD(vusrp.StreamMode.start_cont))
         buffer = np.zeros(1 << 16, np.complex64)
         md = vusrp.RXMetadata()
-        idle_since = time.monotonic()
+        idle_since = started = time.monotonic()
         while got < args.samples:
+            if args.max_msps:
+                ahead_s = got / (args.max_msps * 1e6) - (time.monotonic() - started)
+                if ahead_s > 0:
+                    time.sleep(ahead_s)
             n = streamer.recv(buffer[: min(buffer.size, args.samples - got)], md, 0.2)
             if md.error_code == vusrp.RXMetadataErrorCode.overflow:
                 overflows += 1
