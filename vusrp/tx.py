@@ -70,7 +70,7 @@ class TXStreamer:
         """Send *buffer*; return the number of samples sent (UHD's ``send``).
 
         In lockstep, fewer than all samples are sent only when the receiver grants no
-        credit within *timeout*.
+        credit within *timeout*, or has gone and takes nothing within it.
         """
         if self.cpu_format == "fc32":
             if buffer.dtype != np.complex64:
