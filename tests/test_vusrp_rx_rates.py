@@ -18,30 +18,11 @@ from vusrp.resample import StreamingResampler
 from vusrp.rx import RXStreamer
 from vusrp.wire import Flag, Format, FrameHeader, Kind
 
+from tests.frame_sources import ListSource
+
 __all__: list[str] = []
 
 TIMEOUT_S = 0.05  # every recv times out quickly once the in-memory source is empty
-
-
-class _ListSource:
-    """A frame source that hands out prepared frames, then times out."""
-
-    def __init__(self, frames: list[tuple[FrameHeader, np.ndarray]]) -> None:
-        self.frames = list(frames)
-
-    def start(self) -> None:
-        """Nothing to grant."""
-
-    def discard(self) -> int:
-        """Nothing is queued before the stream starts (the frames *are* the stream)."""
-        return 0
-
-    def close(self) -> None:
-        """Nothing to release."""
-
-    def recv_frame(self, timeout_s: float | None = None) -> tuple[FrameHeader, np.ndarray] | None:
-        """The next frame, or None (a timeout) when there are no more."""
-        return self.frames.pop(0) if self.frames else None
 
 
 def _frame(seq: int, tick: int, rate_hz: float, x: np.ndarray, flags: int = 0,
@@ -53,7 +34,7 @@ def _frame(seq: int, tick: int, rate_hz: float, x: np.ndarray, flags: int = 0,
 def _streamer(frames: list[tuple[FrameHeader, np.ndarray]], rate_hz: float) -> tuple[RXStreamer, RxFrontEnd]:
     """A started streamer (no noise, so silence would show as exact zeros) and its front end."""
     frontend = RxFrontEnd(np.random.default_rng(1), rate_hz=rate_hz, noise_dbfs=None)
-    streamer = RXStreamer(_ListSource(frames), StreamArgs("fc32"), frontend)
+    streamer = RXStreamer(ListSource(frames), StreamArgs("fc32"), frontend)
     streamer.issue_stream_cmd(StreamCMD(StreamMode.start_cont))
     return streamer, frontend
 

@@ -16,32 +16,13 @@ from vusrp.frontend import RxFrontEnd
 from vusrp.rx import RXStreamer
 from vusrp.wire import Flag, Format, FrameHeader, Kind
 
+from tests.frame_sources import ListSource
+
 __all__: list[str] = []
 
 RATE_HZ = 2e6
 NOISE_DBFS = -40.0
 TIMEOUT_S = 0.05
-
-
-class _ListSource:
-    """A frame source that hands out prepared frames, then times out."""
-
-    def __init__(self, frames: list[tuple[FrameHeader, np.ndarray]]) -> None:
-        self.frames = list(frames)
-
-    def start(self) -> None:
-        """Nothing to grant."""
-
-    def discard(self) -> int:
-        """Nothing queues before the stream starts."""
-        return 0
-
-    def close(self) -> None:
-        """Nothing to release."""
-
-    def recv_frame(self, timeout_s: float | None = None) -> tuple[FrameHeader, np.ndarray] | None:
-        """The next frame, or None (a timeout) when there are no more."""
-        return self.frames.pop(0) if self.frames else None
 
 
 def _frames(jump: int, n: int = 1000) -> list[tuple[FrameHeader, np.ndarray]]:
@@ -57,7 +38,7 @@ def _frames(jump: int, n: int = 1000) -> list[tuple[FrameHeader, np.ndarray]]:
 
 def _streamer(frames, cpu_format: str = "fc32") -> RXStreamer:
     frontend = RxFrontEnd(np.random.default_rng(7), rate_hz=RATE_HZ, noise_dbfs=NOISE_DBFS)
-    streamer = RXStreamer(_ListSource(frames), StreamArgs(cpu_format), frontend)
+    streamer = RXStreamer(ListSource(frames), StreamArgs(cpu_format), frontend)
     streamer.issue_stream_cmd(StreamCMD(StreamMode.start_cont))
     return streamer
 
