@@ -58,14 +58,7 @@ def stream(n_periods: int, seed: int = 5) -> np.ndarray:
 def run(x: np.ndarray, sizes: list[int] | None = None, **options) -> tuple[FastReceiver, list[Measurement]]:
     """Feed *x* in chunks of *sizes* (cycled; one chunk when ``None``)."""
     rx = FastReceiver(CFG, **options)
-    sizes = sizes or [x.size]
-    out: list[Measurement] = []
-    pos, k = 0, 0
-    while pos < x.size:
-        out += rx.process(x[pos: pos + sizes[k % len(sizes)]])
-        pos += sizes[k % len(sizes)]
-        k += 1
-    return rx, out
+    return rx, feed(rx, x, sizes)
 
 
 def records(ms: list[Measurement]) -> list[str]:

@@ -16,6 +16,8 @@ from vusrp.cli import main as vusrp_main
 from vusrp.sigmf_io import SigMFRecorder, data_path, meta_path, record
 from vusrp.wire import Flag, Format, FrameHeader, Kind, decode_frame, encode_frame
 
+from tests.frame_sources import take_burst
+
 RATE = 1e6
 FREQ = 3.4e9
 
@@ -153,20 +155,7 @@ def test_cli_record_then_replay_into_a_receiver(tmp_path, free_port, capsys):
     rx = vusrp.open(f"type=zmq,addr={addr2},rate={RATE},freq={FREQ},noise_dbfs=off")
     rs = rx.get_rx_stream(StreamArgs("fc32"))
     rs.issue_stream_cmd(StreamCMD(StreamMode.start_cont))
-    received = []
-
-    def take() -> None:
-        md = RXMetadata()
-        buf = np.zeros(8000, np.complex64)
-        while True:
-            n = rs.recv(buf, md, 5.0)
-            if n:
-                received.append((md.time_spec.to_ticks(RATE), buf[:n].copy()))
-            if md.end_of_burst or n == 0:
-                return
-
-    thread = threading.Thread(target=take)
-    thread.start()
+    thread, received = take_burst(rs, RATE)
     assert vusrp_main(["replay", "--in", str(tmp_path / "cli"), "--device", f"type=zmq,addr={addr2}", "--json"]) == 0
     thread.join(10)
     rx.close()

@@ -23,6 +23,8 @@ from vusrp.errors import InputError
 from vusrp.sigmf_io import SigMFRecorder, SigMFSource, meta_path, record
 from vusrp.wire import Flag, Format, FrameHeader, Kind, decode_frame, encode_frame
 
+from tests.frame_sources import take_burst
+
 __all__: list[str] = []
 
 RATE = 1e6
@@ -156,20 +158,7 @@ def test_cli_replay_of_a_unix_time_recording_starts_at_tick_0_and_keeps_its_gaps
     rx = vusrp.open(f"type=zmq,addr={addr},rate={RATE},freq={FREQ},noise_dbfs=off")
     rs = rx.get_rx_stream(StreamArgs("fc32"))
     rs.issue_stream_cmd(StreamCMD(StreamMode.start_cont))
-    received = []
-
-    def take() -> None:
-        md = RXMetadata()
-        buf = np.zeros(8000, np.complex64)
-        while True:
-            n = rs.recv(buf, md, 5.0)
-            if n:
-                received.append((md.time_spec.to_ticks(RATE), buf[:n].copy()))
-            if md.end_of_burst or n == 0:
-                return
-
-    thread = threading.Thread(target=take)
-    thread.start()
+    thread, received = take_burst(rs, RATE)
     assert vusrp_main(["replay", "--in", str(tmp_path / "r"), "--device", f"type=zmq,addr={addr}", "--json"]) == 0
     thread.join(10)
     rx.close()
