@@ -16,7 +16,8 @@ when the strategy is; another host's when its transmitters and receivers are don
 emulators are services and are then stopped).
 
 Exit status: 0 complete, 1 a node failed for good (the message names it) or the run timed
-out, 2 a bad scenario (refused before anything starts), 130 interrupted (Ctrl-C).
+out, 2 a bad scenario or ``--out`` (refused before anything starts), 130 interrupted (Ctrl-C,
+SIGTERM), 129 hung up (SIGHUP: the terminal closed); every node is stopped in each case.
 """
 
 from __future__ import annotations
@@ -28,13 +29,35 @@ import sys
 import time
 from pathlib import Path
 
+from vusrp.endpoint import DEFAULT_WINDOW
+
 from .errors import SearchError
-from .scenario import Scenario, load_scenario
-from .supervisor import NodeAddresses, NodeSpec, RunFailed, Supervisor
+from .scenario import RX_SEED_STRIDE, Scenario, load_scenario
+from .supervisor import STOP_STATUS, NodeAddresses, NodeSpec, RunFailed, Supervisor
 
-__all__ = ["main", "build_nodes", "build_parser", "ScenarioAddresses"]
+__all__ = ["main", "build_nodes", "build_parser", "ScenarioAddresses", "tx_extra_s"]
 
-TX_EXTRA_S = 1.0  # transmitters run a little longer than the receivers need
+TX_EXTRA_S = 1.0  # transmitters run a little longer than the receivers need (at most)
+RX_WINDOW_SAMPLES = DEFAULT_WINDOW  # the credit window of the rx nodes (their device args set none)
+
+
+def tx_extra_s(sc: Scenario) -> float:
+    """Seconds the transmitters (and vehicles) run past the mission length ``sc.seconds``.
+
+    In lockstep a transmitter sends only what the channel takes, and the channel runs ahead of
+    a receiver only by the receiver's credit window (``RX_WINDOW_SAMPLES``, plus the window it
+    grants each transmitter). Past that, a transmitter waits for credit that never comes once
+    the receiver is done and the control host stops the channel; on another host it holds that
+    host's run up until ``--timeout`` (at 8 MS/s one second is 8e6 samples, the window 2**22).
+    So in lockstep the extra is at most half the window: margin for the credit a receiver has
+    not yet granted when it stops, and still far more than the one channel block (16384
+    samples) the receivers need past the end. At 2 MS/s and below it stays the full second. In
+    realtime a sender never waits for credit (it drops at the high-water mark), and the second
+    covers the processes' start-up skew.
+    """
+    if sc.clock != "lockstep":
+        return TX_EXTRA_S
+    return min(TX_EXTRA_S, 0.5 * RX_WINDOW_SAMPLES / sc.rate_hz)
 
 
 class ScenarioAddresses:
@@ -42,11 +65,8 @@ class ScenarioAddresses:
     interface, at ``port_base`` + its index in ``Scenario.address_names()``."""
 
     def __init__(self, sc: Scenario) -> None:
-        def endpoint(host: str, port: int) -> str:
-            address = sc.hosts[host]
-            return f"tcp://[{address}]:{port}" if ":" in address else f"tcp://{address}:{port}"
-
-        self._addresses = {name: endpoint(sc.binder_host(name), sc.port_base + k)
+        # IPv4 only: the scenario refuses IPv6 host addresses (no socket enables zmq.IPV6)
+        self._addresses = {name: f"tcp://{sc.hosts[sc.binder_host(name)]}:{sc.port_base + k}"
                            for k, name in enumerate(sc.address_names())}
 
     def __call__(self, name: str) -> str:
@@ -67,6 +87,7 @@ def build_nodes(sc: Scenario, run_dir: Path, addr, *, python: str = sys.executab
     node_curve = ["--curve", curve] if curve else []
     strategy_addr, strategy_poses, poses_addr = addr("strategy"), addr("strategy-poses"), addr("poses")
     tx_addrs = {r.name: addr(f"tx-{r.name}") for r in sc.rovers}
+    extra_s = tx_extra_s(sc)
     rx_addrs = {u.name: addr(f"rx-{u.name}") for u in sc.uavs}
 
     def spec(name: str, argv: list[str], **kw) -> NodeSpec:
@@ -82,7 +103,7 @@ def build_nodes(sc: Scenario, run_dir: Path, addr, *, python: str = sys.executab
     for r in sc.rovers:
         nodes.append(spec(f"tx-{r.name}", [
             python, "-m", "search", "tx", "--device", f"type=zmq,addr={tx_addrs[r.name]},clock={clock}{dev_curve}",
-            "--seconds", repr(sc.seconds + TX_EXTRA_S), "--gold", str(r.gold), "--sample-rate", repr(sc.rate_hz),
+            "--seconds", repr(sc.seconds + extra_s), "--gold", str(r.gold), "--sample-rate", repr(sc.rate_hz),
             "--timeout", "3600"]))
     channel = [python, "-m", "channel", "serve", "--profile", sc.profile, "--clock", clock, "--seed", str(sc.seed),
                "--rate", repr(sc.rate_hz), "--poses", poses_addr, "--rx-timeout", "3",
@@ -99,11 +120,12 @@ def build_nodes(sc: Scenario, run_dir: Path, addr, *, python: str = sys.executab
         nodes.append(spec(f"vehicle-{u.name}", [
             python, "-m", "search.nodes.vehicle", "--name", u.name,
             "--waypoints=" + ";".join(f"{e!r},{n!r}" for e, n in u.waypoints), "--alt", repr(u.alt_m),
-            "--speed", repr(u.speed_mps), "--seconds", repr(sc.seconds + TX_EXTRA_S), "--push", poses_addr,
+            "--speed", repr(u.speed_mps), "--seconds", repr(sc.seconds + extra_s), "--push", poses_addr,
             "--push", strategy_poses, "--clock", clock, *node_curve], service=True))
         nodes.append(spec(f"rx-{u.name}", [
             python, "-m", "search.nodes.rx", "--device",
-            f"type=zmq,addr={rx_addrs[u.name]},clock={clock},seed={sc.seed * 1000 + j}{dev_curve}", "--uav", u.name,
+            f"type=zmq,addr={rx_addrs[u.name]},clock={clock},seed={sc.seed * RX_SEED_STRIDE + j}{dev_curve}",
+            "--uav", u.name,
             *sum((["--rover", f"{r.name}:{r.gold}"] for r in sc.rovers), []), "--seconds", repr(sc.seconds),
             "--rate", repr(sc.rate_hz), "--mode", sc.rx_mode, "--push", strategy_addr, *node_curve]))
     if host is not None:
@@ -140,18 +162,29 @@ def main(argv: list[str] | None = None) -> int:
         print(f"foxhunt run: error: {exc}", file=sys.stderr)
         return 2
     default_dir = Path("foxhunt-runs") / sc.name / host if sc.multi_host else Path("foxhunt-runs") / sc.name
-    run_dir = (args.out or default_dir).resolve()
+    what = "--out" if args.out is not None else "the default run folder"
+    try:
+        run_dir = (args.out or default_dir).resolve()
+    except (OSError, ValueError) as exc:  # a NUL in the path, a symlink loop
+        print(f"foxhunt run: error: {what} {args.out or default_dir}: {exc}", file=sys.stderr)
+        return 2
     addresses = ScenarioAddresses(sc) if sc.multi_host else NodeAddresses(sc.transport)
     try:
+        if isinstance(addresses, NodeAddresses):  # tcp: all ports chosen together, no two the same
+            addresses.reserve(sc.address_names())
         nodes = build_nodes(sc, run_dir, addresses, host=host if sc.multi_host else None)
         if args.check:
             for n in nodes:
                 print(f"{n.name}: {' '.join(n.argv)}")
             return 0
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "run.json").write_text(json.dumps({"scenario": str(sc.path), "host": host, "nodes": {
-            n.name: {"argv": list(n.argv), "policy": n.policy} for n in nodes}}, indent=1))
-        supervisor = Supervisor(nodes, run_dir)
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            (run_dir / "run.json").write_text(json.dumps({"scenario": str(sc.path), "host": host, "nodes": {
+                n.name: {"argv": list(n.argv), "policy": n.policy} for n in nodes}}, indent=1))
+            supervisor = Supervisor(nodes, run_dir)
+        except (OSError, ValueError) as exc:  # --out under a regular file, not writable, a NUL in it
+            print(f"foxhunt run: error: {what} {run_dir}: cannot create the run folder: {exc}", file=sys.stderr)
+            return 2
         started = time.monotonic()
         try:
             status = supervisor.run(args.timeout)
@@ -166,16 +199,19 @@ def main(argv: list[str] | None = None) -> int:
                 summary["channel"] = json.loads(stats_path.read_text())
             except ValueError:
                 pass
-        if args.json:
-            print(json.dumps(summary))
-        elif status == 0 and host == sc.host:
-            print(f"foxhunt run: {sc.name} complete in {summary['wall_s']:.1f} s; record {run_dir / 'record.jsonl'}",
-                  file=sys.stderr)
-        elif status == 0:
-            print(f"foxhunt run: {sc.name} on host {host}: every node done in {summary['wall_s']:.1f} s",
-                  file=sys.stderr)
-        elif status == 130:
-            print("foxhunt run: interrupted; every node stopped", file=sys.stderr)
+        try:
+            if args.json:
+                print(json.dumps(summary))
+            elif status == 0 and host == sc.host:
+                print(f"foxhunt run: {sc.name} complete in {summary['wall_s']:.1f} s; record "
+                      f"{run_dir / 'record.jsonl'}", file=sys.stderr)
+            elif status == 0:
+                print(f"foxhunt run: {sc.name} on host {host}: every node done in {summary['wall_s']:.1f} s",
+                      file=sys.stderr)
+            elif status in STOP_STATUS.values():
+                print("foxhunt run: interrupted; every node stopped", file=sys.stderr)
+        except OSError:  # after a SIGHUP the terminal may be gone: the status still tells
+            pass
         return status
     finally:
         addresses.cleanup()
@@ -190,6 +226,11 @@ def _chosen_host(sc: Scenario, host: str | None) -> str:
         return next(iter(sc.hosts))
     if host not in sc.hosts:
         raise SearchError(f"--host {host!r}: not a host of {sc.path} ({', '.join(sc.hosts)})")
+    if not sc.nodes_on(host):  # nothing to run: the run could never complete
+        used = [h for h in sc.hosts if sc.nodes_on(h)]
+        raise SearchError(f"--host {host!r}: {sc.path} places no node on host {host!r} (nodes run on "
+                          f"{', '.join(used)}); place a [[rover]] or [[uav]] there with host = {host!r}, "
+                          "or do not run this host")
     return host
 
 

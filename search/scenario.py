@@ -3,9 +3,9 @@
 A scenario is a TOML file::
 
     [run]
-    name = "two-rovers"
+    name = "two-rovers"         # names the run folder: letters, digits, _ . - (default: the file name)
     clock = "lockstep"          # lockstep (deterministic, lossless) | realtime
-    seed = 1
+    seed = 1                    # 0 .. MAX_SEED (each receiver's seed is seed * 1000 + its index)
     seconds = 6.0               # mission length, seconds of samples
     rate_hz = 2e6
     profile = "twin2023"        # channel profile name or TOML path (relative to the scenario)
@@ -27,7 +27,7 @@ A scenario is a TOML file::
 
     [strategy]
     name = "centroid"           # centroid | raise (fault injection: raises at raise_at_s)
-    raise_at_s = 2.0
+    # raise_at_s = 2.0          # only with name = "raise"
 
     [supervise]
     restart = "on-failure"      # default policy: never | on-failure | always
@@ -36,8 +36,8 @@ A scenario is a TOML file::
     [supervise.nodes]           # per-node policy overrides, by node name
     strategy = "never"
 
-Nodes may run on several hosts. ``[hosts]`` names each host by the interface address its nodes
-bind and the others reach it at; ``[run] host`` places the channel emulator and the strategy
+Nodes may run on several hosts. ``[hosts]`` names each host by the interface address (IPv4) its
+nodes bind and the others reach it at; ``[run] host`` places the channel emulator and the strategy
 (the *control* host, default the first one), and a ``host`` key in a ``[[rover]]`` or ``[[uav]]``
 places that rover's transmitter, or that UAV's vehicle and receiver. Every host then runs
 ``foxhunt run SCENARIO.toml --host NAME`` on its own copy of the file; the addresses are fixed
@@ -73,14 +73,22 @@ from pathlib import Path
 from .errors import ConfigError
 
 __all__ = ["RoverSpec", "UavSpec", "StrategySpec", "SuperviseSpec", "Scenario", "load_scenario",
-           "STRATEGIES", "POLICIES", "LOCAL_HOST"]
+           "STRATEGIES", "POLICIES", "LOCAL_HOST", "MAX_SEED", "RX_SEED_STRIDE"]
 
 STRATEGIES = ("centroid", "raise")
 POLICIES = ("never", "on-failure", "always")
 MAX_ROVERS = 16
 MAX_UAVS = 8
 _NAME = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+# [run] name: the default run folder is ./foxhunt-runs/NAME, so one path component, no "/", no
+# NUL, no leading dot (not "." or ".."); hyphens and capitals are allowed ("two-rovers")
+_RUN_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 LOCAL_HOST = "local"  # the one host of a scenario without [hosts]
+# UAV j's receiver noise seed is seed * RX_SEED_STRIDE + j (run_cli), and vusrp takes a device
+# seed up to 2**63 - 1: the largest scenario seed that keeps every derived seed within it
+RX_SEED_STRIDE = 1000
+VUSRP_MAX_SEED = 2 ** 63 - 1
+MAX_SEED = (VUSRP_MAX_SEED - (MAX_UAVS - 1)) // RX_SEED_STRIDE
 
 
 @dataclass(frozen=True)
@@ -158,6 +166,15 @@ class Scenario:
         ``tx-R``, ``rx-U``): transmitters bind their own; the emulator binds the receivers' and the
         poses'; the strategy its two."""
         return self.node_host(address) if address.startswith("tx-") else self.host
+
+    def node_names(self) -> list[str]:
+        """The names the supervisor gives this scenario's nodes (``run_cli.build_nodes``)."""
+        return (["strategy", "channel"] + [f"tx-{r.name}" for r in self.rovers]
+                + [n for u in self.uavs for n in (f"vehicle-{u.name}", f"rx-{u.name}")])
+
+    def nodes_on(self, host: str) -> list[str]:
+        """The nodes placed on *host* (none for a host of ``[hosts]`` that nothing is placed on)."""
+        return [n for n in self.node_names() if self.node_host(n) == host]
 
     def address_names(self) -> list[str]:
         """Every bound socket, in the fixed order that gives each its port."""
@@ -254,9 +271,20 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
         raise ConfigError(f"{path}: [run] table is required")
     _known(where, run, "run", None, {"name", "clock", "seed", "seconds", "rate_hz", "profile", "transport",
                                      "rx_mode", "host", "port_base", "curve", "insecure"})
-    name = _get(where, run, "run", None, "name", str, path.stem)
+    name = _get(where, run, "run", None, "name", str, None)
+    if name is None:  # from the file name, made a valid run name ("my scenario.toml": my_scenario)
+        name = re.sub(r"[^A-Za-z0-9_.-]", "_", path.stem).lstrip(".")[:64] or "scenario"
+        if not _RUN_NAME.match(name):
+            name = "scenario"
+    elif not _RUN_NAME.match(name):
+        raise where.error("run", None, "name", f"{name!r} must match {_RUN_NAME.pattern} (it names the run "
+                          "folder ./foxhunt-runs/NAME: one path component)")
     clock = _get(where, run, "run", None, "clock", str, "lockstep", choices=("lockstep", "realtime"))
-    seed = _get(where, run, "run", None, "seed", int, 0, lo=0, hi=2 ** 63 - 1)
+    seed = _get(where, run, "run", None, "seed", int, 0)
+    if not 0 <= seed <= MAX_SEED:
+        raise where.error("run", None, "seed", f"{seed!r} is out of range [0, {MAX_SEED}]: UAV j's receiver "
+                          f"noise seed is seed * {RX_SEED_STRIDE} + j, and vusrp takes seeds up to "
+                          f"{VUSRP_MAX_SEED} (2**63 - 1)")
     seconds = _get(where, run, "run", None, "seconds", float, required=True, lo=0.1, hi=3600.0)
     rate_hz = _get(where, run, "run", None, "rate_hz", float, 2e6, lo=1e5, hi=61.44e6)
     profile = _get(where, run, "run", None, "profile", str, "twin2023")
@@ -339,6 +367,9 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
     _known(where, st, "strategy", None, {"name", "raise_at_s"})
     strategy = StrategySpec(_get(where, st, "strategy", None, "name", str, "centroid", choices=STRATEGIES),
                             _get(where, st, "strategy", None, "raise_at_s", float, math.inf, lo=0.0))
+    if "raise_at_s" in st and strategy.name != "raise":  # it would be silently ignored
+        raise where.error("strategy", None, "raise_at_s", f"applies only to strategy 'raise' (the fault "
+                          f"injection), not {strategy.name!r}")
     sv = data.get("supervise", {})
     if not isinstance(sv, dict):
         raise where.error("supervise", None, None, f"{sv!r} must be a table ([supervise] with restart, ...)")
@@ -346,7 +377,8 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
     nodes = sv.get("nodes", {})
     if not isinstance(nodes, dict):
         raise where.error("supervise", None, "nodes", "must be a table of node = policy")
-    # the names the supervisor gives its nodes (run_cli): a misspelt one would be silently ignored
+    # the names the supervisor gives its nodes (run_cli, Scenario.node_names): a misspelt one
+    # would be silently ignored
     node_names = (["strategy", "channel"] + [f"tx-{r.name}" for r in rovers]
                   + [n for u in uavs for n in (f"vehicle-{u.name}", f"rx-{u.name}")])
     for node, pol in nodes.items():
@@ -403,6 +435,9 @@ def _placement(where: _Where, path: Path, data: dict, run: dict, transport: str)
         if address.is_unspecified:
             raise where.error("hosts", None, hname, f"address {spec['address']!r} is a wildcard; name the "
                               "interface the other hosts reach")
+        if address.version != 4:  # the nodes' ZeroMQ sockets do not enable IPv6: they could never bind
+            raise where.error("hosts", None, hname, f"address {spec['address']!r} is IPv6, which foxhunt run "
+                              "does not support; give the host's IPv4 address")
         hosts[hname] = address
     if transport != "tcp":
         raise where.error("run", None, "transport" if "transport" in run else None,

@@ -20,8 +20,11 @@ stdout and stderr appended to ``logs/NAME.log``. The supervisor polls the proces
   period: it is hung only after ``startup_timeout_s`` without one.
 
 ``status.json`` in the run folder always holds every node's pid, state, restarts and exit
-codes (tests and people read it to find a process). Stopping sends SIGTERM, waits
-``grace_s``, then SIGKILL.
+codes (tests and people read it to find a process); the final one is written after every node
+has been polled, so a node that exited on its own shows its real state and exit code. Stopping
+sends SIGTERM, waits ``grace_s``, then SIGKILL. SIGINT and SIGTERM stop the run (status 130),
+and so does SIGHUP (the terminal closed; status 129, as a shell reports it): the nodes run in
+their own sessions, so the supervisor is the only one that hears the hang-up.
 """
 
 from __future__ import annotations
@@ -40,29 +43,77 @@ from pathlib import Path
 
 from .errors import SearchError
 
-__all__ = ["NodeAddresses", "NodeSpec", "NodeState", "RunFailed", "Supervisor", "log_tail"]
+__all__ = ["NodeAddresses", "NodeSpec", "NodeState", "RunFailed", "STOP_STATUS", "Supervisor", "log_tail"]
 
 log = logging.getLogger("search.supervisor")
 
+# The signals that stop a run, and the exit status each gives. SIGHUP (the terminal closed)
+# must stop the nodes too: they run in their own sessions, so the hang-up reaches only the
+# supervisor, and its default action would kill it and leave every node running. 129 = 128 +
+# SIGHUP, as a shell reports it; SIGTERM keeps the 130 it always gave.
+STOP_STATUS: dict[int, int] = {signal.SIGINT: 130, signal.SIGTERM: 130}
+if hasattr(signal, "SIGHUP"):  # POSIX only
+    STOP_STATUS[signal.SIGHUP] = 128 + signal.SIGHUP
 
-def _free_tcp() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp://127.0.0.1:{s.getsockname()[1]}"
+
+MAX_PORT_TRIES = 100  # bind-to-0 attempts for one tcp port before giving up
 
 
 class NodeAddresses:
-    """Socket addresses for nodes: ``ipc://`` paths in a private folder, or free loopback tcp ports."""
+    """Socket addresses for nodes: ``ipc://`` paths in a private folder, or free loopback tcp ports.
+
+    A tcp port is found by binding a probe socket to port 0 and closing it. ``reserve(names)``
+    chooses the ports of all *names* together: every probe stays bound until the last port is
+    chosen, so the kernel cannot hand one port out twice (a port released at once may come
+    back on the very next bind-to-0). A port already given out is never given again, and one
+    name always gets the same address. No probe is left open when a call returns, so the
+    caller or its nodes can bind every address at once.
+    """
 
     def __init__(self, transport: str) -> None:
         self.transport = transport
         # ipc paths must stay short (about 100 bytes): a private folder under the temp dir
         self.folder = Path(tempfile.mkdtemp(prefix="fh-")) if transport == "ipc" else None
+        self._given: dict[str, str] = {}
+        self._ports: set[int] = set()
 
     def __call__(self, name: str) -> str:
         if self.transport == "ipc":
             return f"ipc://{self.folder}/{name}"
-        return _free_tcp()
+        if name not in self._given:
+            self.reserve([name])
+        return self._given[name]
+
+    def reserve(self, names: list[str]) -> None:
+        """Choose the tcp ports of every name in *names* together (nothing for ipc)."""
+        if self.transport == "ipc":
+            return
+        probes: list[socket.socket] = []
+        try:
+            for name in names:
+                if name not in self._given:
+                    port, probe = self._probe_port()
+                    probes.append(probe)
+                    self._given[name] = f"tcp://127.0.0.1:{port}"
+        finally:
+            for probe in probes:  # released only now: the nodes bind them
+                probe.close()
+
+    def _probe_port(self) -> tuple[int, socket.socket]:
+        """A loopback port that no address of this run has, and the open socket that holds it."""
+        for _ in range(MAX_PORT_TRIES):
+            probe = socket.socket()
+            try:
+                probe.bind(("127.0.0.1", 0))
+                port = probe.getsockname()[1]
+            except OSError:
+                probe.close()
+                raise
+            if port not in self._ports:
+                self._ports.add(port)
+                return port, probe
+            probe.close()  # one given out earlier (its probe is closed): the kernel may reuse it
+        raise SearchError(f"no free loopback tcp port after {MAX_PORT_TRIES} tries")
 
     def cleanup(self) -> None:
         if self.folder is not None:
@@ -117,6 +168,11 @@ class Supervisor:
         names = [n.name for n in nodes]
         if len(set(names)) != len(names):
             raise SearchError(f"node names must be unique: {names}")
+        # with no final node the run completes when every non-service node is done: without one
+        # it would never complete (the supervisor would wait for ever)
+        if not any(n.final or not n.service for n in nodes):
+            raise SearchError(f"nothing would complete the run: no node that is final or not a service "
+                              f"(nodes: {', '.join(names) or 'none'})")
         self.nodes = [NodeState(n) for n in nodes]
         self.run_dir = Path(run_dir)
         self.log_dir = self.run_dir / "logs"
@@ -125,6 +181,7 @@ class Supervisor:
         self.grace_s = grace_s
         self.poll_s = poll_s
         self.stop_requested = False
+        self.stop_signal: int | None = None  # the first stop signal received
         self.events: list[dict] = []
 
     # ---- processes ------------------------------------------------------------------------
@@ -171,7 +228,14 @@ class Supervisor:
         return time.time() - beat > spec.heartbeat_timeout_s
 
     def stop_all(self) -> None:
-        """SIGTERM every live node (in reverse start order), SIGKILL what is left after the grace time."""
+        """SIGTERM every live node (in reverse start order), SIGKILL what is left after the grace time.
+
+        Then every node still marked ``running`` gets its real state: ``stopped`` with its exit
+        code when it was stopped here; ``done`` or ``failed`` with its exit code when it had
+        exited on its own since the last poll (the loop returns as soon as one node completes
+        or fails the run, before it has polled the others). A pending restart is cancelled
+        (``stopped``).
+        """
         live = [n for n in reversed(self.nodes) if n.proc is not None and n.proc.poll() is None]
         for n in live:
             try:
@@ -183,11 +247,22 @@ class Supervisor:
             try:
                 n.proc.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                os.killpg(n.proc.pid, signal.SIGKILL)
+                try:
+                    os.killpg(n.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:  # it exited just now
+                    pass
                 n.proc.wait()
             if n.state == "running":
                 n.state = "stopped"
                 n.exit_codes.append(n.proc.returncode)
+        for n in self.nodes:
+            if n.state == "running" and n.proc is not None:
+                rc = n.proc.wait()  # not live above: it had already exited, so this returns at once
+                n.exit_codes.append(rc)
+                n.state = "done" if rc == 0 else "failed"
+                self._event(n, "exited", code=rc)
+            elif n.state == "restarting":
+                n.state = "stopped"
         self.write_status()
 
     def _complete_without_final(self) -> bool:
@@ -198,7 +273,13 @@ class Supervisor:
 
     # ---- the loop -------------------------------------------------------------------------
     def run(self, timeout_s: float | None = None) -> int:
-        """Start every node and supervise; return 0 (complete), 1 (failed) or 130 (stopped).
+        """Start every node and supervise.
+
+        Returns
+        -------
+        int
+            0 (complete), or the status of a stop signal (``STOP_STATUS``: 130 for SIGINT and
+            SIGTERM, 129 for SIGHUP), every node stopped.
 
         Raises
         ------
@@ -207,8 +288,10 @@ class Supervisor:
         """
         def on_signal(signum, frame):  # noqa: ARG001
             self.stop_requested = True
+            if self.stop_signal is None:
+                self.stop_signal = signum
 
-        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        old = {s: signal.signal(s, on_signal) for s in STOP_STATUS}
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         try:
             for node in self.nodes:
@@ -218,7 +301,7 @@ class Supervisor:
                 if self.stop_requested:
                     log.warning("stop requested: shutting the nodes down")
                     self.stop_all()
-                    return 130
+                    return STOP_STATUS.get(self.stop_signal, 130)
                 if deadline is not None and time.monotonic() > deadline:
                     self.stop_all()
                     raise RunFailed(f"the run did not complete within {timeout_s:g} s")
