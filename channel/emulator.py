@@ -20,8 +20,22 @@ Clocks (``--clock``):
     returns), so a dead receiver never stops the transmitters.
 ``realtime``
     Paced by the transmitters (which pace by the wall clock); the latest pose is used; a
-    transmitter late by more than ``--slack`` s contributes silence (counted); the outputs drop
-    at the high-water mark, counted and reported with ``GAP`` and the exact count.
+    transmitter that has not delivered the block due for ``--slack`` s (measured from when it
+    first fell behind, so the others then flow at the sample rate) contributes silence
+    (``late_samples``) until it delivers a due block again; its samples that arrive after the
+    emulator passed their ticks are counted as ``skipped_samples``; the outputs drop at the
+    high-water mark, counted and reported with ``GAP`` and the exact count.
+
+The emulator starts at the earliest first tick of the transmitters it has heard (in lockstep:
+all of them), so a transmitter whose first burst is timed later contributes silence until then
+and takes nothing from the others.
+
+Frequencies: a receiver is tuned to its ``freq=`` (Hz; default: the centre frequency of the first
+transmitter heard, in ``--tx`` order, when the emulator starts) and its frames carry it. Each link
+shifts its transmitter's samples by ``f_tx - f_rx`` (folded into the link's fixed carrier
+offset); a link whose shift lies beyond +-rate/2 is out of the receiver's band: it contributes
+nothing (logged once per link, counted in ``out_of_band_samples``) and its noise, if it carries
+the receiver's, still goes out.
 
 Silence: a transmitter's forward time jump is not stored (``emulator_io``: ``take`` reads
 zeros there). A silence of up to ``NEW_TIMELINE_SAMPLES`` samples and ``NEW_TIMELINE_S`` s on
@@ -31,8 +45,9 @@ through it. A longer one (a transmitter whose clock was set to UNIX time after s
 with the same seeds, as an emulator started there would (a link's draws of the skipped time
 would take hours); the receivers see the jump in frame time (vusrp's RX streamer, too, takes a
 jump beyond 2**26 samples as a new timeline). ``--max-seconds`` counts the samples processed,
-not a skipped silence. Counters: ``new_timelines`` (in the stats also ``silence_skips``: every
-skip is a new timeline) and ``silence_skipped_samples``.
+not a skipped silence; the last block is cut to it and carries ``EOB``. Counters:
+``new_timelines`` (in the stats also ``silence_skips``: every skip is a new timeline) and
+``silence_skipped_samples``.
 
 Counters go to ``--stats FILE`` (JSON, rewritten every second and at exit) and to stderr at exit.
 SIGINT/SIGTERM stop it cleanly. Exit status: 0 done, 2 bad configuration, 1 runtime failure.
@@ -76,7 +91,8 @@ MAX_BLOCK = 1 << 20
 NEW_TIMELINE_SAMPLES = 1 << 26
 NEW_TIMELINE_S = 3600.0
 _SPEC_KEYS_TX = {"name", "addr", "east", "north", "up", "ve", "vn", "vu"}
-_SPEC_KEYS_RX = _SPEC_KEYS_TX | {"vehicle", "roll", "pitch", "yaw"}
+_SPEC_KEYS_RX = _SPEC_KEYS_TX | {"vehicle", "roll", "pitch", "yaw", "freq"}
+_MAX_FREQ_HZ = 1e12
 
 
 @dataclass(frozen=True)
@@ -90,12 +106,17 @@ class TxSpec:
 
 @dataclass(frozen=True)
 class RxSpec:
-    """One receiver: its name, the address the emulator binds for it, its vehicle and initial pose."""
+    """One receiver: its name, the address the emulator binds for it, its vehicle and initial pose.
+
+    ``center_freq_hz`` is the frequency it is tuned to (None: the first transmitter's, see the
+    module docstring).
+    """
 
     name: str
     addr: str
     pose: Pose
     vehicle: str = ""
+    center_freq_hz: float | None = None
 
 
 @dataclass
@@ -153,6 +174,17 @@ class EmulatorConfig:
             raise ConfigError(f"--max-seconds={self.max_seconds} must be > 0")
         if not 0.0 <= self.geometry_step_s <= 10.0:
             raise ConfigError(f"--geometry-step={self.geometry_step_s} must be within [0, 10] s")
+        first: dict[str, RxSpec] = {}
+        for rx in self.rxs:
+            # receivers on one vehicle share its pose track: one initial pose, or one of them is not used
+            other = first.setdefault(rx.vehicle, rx) if rx.vehicle else rx
+            if other.pose != rx.pose:
+                raise ConfigError(f"--rx {other.name} and --rx {rx.name} are on vehicle {rx.vehicle!r} with "
+                                  f"different initial poses ({other.pose} and {rx.pose}): give them the same one")
+            if rx.center_freq_hz is not None and not (math.isfinite(rx.center_freq_hz)
+                                                      and abs(rx.center_freq_hz) <= _MAX_FREQ_HZ):
+                raise ConfigError(f"--rx {rx.name}: freq={rx.center_freq_hz!r} must be finite and within "
+                                  f"+-{_MAX_FREQ_HZ:g} Hz")
 
 
 def _num(args, key: str, default: float, where: str) -> float:
@@ -190,7 +222,15 @@ def parse_endpoint_spec(text: str, kind: str) -> TxSpec | RxSpec:
                 _num(args, "ve", 0.0, where), _num(args, "vn", 0.0, where), _num(args, "vu", 0.0, where))
     if kind == "tx":
         return TxSpec(name, args["addr"], pose)
-    return RxSpec(name, args["addr"], pose, args.get("vehicle", ""))
+    freq = args.get("freq")
+    if freq is not None:
+        try:
+            freq = float(freq)
+        except ValueError as exc:
+            raise ConfigError(f"{where}: freq={args['freq']!r} is not a number") from exc
+        if not (math.isfinite(freq) and abs(freq) <= _MAX_FREQ_HZ):
+            raise ConfigError(f"{where}: freq={args['freq']!r} must be finite and within +-{_MAX_FREQ_HZ:g} Hz")
+    return RxSpec(name, args["addr"], pose, args.get("vehicle", ""), freq)
 
 
 class Emulator:
@@ -201,8 +241,15 @@ class Emulator:
         from vusrp.security import CurveKeys
 
         self.config = c = config
+        self.stopping = False  # read by the outputs' waits (SIGTERM)
         self.sounder = SounderConfig(sample_rate_hz=c.rate_hz)
         self.links = self._make_links()
+        # receivers' centre frequencies; None: the first transmitter's, fixed at the first block
+        self._rx_freq_hz: list[float | None] = [rx.center_freq_hz for rx in c.rxs]
+        self._out_of_band_logged: set[tuple[int, int]] = set()
+        self.out_of_band_samples = 0
+        # realtime: when each input first failed to deliver a due block (None: it is not behind)
+        self._behind_since_s: list[float | None] = [None] * len(c.txs)
         curve = CurveKeys(c.curve_dir) if c.curve_dir else None
         self._opened: list = []
         try:
@@ -215,7 +262,8 @@ class Emulator:
                                        linger_ms=200)
             self.outputs: list[RxOutput] = []
             for rx in c.rxs:
-                out = RxOutput(rx.name, rx.addr, out_opts, c.rate_hz, c.block, c.rx_timeout_s)
+                out = RxOutput(rx.name, rx.addr, out_opts, c.rate_hz, c.block, c.rx_timeout_s,
+                               stop_requested=lambda: self.stopping)
                 self._opened.append(out)
                 self.outputs.append(out)
             # the command line's poses are at t_s = 0 whatever the streams' clock: not a time for the lead check
@@ -240,8 +288,8 @@ class Emulator:
         self.pose_waits = 0
         self.silence_skipped_samples = 0
         self.new_timelines = 0
-        self.stopping = False
         self.finished = False
+        self.stats_write_errors = 0
         self._started_wall = time.monotonic()
         self._last_stats = 0.0
         self.busy_s = 0.0
@@ -252,9 +300,21 @@ class Emulator:
         rngs = np.random.default_rng(c.seed).spawn(len(c.txs) * len(c.rxs))
         quiet = c.profile.replace(noise={"enabled": False})
         # links[j][i]: TX i -> RX j; only the first link of a receiver carries its thermal noise
-        return [[Link(c.profile if i == 0 else quiet, tx.pose, rngs[j * len(c.txs) + i], sounder=self.sounder,
-                      geometry_step_s=c.geometry_step_s)
-                 for i, tx in enumerate(c.txs)] for j in range(len(c.rxs))]
+        links = [[Link(c.profile if i == 0 else quiet, tx.pose, rngs[j * len(c.txs) + i], sounder=self.sounder,
+                       geometry_step_s=c.geometry_step_s)
+                  for i, tx in enumerate(c.txs)] for j in range(len(c.rxs))]
+        # each link's own carrier offset, and the frequency shift folded into it (_tune)
+        self._base_cfo_hz = [[link.cfo_hz for link in row] for row in links]
+        self._shift_hz = [[0.0] * len(row) for row in links]
+        return links
+
+    def _tune(self, j: int, i: int, shift_hz: float) -> None:
+        """Shift link ``links[j][i]`` by *shift_hz* (``f_tx - f_rx``) on top of its own carrier offset."""
+        if shift_hz == self._shift_hz[j][i]:
+            return
+        link = self.links[j][i]
+        link.set_cfo_hz(self._base_cfo_hz[j][i] + shift_hz)  # the kernel's phase carries on: no phase jump
+        self._shift_hz[j][i] = shift_hz
 
     # ---- the loop -------------------------------------------------------------------------
     def _service(self, timeout_ms: int) -> None:
@@ -277,8 +337,8 @@ class Emulator:
             return False
         return any(track.horizon_s < t_end_s for track in self._vehicle_tracks.values())
 
-    def _ready(self, waited_s: float) -> tuple[bool, int, bool]:
-        """(process now?, samples in the block, end of stream?)."""
+    def _ready(self, now_s: float) -> tuple[bool, int, bool]:
+        """(process now?, samples in the block, end of stream?); *now_s* is ``time.monotonic()``."""
         c = self.config
         live = [i for i in self.inputs if i.end_tick is not None]
         if self.tick is None:
@@ -286,8 +346,10 @@ class Emulator:
                 return False, 0, False
             if not live:
                 return False, 0, False
-            # a (re)started emulator joins the streams where they are now
-            self.tick = self.start_tick = max(i.first_tick for i in live)
+            # a (re)started emulator joins the streams where they are now, at the earliest: a
+            # transmitter whose first burst is timed later is silent until then, and the others'
+            # samples before it are not dropped
+            self.tick = self.start_tick = min(i.first_tick for i in live)
             self._tell_tracks()
         self._skip_silence()
         need = self.tick + c.block
@@ -300,9 +362,17 @@ class Emulator:
         have = [i.end_tick is not None and (i.end_tick >= need or i.ended) for i in self.inputs]
         if c.clock == "lockstep":
             return all(have) and not self._need_poses(need / c.rate_hz), c.block, False
+        # realtime: an input is late once it has been behind for --slack since it *first* fell
+        # behind (a wait that restarted with every block held the others to one block per slack)
+        behind = self._behind_since_s
+        for k, has in enumerate(have):
+            if has:
+                behind[k] = None
+            elif behind[k] is None:
+                behind[k] = now_s
         if all(have):
             return True, c.block, False
-        if any(have) and waited_s >= c.slack_s:
+        if any(have) and all(since is None or now_s - since >= c.slack_s for since in behind):
             return True, c.block, False
         return False, 0, False
 
@@ -354,6 +424,7 @@ class Emulator:
                     "again there (the receivers see the time jump)", self.tick, until, jump_s)
         self.silence_skipped_samples += jump
         self.tick = until
+        self._behind_since_s = [None] * len(self.inputs)  # a new timeline: nobody is behind in it yet
         self._tell_tracks()
 
     def step(self, n: int, eob: bool) -> None:
@@ -365,15 +436,15 @@ class Emulator:
             if c.clock == "realtime" and inp.end_tick is not None and inp.end_tick < t0 + n and not inp.ended:
                 self.late_samples += t0 + n - max(inp.end_tick, t0)
             xs.append(inp.take(t0, n))
-        freq = next((i.center_freq_hz for i in self.inputs if i.center_freq_hz is not None), 0.0)
         t0_s, t1_s = t0 / c.rate_hz, (t0 + n) / c.rate_hz
         for j, out in enumerate(self.outputs):
             track = self.tracks[c.rxs[j].name]
             p0, p1 = track.at(t0_s), track.at(t1_s)
+            freq = self._rx_freq(j)
             t = time.perf_counter()
-            y = self.links[j][0].apply_iq(xs[0], p0, p1)
+            y = self.links[j][0].apply_iq(self._in_band(j, 0, xs[0], freq), p0, p1)
             for i in range(1, len(xs)):
-                y += self.links[j][i].apply_iq(xs[i], p0, p1)
+                y += self.links[j][i].apply_iq(self._in_band(j, i, xs[i], freq), p0, p1)
             self.busy_s += time.perf_counter() - t  # channel work only (not waiting, not pacing)
             out.send(y, t0, freq, eob=eob)
         for track in self._vehicle_tracks.values():
@@ -381,24 +452,62 @@ class Emulator:
         self.tick = t0 + n
         self.blocks += 1
 
+    def _rx_freq(self, j: int) -> float:
+        """Receiver *j*'s centre frequency (fixed at its first block unless ``freq=`` gave it)."""
+        freq = self._rx_freq_hz[j]
+        if freq is None:
+            freq = next((i.center_freq_hz for i in self.inputs if i.center_freq_hz is not None), 0.0)
+            self._rx_freq_hz[j] = freq
+            log.info("RX %s: tuned to %.9g Hz (the first transmitter's; freq= sets it)", self.config.rxs[j].name,
+                     freq)
+        return freq
+
+    def _in_band(self, j: int, i: int, x: np.ndarray, rx_freq_hz: float) -> np.ndarray:
+        """TX *i*'s samples *x* as receiver *j* hears them: its link tuned to ``f_tx - f_rx``, zeros
+        out of band (the link still runs: it may carry the receiver's noise)."""
+        f_tx = self.inputs[i].center_freq_hz
+        shift_hz = 0.0 if f_tx is None else f_tx - rx_freq_hz
+        if abs(shift_hz) > self.config.rate_hz / 2:
+            self.out_of_band_samples += x.size
+            if (j, i) not in self._out_of_band_logged:
+                self._out_of_band_logged.add((j, i))
+                log.warning("TX %s at %.9g Hz is %.6g Hz from RX %s at %.9g Hz, beyond +-rate/2: not heard "
+                            "there (logged once per link; out_of_band_samples)", self.config.txs[i].name, f_tx,
+                            shift_hz, self.config.rxs[j].name, rx_freq_hz)
+            return np.zeros_like(x)
+        self._tune(j, i, shift_hz)
+        return x
+
+    def _max_samples(self) -> int | None:
+        """``--max-seconds`` in samples (None: no limit); at least one."""
+        c = self.config
+        if not math.isfinite(c.max_seconds):
+            return None
+        return max(1, math.ceil(round(c.max_seconds * c.rate_hz, 6)))  # 0.01 s at 2 MS/s: 20000, not 20001
+
     def run(self) -> int:
         """Run until every transmitter has ended (EOB), ``max_seconds`` of samples, or a stop signal."""
-        c = self.config
-        waiting_since = time.monotonic()
-        last_wait_log = waiting_since
+        max_samples = self._max_samples()
+        last_wait_log = time.monotonic()
         while not self.stopping:
             self._service(0)
-            ready, n, eob = self._ready(time.monotonic() - waiting_since)
+            ready, n, eob = self._ready(time.monotonic())
             if ready:
-                # seconds of samples processed: a skipped silence is not counted
-                if self.start_tick is not None and \
-                        (self.tick - self.start_tick - self.silence_skipped_samples) / c.rate_hz >= c.max_seconds:
-                    break
+                at_limit = False
+                if max_samples is not None and self.start_tick is not None:
+                    # samples processed: a skipped silence is not counted; the last block is cut to the
+                    # limit and ends the burst, so the receivers see where the stream stops
+                    left = max_samples - (self.tick - self.start_tick - self.silence_skipped_samples)
+                    if left <= 0:
+                        break
+                    if n >= left:
+                        n, eob, at_limit = left, True, True
                 if n == 0:
                     self.finished = True
                     break
                 self.step(n, eob)
-                waiting_since = time.monotonic()
+                if at_limit:
+                    break
                 if eob:
                     self.finished = True
                     break
@@ -425,7 +534,8 @@ class Emulator:
             "pid": os.getpid(), "tick": self.tick, "start_tick": self.start_tick, "blocks": self.blocks,
             "finished": self.finished, "late_samples": self.late_samples, "busy_s": round(self.busy_s, 6),
             "silence_skips": self.new_timelines, "silence_skipped_samples": self.silence_skipped_samples,
-            "new_timelines": self.new_timelines,
+            "new_timelines": self.new_timelines, "out_of_band_samples": self.out_of_band_samples,
+            "stats_write_errors": self.stats_write_errors,
             "wall_s": round(time.monotonic() - self._started_wall, 6),
             "tx": {i.name: {**dataclasses.asdict(i.stats), "bad_frames": i.receiver.stats.bad_frames,
                             "end_tick": i.end_tick} for i in self.inputs},
@@ -440,8 +550,14 @@ class Emulator:
         if path is None:
             return
         tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.stats(), indent=1))
-        os.replace(tmp, path)
+        try:
+            tmp.write_text(json.dumps(self.stats(), indent=1))
+            os.replace(tmp, path)
+        except OSError as exc:  # a full disk or a removed folder must not stop the channel
+            self.stats_write_errors += 1
+            n = self.stats_write_errors
+            if n & (n - 1) == 0:  # 1, 2, 4, ...: once a second would flood the log
+                log.warning("--stats %s: cannot write (%s); %d failed writes so far", path, exc, n)
 
     def close(self) -> None:
         for thing in reversed(self._opened):
@@ -461,8 +577,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--tx", action="append", default=[], metavar="SPEC", required=True,
                     help="a transmitter: name=N,addr=ADDR[,east=E,north=N,up=U] (the TX binds ADDR); repeat")
     ap.add_argument("--rx", action="append", default=[], metavar="SPEC", required=True,
-                    help="a receiver: name=N,addr=ADDR[,vehicle=V,east=..,north=..,up=..] (the emulator "
-                         "binds ADDR); repeat")
+                    help="a receiver: name=N,addr=ADDR[,vehicle=V,east=..,north=..,up=..,freq=HZ] (the emulator "
+                         "binds ADDR; freq: its centre frequency, default the first transmitter's); repeat")
     ap.add_argument("--poses", default="", metavar="ADDR", help="vehicle poses (JSON messages) on this address")
     ap.add_argument("--poses-pattern", choices=("pull", "sub"), default="pull",
                     help="pull: bind a PULL socket (default); sub: connect a SUB socket to a vehicle's PUB")
@@ -488,8 +604,22 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _check_stats_path(path: Path | None) -> None:
+    """Refuse a ``--stats`` file that cannot be written (``ConfigError``), before anything starts."""
+    if path is None:
+        return
+    folder = path.parent
+    if path.is_dir():
+        raise ConfigError(f"--stats {path}: is a directory, not a file")
+    if not folder.is_dir():
+        raise ConfigError(f"--stats {path}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ConfigError(f"--stats {path}: folder {folder} is not writable")
+
+
 def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
     """Validate the command line into an ``EmulatorConfig`` (raises ``ConfigError``)."""
+    _check_stats_path(args.stats)
     txs = [parse_endpoint_spec(s, "tx") for s in args.tx]
     rxs = [parse_endpoint_spec(s, "rx") for s in args.rx]
     return EmulatorConfig(profile=load_profile(args.profile), txs=txs, rxs=rxs, clock=args.clock, seed=args.seed,

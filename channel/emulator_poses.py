@@ -38,12 +38,16 @@ import zmq
 from .errors import InputError
 from .geometry import Pose, interpolate_pose
 
-__all__ = ["MAX_POSE_BYTES", "MAX_POSE_LEAD_S", "MAX_POSE_T_S", "MAX_TRACK_POSES", "PoseStats", "PoseTrackBuffer",
-           "PoseInput", "parse_pose_message", "pose_message"]
+__all__ = ["MAX_POSE_BYTES", "POSE_SOCKET_MAX_BYTES", "MAX_POSE_LEAD_S", "MAX_POSE_T_S", "MAX_TRACK_POSES",
+           "PoseStats", "PoseTrackBuffer", "PoseInput", "parse_pose_message", "pose_message"]
 
 log = logging.getLogger(__name__)
 
-MAX_POSE_BYTES = 4096  # a pose is ~250 bytes of JSON; libzmq drops larger messages (ZMQ_MAXMSGSIZE)
+MAX_POSE_BYTES = 4096  # a pose is ~250 bytes of JSON; the parser refuses larger messages (counted as bad)
+# The socket's ZMQ_MAXMSGSIZE, well above MAX_POSE_BYTES: libzmq answers a larger message by dropping
+# the connection, and the good poses queued behind it, uncounted; one up to this size reaches the
+# parser, which refuses and counts it.
+POSE_SOCKET_MAX_BYTES = 1 << 16
 MAX_TRACK_POSES = 100_000  # per vehicle; only poses the emulator has passed are forgotten to make room
 # A pose may lead the newest pose of its track, or the emulator's current time, by at most this.
 # Consecutive poses are ~0.05 s apart (search.nodes.vehicle) and a lockstep window is well under a
@@ -74,6 +78,12 @@ def pose_message(vehicle: str, pose: Pose, final: bool = False, seq: int | None 
     return json.dumps(msg, allow_nan=False).encode()
 
 
+def _short(v: object) -> str:
+    """*v* for an error message, at most 40 characters (a 400-digit integer is not logged whole)."""
+    text = repr(v) if not isinstance(v, int) or abs(v) < 10 ** 30 else f"<an integer of {len(str(abs(v)))} digits>"
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def parse_pose_message(raw: bytes) -> tuple[str, Pose, bool, int | None]:
     """Decode and validate one pose message; return ``(vehicle, pose, final, seq)``.
 
@@ -87,7 +97,7 @@ def parse_pose_message(raw: bytes) -> tuple[str, Pose, bool, int | None]:
         raise InputError(f"pose message of {len(raw)} bytes exceeds {MAX_POSE_BYTES}")
     try:
         msg = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # ValueError: JSONDecodeError, int digits limit
         raise InputError(f"pose message is not JSON: {exc}") from exc
     if not isinstance(msg, dict):
         raise InputError(f"pose message must be a JSON object, got {type(msg).__name__}")
@@ -104,16 +114,22 @@ def parse_pose_message(raw: bytes) -> tuple[str, Pose, bool, int | None]:
                 raise InputError(f"pose message: '{key}' is missing")
             continue
         v = msg[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise InputError(f"pose message: '{key}'={v!r} must be a finite number")
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise InputError(f"pose message: '{key}'={_short(v)} must be a finite number")
+        try:
+            finite = math.isfinite(v)
+        except OverflowError:  # an integer beyond the float range (JSON allows 10**400)
+            finite = False
+        if not finite:
+            raise InputError(f"pose message: '{key}'={_short(v)} must be a finite number")
         if key == "t_s":  # a time, not a distance: the metres limit does not apply
             if not 0.0 <= v <= MAX_POSE_T_S:
-                raise InputError(f"pose message: 't_s'={v!r} must be within [0, {MAX_POSE_T_S:g}] s")
+                raise InputError(f"pose message: 't_s'={_short(v)} must be within [0, {MAX_POSE_T_S:g}] s")
             values[key] = float(v)
             continue
         limit = _LIMIT_M if key.endswith("_m") else _LIMIT_DEG if key.endswith("_deg") else _LIMIT_MPS
         if abs(v) > limit:
-            raise InputError(f"pose message: '{key}'={v!r} is out of range (|x| <= {limit:g})")
+            raise InputError(f"pose message: '{key}'={_short(v)} is out of range (|x| <= {limit:g})")
         values[key] = float(v)
     final = msg.get("final", False)
     if not isinstance(final, bool):
@@ -280,7 +296,7 @@ class PoseInput:
         self.context = zmq.Context()
         sock = self.context.socket(zmq.PULL if pattern == "pull" else zmq.SUB)
         sock.linger = 0
-        sock.setsockopt(zmq.MAXMSGSIZE, MAX_POSE_BYTES)
+        sock.setsockopt(zmq.MAXMSGSIZE, POSE_SOCKET_MAX_BYTES)
         sock.rcvhwm = 10000
         try:
             if pattern == "pull":
@@ -319,12 +335,16 @@ class PoseInput:
                 continue
             try:
                 vehicle, pose, final, seq = parse_pose_message(parts[0])
-            except InputError as exc:
+            except (InputError, ValueError, OverflowError) as exc:  # the parser raises InputError; never fatal
                 self._bad(str(exc))
                 continue
             track = self.tracks.get(vehicle)
             if track is None:
                 self.stats.unknown_vehicle += 1
+                self.stats.last_error = f"pose of unknown vehicle {vehicle!r} (known: {sorted(self.tracks)})"
+                n = self.stats.unknown_vehicle
+                if n & (n - 1) == 0:  # 1, 2, 4, ...: a flood logs a few lines
+                    log.warning("poses %s: %s; skipped %d so far", self.addr, self.stats.last_error, n)
                 continue
             ahead, back, full = track.ahead, track.non_monotonic, track.full
             ok = track.add(pose, seq, final)

@@ -473,6 +473,17 @@ class Link:
         while base + self._track_u.shape[1] <= k_max:
             self._track_u = np.concatenate([self._track_u, self._track_rng.uniform(size=(3, TRACK_BLOCK))], axis=1)
 
+    def set_cfo_hz(self, cfo_hz: float) -> None:
+        """Change the link's fixed carrier offset (Hz), e.g. to add a TX/RX tuning difference.
+
+        The IQ path's carrier phase carries on from where it is (no phase step); the block
+        kernel's packed constants are rebuilt at the next block.
+        """
+        if not math.isfinite(cfo_hz):
+            raise ConfigError(f"Link.set_cfo_hz: {cfo_hz!r} is not finite")
+        self.cfo_hz = float(cfo_hz)
+        self._block_args = None  # packed once from cfo_hz: pack again
+
     def _tracking_on(self) -> bool:
         rx = self.profile.receiver
         return rx.track_level_db > -200.0 or bool(rx.overhead_unlock)

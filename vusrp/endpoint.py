@@ -320,7 +320,9 @@ class StreamSender(_Socket):
         self.credit = 0
         self.next_ticks = 0
         self._seq = 0
-        self._pending_lost = 0  # realtime: samples dropped and not yet reported downstream
+        # samples dropped and not yet reported downstream (realtime: at the high-water mark;
+        # lockstep: set by the caller, the channel emulator's detached receiver); the next frame carries GAP
+        self._pending_lost = 0
         # realtime: (time_ticks, lost_samps) of the empty GAP+EOB frame that ends a burst whose
         # last frame was dropped, until it gets through (its loss is part of _pending_lost)
         self._eob_owed: tuple[int, int] | None = None
@@ -496,16 +498,18 @@ class StreamSender(_Socket):
                 if self.credit < count:
                     count = self.credit
             last = sent + count >= total
-            flags = (_SOB if sob and not sent else 0) | (_EOB if last and eob else 0)
+            # samples the caller dropped (the channel emulator's detached receiver) go out as GAP
+            lost = self._pending_lost
+            flags = (_SOB if sob and not sent else 0) | (_EOB if last and eob else 0) | (_GAP if lost else 0)
             chunk = samples if count == total else samples[sent:sent + count]
             try:
                 # NOBLOCK: a DEALER with no peer (the receiver went away) blocks a plain send for ever
                 if count <= inline_samps:
                     send(_PACK(MAGIC, VERSION_INLINE, _DATA, fmt, flags | _INLINE, sid, count, self._seq,
-                               self.next_ticks, 0, rate, freq) + chunk.data, _NOBLOCK)
+                               self.next_ticks, lost, rate, freq) + chunk.data, _NOBLOCK)
                 else:
                     # refused only as a whole message, at its first part
-                    send(_PACK(MAGIC, VERSION, _DATA, fmt, flags, sid, count, self._seq, self.next_ticks, 0, rate,
+                    send(_PACK(MAGIC, VERSION, _DATA, fmt, flags, sid, count, self._seq, self.next_ticks, lost, rate,
                                freq), _NOBLOCK_SNDMORE)
                     send(chunk, 0, False)  # zero-copy
             except _Again:
@@ -520,6 +524,8 @@ class StreamSender(_Socket):
                 self.bursts_sent += 1
                 if self.bursts_sent - self.bursts_acked >= ACK_DRAIN_BURSTS:
                     self._take_credit(0)  # read the acknowledgements before they fill the queue
+            if lost:
+                self._pending_lost = 0  # reported: the receiver counts it once
             self.credit -= count
             self._seq += 1
             self.next_ticks += count
