@@ -104,10 +104,13 @@ def parse_args(args: str | Mapping[str, str]) -> DeviceArgs:
     Raises
     ------
     ConfigError
-        On an item without ``=``, an empty key, an empty value or a repeated key.
+        On an item without ``=``, an empty key, an empty value or a repeated key, or *args*
+        neither a string nor a mapping (``vusrp.open(None)``).
     """
     if isinstance(args, DeviceArgs):
         return args
+    if not isinstance(args, (str, Mapping)):
+        raise ConfigError(f"device args must be a string or a mapping, got {type(args).__name__}")
     if isinstance(args, Mapping):
         mapped: dict[str, str] = {}
         for raw_key, raw_value in args.items():

@@ -43,7 +43,7 @@ from .endpoint import DEFAULT_MAX_SAMPS, DEFAULT_SPP, DEFAULT_WINDOW, EndpointOp
 from .errors import ConfigError
 from .frontend import RxFrontEnd, TxFrontEnd
 from .rx import RXStreamer
-from .security import CurveKeys
+from .security import CurveKeys, check_tcp_port
 from .tx import TXStreamer
 from .types import StreamArgs, StreamCMD, TimeSpec, TuneRequest, TuneRequestPolicy, TuneResult
 
@@ -180,6 +180,7 @@ class VirtualUSRP:
             return
         for direction, bind_default in (("rx", False), ("tx", True)):
             self._options(direction, bind_default)
+            check_tcp_port(self._addr(direction))  # a connect too: libzmq would wrap the port silently
         if self.device_type == "zmq":
             a.int("window", DEFAULT_WINDOW, minimum=1)
             a.int("stream_id", 0, maximum=0xFFFFFFFF)
@@ -220,8 +221,9 @@ class VirtualUSRP:
         return self.rx_frontend.rate_hz
 
     def set_rx_freq(self, tune_request: TuneRequest | float, chan: int = 0) -> TuneResult:
-        result = _tune(tune_request)
-        self.rx_frontend.center_freq_hz = result.actual_rf_freq - result.actual_dsp_freq
+        """Tune the RX chain (UHD's tune logic: the DSP takes up the LO offset, RX sign +1)."""
+        result = _tune(tune_request, _RX_SIGN)
+        self.rx_frontend.center_freq_hz = _derived_freq_hz(result, _RX_SIGN)
         return result
 
     def get_rx_freq(self, chan: int = 0) -> float:
@@ -278,8 +280,14 @@ class VirtualUSRP:
         return self._tx_rate
 
     def set_tx_freq(self, tune_request: TuneRequest | float, chan: int = 0) -> TuneResult:
-        result = _tune(tune_request)
-        self._tx_freq = result.actual_rf_freq - result.actual_dsp_freq
+        """Tune the TX chain (UHD's tune logic with the TX sign -1).
+
+        The DSP of a TX spins up, not down: with the auto DSP policy ``actual_dsp_freq`` is
+        ``target - rf`` (UHD: ``(rf - target) * -1``) and the frequency transmitted, the one the
+        frames carry and ``get_tx_freq`` returns, is ``rf + dsp``.
+        """
+        result = _tune(tune_request, _TX_SIGN)
+        self._tx_freq = _derived_freq_hz(result, _TX_SIGN)
         return result
 
     def get_tx_freq(self, chan: int = 0) -> float:
@@ -412,8 +420,26 @@ def _clip_gain(what: str, gain_range: MetaRange, gain) -> float:
         raise ConfigError(f"{what}: gain {gain!r} must be a finite number of dB") from exc
 
 
-def _tune(request: TuneRequest | float) -> TuneResult:
+# UHD's xx_sign in tune_xx_subdev_and_dsp: a TX DSP shifts the other way (spinning up vs down)
+_RX_SIGN = 1.0
+_TX_SIGN = -1.0
+
+
+def _derived_freq_hz(result: TuneResult, xx_sign: float) -> float:
+    """The chain's centre frequency from its LO and DSP (UHD's ``derive_freq_from_xx_subdev_and_dsp``)."""
+    return result.actual_rf_freq - result.actual_dsp_freq * xx_sign
+
+
+def _tune(request: TuneRequest | float, xx_sign: float) -> TuneResult:
     """An ideal synthesiser: the LO lands where asked, the DSP takes up any LO offset.
+
+    Parameters
+    ----------
+    request : TuneRequest or float
+        The request (a bare number is ``TuneRequest(f)``).
+    xx_sign : float
+        ``_RX_SIGN`` (+1) or ``_TX_SIGN`` (-1): an auto DSP frequency is ``(rf - target) * xx_sign``,
+        as UHD's tune helper computes it; a manual one is taken as given.
 
     Raises
     ------
@@ -428,6 +454,9 @@ def _tune(request: TuneRequest | float) -> TuneResult:
             raise ConfigError(f"tune request: {name}={value} must be a finite frequency in Hz")
     lo = request.rf_freq if request.rf_freq_policy == TuneRequestPolicy.manual else request.target_freq
     lo = min(max(lo, FREQ_RANGE_HZ[0]), FREQ_RANGE_HZ[1])
-    dsp = lo - request.target_freq if request.dsp_freq_policy != TuneRequestPolicy.manual else request.dsp_freq
+    if request.dsp_freq_policy == TuneRequestPolicy.manual:
+        dsp = request.dsp_freq
+    else:
+        dsp = (lo - request.target_freq) * xx_sign + 0.0  # + 0.0: no -0.0 for a TX LO on target
     return TuneResult(clipped_rf_freq=lo, target_rf_freq=lo, actual_rf_freq=lo, target_dsp_freq=dsp,
                       actual_dsp_freq=dsp)

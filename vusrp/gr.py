@@ -7,7 +7,13 @@ time (at each rate the items keep the duration they had: a rate change does not 
 and takes rate and frequency from the device's settings, and a loss cannot be seen
 (the reason vusrp has its own wire format). ``req``/``rep`` follow gr-zeromq's protocol:
 the requester sends the number of items it wants as a native 32-bit integer, the replier
-answers with at most that many.
+answers with at most that many. ``GrSource`` asks for at most ``max_samps`` items: a larger reply
+exceeds the socket's ``ZMQ_MAXMSGSIZE``, and libzmq drops the connection instead of delivering
+it. Should a replier send more than was asked all the same, a connecting ``req`` source sees
+the connection end with no retry (libzmq gives up after such a protocol error): it counts a bad
+frame, connects again and asks again (``ZMQ_REQ_RELAXED``). A replier that goes away while a
+reply is due is asked again once one is back, without a bad frame (should the first request
+still reach it, both replies are taken, in order: items are a stream, and none is dropped).
 
 GNU Radio 3.10's sinks bind and its sources connect, so ``GrSource`` connects and ``GrSink``
 binds by default; ``bind=0|1`` reverses either.
@@ -21,6 +27,7 @@ counts it in ``stats.lost_samples`` (a subscriber cannot be told: raw items carr
 
 from __future__ import annotations
 
+import itertools
 import logging
 import struct
 import time
@@ -28,10 +35,11 @@ from collections.abc import Callable
 
 import numpy as np
 import zmq
+from zmq.utils.monitor import parse_monitor_message
 
 from .endpoint import EndpointOptions, EndpointStats
 from .errors import ConfigError
-from .security import check_bind_address, remove_ipc_file
+from .security import check_bind_address, check_tcp_port, remove_ipc_file
 from .types import rescale_ticks
 from .wire import Flag, Format, FrameHeader, Kind
 
@@ -44,6 +52,13 @@ SINK_PATTERNS = {"push": zmq.PUSH, "pub": zmq.XPUB, "rep": zmq.REP}
 GR_SPP = 2048  # items per message we send: fits GNU Radio's default buffers
 _ITEM = 8  # bytes per gr_complex
 _REQUEST = struct.Struct("=i")  # gr-zeromq sends a native int
+_REQUEST_ITEMS = 8192  # items a req source asks for (at most max_samps)
+# a req source's connection events: a reply lost with its connection is asked for again
+_PEER_EVENTS = zmq.EVENT_HANDSHAKE_SUCCEEDED | zmq.EVENT_DISCONNECTED | zmq.EVENT_CONNECT_RETRIED
+# libzmq emits CONNECT_RETRIED right after the DISCONNECTED of a connection that failed (it
+# reconnects) and none after a protocol error such as an oversized message (it gives up)
+_RETRY_WAIT_MS = 100
+_MONITOR_IDS = itertools.count()
 
 
 def _open(context: zmq.Context, kind: int, addr: str, options: EndpointOptions, max_bytes: int) -> zmq.Socket:
@@ -57,6 +72,11 @@ def _open(context: zmq.Context, kind: int, addr: str, options: EndpointOptions, 
             sock.setsockopt(zmq.SUBSCRIBE, b"")
         if kind == zmq.XPUB:
             sock.setsockopt(zmq.XPUB_NODROP, 1)  # a full queue shows as EAGAIN: waited on or counted
+        if kind == zmq.REQ:
+            # a request whose reply was lost with its connection can be made again; no
+            # ZMQ_REQ_CORRELATE: a reply to the first request, should one still come, is stream
+            # data to keep, not a stale answer to drop
+            sock.setsockopt(zmq.REQ_RELAXED, 1)
         if options.curve is not None:
             if options.bind:
                 sock._vusrp_auth = options.curve.configure_server(sock)
@@ -66,6 +86,7 @@ def _open(context: zmq.Context, kind: int, addr: str, options: EndpointOptions, 
             check_bind_address(addr, options.allow_wildcard)
             sock.bind(addr)
         else:
+            check_tcp_port(addr)
             sock.connect(addr)
     except zmq.ZMQError as exc:
         sock.close(0)
@@ -87,16 +108,35 @@ def _close(sock: zmq.Socket, linger_ms: int, addr: str, bound: bool) -> None:
 
 
 class GrSource:
-    """Receive raw fc32 messages from a GNU Radio zeromq sink (a frame source for ``RXStreamer``)."""
+    """Receive raw fc32 messages from a GNU Radio zeromq sink (a frame source for ``RXStreamer``).
+
+    Parameters
+    ----------
+    addr : str
+        ZeroMQ endpoint.
+    pattern : str
+        ``pull``, ``sub`` or ``req``.
+    options : EndpointOptions
+        Bind or connect, ``max_samps`` (the largest message accepted, items), high-water mark, CURVE.
+    rate_hz, center_freq_hz : callables
+        The device's RX rate and frequency, read for every message (raw items carry neither).
+    request_items : int
+        ``req``: items asked for per request, at most ``options.max_samps`` (a larger reply
+        would exceed ``ZMQ_MAXMSGSIZE`` and be dropped with its connection).
+    context : zmq.Context, optional
+        Default: a context of its own (the shared one for ``inproc://``).
+    """
 
     def __init__(self, addr: str, pattern: str, options: EndpointOptions, *, rate_hz: Callable[[], float],
-                 center_freq_hz: Callable[[], float], request_items: int = 8192,
+                 center_freq_hz: Callable[[], float], request_items: int = _REQUEST_ITEMS,
                  context: zmq.Context | None = None) -> None:
         if pattern not in SOURCE_PATTERNS:
             raise ConfigError(f"type=gr receive pattern={pattern!r} must be one of {', '.join(SOURCE_PATTERNS)}")
+        if request_items < 1:
+            raise ConfigError(f"GrSource: request_items={request_items} must be >= 1")
         self.addr, self.pattern, self.options = addr, pattern, options
         self._rate, self._freq = rate_hz, center_freq_hz
-        self._request_items = int(request_items)
+        self._request_items = min(int(request_items), options.max_samps)
         self.stats = EndpointStats()
         self.max_samps = options.max_samps
         # own context (not for inproc): terminating it on close releases every zero-copy buffer
@@ -114,6 +154,77 @@ class GrSource:
         self._ticks_rate_hz: float | None = None  # the rate _ticks counts at
         self._seq = 0
         self._request_pending = False
+        self._peers = 0  # req: repliers attached (handshakes minus their disconnections)
+        self._monitor: zmq.Socket | None = None
+        if pattern == "req" and not addr.startswith("inproc://"):  # inproc has no connection events
+            try:
+                self._monitor = self._open_monitor()
+            except BaseException:
+                self.close()
+                raise
+            self._poller.register(self._monitor, zmq.POLLIN)
+
+    def _open_monitor(self) -> zmq.Socket:
+        """A PAIR socket that receives the req socket's connection events (``_PEER_EVENTS``)."""
+        monitor_addr = f"inproc://vusrp-gr-req-events-{next(_MONITOR_IDS)}"
+        self.socket.monitor(monitor_addr, _PEER_EVENTS)
+        monitor = self.context.socket(zmq.PAIR)
+        monitor.rcvhwm = 0  # unbounded: libzmq blocks the socket's I/O thread on a full event queue
+        monitor.linger = 0
+        try:
+            monitor.connect(monitor_addr)
+        except BaseException:
+            monitor.close(0)
+            raise
+        return monitor
+
+    def _next_event(self) -> int:
+        return parse_monitor_message(self._monitor.recv_multipart())["event"]
+
+    def _check_peers(self) -> None:
+        """req: read the connection events; ask again for a reply lost with its connection.
+
+        A replier that went while a reply was due is asked again (``ZMQ_REQ_RELAXED``): over a
+        connection libzmq retries, it went away; over one it gave up on (no ``CONNECT_RETRIED``),
+        a protocol error ended it, the reply over ``ZMQ_MAXMSGSIZE`` being the one a replier
+        can cause after the handshake: that is counted as a bad frame and the socket connects
+        again (libzmq does not). A bound source cannot tell the two apart (its peers reconnect
+        themselves) and asks again without counting.
+        """
+        monitor = self._monitor
+        while monitor.poll(0):
+            event = self._next_event()
+            if event == zmq.EVENT_HANDSHAKE_SUCCEEDED:
+                self._peers += 1
+            elif event == zmq.EVENT_DISCONNECTED and self._peers:  # not a failed handshake
+                self._peers -= 1
+                if self._peers or not self._request_pending or self.socket.poll(0, zmq.POLLIN):
+                    continue  # another replier may answer, or the reply came before the end
+                self._request_pending = False
+                if self.options.bind or (monitor.poll(_RETRY_WAIT_MS)
+                                         and self._next_event() == zmq.EVENT_CONNECT_RETRIED):
+                    continue
+                self.stats.bad_frames += 1
+                self.stats.last_error = (f"the connection dropped while a reply was due: a reply over "
+                                         f"max_samps={self.max_samps} items exceeds ZMQ_MAXMSGSIZE")
+                log.warning("GrSource %s: %s; connecting again", self.addr, self.stats.last_error)
+                try:
+                    self.socket.disconnect(self.addr)
+                except zmq.ZMQError:
+                    pass  # already gone with its session
+                self.socket.connect(self.addr)
+
+    def _take_ticks(self, items: int) -> int:
+        """Count *items* received; return the tick of the first (at the current RX rate)."""
+        rate = self._rate()
+        if self._ticks_rate_hz is not None and rate != self._ticks_rate_hz:
+            # a new rate (set_rx_rate): the items so far keep their duration, so the time
+            # goes on where it was instead of jumping by the ratio of the rates
+            self._ticks = rescale_ticks(self._ticks, self._ticks_rate_hz, rate)
+        self._ticks_rate_hz = rate
+        first = self._ticks
+        self._ticks += items
+        return first
 
     def start(self) -> None:
         """Nothing to grant: GNU Radio has no flow control beyond the socket's."""
@@ -123,15 +234,26 @@ class GrSource:
 
         ``pull`` is flow-controlled (GNU Radio's ``push_sink`` blocks rather than drops), so what
         is queued *is* the stream's start and dropping it would lose samples silently; ``req``
-        messages are answers to our requests.
+        messages are answers to our requests. The items dropped still count in the time (it
+        is the items counted so far), so the next frame's time is its true place in the stream.
+        Returns the number of messages dropped.
         """
         dropped = 0
         if self.pattern != "sub":
             return 0
-        while self._poller.poll(0):
-            self.socket.recv(copy=False)
+        while self.socket.poll(0, zmq.POLLIN):
+            size_bytes = len(self.socket.recv(copy=False))
             dropped += 1
+            if size_bytes % _ITEM:
+                self._bad_message(size_bytes)
+            else:
+                self._take_ticks(size_bytes // _ITEM)
         return dropped
+
+    def _bad_message(self, size_bytes: int) -> None:
+        self.stats.bad_frames += 1
+        self.stats.last_error = f"message of {size_bytes} bytes is not whole fc32 items"
+        log.warning("GrSource %s: dropped a %d-byte message (not a multiple of 8)", self.addr, size_bytes)
 
     def recv_frame(self, timeout_s: float | None = None) -> tuple[FrameHeader, np.ndarray] | None:
         """The next message as a frame (time = items counted so far), or None on timeout."""
@@ -141,34 +263,38 @@ class GrSource:
                 self.socket.send(_REQUEST.pack(self._request_items))
                 self._request_pending = True
             remaining = -1 if deadline is None else int(max(0.0, deadline - time.monotonic()) * 1000)
-            if not self._poller.poll(remaining):
+            ready = dict(self._poller.poll(remaining))
+            if not ready:
                 return None
+            if self.socket not in ready:  # only connection events
+                self._check_peers()
+                continue
             message = self.socket.recv(copy=False)
             self._request_pending = False
             body = memoryview(message.buffer)
             if len(body) % _ITEM:
-                self.stats.bad_frames += 1
-                self.stats.last_error = f"message of {len(body)} bytes is not whole fc32 items"
-                log.warning("GrSource %s: dropped a %d-byte message (not a multiple of 8)", self.addr, len(body))
+                self._bad_message(len(body))
                 continue
             samples = np.frombuffer(body, dtype=np.complex64)
             if samples.size == 0:
                 continue
-            rate = self._rate()
-            if self._ticks_rate_hz is not None and rate != self._ticks_rate_hz:
-                # a new rate (set_rx_rate): the items so far keep their duration, so the time
-                # goes on where it was instead of jumping by the ratio of the rates
-                self._ticks = rescale_ticks(self._ticks, self._ticks_rate_hz, rate)
-            self._ticks_rate_hz = rate
-            header = FrameHeader(Kind.DATA, Format.FC32, Flag(0), 0, samples.size, self._seq, self._ticks, 0,
-                                 rate, self._freq())
+            first_tick = self._take_ticks(samples.size)
+            header = FrameHeader(Kind.DATA, Format.FC32, Flag(0), 0, samples.size, self._seq, first_tick, 0,
+                                 self._ticks_rate_hz, self._freq())
             self._seq += 1
-            self._ticks += samples.size
             self.stats.frames += 1
             self.stats.samples += samples.size
             return header, samples
 
     def close(self) -> None:
+        monitor = getattr(self, "_monitor", None)
+        if monitor is not None and not monitor.closed:
+            # before the socket (and its context: a context ends only once all its sockets are closed)
+            try:
+                self.socket.disable_monitor()
+            except zmq.ZMQError:
+                pass
+            monitor.close(0)
         _close(self.socket, 0, self.addr, self.options.bind)
         if self._own_context:
             self.context.term()

@@ -6,6 +6,8 @@
   ``[::ffff:0.0.0.0]``, with or without a ``%zone``) is refused unless the caller passes
   ``allow_wildcard=True`` (device arg ``allow_wildcard=1``); any other explicit interface
   address, interface name or host name is taken as the user's deliberate choice.
+* A ``tcp://`` port must be 1-65535 (:func:`check_tcp_port`, for binds and, through the devices,
+  connects too): libzmq takes it modulo 2**16 and would bind ``:99999`` as port 34463.
 * Every receiving socket sets ``ZMQ_MAXMSGSIZE``: a peer that sends a larger message is
   disconnected by libzmq before the bytes reach Python.
 * CURVE (``curve=DIR``): the binding end is the CURVE server and authenticates clients
@@ -35,7 +37,7 @@ from zmq.auth.thread import ThreadAuthenticator
 
 from .errors import ConfigError, SecurityError
 
-__all__ = ["check_bind_address", "CurveKeys", "create_keys", "is_loopback_address", "remove_ipc_file"]
+__all__ = ["check_bind_address", "check_tcp_port", "CurveKeys", "create_keys", "is_loopback_address", "remove_ipc_file"]
 
 log = logging.getLogger(__name__)
 _IPAddress = ipaddress.IPv4Address | ipaddress.IPv6Address
@@ -113,11 +115,46 @@ def remove_ipc_file(addr: str) -> bool:
     return True
 
 
+def _split_port(part: str) -> tuple[str, str | None]:
+    """``(host, port)`` of one ``host:port`` part of a tcp address; port None when there is none."""
+    if part.startswith("["):  # IPv6: the port, if any, follows the bracket
+        host, _, rest = part.partition("]")
+        return host + "]", rest[1:] if rest.startswith(":") else None
+    if ":" not in part:
+        return part, None
+    host, port = part.rsplit(":", 1)
+    return host, port
+
+
+def check_tcp_port(addr: str) -> None:
+    """Refuse a ``tcp://`` address whose port is not 1-65535 (other transports pass).
+
+    libzmq reads the port with ``atoi`` into 16 bits, so ``:99999`` binds or connects port
+    34463 and ``:5555x`` port 5555, without an error. ``*`` (libzmq's ephemeral port) passes.
+    The source part of a ``tcp://source;destination`` connect address is checked too.
+
+    Raises
+    ------
+    ConfigError
+        Naming the address, for a port that is not a decimal number in 1-65535.
+    """
+    if not addr.startswith("tcp://"):
+        return
+    for part in addr[len("tcp://"):].split(";"):
+        port = _split_port(part)[1]
+        if port is None or port == "*":
+            continue
+        if not (port.isascii() and port.isdigit() and 1 <= int(port) <= 65535):
+            raise ConfigError(f"address {addr!r}: port {port!r} must be a number in 1-65535")
+
+
 def check_bind_address(addr: str, allow_wildcard: bool = False) -> None:
     """Refuse a wildcard bind unless *allow_wildcard*; refuse unknown transports.
 
     Raises
     ------
+    ConfigError
+        For a tcp port that is not 1-65535 (:func:`check_tcp_port`).
     SecurityError
         For ``tcp://*:P``, ``tcp://0.0.0.0:P``, ``tcp://[::]:P`` or any other spelling of an
         unspecified address (``tcp://0:P``, ``tcp://0.0.0.00:P``, ``tcp://[::ffff:0.0.0.0]:P``)
@@ -130,6 +167,7 @@ def check_bind_address(addr: str, allow_wildcard: bool = False) -> None:
         raise SecurityError(f"address {addr!r}: transport {scheme!r} not allowed (tcp, ipc, inproc)")
     if scheme != "tcp":
         return
+    check_tcp_port(addr)
     host = _tcp_host(addr)
     if not allow_wildcard and _is_wildcard(host):
         raise SecurityError(

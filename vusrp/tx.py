@@ -4,6 +4,11 @@ A *frame sink* has ``send(samples, *, time_ticks, sob, eob, timeout_s, owned) ->
 (``endpoint.StreamSender`` is one), ``rate_hz``/``center_freq_hz`` attributes, ``stats``
 and ``close()``; optionally ``next_ticks`` (the time after the last sample sent, in samples)
 and ``set_rate(rate_hz)``, which changes the rate keeping that time continuous.
+
+A burst timed before the stream's time (``next_ticks``; after ``set_time_now``, the device's
+"now") is late: as a USRP does, it is dropped, with the rest of its burst up to its end of
+burst, and reported by ``recv_async_msg`` as ``time_error``; ``send`` still returns every
+sample (UHD's host hands them to the radio, which drops them). A stream cannot go back in time.
 """
 
 from __future__ import annotations
@@ -57,6 +62,9 @@ class TXStreamer:
         self._clock = clock
         self._clock_sets = 0  # a set_time_now before the stream existed counts too
         self._in_burst = False  # inside a burst (sent without EOB): untimed sends continue it
+        self._dropping_burst = False  # a late burst is being dropped, up to its EOB (UHD: next_burst)
+        self.late_bursts = 0  # bursts dropped as late (each one time_error)
+        self.late_samples = 0  # samples dropped with them
 
     def get_max_num_samps(self) -> int:
         """Samples per packet (the sink's frame size)."""
@@ -70,7 +78,9 @@ class TXStreamer:
         """Send *buffer*; return the number of samples sent (UHD's ``send``).
 
         In lockstep, fewer than all samples are sent only when the receiver grants no
-        credit within *timeout*, or has gone and takes nothing within it.
+        credit within *timeout*, or has gone and takes nothing within it. A late burst (timed
+        before the stream's time) is dropped and reported as ``time_error``; its samples count
+        as sent, as UHD's do (the radio drops them, not the host).
         """
         if self.cpu_format == "fc32":
             if buffer.dtype != np.complex64:
@@ -86,6 +96,8 @@ class TXStreamer:
             self._set_sink_rate(rate)
         self.sink.center_freq_hz = self._freq()
         ticks = metadata.time_spec.to_ticks(self.sink.rate_hz) if metadata.has_time_spec else None
+        # the earliest tick a timed send may start at: where the stream is, or "now" after a set
+        earliest_ticks: int | None = getattr(self.sink, "next_ticks", None)
         clock = self._clock
         # a set_time_now takes effect at a burst start or a timed send (an untimed send inside a
         # burst goes on where the stream is, paced as it was); an untimed burst then goes out
@@ -95,6 +107,8 @@ class TXStreamer:
             self._clock_sets = clock.sets
             now_ticks = clock.now().to_ticks(self.sink.rate_hz)
             timed = ticks is not None
+            # the device time moved (UHD's set_time_now): a timed burst is late only before it
+            earliest_ticks = now_ticks
             if ticks is None:
                 ticks = max(int(getattr(self.sink, "next_ticks", 0)), now_ticks)
             anchor = getattr(self.sink, "anchor_pacing", None)
@@ -102,6 +116,17 @@ class TXStreamer:
                 # due now: the set time for a timed send (stamped in device time), else where the
                 # untimed burst really goes (the set time, or the stream's own if that is later)
                 anchor(now_ticks if timed else ticks)
+        if metadata.start_of_burst or metadata.has_time_spec:
+            self._dropping_burst = False  # a new burst, or a new time within one: judged afresh
+        if metadata.has_time_spec and earliest_ticks is not None and ticks < earliest_ticks:
+            self._drop_late(samples.shape[0], metadata, earliest_ticks)
+            return samples.shape[0]
+        if self._dropping_burst:
+            self.late_samples += samples.shape[0]  # the rest of a late burst (UHD: until its EOB)
+            if metadata.end_of_burst:
+                self._dropping_burst = False
+                self._in_burst = False
+            return samples.shape[0]
         sent = self.sink.send(wire, time_ticks=ticks, sob=metadata.start_of_burst, eob=metadata.end_of_burst,
                               timeout_s=timeout, owned=True)
         if sent == samples.shape[0]:
@@ -118,6 +143,19 @@ class TXStreamer:
         if self._on_time is not None:
             self._on_time(TimeSpec.from_ticks(self.sink.next_ticks, self.sink.rate_hz))
         return sent
+
+    def _drop_late(self, num_samps: int, metadata: TXMetadata, earliest_ticks: int) -> None:
+        """Drop a send timed before *earliest_ticks* and queue UHD's ``time_error`` event.
+
+        The event's ``time_spec`` is the stream's time when the late burst came (the device
+        time at which a radio finds it late). The rest of the burst is dropped too.
+        """
+        self.late_bursts += 1
+        self.late_samples += num_samps
+        self._dropping_burst = not metadata.end_of_burst
+        self._in_burst = not metadata.end_of_burst
+        self._events.append(TXAsyncMetadata(event_code=TXMetadataEventCode.time_error, has_time_spec=True,
+                                            time_spec=TimeSpec.from_ticks(earliest_ticks, self.sink.rate_hz)))
 
     def _set_sink_rate(self, rate_hz: float) -> None:
         """Give the sink a new rate (``set_tx_rate``) without moving the stream back or forth in time.
@@ -140,7 +178,7 @@ class TXStreamer:
         return TimeSpec.from_ticks(getattr(self.sink, "next_ticks", 0), self.sink.rate_hz)
 
     def recv_async_msg(self, async_metadata: TXAsyncMetadata, timeout: float = 0.1) -> bool:
-        """Fill *async_metadata* with the next TX event (burst ack, underflow); False if none."""
+        """Fill *async_metadata* with the next TX event (burst ack, underflow, time error); False if none."""
         deadline = time.monotonic() + timeout
         while not self._events:
             if time.monotonic() >= deadline:
