@@ -283,7 +283,9 @@ def test_tuning_mismatch_is_a_carrier_offset_and_beyond_the_band_is_nothing(free
         y, _ = _recv_all(rs)
         thread.join(10)
         assert _tone_frequency(y, 1e6) == pytest.approx(50e3, abs=1e6 / 8192)
-        np.testing.assert_allclose(np.abs(y), 0.5, rtol=1e-5)
+        assert y.size == x.size
+        # the RX band limit rings at the burst's edges (about 16 samples) and has ~4e-4 passband ripple
+        np.testing.assert_allclose(np.abs(y[64:-64]), 0.5, rtol=1e-3)
         rx.set_rx_freq(TuneRequest(3.4e9 + 50e3, -50e3))  # LO offset: the DSP takes it up, signal at DC
         assert rx.get_rx_freq() == pytest.approx(3.4e9 + 50e3)
         rx.set_rx_freq(3.0e9)  # 400 MHz away, far outside 1 MS/s

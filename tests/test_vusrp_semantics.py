@@ -222,7 +222,7 @@ def test_issue_stream_cmd_on_the_device_reaches_its_streamers(free_port):
         assert ts.send(_ramp(0, 50), TXMetadata(), 2.0) == 50
         md = RXMetadata()
         buf = np.zeros(50, np.complex64)
-        assert rs.recv(buf, md, 2.0) == 10 and md.end_of_burst
+        assert rs.recv(buf, md, 2.0) == 10 and not md.end_of_burst  # num_more: more to come, no EOB
         assert rs.get_max_num_samps() > 0 and ts.get_max_num_samps() > 0 and rs.get_num_channels() == 1
 
 

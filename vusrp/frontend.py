@@ -1,12 +1,18 @@
 """The virtual RX and TX analogue front ends: what a real radio does to the samples.
 
-RX, in order (``RxFrontEnd.process``):
+RX, in order:
 
-1. **Tuning**: a transmitter at ``f_tx`` received by a chain tuned to ``f_rx`` appears at
-   ``f_tx - f_rx``; the mixing phase follows the absolute sample time, so it is the same
-   whatever the chunking (its start is reduced modulo one cycle in exact integers, so this
-   holds at UNIX-time tick counts too). Beyond the Nyquist band (``|offset| >= rate/2``)
-   nothing of the signal remains.
+1. **Tuning** (``RxTuning``, per stream, before any resampling): a transmitter at ``f_tx``
+   received by a chain tuned to ``f_rx`` appears at ``f_tx - f_rx``. The source's band
+   ``|f| < source_rate/2`` is mixed at the source rate, with a phase that follows the absolute
+   sample time (its start is reduced modulo one cycle in exact integers, so the result is the
+   same whatever the chunking, at UNIX-time tick counts too), and what lands outside the RX band
+   ``|f| < rx_rate/2`` is cut: by a complex band-pass (``RxTuning.taps``, run by the stream's
+   ``StreamingResampler`` with its delay compensated, so the timestamps stay exact), or by the
+   resampler's own low-pass where that already does it. A source band wholly outside the RX band
+   gives nothing. Without an offset nothing is added (no filter at equal rates).
+   ``RxFrontEnd.process`` mixes too when called with another frequency, without a band limit
+   (a bare tone shift, for tests and tools).
 2. **Noise floor**: complex white Gaussian noise referred to the input, of power
    ``noise_dbfs`` (dB full scale) at the reference gain; it scales with the gain like the
    signal, as the LNA's noise does. ``noise_dbfs=None`` turns it off.
@@ -27,12 +33,18 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 
 import numpy as np
+from scipy import signal
 
 from .errors import ConfigError
 
-__all__ = ["RxFrontEnd", "TxFrontEnd", "fc32_from_sc16", "sc16_from_fc32", "SC16_SCALE"]
+__all__ = ["RxFrontEnd", "RxTuning", "TxFrontEnd", "fc32_from_sc16", "sc16_from_fc32", "SC16_SCALE"]
 
 SC16_SCALE = 32767.0
+# The band limit after a tuning offset: Kaiser(5.0) (-54 dB stopband, like the resampler's
+# default, which has 10) with this many zero crossings per side at the narrower of the two
+# rates: a transition about 10 % of that rate wide, centred on the band edge (-6 dB there);
+# 33 taps at equal rates.
+BAND_ZEROS = 16
 
 
 def fc32_from_sc16(iq: np.ndarray) -> np.ndarray:
@@ -56,6 +68,109 @@ def sc16_from_fc32(x: np.ndarray, bits: int = 16) -> np.ndarray:
 
 def _gain_factor(gain_db: float, ref_db: float) -> float:
     return 10.0 ** ((gain_db - ref_db) / 20.0)
+
+
+def _mix(x: np.ndarray, first_tick: int, cycles: tuple[int, int], cycles_per_sample: float) -> np.ndarray:
+    """*x* times exp(2j pi f t), complex64, the phase of sample k being frac((first_tick + k) * f / rate).
+
+    *cycles* is ``f / rate`` as an exact ``(num, den)``: the first sample's phase in cycles is
+    computed in integers (a float product at UNIX-time ticks, ~3e15, is off by ~0.1 rad and
+    steps at every frame edge).
+    """
+    num, den = cycles
+    start = (int(first_tick) * num % den) / den
+    phase = (start + cycles_per_sample * np.arange(x.shape[0], dtype=np.float64)) * (2 * np.pi)
+    return (x * np.exp(1j * phase)).astype(np.complex64)
+
+
+@dataclass(frozen=True)
+class RxTuning:
+    """How a source at *source_rate_hz*, *offset_hz* from the RX's centre, reaches the RX band.
+
+    The source occupies ``|f| < source_rate_hz/2`` of its own baseband; after the offset mix
+    that is ``offset_hz +- source_rate_hz/2`` of the RX's, of which the RX keeps
+    ``|f| < rx_rate_hz/2``. Build it with :meth:`plan`.
+
+    Attributes
+    ----------
+    band_hz : tuple of float or None
+        The band that reaches the RX, in the RX baseband (Hz, low and high edge); None when
+        nothing does.
+    band_limit : bool
+        A filter must cut the mixed samples to ``band_hz``: the offset is not zero and the
+        resampler's own low-pass (when the RX rate is lower) does not already do it.
+    """
+
+    source_rate_hz: float
+    rx_rate_hz: float
+    offset_hz: float
+    band_hz: tuple[float, float] | None
+    band_limit: bool
+    cycles: tuple[int, int] = (0, 1)
+
+    @classmethod
+    def plan(cls, source_rate_hz: float, rx_rate_hz: float, offset_hz: float) -> RxTuning:
+        """The tuning of a source at *source_rate_hz* and *offset_hz* into an RX at *rx_rate_hz*."""
+        lo = max(offset_hz - source_rate_hz / 2, -rx_rate_hz / 2)
+        hi = min(offset_hz + source_rate_hz / 2, rx_rate_hz / 2)
+        if hi <= lo:
+            return cls(source_rate_hz, rx_rate_hz, offset_hz, None, False)
+        ratio = Fraction(offset_hz) / Fraction(source_rate_hz)  # exact: floats are dyadic rationals
+        # Mixed at the source rate, what leaves +-source_rate/2 wraps round; it lands outside the
+        # RX band (and the resampler's low-pass at rx_rate/2 removes it) only when both edges of
+        # the band kept are the RX band's own, which needs a source rate above the RX rate.
+        edges_are_rx = lo == -rx_rate_hz / 2 and hi == rx_rate_hz / 2
+        band_limit = offset_hz != 0.0 and not (edges_are_rx and source_rate_hz > rx_rate_hz)
+        return cls(source_rate_hz, rx_rate_hz, offset_hz, (lo, hi), band_limit, (ratio.numerator, ratio.denominator))
+
+    def mix(self, x: np.ndarray, first_tick: int) -> np.ndarray:
+        """*x* (complex64, at the source rate, first sample at source tick *first_tick*) mixed to the offset.
+
+        Zeros when nothing reaches the RX band; *x* itself when the offset is zero.
+        """
+        if self.band_hz is None:
+            return np.zeros(x.shape[0], np.complex64)
+        if self.offset_hz == 0.0:
+            return x
+        num, den = self.cycles
+        n = x.shape[0]
+        if den < 1 << 31 and n < 1 << 31:
+            # each sample's phase frac((tick + k) * num / den) from integers: the same value for
+            # the same absolute sample whatever the chunking (bit for bit)
+            steps = np.arange(n, dtype=np.int64)
+            steps *= num % den
+            steps += int(first_tick) * num % den
+            steps %= den
+            cycles = steps / den
+        else:  # an offset/rate ratio with a huge denominator (rates not integers): float steps
+            cycles = (int(first_tick) * num % den) / den + (self.offset_hz / self.source_rate_hz) * np.arange(
+                n, dtype=np.float64)
+            cycles -= np.floor(cycles)
+        # in [0, 1): float32 resolves 6e-8 cycle there, and its sin/cos cost a tenth of a
+        # complex128 exp (this is the offset path's hot loop)
+        phase = cycles.astype(np.float32)
+        phase *= np.float32(2 * np.pi)
+        lo = np.empty(x.shape[0], np.complex64)
+        np.cos(phase, out=lo.real)
+        np.sin(phase, out=lo.imag)
+        lo *= x
+        return lo
+
+    def taps(self, up: int, down: int) -> np.ndarray | None:
+        """The filter, at ``up * source_rate_hz``, that resamples by *up*/*down* and keeps ``band_hz``.
+
+        None when the resampler's default low-pass is the right filter (no band limit needed).
+        Complex (a band-pass centred on the band, ``-6 dB`` at its edges), gain *up*, odd length
+        ``2 * BAND_ZEROS * max(up, down) + 1``.
+        """
+        if not self.band_limit:
+            return None
+        fs = up * self.source_rate_hz
+        half = BAND_ZEROS * max(up, down)
+        lo, hi = self.band_hz
+        prototype = signal.firwin(2 * half + 1, (hi - lo) / 2, window=("kaiser", 5.0), fs=fs)
+        shift = np.exp(2j * np.pi * ((lo + hi) / 2 / fs) * np.arange(-half, half + 1))
+        return prototype * up * shift
 
 
 @dataclass
@@ -95,19 +210,15 @@ class RxFrontEnd:
                 rng: np.random.Generator | None = None) -> np.ndarray:
         """Apply the chain to complex64 *x* whose first sample is at tick *first_tick*.
 
-        The noise is drawn from *rng* (default: the chain's own generator).
+        The noise is drawn from *rng* (default: the chain's own generator). A *source_freq_hz*
+        other than the centre mixes *x* to the offset with no band limit (zeros beyond
+        ``+-rate/2``); ``RXStreamer`` tunes with ``RxTuning`` first and passes the centre.
         """
         offset = self.offset_hz(source_freq_hz)
         if abs(offset) >= self.rate_hz / 2:
             y = np.zeros(x.shape[0], np.complex64)
         elif offset != 0.0:
-            cycles_per_sample = offset / self.rate_hz
-            # the first sample's phase in cycles, frac(first_tick * num / den) in integers: a float
-            # product at UNIX-time ticks (~3e15) is off by ~0.1 rad and steps at every frame edge
-            num, den = self._cycles_ratio(offset)
-            start = (int(first_tick) * num % den) / den
-            phase = (start + cycles_per_sample * np.arange(x.shape[0], dtype=np.float64)) * (2 * np.pi)
-            y = (x * np.exp(1j * phase)).astype(np.complex64)
+            y = _mix(x, first_tick, self._cycles_ratio(offset), offset / self.rate_hz)
         else:
             y = np.array(x, dtype=np.complex64, copy=True)
         if self.noise_dbfs is not None:

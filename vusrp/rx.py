@@ -19,10 +19,27 @@ A *frame source* has ``start()``, ``recv_frame(timeout_s) -> (FrameHeader, sampl
   at a time from its own generator (seeded by one draw of the front end's when the jump is
   seen), so a jump of 2**26 samples costs no more memory than a short one, and the frames
   after it draw the same noise however the silence is read.
-* Frames at another rate are resampled; frames at another centre frequency appear at the
-  offset (see ``frontend``). Resampled samples sit on the RX tick grid at the time of the
-  input they come from: a loss or a time jump in the input restarts the filter (no filter
-  history across it), an end of burst flushes it, and losses are counted in RX samples.
+* Stream commands follow UHD's ``stream_cmd_t``: ``num_done`` ends with ``end_of_burst``;
+  ``num_more`` does not, and expects another command: a ``num_more``/``num_done`` issued before
+  or after its end continues contiguously (the counts add up), while a ``recv`` that finds it
+  ended with no command behind it returns ``broken_chain`` (0 samples) and the stream stops.
+  A command issued while a ``num_done`` runs is queued behind it (its ``time_spec`` is not
+  used); ``start_cont`` replaces what runs, ``stop_cont`` clears everything.
+* A fresh ``stream_now`` start on a realtime ``type=zmq`` source drops the frames that were
+  queued before it (in ZeroMQ's queue, or still in the kernel's socket buffers). A realtime
+  sender sends no frame before its first sample's time, so a frame stamped ``s`` that arrived
+  ``d`` after the command proves that whatever was sent after the command is stamped at or
+  after ``s - d``. At the command the streamer reads what is already there (at most
+  ``_DRAIN_S``, up to the first frame it has to wait for) and drops every frame that ends
+  before the largest such bound; a loss reported before it is not counted either. The bound
+  is in the sender's own time (a realtime TX stamps its own count from 0, not the RX device's
+  clock, so the device clock cannot serve), and no frame sent after the command is dropped.
+* Frames at another rate are resampled; frames at another centre frequency are mixed to the
+  offset at their own rate first and cut to the RX band (see ``frontend.RxTuning``; the band
+  limit runs in the same filter as the resampling). Filtered samples sit on the RX tick grid
+  at the time of the input they come from: a loss, a time jump, or a new rate or offset in the
+  input restarts the filter (no filter history across it), an end of burst flushes it, and
+  losses are counted in RX samples.
 * ``set_rx_rate`` while streaming restarts the stream's timing, as on a real radio: samples
   already received at the old rate are still delivered (with their times; one ``recv`` never
   mixes rates), what follows comes at the new rate with its true ``time_spec``, and no loss
@@ -38,7 +55,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .frontend import RxFrontEnd, fc32_from_sc16
+from .args import parse_args
+from .endpoint import StreamReceiver
+from .errors import ConfigError
+from .frontend import RxFrontEnd, RxTuning, fc32_from_sc16
 from .resample import StreamingResampler, rate_ratio
 from .types import RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode, TimeSpec, rescale_ticks
 from .wire import Flag, Format, FrameHeader
@@ -48,6 +68,25 @@ __all__ = ["RXStreamer"]
 log = logging.getLogger(__name__)
 _SILENCE_CHUNK = 1 << 16
 _MAX_SILENCE = 1 << 26  # larger forward jumps are a new timeline, not silence
+_MAX_SPP = 1 << 24
+# a fresh realtime start reads what is queued: for at most this long, this many frames, until
+# a frame that had to be waited for this long (it was sent after the command)
+_DRAIN_S = 0.02
+_DRAIN_FRAMES = 256
+_WAITED_S = 1e-3
+
+
+def _paced(source) -> bool:
+    """A realtime ``type=zmq`` receiver: its sender paces frames by their time stamps."""
+    return isinstance(source, StreamReceiver) and source.options.clock == "realtime"
+
+
+def _parse_spp(args: str | None) -> int:
+    """``spp=N`` from a ``StreamArgs.args`` string (0: not given); ConfigError naming the key."""
+    try:
+        return parse_args(args or "").int("spp", 0, minimum=1, maximum=_MAX_SPP)
+    except ConfigError as exc:
+        raise ConfigError(str(exc).replace("device args:", "stream args:", 1)) from None
 
 
 @dataclass
@@ -78,10 +117,21 @@ class RXStreamer:
         The receive chain (its rate and frequency are the device's current settings).
     on_time : callable
         Told the time (a :class:`TimeSpec`) of the next sample after each ``recv`` (the lockstep clock).
+    realtime : bool, optional
+        Drop the frames queued before a fresh start (see the module docstring); default: when
+        *source* is a realtime ``StreamReceiver``.
+
+    Raises
+    ------
+    ConfigError
+        A malformed ``spp=`` (not an integer, or below 1).
     """
 
+    # the wall clock of the fresh-start drain (a test replaces it)
+    _monotonic = staticmethod(time.monotonic)
+
     def __init__(self, source, stream_args: StreamArgs, frontend: RxFrontEnd,
-                 on_time: Callable[[TimeSpec], None] | None = None) -> None:
+                 on_time: Callable[[TimeSpec], None] | None = None, realtime: bool | None = None) -> None:
         self.source = source
         self.stream_args = stream_args
         self.cpu_format = stream_args.cpu_format
@@ -89,6 +139,10 @@ class RXStreamer:
         self._on_time = on_time
         self._streaming = False
         self._remaining: int | None = None  # num_done / num_more countdown
+        self._more = False  # the countdown ends in a num_more: no end of burst, another command expected
+        self._queued: list[tuple[int, bool]] = []  # (count, more) of commands behind a num_done
+        self._realtime = _paced(source) if realtime is None else bool(realtime)
+        self._replay: list[tuple[FrameHeader, np.ndarray]] = []  # frames read by a fresh start's drain
         self._start_tick: int | None = None
         self._start_time: TimeSpec | None = None  # the commanded start (``_start_tick`` at ``_rate``)
         self._chunks: list[_Chunk] = []
@@ -104,14 +158,10 @@ class RXStreamer:
         self._resample_made = 0  # outputs made (skipped ones included)
         self._resample_skip = 0  # outputs still to drop (they precede the first input)
         self._resample_tick = 0  # RX tick of the next output kept
-        self._resample_freq = 0.0  # centre frequency of the frames fed
+        self._tuning: RxTuning | None = None  # the last plan (source rate, RX rate, offset): one per change
         self.overflows = 0
         self.lost_samples = 0
-        spp = 0
-        for item in (stream_args.args or "").split(","):
-            if item.strip().startswith("spp="):
-                spp = int(item.split("=", 1)[1])
-        self.spp = spp or 2040
+        self.spp = _parse_spp(stream_args.args) or 2040
 
     # UHD API -----------------------------------------------------------------------
     def get_max_num_samps(self) -> int:
@@ -123,13 +173,26 @@ class RXStreamer:
         return 1
 
     def issue_stream_cmd(self, cmd: StreamCMD) -> None:
-        """Start, stop, or take a fixed number of samples (UHD's stream modes)."""
+        """Start, stop, or take a fixed number of samples (UHD's stream modes; see the module docstring)."""
         mode = StreamMode(cmd.stream_mode)
         if mode == StreamMode.stop_cont:
             self._streaming = False
             self._remaining = None
+            self._more = False
+            self._queued.clear()
             return
-        if not self._streaming:
+        count = None if mode == StreamMode.start_cont else int(cmd.num_samps)
+        more = mode == StreamMode.num_more
+        if self._streaming and count is not None and self._remaining is not None:
+            if self._more:
+                # the chain goes on: contiguous with the num_more before it (running or ended)
+                self._remaining += count
+                self._more = more
+            else:
+                self._queued.append((count, more))  # after the num_done that runs
+            return
+        fresh = not self._streaming
+        if fresh:
             # A fresh start: what queued while stopped is not an overflow, nor is the filter's
             # history part of the new stream.
             self._chunks.clear()
@@ -139,12 +202,17 @@ class RXStreamer:
             self._pending_loss = None
             self._resampler = None
             self._resample_key = None
+            self._replay.clear()
             self._rate = self.frontend.rate_hz
         self._streaming = True
         self.source.start()
-        self._remaining = None if mode == StreamMode.start_cont else int(cmd.num_samps)
+        self._remaining = count
+        self._more = more
+        self._queued.clear()
         self._start_time = None if cmd.stream_now else cmd.time_spec
         self._start_tick = None if cmd.stream_now else cmd.time_spec.to_ticks(self._rate)
+        if fresh and cmd.stream_now and self._realtime:
+            self._drop_backlog()
 
     def recv(self, buffer: np.ndarray, metadata: RXMetadata, timeout: float = 0.1) -> int:
         """Fill *buffer* with samples; return how many (UHD's ``recv``)."""
@@ -158,6 +226,13 @@ class RXStreamer:
         if not self._streaming:
             time.sleep(max(0.0, timeout))  # UHD waits the whole timeout
             metadata.error_code = RXMetadataErrorCode.timeout
+            return 0
+        if self._remaining == 0 and self._more:
+            # a num_more ran out and no command followed it: UHD's broken chain; the stream stops
+            self._streaming = False
+            self._remaining = None
+            self._more = False
+            metadata.error_code = RXMetadataErrorCode.broken_chain
             return 0
         out = buffer.reshape(-1) if self.cpu_format == "fc32" else buffer.reshape(-1, 2)
         want = out.shape[0] if self._remaining is None else min(out.shape[0], self._remaining)
@@ -200,10 +275,13 @@ class RXStreamer:
             metadata.error_code = RXMetadataErrorCode.bad_packet if bad else RXMetadataErrorCode.timeout
         if self._remaining is not None and filled:
             self._remaining -= filled
-            if self._remaining == 0:
+            if self._remaining == 0 and not self._more:  # a num_more ends without one, waiting for more
                 metadata.end_of_burst = True
-                self._streaming = False
-                self._remaining = None
+                if self._queued:
+                    self._remaining, self._more = self._queued.pop(0)
+                else:
+                    self._streaming = False
+                    self._remaining = None
         if filled and self._on_time is not None:
             self._on_time(TimeSpec.from_ticks(metadata.time_spec.to_ticks(rate) + filled, rate))
         return filled
@@ -282,24 +360,25 @@ class RXStreamer:
         if self._start_tick is not None and self._start_time is not None:
             self._start_tick = self._start_time.to_ticks(rate)
 
-    def _open_resampler(self, header: FrameHeader) -> None:
+    def _open_resampler(self, header: FrameHeader, tuning: RxTuning) -> None:
         """A fresh filter (zero history) whose input starts at the frame's first sample."""
         rate = self._rate
         up, down = rate_ratio(header.rate_hz, rate)
         if abs(up / down - rate / header.rate_hz) > 1e-9 * rate / header.rate_hz:
             log.warning("resampling %g -> %g Hz approximated as %d/%d", header.rate_hz, rate, up, down)
-        resampler = StreamingResampler(up, down)
+        resampler = StreamingResampler(up, down, tuning.taps(up, down))
         up, down = resampler.up, resampler.down
         origin = header.time_ticks
         # Start the input `pad` zeros early so that every output lands on an RX tick; the
         # zeros are what the fresh filter's history holds anyway, so no output value changes.
         pad = origin % down
-        self._resampler, self._resample_key = resampler, (header.rate_hz, rate)
+        self._resampler, self._resample_key = resampler, (header.rate_hz, rate, tuning.offset_hz)
         self._resample_fed = self._resample_made = 0
         self._resample_skip = -(-pad * up // down)  # outputs timed before the first input
         # The RX tick of the padded start from the exact rates: with an approximated up/down
-        # (61.44 -> 1 MS/s as 16/983) scaling the absolute tick by it would put a stream at
-        # 1.7e9 s 19 hours off. Equal to (origin - pad) // down * up when the ratio is exact.
+        # (61.44 -> 1 MS/s was 16/983 before factors above 1000 were allowed) scaling the absolute
+        # tick by it put a stream at 1.7e9 s 19 hours off. Equal to (origin - pad) // down * up
+        # when the ratio is exact.
         self._resample_tick = rescale_ticks(origin - pad, header.rate_hz, rate) + self._resample_skip
         self._resample_next_in = origin
         if pad:
@@ -332,7 +411,6 @@ class RXStreamer:
         """Queue the filter's tail (real input, not yet out) and drop the filter."""
         tick = self._resample_tick
         y = self._flush()
-        freq = self._resample_freq
         self._resampler = None
         self._resample_key = None
         if y.shape[0] == 0:
@@ -344,29 +422,42 @@ class RXStreamer:
             if y.shape[0] == 0:
                 return
             self._start_tick = self._start_time = None
-        out = self.frontend.process(y, tick, freq)
+        out = self.frontend.process(y, tick, self.frontend.center_freq_hz)  # tuned before the filter
         self._queue(_Chunk(tick, self.frontend.to_cpu(out, self.cpu_format), self._rate))
 
-    def _to_rx_rate(self, header: FrameHeader, x: np.ndarray) -> tuple[int, np.ndarray]:
-        """The frame's samples at the RX rate, and the RX tick of the first of them.
+    def _tuning_for(self, source_rate_hz: float, offset_hz: float) -> RxTuning:
+        """The plan for this source rate and offset into the RX rate (made again only when one changes)."""
+        t = self._tuning
+        if t is None or (t.source_rate_hz, t.rx_rate_hz, t.offset_hz) != (source_rate_hz, self._rate, offset_hz):
+            t = self._tuning = RxTuning.plan(source_rate_hz, self._rate, offset_hz)
+        return t
 
-        A resampled frame's outputs lag its input by the filter's delay: they come with later
-        frames, or at an end of burst, a time discontinuity or a rate switch (the filter's tail).
+    def _to_rx_rate(self, header: FrameHeader, x: np.ndarray) -> tuple[int, np.ndarray]:
+        """The frame's samples tuned and at the RX rate, and the RX tick of the first of them.
+
+        The offset is mixed in at the frame's own rate, then one filter resamples and cuts to
+        the RX band (``frontend.RxTuning``). A filtered frame's outputs lag its input by the
+        filter's delay: they come with later frames, or at an end of burst, a time
+        discontinuity, or a rate or offset switch (the filter's tail).
         """
         rate = self._rate
-        if self._resampler is not None and ((header.rate_hz, rate) != self._resample_key
+        offset = header.center_freq_hz - self.frontend.center_freq_hz
+        if self._resampler is not None and ((header.rate_hz, rate, offset) != self._resample_key
                                             or header.time_ticks != self._resample_next_in):
-            # Another rate pair, or a loss or time jump in the input: the filter's history
-            # belongs to what came before (and its tail goes out first).
+            # Another rate pair or offset, or a loss or time jump in the input: the filter's
+            # history belongs to what came before (and its tail goes out first).
             self._close_resampler()
-        if header.rate_hz == rate:
-            return header.time_ticks, x
+        if header.rate_hz == rate and offset == 0.0:
+            return header.time_ticks, x  # the usual case: nothing to do
+        tuning = self._tuning_for(header.rate_hz, offset)
+        x = tuning.mix(x, header.time_ticks)
+        if header.rate_hz == rate and not tuning.band_limit:
+            return header.time_ticks, x  # out of the band: zeros
         if self._resampler is None:
-            self._open_resampler(header)
+            self._open_resampler(header, tuning)
         tick = self._resample_tick
         self._resample_fed += x.shape[0]
         self._resample_next_in = header.time_ticks + x.shape[0]
-        self._resample_freq = header.center_freq_hz
         y = self._keep(self._resampler.process(x))
         if header.flags & Flag.EOB:
             # the burst ends here: its last samples must not wait for the next burst
@@ -375,10 +466,51 @@ class RXStreamer:
             self._resample_key = None
         return tick, y
 
+    def _drop_backlog(self) -> None:
+        """A fresh realtime start: drop the frames stamped before it (see the module docstring).
+
+        Reads what arrives at once after the command (a sender paces its frames, so a backlog
+        comes faster than its time stamps advance) and keeps, for ``_pull``, every frame that
+        ends after ``bound = max(stamp - (arrival - t_cmd))``: no frame sent after the command
+        ends before it. The first frame kept carries no loss from before *bound*.
+        """
+        clock = self._monotonic
+        t_cmd = clock()
+        held: list[tuple[FrameHeader, np.ndarray]] = []
+        bound_s = -np.inf
+        while len(held) < _DRAIN_FRAMES:
+            asked = clock()
+            left = t_cmd + _DRAIN_S - asked
+            if left <= 0:
+                break
+            got = self.source.recv_frame(left)
+            arrived = clock()
+            if got is None:
+                break
+            header = got[0]
+            held.append(got)
+            # the sender sent this frame at its first sample's time at the earliest, and before
+            # it arrived: what it sent after the command is stamped no earlier than this
+            bound_s = max(bound_s, header.time_ticks / header.rate_hz - (arrived - t_cmd))
+            if arrived - asked >= _WAITED_S:
+                break  # it had to be waited for: the backlog is behind
+        kept = [f for f in held if (f[0].time_ticks + f[0].num_samps) / f[0].rate_hz > bound_s]
+        if len(kept) < len(held):
+            log.info("RX: dropped %d frames queued before the start", len(held) - len(kept))
+        if kept and kept[0][0].flags & Flag.GAP:
+            header, samples = kept[0]
+            # only the part of the loss after the bound happened in this stream
+            after = max(0, min(header.lost_samps, header.time_ticks - int(np.ceil(bound_s * header.rate_hz))))
+            flags = Flag(header.flags) if after else Flag(header.flags) & ~Flag.GAP
+            kept[0] = (header._replace(lost_samps=after, flags=flags), samples)
+        self._replay = kept
+
     def _pull(self, deadline: float, metadata: RXMetadata) -> bool:
         """Read one frame into the chunk list; False when the caller must stop filling."""
-        remaining = max(0.0, deadline - time.monotonic())
-        got = self.source.recv_frame(remaining)
+        if self._replay:
+            got = self._replay.pop(0)
+        else:
+            got = self.source.recv_frame(max(0.0, deadline - time.monotonic()))
         if got is None:
             return False
         header, raw = got
@@ -432,7 +564,7 @@ class RXStreamer:
             if x.shape[0] == 0:
                 return True
             self._start_tick = self._start_time = None
-        y = self.frontend.process(x, tick, header.center_freq_hz)
+        y = self.frontend.process(x, tick, self.frontend.center_freq_hz)  # tuned in _to_rx_rate
         self._queue(_Chunk(tick, self.frontend.to_cpu(y, self.cpu_format), self._rate,
                            bool(header.flags & Flag.SOB), bool(header.flags & Flag.EOB)))
         return True
