@@ -40,6 +40,7 @@ from search.estimators.sampling import (
     Sampler,
     best_row,
     clamp_to_area,
+    goto_inside,
     parse_options,
     rect_bounds,
 )
@@ -157,10 +158,8 @@ class NyuStrategy(Strategy):
         self.sampler.open()
         t0 = mission.t_s
         e, n = clamp_to_area(self.field.uav_area, e, n, EDGE_M)
-        try:
-            await drone.goto_coordinates(self.field.to_coordinate(e, n, self.o["alt_m"]), tolerance=1.0)
-        except SafetyViolation:
-            pass
+        # the straight leg when the fence allows it, else around a non-convex fence's notch
+        await goto_inside(drone, self.field, e, n, self.o["alt_m"], tolerance=1.0)
         left = min_s - (mission.t_s - t0)
         if left > 0:
             await mission.sleep(left)

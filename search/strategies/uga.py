@@ -37,8 +37,8 @@ import numpy as np
 import shapely
 from shapely.geometry import Point
 
-from search.errors import ConfigError, SafetyViolation
-from search.estimators.sampling import Sampler, clamp_to_area, parse_options
+from search.errors import ConfigError
+from search.estimators.sampling import Sampler, clamp_to_area, goto_inside, parse_options
 from search.strategy import MeasurementRecord, PosteriorMap, Strategy, check_flight_limits
 
 __all__ = ["HoverSample", "UgaStrategy", "area_grid", "lcb_estimate", "make_gp"]
@@ -149,10 +149,8 @@ class UgaStrategy(Strategy):
 
     async def _goto(self, drone, e: float, n: float) -> None:
         e, n = clamp_to_area(self.field.uav_area, e, n, 3.0)
-        try:
-            await drone.goto_coordinates(self.field.to_coordinate(e, n, self.o["alt_m"]), tolerance=1.0)
-        except SafetyViolation:
-            pass
+        # the straight leg when the fence allows it, else around a non-convex fence's notch
+        await goto_inside(drone, self.field, e, n, self.o["alt_m"], tolerance=1.0)
 
     # -- the radio map ------------------------------------------------------------------
     def _fit(self) -> None:

@@ -4,6 +4,8 @@ Reproduced from the challenge paper's description of the team's method:
 
 1. The first search rectangle is the overlap of the UAV area and the rover area (shapely
    intersection; its bounding box, shrunk by ``margin_m`` so the sweep stays inside the fence).
+   A corner the fence does not cover (a field not aligned with east/north) is pulled to the
+   nearest point of that shrunk overlap, so the sweep follows the overlap's sides instead.
 2. A perimeter sweep flies the rectangle's four sides, starting at the corner nearest the UAV.
    Power is sampled every 0.2 s; each buffer of 8 samples (1.6 s) is averaged and tied to the
    mean position of its samples. The strongest buffer of each side is kept.
@@ -16,7 +18,8 @@ Reproduced from the challenge paper's description of the team's method:
 The sweep speed is ``speed_mps``, lowered on small rectangles so each side still gets
 ``min_buffers`` full buffers. The 90 % radius reported is half the rectangle's diagonal.
 If no sweep has finished 2 s before the fast deadline, the strongest buffer so far is reported
-(so the fast estimate is never missing; with the defaults the first sweep ends well before it).
+(so the fast estimate is never missing; with the defaults the first sweep ends well before it),
+or the overlap's centre if not one buffer has been filled.
 
 Options (strings accepted): ``alt_m`` (30), ``speed_mps`` (7), ``margin_m`` (3), ``min_side_m``
 (15), ``every_s`` (0.2), ``buffer`` (8), ``min_buffers`` (3).
@@ -32,7 +35,7 @@ import shapely
 from shapely.geometry import LineString, Point
 
 from search.errors import ConfigError, SafetyViolation
-from search.estimators.sampling import Sampler, parse_options
+from search.estimators.sampling import Sampler, clamp_to_area, parse_options
 from search.strategy import MeasurementRecord, Strategy, check_flight_limits
 
 __all__ = ["Rect", "UntStrategy", "buffered_means", "next_quadrant", "sweep_intersection"]
@@ -139,8 +142,13 @@ class UntStrategy(Strategy):
         if inner.is_empty:
             raise ConfigError(f"unt strategy: margin_m={o['margin_m']} leaves no overlap to sweep")
         self.first_rect = Rect(*inner.bounds)
+        self._inner = inner   # where a corner outside the fence is pulled to (a rotated field's box)
         self._fence = field.uav_area.buffer(-0.5)
         shapely.prepare(self._fence)
+        c = inner.centroid
+        if not inner.covers(c):   # a non-convex overlap: a point inside it instead
+            c = inner.representative_point()
+        self.centre = (float(c.x), float(c.y))   # the estimate while no buffer exists
         self.sampler = Sampler(every_s=o["every_s"])
         self._all_buffers: list[tuple[float, float, float]] = []
         self._open: list[tuple] = []   # rows of the side being flown (for the fast-deadline fallback)
@@ -159,9 +167,8 @@ class UntStrategy(Strategy):
     def _fallback_report(self, mission) -> None:
         rows = list(self.sampler.rows or [])
         cands = self._all_buffers + buffered_means(rows, self.buffer)
-        if not cands:
-            return
-        e, n, _ = max(cands, key=lambda b: b[2])
+        # no full buffer yet (the UAV could not fly a side): the overlap's centre, not nothing
+        e, n, _ = max(cands, key=lambda b: b[2]) if cands else (*self.centre, 0.0)
         self._report(mission, e, n, self.first_rect.half_diagonal_m)
 
     def _report(self, mission, e: float, n: float, radius_m: float) -> None:
@@ -170,11 +177,24 @@ class UntStrategy(Strategy):
         self._reported = True
 
     # -- flight -------------------------------------------------------------------------
+    def _waypoint(self, e: float, n: float) -> tuple[float, float]:
+        """A sweep corner, or the nearest point of the swept overlap when the fence does not cover it.
+
+        On a field aligned with east/north the box's corners lie inside the fence and are flown
+        as they are; on a rotated one they lie outside and are pulled in (the sweep then follows
+        the overlap's sides).
+        """
+        if self._fence.covers(Point(e, n)):
+            return e, n
+        return clamp_to_area(self._inner, e, n, 0.0)
+
     async def _goto(self, drone, e: float, n: float) -> None:
-        if not self._fence.covers(Point(e, n)):   # never ask for a point outside the fence
-            return
+        e, n = self._waypoint(e, n)
+        target = self.field.to_coordinate(e, n, self.o["alt_m"])
+        if not self._fence.covers(Point(e, n)) or not drone.can_goto(target):
+            return   # never ask for a point, or a path, outside the fence
         try:
-            await drone.goto_coordinates(self.field.to_coordinate(e, n, self.o["alt_m"]), tolerance=1.0)
+            await drone.goto_coordinates(target, tolerance=1.0)
         except SafetyViolation:
             pass
 
