@@ -91,6 +91,18 @@ def _collect(rx: StreamReceiver, timeout_s: float = 15.0) -> list[tuple[FrameHea
 
 
 # ---- 1: a pose with an integer beyond the float range ------------------------------------------
+
+def _shut_down(feeders, emu, thread, receiver, senders) -> None:
+    """Join the feeder threads, stop and close the emulator, close the endpoints."""
+    for f in feeders:
+        f.join(10)
+    emu.stopping = True
+    thread.join(10)
+    emu.close()
+    receiver.close(0)
+    for s in senders:
+        s.close(0)
+
 def test_a_pose_with_a_huge_integer_is_counted_as_bad_and_the_input_goes_on() -> None:
     """``math.isfinite(10**400)`` raised OverflowError through drain(): the emulator died."""
     raw = ('{"vehicle":"uav1","t_s":0,"east_m":1' + "0" * 400 + ',"north_m":0,"up_m":0}').encode()
@@ -255,14 +267,7 @@ def test_lockstep_starts_at_the_earliest_transmitter(tmp_path) -> None:
         np.testing.assert_allclose(np.abs(y[later + 8:-8]), 2.0, atol=1e-4)
         assert all(i.stats.skipped_samples == 0 for i in emu.inputs)
     finally:
-        for f in feeders:
-            f.join(10)
-        emu.stopping = True
-        thread.join(10)
-        emu.close()
-        receiver.close(0)
-        for s in senders:
-            s.close(0)
+        _shut_down(feeders, emu, thread, receiver, senders)
 
 
 # ---- 5: upstream loss from the header -----------------------------------------------------------
@@ -319,14 +324,7 @@ def test_each_transmitter_is_shifted_by_its_offset_from_the_receivers_frequency(
         assert strong == [(100000, 0.5), (150000, 0.25)]  # r1's -100 kHz tone 250 kHz up; r2 nowhere
         assert emu.out_of_band_samples == n and emu.stats()["out_of_band_samples"] == n
     finally:
-        for f in feeders:
-            f.join(10)
-        emu.stopping = True
-        thread.join(10)
-        emu.close()
-        receiver.close(0)
-        for s in senders:
-            s.close(0)
+        _shut_down(feeders, emu, thread, receiver, senders)
 
 
 def test_a_receiver_frequency_is_parsed_and_refused_when_not_finite() -> None:

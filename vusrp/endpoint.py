@@ -63,6 +63,7 @@ __all__ = [
     "DEFAULT_MAX_SAMPS",
     "DEFAULT_INLINE_BYTES",
     "ACK_DRAIN_BURSTS",
+    "close_monitor",
 ]
 
 log = logging.getLogger(__name__)
@@ -95,6 +96,20 @@ _WAIT_STEPS_MS = (1000, 500, 200, 100, 50, 20, 10, 5, 2, 1)
 _CREDIT_FMT, _CREDIT_RATE = int(Format.FC32), 1.0
 _BACKEND_SEND = zmq.backend.Socket.send
 _SUGAR_SEND = zmq.Socket.send
+
+
+def close_monitor(sock: zmq.Socket, monitor: zmq.Socket | None) -> None:
+    """Stop *sock*'s connection-event monitor and close its PAIR socket *monitor* (None: nothing).
+
+    Done before *sock* itself is closed: its context ends only once all its sockets are.
+    """
+    if monitor is None or monitor.closed:
+        return
+    try:
+        sock.disable_monitor()
+    except zmq.ZMQError:
+        pass
+    monitor.close(0)
 
 
 def _send_method(sock: zmq.Socket):
@@ -798,14 +813,7 @@ class StreamReceiver(_Socket):
 
     def close(self, linger_ms: int | None = None) -> None:
         """Close at once by default: credit owed to a sender that has gone is worth nothing."""
-        monitor = getattr(self, "_monitor", None)
-        if monitor is not None and not monitor.closed:
-            # before the socket (and its context: a context ends only once all its sockets are closed)
-            try:
-                self.socket.disable_monitor()
-            except zmq.ZMQError:
-                pass
-            monitor.close(0)
+        close_monitor(self.socket, getattr(self, "_monitor", None))
         super().close(0 if linger_ms is None else linger_ms)
 
     def discard(self) -> int:

@@ -37,7 +37,7 @@ import numpy as np
 import zmq
 from zmq.utils.monitor import parse_monitor_message
 
-from .endpoint import EndpointOptions, EndpointStats
+from .endpoint import EndpointOptions, EndpointStats, close_monitor
 from .errors import ConfigError
 from .security import check_bind_address, check_tcp_port, remove_ipc_file
 from .types import rescale_ticks
@@ -287,14 +287,7 @@ class GrSource:
             return header, samples
 
     def close(self) -> None:
-        monitor = getattr(self, "_monitor", None)
-        if monitor is not None and not monitor.closed:
-            # before the socket (and its context: a context ends only once all its sockets are closed)
-            try:
-                self.socket.disable_monitor()
-            except zmq.ZMQError:
-                pass
-            monitor.close(0)
+        close_monitor(self.socket, getattr(self, "_monitor", None))
         _close(self.socket, 0, self.addr, self.options.bind)
         if self._own_context:
             self.context.term()
