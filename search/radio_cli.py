@@ -36,6 +36,24 @@ def _device_requested(argv: Sequence[str]) -> bool:
     return any(a == "--device" or a.startswith("--device=") for a in argv)
 
 
+def _file_mode(file_main, device_parser, argv: list[str]) -> int:
+    """Run the sounder's file command line; its ``--help`` is followed by the device mode's.
+
+    Without this, ``foxhunt tx --help`` showed only the file options, and the device ones
+    (``--device``, ``--gain``, ``--pub``, ...) only after ``--device X --help``.
+    """
+    if "-h" not in argv and "--help" not in argv:
+        return file_main(argv)
+    try:
+        return file_main(argv)
+    except SystemExit as exc:
+        if exc.code not in (0, None):
+            raise
+    print("\nWith --device ARGS (a radio device instead of a file):\n")
+    print(device_parser().format_help())
+    return 0
+
+
 def _tx_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="foxhunt tx", description=(
         "Stream the PN sounder waveform into a radio device (vusrp device args). Without --device, "
@@ -136,7 +154,7 @@ def tx_main(argv: Sequence[str] | None = None) -> int:
     if not _device_requested(argv):
         from sounder.cli import tx_main as file_tx_main
 
-        return file_tx_main(argv)
+        return _file_mode(file_tx_main, _tx_parser, argv)
     args = _tx_parser().parse_args(argv)
     with _stop_on_signals((signal.SIGTERM,), raise_at_once=True):
         try:
@@ -336,7 +354,7 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
     if not _device_requested(argv):
         from sounder.cli import rx_main as file_rx_main
 
-        return file_rx_main(argv)
+        return _file_mode(file_rx_main, _rx_parser, argv)
     args = _rx_parser().parse_args(argv)
     with _stop_on_signals((signal.SIGTERM, signal.SIGINT), raise_at_once=False) as stop:
         try:

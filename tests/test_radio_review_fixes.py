@@ -408,3 +408,17 @@ def test_device_args_read_leading_zeros_and_refuse_keys_equal_after_stripping():
     assert parse_args("spp=0x10").int("spp", 0) == 16
     with pytest.raises(ConfigError, match="given twice"):
         parse_args({"rate": "1e6", " rate": "2e6"})
+
+
+@pytest.mark.parametrize("command, device_flags", [("tx", ("--device", "--gain", "--timeout")),
+                                                   ("rx", ("--device", "--pub", "--log"))])
+def test_plain_help_shows_the_device_mode_too(command, device_flags, capsys):
+    """``foxhunt tx --help`` showed only the file options; the device ones needed ``--device X --help``."""
+    from search import radio_cli
+
+    main = radio_cli.tx_main if command == "tx" else radio_cli.rx_main
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "--seconds" in out and "With --device ARGS" in out
+    for flag in device_flags:
+        assert flag in out
