@@ -19,7 +19,8 @@ awaited one after the other (no ``asyncio.gather``).
 Every command passes the :class:`~search.safety.SafetyChecker` first; a rejected command is not
 executed and raises :class:`~search.errors.SafetyViolation` from the ``await`` (and counts).
 Use :meth:`Drone.can_goto` to ask first without counting. Non-finite arguments (NaN, infinity)
-are rejected the same way.
+are rejected the same way; a ``takeoff`` ``min_alt_tolerance`` outside (0, 1] raises
+:class:`~search.errors.ConfigError` instead (a malformed argument, not a flight command).
 """
 
 from __future__ import annotations
@@ -29,15 +30,18 @@ from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import Any
 
-from .errors import SafetyViolation
+from .errors import ConfigError, SafetyViolation
 from .field import Field
 from .geo import Coordinate, VectorNED
 from .safety import ALT_TOLERANCE_M, SafetyChecker
 from .vehicle import Vehicle
 
-__all__ = ["Attitude", "Wait", "Drone", "VehicleView", "HEADING_TOLERANCE_DEG"]
+__all__ = ["Attitude", "Wait", "Drone", "VehicleView", "HEADING_TOLERANCE_DEG", "CLIMB_DRIFT_M"]
 
 HEADING_TOLERANCE_DEG = 2.0
+# the take-off climb is exempt from the altitude floor only as a vertical climb: once the vehicle
+# is farther than this (horizontally) from where it took off, still below the floor, the floor holds
+CLIMB_DRIFT_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -113,6 +117,7 @@ class Drone:
         self._elapsed = elapsed if elapsed is not None else clock
         self._on_takeoff = on_takeoff
         self._climb_end_m: float | None = None   # altitude that ends the take-off climb (None: not climbing)
+        self._climb_origin: tuple[float, float] = (0.0, 0.0)   # (east, north) where the take-off climb began
         self._view = None   # set by the mission loop while it delivers a measurement (see _state)
         self.home_coords: Coordinate = field.home
 
@@ -200,29 +205,50 @@ class Drone:
         The climb ends when the vehicle reaches the band floor (or the take-off threshold, if
         higher), or comes within the monitor's margin of its target altitude, not merely when
         ``takeoff`` returns: ``takeoff(20)`` returns at 19 m, below the 20 m floor. A goto issued
-        below the floor to a legal altitude continues the climb; any other command ends it.
+        below the floor to a legal altitude continues the climb; any other command ends it. The
+        exemption covers the vertical climb only: it also ends once the vehicle, still below the
+        floor, is more than :data:`CLIMB_DRIFT_M` horizontally from where it took off (horizontal
+        travel below the floor is a violation).
         """
-        if self._climb_end_m is not None and self._vehicle.u >= self._climb_end_m:
-            self._climb_end_m = None
+        if self._climb_end_m is not None:
+            v = self._vehicle
+            if v.u >= self._climb_end_m or math.hypot(v.e - self._climb_origin[0],
+                                                       v.n - self._climb_origin[1]) > CLIMB_DRIFT_M:
+                self._climb_end_m = None
         return self._climb_end_m is not None
 
     async def takeoff(self, target_alt: float, min_alt_tolerance: float = 0.95) -> None:
         """Arm, start the search clock and climb vertically from home to *target_alt* metres.
 
-        Returns once the altitude reaches ``min_alt_tolerance * target_alt`` (aerpawlib's rule);
-        the floor stays exempt until the climb ends (see :attr:`climbing`).
+        Returns once the altitude reaches ``min_alt_tolerance * target_alt`` (aerpawlib's rule;
+        at most 0.05 m short of the target, as ``goto_coordinates``: the vehicle closes the last
+        centimetres exponentially, so ``min_alt_tolerance=1`` would never return); the floor
+        stays exempt until the climb ends (see :attr:`climbing`).
+
+        Raises
+        ------
+        search.errors.ConfigError
+            *min_alt_tolerance* is not a number in (0, 1] (nothing is commanded, nothing counted).
+        search.errors.SafetyViolation
+            The safety checker refuses the take-off (counted).
         """
         v = self._vehicle
+        try:
+            tol = float(min_alt_tolerance)
+        except (TypeError, ValueError):
+            tol = math.nan
+        if not 0.0 < tol <= 1.0:   # NaN fails too
+            raise ConfigError(f"takeoff: min_alt_tolerance={min_alt_tolerance!r}: must be a fraction in (0, 1] "
+                              "of the target altitude")
         target = float(target_alt)
         problem = self._safety.takeoff_problem(target, v.airborne)
-        if problem is None and not math.isfinite(float(min_alt_tolerance)):
-            problem = f"min_alt_tolerance {min_alt_tolerance!r} is not finite"
         if problem:
             self._reject("takeoff", problem)
         if self._on_takeoff is not None:
             self._on_takeoff()
         v.takeoff(target)
-        threshold = float(min_alt_tolerance) * target
+        self._climb_origin = (v.e, v.n)
+        threshold = min(tol * target, target - 0.05)
         self._climb_end_m = self._climb_end(target, threshold)
         await Wait(lambda: v.u >= threshold, f"takeoff to {target_alt} m")
 

@@ -18,6 +18,7 @@ flat at the home point's height, altitudes are metres above home.
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -85,14 +86,17 @@ class Field:
         Raises
         ------
         search.errors.InputError
-            The file is missing, is not JSON, or lacks/has a malformed required feature; the
-            message names the file and the feature.
+            The file is missing, is not UTF-8 text (a binary file), is not JSON, or lacks/has a
+            malformed required feature; the message names the file and the feature.
         """
         src = Path(path) if path is not None else DEFAULT_FIELD_PATH
         try:
             text = src.read_text(encoding="utf-8")
         except OSError as exc:
             raise InputError(f"field file {src}: cannot read ({exc.strerror or exc})") from exc
+        except UnicodeDecodeError as exc:
+            raise InputError(f"field file {src}: not UTF-8 text (byte {exc.start}: {exc.reason}); "
+                             "expected a GeoJSON file") from exc
         try:
             doc = json.loads(text)
         except json.JSONDecodeError as exc:
@@ -146,7 +150,14 @@ class Field:
             value = uav_props.get(key, default)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value == value:
                 raise InputError(f"field file {source}, feature 'uav_area': properties.{key}={value!r} is not a number")
-            return float(value)
+            try:
+                x = float(value)
+            except OverflowError:  # a JSON integer too large for a float
+                x = math.inf
+            if not math.isfinite(x):   # JSON Infinity: no speed limit / ceiling is not a limit
+                raise InputError(f"field file {source}, feature 'uav_area': properties.{key}={value!r} "
+                                 "is not a finite number")
+            return x
 
         min_alt_m, max_alt_m = limit("min_alt_m", 20.0), limit("max_alt_m", 110.0)
         max_speed_mps = limit("max_speed_mps", 10.0)
@@ -204,8 +215,8 @@ class Field:
         """Whether a local point lies in the rover area."""
         return bool(self.rover_area.covers(Point(east_m, north_m)))
 
-    def spot(self, key: str) -> Coordinate:
-        """A hiding spot by name: ``spot2``, ``spot_2`` or ``2``.
+    def spot_key(self, key: str) -> str:
+        """The normalised name of a hiding spot (``spot2`` for ``spot2``, ``Spot_2`` or ``2``).
 
         Raises
         ------
@@ -217,7 +228,17 @@ class Field:
             norm = "spot" + norm
         if norm not in self.spots:
             raise InputError(f"field {self.name}: no hiding spot {key!r} (has {', '.join(sorted(self.spots)) or 'none'})")
-        return self.spots[norm]
+        return norm
+
+    def spot(self, key: str) -> Coordinate:
+        """A hiding spot by name: ``spot2``, ``spot_2`` or ``2`` (see :meth:`spot_key`).
+
+        Raises
+        ------
+        search.errors.InputError
+            No such spot in this field (the message lists the spots it has).
+        """
+        return self.spots[self.spot_key(key)]
 
 
 def _coords(geom) -> list[tuple[float, float]]:

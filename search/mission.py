@@ -157,7 +157,8 @@ class MissionResult:
 def resolve_rover(field_: Field, rover: str) -> tuple[Coordinate, str]:
     """The rover position for ``spotN`` or ``"LAT,LON"``; it must lie in the rover area.
 
-    Returns the coordinate and a label (the spot name, or ``"custom"``).
+    Returns the coordinate and a label (the spot's normalised name, ``spot2`` for ``2`` or
+    ``Spot_2``, or ``"custom"``).
     """
     text = str(rover).strip()
     if "," in text:
@@ -171,7 +172,8 @@ def resolve_rover(field_: Field, rover: str) -> tuple[Coordinate, str]:
         coord, label = Coordinate(lat, lon, 0.0), "custom"
     else:
         try:
-            coord, label = field_.spot(text), text.lower().replace("_", "")
+            label = field_.spot_key(text)   # the field's key: "spot2" for "2", "Spot_2" or "spot2"
+            coord = field_.spots[label]
         except InputError as exc:
             raise ConfigError(f"rover={rover!r}: {exc}") from exc
     e, n, _ = field_.coordinate_to_enu(coord)

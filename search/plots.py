@@ -6,11 +6,17 @@
   (the ``--plot`` default) the error-against-time panel is drawn beside it.
 * :func:`plot_error`: the horizontal error of the latest estimate against the search clock, with
   the 3-minute (fast estimate) line, like the challenge paper's figure.
+
+Both return the path actually written. As with matplotlib's ``savefig``, the format comes from
+the name's extension, and a name without one (``plot``, ``plot.``, or a folder's name) gets the
+default format's extension appended (``plot.png``): that file is written and returned, never
+the name as given. An extension matplotlib cannot write raises ``ValueError``.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import matplotlib
@@ -22,7 +28,16 @@ from matplotlib.patches import Circle, Polygon as PolygonPatch  # noqa: E402
 
 from .mission import MissionResult  # noqa: E402
 
-__all__ = ["plot_mission", "plot_error", "error_series"]
+__all__ = ["plot_mission", "plot_error", "error_series", "output_path"]
+
+
+def output_path(path: str | Path) -> Path:
+    """The file ``savefig(path)`` writes: *path*, or with no extension, *path* plus ``.png``
+    (:rc:`savefig.format`), after stripping trailing dots, as matplotlib does."""
+    name = os.fspath(path)
+    if os.path.splitext(name)[1][1:]:
+        return Path(name)
+    return Path(name.rstrip(".") + "." + str(plt.rcParams["savefig.format"]))
 
 
 def error_series(result: MissionResult) -> tuple[np.ndarray, np.ndarray]:
@@ -101,8 +116,9 @@ def _draw_error(ax, result: MissionResult) -> None:
 
 
 def plot_mission(result: MissionResult, path: str | Path, *, with_error: bool = True) -> Path:
-    """Save the map (and, by default, the error panel beside it) as a PNG at *path*."""
-    path = Path(path)
+    """Save the map (and, by default, the error panel beside it) as a PNG at *path*; return the
+    path written (:func:`output_path`: ``x.png`` for ``x``)."""
+    path = output_path(path)
     if with_error:
         fig, (ax_map, ax_err) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [1.4, 1]})
         _draw_map(ax_map, result)
@@ -117,8 +133,9 @@ def plot_mission(result: MissionResult, path: str | Path, *, with_error: bool = 
 
 
 def plot_error(result: MissionResult, path: str | Path) -> Path:
-    """Save the error-against-time figure as a PNG at *path*."""
-    path = Path(path)
+    """Save the error-against-time figure as a PNG at *path*; return the path written
+    (:func:`output_path`)."""
+    path = output_path(path)
     fig, ax = plt.subplots(figsize=(7, 4))
     _draw_error(ax, result)
     fig.tight_layout()

@@ -3,8 +3,8 @@
 Reads the shared flight CSV (with its JSON sidecar), an MPACT-Lab AFAR ``.mat`` file, or an
 AERPAW power log (``*_power_log.txt`` with its ``_quality_log.txt`` and ``_vehicle_log.txt``
 siblings; the vehicle log may be a CSV or the rover search script's own text log). At each
-deadline (180 s and 600 s after the file's first row by default) the estimator has seen only
-the data recorded so far, the bin in progress included; with a sidecar giving the true rover
+deadline (180 s and 600 s by default, after the file's first row, or after the take-off when
+the sidecar gives ``takeoff_t_s``) the estimator has seen only the data recorded so far, the bin in progress included; with a sidecar giving the true rover
 the errors are reported too. What the reader had to do (rows dropped, a time zone assumed) is
 printed to stderr as notes and listed in the record's "notes".
 """
@@ -34,7 +34,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--estimator", default="bayes", choices=ESTIMATORS, help="estimator (default: bayes)")
     p.add_argument("--model", type=Path, default=None, help="measurement model TOML (default: shipped)")
     p.add_argument("--field", type=Path, default=None, help="field GeoJSON (default: AFAR 2023)")
-    p.add_argument("--deadlines", default="180,600", help="comma-separated seconds after the first row")
+    p.add_argument("--deadlines", default="180,600",
+                   help="comma-separated seconds after the first row (after the take-off when the sidecar gives takeoff_t_s)")
     p.add_argument("--cell-m", type=float, default=4.0, help="posterior grid spacing (m)")
     p.add_argument("--tz", default=None, metavar="ZONE",
                    help="AERPAW logs: time zone of the radio logs' wall-clock stamps (IANA name, UTC or "

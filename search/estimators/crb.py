@@ -7,9 +7,15 @@ The unknowns are the rover's (east, north) and the transmit level (a nuisance). 
 
 where ``mu`` is the predicted power (:meth:`MeasurementModel.base_db` plus the level),
 ``w`` the bin's lock weight, ``k_t = (nu + 1) / (nu + 3)`` the Student-t's Fisher factor and
-``sigma^2`` the mean of the two half-scales squared, times the square of the model's elevation
-noise profile (:meth:`MeasurementModel.noise_scale`) at the bin's antenna elevation, as in the
-estimator's :meth:`MeasurementModel.locked_loglik`; the level's Gaussian prior
+``sigma^2 = s_lo * s_hi`` the product of the two half-scales (``sigma_below_db``,
+``sigma_above_db``), times the square of the model's elevation noise profile
+(:meth:`MeasurementModel.noise_scale`) at the bin's antenna elevation, as in the estimator's
+:meth:`MeasurementModel.locked_loglik`. ``k_t / (s_lo * s_hi)`` is the exact Fisher information
+for the location of the two-piece Student-t (:func:`~search.estimators.model.two_piece_t_logpdf`):
+the half with scale ``s`` carries ``k_t / (s * (s_lo + s_hi))``, and the two halves sum to it
+(for equal scales, the Student-t's ``k_t / s^2``; before, ``crb.py`` used the mean of the squared
+scales, which for unequal scales underestimates the information: the ``testbed2023`` model's
+bound read 1.38 x too large). The level's Gaussian prior
 (``level_sd_db``) adds ``1 / level_sd_db^2`` to its own entry. The tempering (the model's allowance for
 correlated bins) makes this the bound the estimator's own likelihood implies; with
 ``tempering=1`` it is the bound for independent bins. Unlocked bins are left out (they carry
@@ -75,7 +81,8 @@ def position_fisher(bins: list[Bin], model: MeasurementModel, rover_east_m: floa
     nu = model.nu
     _, el, _ = _geometry(model, rover_east_m, rover_north_m, *cols)
     k = model.noise_scale(el)   # the estimator's per-bin factor on both residual scales
-    sigma2 = 0.5 * (model.sigma_below_db ** 2 + model.sigma_above_db ** 2) * k * k
+    # the two-piece t's location information is k_t / (s_lo * s_hi): s^2 for equal scales
+    sigma2 = (model.sigma_below_db * model.sigma_above_db) * k * k
     scale = (nu + 1) / (nu + 3) * (model.tempering if tempered else 1.0)
     j = scale * (g * (w / sigma2)[:, None]).T @ g
     j[2, 2] += 1.0 / model.level_sd_db ** 2   # the level prior the estimator uses (a Bayesian bound on it)
