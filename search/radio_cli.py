@@ -275,7 +275,12 @@ class _Outputs:
         from search.errors import ConfigError
         from vusrp.security import check_bind_address
 
-        check_bind_address(addr)
+        from vusrp.errors import ConfigError as VusrpConfigError
+
+        try:
+            check_bind_address(addr)  # loopback unless told, a port in 1-65535
+        except VusrpConfigError as exc:
+            raise ConfigError(f"--pub {addr}: cannot bind: {exc}") from exc
         self._pub = zmq.Context.instance().socket(zmq.PUB)
         self._pub.linger = 1000
         try:
