@@ -537,9 +537,32 @@ class Link:
         k = np.floor(t / self.sounder.period_s).astype(np.int64) % JITTER_TABLE
         return self._jitter_db[k]
 
+    def _check_time_order(self, t_s: np.ndarray, where: str) -> None:
+        """Refuse times that go back, within the call or behind the link's last evaluation.
+
+        The fading, dropout and loss-of-lock processes only move forward: a time behind them
+        froze the fading and dropped no period, silently. An equal time is allowed.
+        """
+        back = np.flatnonzero(np.diff(t_s) < 0)
+        if back.size:
+            k = int(back[0]) + 1
+            raise InputError(f"{where}: times go back: t_s[{k}] = {t_s[k]!r} after t_s[{k - 1}] = {t_s[k - 1]!r}")
+        last = self._last_turn
+        if last is not None and t_s[0] < last[0]:
+            raise InputError(f"{where}: t_s = {t_s[0]!r} is before the link's last evaluated time {last[0]!r} "
+                             "(a link moves forward in time only: make a new Link to start again)")
+
     def state(self, rx_pose: Pose) -> LinkState:
-        """The realisation at one receiver pose (advances the fading and dropout processes)."""
-        c = self._evaluate(_as_arrays(rx_pose, "Link.state"), period_s=self.sounder.period_s)
+        """The realisation at one receiver pose (advances the fading and dropout processes).
+
+        Raises
+        ------
+        InputError
+            A pose field is not finite, or its time is before the link's last evaluated time.
+        """
+        a = _as_arrays(rx_pose, "Link.state")
+        self._check_time_order(a["t_s"], "Link.state")
+        c = self._evaluate(a, period_s=self.sounder.period_s)
         snr = snr_chip_db(c["signal_db"], self.noise_bin_db, self.sounder)
         return LinkState(t_s=float(rx_pose.t_s), **{k: (bool(v[0]) if k == "dropped" else float(v[0]))
                                                     for k, v in c.items()},
@@ -554,10 +577,17 @@ class Link:
 
         Returns arrays ``t_s, power_db, quality_db, snr_db, locked`` and the geometry
         ``distance_m, elevation_deg, signal_db, dropped``.
+
+        Raises
+        ------
+        InputError
+            No poses, a non-finite value, or times that go back (within the call, or before
+            the link's last evaluated time).
         """
         a = _as_arrays(rx_poses, "Link.measure_many")
         if a["t_s"].size == 0:
             raise InputError("Link.measure_many: no poses")
+        self._check_time_order(a["t_s"], "Link.measure_many")
         c = self._evaluate(a, period_s=self.sounder.period_s)
         noise = self.noise_bin_db + self.noise_jitter_db(a["t_s"] - 0.5 * self.sounder.period_s)
         # the period ending at each pose: the same index the IQ path gives its samples
