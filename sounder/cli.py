@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 
@@ -28,9 +29,27 @@ def _progress(description: str, enabled: bool):
                     TimeRemainingColumn(), transient=True, disable=not enabled, console=Console(stderr=True))
 
 
-def _finite(record: dict) -> dict:
-    """Strict JSON: non-finite floats (an unknown SNR, the log of zero) become null."""
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in record.items()}
+def _finite(value):
+    """Strict JSON: non-finite floats (an unknown SNR, the log of zero, a CIR entry that
+    overflowed float32) become null, at any depth (dicts, lists, tuples)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _stdout_gone() -> None:
+    """The reader of stdout went away (``... | head -1``): send the rest to /dev/null, so
+    neither later prints nor the interpreter's final flush raise ``BrokenPipeError``."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # stdout without a file descriptor (captured): nothing to redirect
+        pass
 
 
 def _tx_parser() -> argparse.ArgumentParser:
@@ -80,10 +99,14 @@ def tx_main(argv: Sequence[str] | None = None) -> int:
     summary = {"out": str(writer.data_path), "format": writer.format, "samples": writer.samples_written,
                "seconds": writer.samples_written / config.sample_rate_hz, "sample_rate_hz": config.sample_rate_hz,
                "gold_index": args.gold}
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        print(f"wrote {summary['samples']} samples ({summary['seconds']:.3f} s) to {summary['out']}")
+    try:
+        if args.json:
+            print(json.dumps(summary), flush=True)
+        else:
+            print(f"wrote {summary['samples']} samples ({summary['seconds']:.3f} s) to {summary['out']}",
+                  flush=True)
+    except BrokenPipeError:
+        _stdout_gone()  # the file is written: the summary's reader left, not an error
     return 0
 
 
@@ -99,6 +122,9 @@ def _rx_parser() -> argparse.ArgumentParser:
     p.add_argument("--gold", type=int, default=None, metavar="K", help="receive Gold code K")
     p.add_argument("--sample-rate", type=float, default=None,
                    help="sample rate in Hz (default: from SigMF metadata, else 2e6)")
+    p.add_argument("--max-cfo", type=float, default=None, metavar="HZ",
+                   help="--mode fast: carrier offsets searched, +-HZ (default min(12e3, 0.95*chip_rate/4); "
+                        "must be below chip_rate/4)")
     p.add_argument("--cir", action="store_true", help="include the correlation profile (cir_re, cir_im) in JSON")
     p.add_argument("--json", action="store_true", help="print one JSON object per period (JSON lines)")
     return p
@@ -116,7 +142,12 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
         if rate is None:
             rate = SounderConfig.sample_rate_hz
         config = SounderConfig(sample_rate_hz=float(rate), gold_index=args.gold)
-        rx = Receiver(config, mode=args.mode, gain_rx_db=args.gain_rx, return_cir=args.cir)
+        options = {}
+        if args.max_cfo is not None:
+            if args.mode != "fast":
+                raise SounderError("--max-cfo applies to --mode fast only (the aerpaw chain has no search)")
+            options["max_cfo_hz"] = args.max_cfo
+        rx = Receiver(config, mode=args.mode, gain_rx_db=args.gain_rx, return_cir=args.cir, **options)
         chunk = config.period_samples * 8
         with _progress("rx", sys.stderr.isatty() and not args.json and len(iq) > 50 * chunk) as bar:
             task = bar.add_task("rx", total=len(iq))
@@ -129,6 +160,12 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
                               f"quality={m.quality_db:6.2f} dB snr={m.snr_db:6.2f} dB "
                               f"cfo={m.cfo_hz:9.1f} Hz {'locked' if m.locked else 'lost'}")
                 bar.advance(task, part.size)
+            sys.stdout.flush()  # here, where a closed pipe is caught, not at the interpreter's exit
+    except BrokenPipeError:
+        # the reader went away (``foxhunt rx ... --json | head -1``): it took what it wanted, so
+        # stop quietly with status 0, as the device mode does
+        _stdout_gone()
+        return 0
     except SounderError as exc:
         print(f"foxhunt rx: error: {exc}", file=sys.stderr)
         return 2

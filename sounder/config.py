@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +26,8 @@ class SounderConfig:
     Attributes
     ----------
     sample_rate_hz : float
-        Complex sample rate of the baseband IQ.
+        Complex sample rate of the baseband IQ. ``sample_rate_hz``, ``rolloff`` and ``amplitude``
+        take any real number (numpy scalars too; not a bool) and are stored as ``float``.
     sps : int
         Samples per chip (the upsampling factor).
     rolloff : float
@@ -43,7 +45,8 @@ class SounderConfig:
         Initial LFSR state (non-zero). With ``gold_index`` it seeds the family's first sequence
         ``u`` (:func:`sounder.pn.gold`), so Gold code 0 is this configuration's m-sequence.
     gold_index : int or None
-        ``None`` transmits the m-sequence; ``k`` transmits Gold code ``k`` (several rovers).
+        ``None`` transmits the m-sequence; ``k`` transmits Gold code ``k`` (several rovers;
+        ``pn_degree >= 3``).
     amplitude : float
         Linear scale applied after pulse shaping.
     """
@@ -62,8 +65,10 @@ class SounderConfig:
         def bad(name: str, why: str) -> ConfigError:
             return ConfigError(f"SounderConfig.{name}={getattr(self, name)!r}: {why}")
 
-        if not (isinstance(self.sample_rate_hz, (int, float)) and math.isfinite(self.sample_rate_hz)
-                and self.sample_rate_hz > 0):
+        def real(value) -> bool:  # a real number of any type (numpy's included), not a bool
+            return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+        if not (real(self.sample_rate_hz) and math.isfinite(self.sample_rate_hz) and self.sample_rate_hz > 0):
             raise bad("sample_rate_hz", "must be a positive finite number")
         for name in ("sps", "ntaps", "pn_degree", "pn_seed"):
             value = getattr(self, name)
@@ -73,8 +78,8 @@ class SounderConfig:
             raise bad("sps", "must be >= 1")
         if self.ntaps < 1:
             raise bad("ntaps", "must be >= 1")
-        if not (isinstance(self.rolloff, (int, float)) and 0.0 < self.rolloff <= 1.0):
-            raise bad("rolloff", "must be in (0, 1]")
+        if not (real(self.rolloff) and 0.0 < self.rolloff <= 1.0):
+            raise bad("rolloff", "must be a number in (0, 1]")
         if not 2 <= self.pn_degree <= 20:
             raise bad("pn_degree", "must be in 2..20")
         if self.pn_mask is not None:
@@ -87,6 +92,9 @@ class SounderConfig:
         if self.gold_index is not None:
             if isinstance(self.gold_index, bool) or not isinstance(self.gold_index, (int, np.integer)):
                 raise bad("gold_index", "must be an integer or None")
+            if self.pn_degree < 3:
+                # sounder.pn.gold: no decimation of a degree-2 m-sequence gives a second sequence
+                raise bad("gold_index", f"Gold codes need pn_degree >= 3, got pn_degree={self.pn_degree}")
             if not 0 <= self.gold_index < (1 << self.pn_degree) + 1:
                 raise bad("gold_index", f"must be in 0..{1 << self.pn_degree} for degree {self.pn_degree}")
             from .pn import default_mask
@@ -95,8 +103,13 @@ class SounderConfig:
                 # gold() builds v from the default m-sequence: another u breaks the Gold bound
                 raise bad("pn_mask", f"Gold codes (gold_index={self.gold_index}) use the default mask "
                           f"{default_mask(self.pn_degree):#x} for degree {self.pn_degree}; leave pn_mask None")
-        if not (isinstance(self.amplitude, (int, float)) and math.isfinite(self.amplitude) and self.amplitude > 0):
+        if not (real(self.amplitude) and math.isfinite(self.amplitude) and self.amplitude > 0):
             raise bad("amplitude", "must be a positive finite number")
+        for name in ("sample_rate_hz", "rolloff", "amplitude"):
+            # a numpy scalar is stored as a Python float: numpy 2 keeps float32 arithmetic (an
+            # np.float32 rate would make t_s = index / rate a float32)
+            if type(getattr(self, name)) is not float:
+                object.__setattr__(self, name, float(getattr(self, name)))
 
     # ---- derived -------------------------------------------------------------------------
     @property

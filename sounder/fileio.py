@@ -4,6 +4,9 @@
 * ``.sc16``: interleaved little-endian int16 I/Q, full scale 32767 (UHD's wire format).
 * ``.sigmf-meta`` / ``.sigmf-data`` / ``.sigmf`` (a base name): a SigMF pair, datatype
   ``cf32_le`` or ``ci16_le``; sample rate and centre frequency go into the metadata.
+* ``NAME.sigmf`` that is a file: a SigMF archive (an uncompressed tar of one ``.sigmf-meta`` and
+  its ``.sigmf-data``, as ``SigMFFile.archive`` writes), read in place (read only: the writers
+  write pairs). A compressed archive, or one of several recordings, is refused: extract it.
 
 Reading is streaming (memory-mapped), so hour-long recordings need no more memory than a chunk.
 """
@@ -91,19 +94,29 @@ class IqFile:
             yield self._convert(self.raw[start: start + chunk_samples])
 
 
-def _map_raw(data_path: Path, fmt: str, offset_bytes: int = 0) -> np.ndarray:
+def _map_raw(data_path: Path, fmt: str, offset_bytes: int = 0, size_bytes: int | None = None,
+             what: str | None = None) -> np.ndarray:
+    """Memory-map *size_bytes* (default: the rest of the file) from *offset_bytes* of *data_path*;
+    *what* names the data in messages (an archive's member)."""
     try:
         info = data_path.stat()
     except OSError as exc:
         raise InputError(f"{data_path}: cannot open IQ file ({exc})") from exc
     if not stat.S_ISREG(info.st_mode):
         # stat() succeeds on a directory (or a FIFO); memory-mapping it would not
-        what = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
-        raise InputError(f"{data_path}: cannot open IQ file (it is {what})")
-    size = info.st_size - offset_bytes
+        kind = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
+        raise InputError(f"{data_path}: cannot open IQ file (it is {kind})")
+    name = what or str(data_path)
+    if size_bytes is None:
+        size = info.st_size - offset_bytes
+    elif offset_bytes + size_bytes > info.st_size:
+        raise InputError(f"{name}: truncated ({size_bytes} bytes announced from byte {offset_bytes}, "
+                         f"the file has {info.st_size})")
+    else:
+        size = size_bytes
     item = 8 if fmt == "cf32" else 4
     if size % item:
-        raise InputError(f"{data_path}: {size} bytes is not a whole number of {fmt} samples ({item} bytes each)")
+        raise InputError(f"{name}: {size} bytes is not a whole number of {fmt} samples ({item} bytes each)")
     n = size // item
     if n == 0:
         return np.zeros(0, np.complex64) if fmt == "cf32" else np.zeros((0, 2), np.int16)
@@ -123,22 +136,79 @@ def open_iq(path: str | Path, fmt: str | None = None) -> IqFile:
     from sigmf import sigmffile
     from sigmf.error import SigMFError
 
+    archive = Path(path)
+    if str(archive).lower().endswith(".sigmf") and archive.is_file():
+        return _open_archive(archive)
     meta_path, data_path = _sigmf_paths(path)
     try:
         handle = sigmffile.fromfile(str(meta_path), skip_checksum=True)
     except (SigMFError, OSError, ValueError) as exc:
         raise InputError(f"{meta_path}: not a readable SigMF recording ({exc})") from exc
+    kind = _sigmf_kind(handle, str(meta_path))
+    return _sigmf_iq(handle, data_path, _map_raw(data_path, kind))
+
+
+def _sigmf_kind(handle, where: str) -> str:
+    """The raw format (``cf32``/``sc16``) of a SigMF recording, after the checks this reader needs."""
     datatype = handle.get_global_field("core:datatype")
     kinds = {v: k for k, v in _SIGMF_TYPES.items()}
     if datatype not in kinds:
-        raise InputError(f"{meta_path}: SigMF datatype {datatype!r} not supported (use cf32_le or ci16_le)")
+        raise InputError(f"{where}: SigMF datatype {datatype!r} not supported (use cf32_le or ci16_le)")
     if handle.get_global_field("core:num_channels", 1) != 1:
-        raise InputError(f"{meta_path}: only single-channel recordings are supported")
+        raise InputError(f"{where}: only single-channel recordings are supported")
+    return kinds[datatype]
+
+
+def _sigmf_iq(handle, data_path: Path, raw: np.ndarray) -> IqFile:
     captures = handle.get_captures()
     freq = captures[0].get("core:frequency") if captures else None
-    raw = _map_raw(data_path, kinds[datatype])
     return IqFile(data_path, "sigmf", raw, handle.get_global_field("core:sample_rate"), freq,
                   dict(handle.get_global_info()))
+
+
+def _open_archive(path: Path) -> IqFile:
+    """A SigMF archive: the metadata parsed by ``sigmf``, the data member memory-mapped in place.
+
+    Only an uncompressed tar holds its members as byte ranges of the file, so only it is read
+    (``SigMFFile.archive`` writes one); a compressed archive or one holding several recordings
+    is an :class:`InputError` saying how to extract it.
+    """
+    import json
+    import tarfile
+
+    from sigmf import SigMFFile
+    from sigmf.error import SigMFError
+
+    extract = f"extract it (tar -xf {path}) and open the NAME.sigmf-meta inside"
+    try:
+        with tarfile.open(path, "r:") as tar:  # "r:": no decompression
+            members = [m for m in tar.getmembers() if m.isfile()]
+            metas = [m for m in members if m.name.lower().endswith(".sigmf-meta")]
+            if len(metas) != 1:
+                raise InputError(f"{path}: a SigMF archive with {len(metas)} recordings (.sigmf-meta members); "
+                                 f"this reader takes one: {extract}")
+            meta = metas[0]
+            data_name = meta.name[: -len(".sigmf-meta")] + ".sigmf-data"
+            data = next((m for m in members if m.name == data_name), None)
+            if data is None:
+                raise InputError(f"{path}: the SigMF archive has no {data_name} for {meta.name}: {extract}")
+            if data.issparse():
+                raise InputError(f"{path}: {data_name} is a sparse tar member, not readable in place: {extract}")
+            fh = tar.extractfile(meta)
+            text = fh.read() if fh is not None else b""
+    except tarfile.ReadError as exc:
+        raise InputError(f"{path}: not an uncompressed SigMF archive (a tar; compressed archives are not "
+                         f"supported) ({exc}): {extract}") from exc
+    except (tarfile.TarError, OSError) as exc:
+        raise InputError(f"{path}: cannot read the SigMF archive ({exc})") from exc
+    where = f"{path}:{meta.name}"
+    try:
+        handle = SigMFFile(metadata=json.loads(text.decode("utf-8")))
+    except (SigMFError, ValueError, UnicodeDecodeError) as exc:
+        raise InputError(f"{where}: not readable SigMF metadata ({exc})") from exc
+    kind = _sigmf_kind(handle, where)
+    raw = _map_raw(path, kind, offset_bytes=data.offset_data, size_bytes=data.size, what=f"{path}:{data_name}")
+    return _sigmf_iq(handle, path, raw)
 
 
 def read_iq(path: str | Path, fmt: str | None = None) -> np.ndarray:

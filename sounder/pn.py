@@ -155,7 +155,7 @@ def gold(degree: int, index: int, mask: int | None = None, seed: int = 1) -> np.
     and ``v`` its decimation by :func:`gold_pair`'s ``q``: index 0 is ``u`` itself (so rover 0
     transmits AERPAW's sequence), index 1 is ``v``, index ``2 + k`` is ``u ^ roll(v, -k)``.
     ``2**degree + 1`` codes in all; any two have a peak periodic cross-correlation of at most
-    ``gold_pair(degree)[1]`` (65 for degree 11, 129 for degree 12, against a peak of ``N``).
+    ``gold_pair(degree)[1]`` (65 for degree 11, 127 for degree 12, against a peak of ``N``).
     """
     degree = _check_degree(degree)
     if degree < 3:

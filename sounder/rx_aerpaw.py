@@ -67,6 +67,53 @@ def band_edge_prototype(sps: float, rolloff: float, filter_size: int) -> np.ndar
     return (bb * np.exp(-2j * np.pi * (1 + rolloff) * kk)).astype(np.complex64)
 
 
+SIDELOBE_TAPS = 4  # code-sidelobe model of a non-m-sequence: channel taps at chip lags -4..+4 of the peak
+
+
+class _SidelobeModel:
+    """The code's own sidelobes in AERPAW's window, predicted from the peak region of one period.
+
+    The correlation vector of a clean channel is the code's periodic autocorrelation ``R``
+    convolved with the chain's chip-spaced response ``g`` (the pulses at the receiver's fixed
+    sampling phase, the channel's taps). An m-sequence has ``R(k) = -1`` at every lag but 0, so
+    its window holds ``-amp`` throughout whatever ``g`` is: the receiver's ``pw - amp^2``. Any
+    other code (a Gold code: three-valued ``R``, mean square ~N) has sidelobes that depend on
+    ``g``, i.e. on the channel delay (up to 2x in power between on-chip and half-chip timing),
+    so no fixed factor can remove them: ``g`` at lags ``-L..L`` is solved per period from the
+    rolled vector there (``c[2+m] = sum_j R(m-j) g_j``, a Toeplitz system dominated by
+    ``R(0) = N``), and the noise power is what is left in the window after ``sum_j R(k-j) g_j``.
+    """
+
+    def __init__(self, chips: np.ndarray, taps: int = SIDELOBE_TAPS) -> None:
+        c = np.asarray(chips, dtype=np.float64)
+        n = c.size
+        spec = np.fft.rfft(c)
+        r = np.rint(np.fft.irfft(spec * np.conj(spec), n=n))  # integers: exact after rounding
+        lags = np.arange(-taps, taps + 1)
+        window = np.arange(MEAN_LO, MEAN_HI) - 2  # lags of the window from the peak (rolled index 2)
+        toeplitz = r[(lags[:, None] - lags[None, :]) % n]
+        self.lags = lags
+        self.window = window
+        self.solve = np.linalg.inv(toeplitz)
+        self.predict = r[(window[:, None] - lags[None, :]) % n] @ self.solve
+
+    def noise_power(self, v: np.ndarray, arg: int) -> float:
+        """Mean ``|c - predicted sidelobes|^2`` over the window of vector *v* (peak at index *arg*)."""
+        n = v.size
+        with np.errstate(over="ignore", invalid="ignore"):
+            peak_region = v[(arg + self.lags) % n].astype(np.complex128)
+            rest = v[(arg + self.window) % n].astype(np.complex128) - self.predict @ peak_region
+            return float(np.mean(rest.real * rest.real + rest.imag * rest.imag))
+
+
+def is_m_sequence(chips: np.ndarray) -> bool:
+    """Whether the +-1 code's periodic autocorrelation is -1 at every lag but 0 (an m-sequence's)."""
+    c = np.asarray(chips, dtype=np.float64)
+    spec = np.fft.rfft(c)
+    r = np.rint(np.fft.irfft(spec * np.conj(spec), n=c.size))
+    return bool(np.all(r[1:] == -1))
+
+
 def _is_real(value) -> bool:
     """A real number (int, float, numpy scalar), not a bool, string or ``None``."""
     return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
@@ -160,6 +207,8 @@ class AerpawReceiver:
         self._nfft = scipy.fft.next_fast_len(2 * n - 1)
         chips = config.chips().astype(np.complex64)
         self._chips_fft = np.conj(scipy.fft.fft(chips, self._nfft))
+        # None for an m-sequence (AERPAW's code, Gold code 1): pw - amp^2 is exact there
+        self._sidelobes = None if is_m_sequence(config.chips()) else _SidelobeModel(config.chips())
         # The correlator's input: the previous vector's last n-1 samples, then the current one.
         self._corr = np.zeros(2 * n - 1, dtype=np.complex64)
         self._fill = 0  # samples of the current vector in self._corr[n-1:]
@@ -260,9 +309,13 @@ class AerpawReceiver:
         arg, peak, mean_abs, pw = roll_measure_kernel(v, MEAN_LO, MEAN_HI)
         peak_db, mean_db = _db20(peak), _db20(mean_abs)
         # SNR per chip after the matched filter (Ec/N0): the correlation of N chips of noise has
-        # variance N*sigma^2, and the m-sequence's sidelobes (-amp each) are not noise.
+        # variance N*sigma^2, and the code's own sidelobes in the window are not noise: -amp each
+        # for an m-sequence; for another code (Gold) predicted from the peak region (_SidelobeModel).
         amp = peak / n
-        noise = pw - amp * amp
+        if self._sidelobes is None:
+            noise = pw - amp * amp
+        else:
+            noise = self._sidelobes.noise_power(v, arg)
         if math.isnan(noise):
             snr_db = math.nan  # an overflow in the float32 chain: unknown, not infinite
         elif noise > 0 and amp > 0:

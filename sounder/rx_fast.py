@@ -362,8 +362,11 @@ class FastReceiver:
     return_cir : bool
         Attach each period's correlation profile (complex64, ``n_chips`` values, rolled so the
         peak sits at index 2, AERPAW's scale) to its measurement.
-    max_cfo_hz : float
-        Carrier offsets searched during acquisition: ``+-max_cfo_hz`` (default 12 kHz).
+    max_cfo_hz : float or None
+        Carrier offsets searched during acquisition: ``+-max_cfo_hz``, below ``chip_rate / 4``
+        (the search's carrier bins wrap beyond it). ``None`` (the default) is
+        ``min(12 kHz, 0.95 * chip_rate / 4)``: 12 kHz at chip rates from 50.53 kchip/s up (808.4 kS/s
+        at 16 samples per chip; AERPAW's 125 kchip/s included), 0.95 * chip_rate / 4 below.
     search_chunks : int
         The carrier bins of a sweep are split into this many chunks; a sweep is
         ``2 * search_chunks`` periods (two chip phases), each costing ``1 / (2*search_chunks)``
@@ -380,7 +383,7 @@ class FastReceiver:
     """
 
     def __init__(self, config: SounderConfig = SounderConfig(), gain_rx_db: float = 30.0,
-                 return_cir: bool = False, *, max_cfo_hz: float = 12e3, search_chunks: int = 2,
+                 return_cir: bool = False, *, max_cfo_hz: float | None = None, search_chunks: int = 2,
                  pfa: float = 1e-3, track_threshold_db: float = 9.5, lost_after: int = 4,
                  fll_gain: float = 0.3, dll_gain: float = 0.5, dll_rate_gain: float = 0.05) -> None:
         if not isinstance(config, SounderConfig):
@@ -388,9 +391,12 @@ class FastReceiver:
         # each option's type first (a str, None or bool is no number), then its range, so bad
         # input is a ConfigError naming the option and not a TypeError from the comparison
         real, integer = "a finite number", "an integer"
+        cfo_bound = config.chip_rate_hz / 4
+        if max_cfo_hz is None:
+            max_cfo_hz = min(12e3, 0.95 * cfo_bound)
         checks = (
             ("gain_rx_db", gain_rx_db, real, lambda v: True),
-            ("max_cfo_hz", max_cfo_hz, real, lambda v: 0 <= v < config.chip_rate_hz / 4),
+            ("max_cfo_hz", max_cfo_hz, real, lambda v: 0 <= v < cfo_bound),
             ("search_chunks", search_chunks, integer, lambda v: v >= 1),
             ("pfa", pfa, real, lambda v: 0 < v < 1),
             ("track_threshold_db", track_threshold_db, real, lambda v: True),
@@ -408,6 +414,11 @@ class FastReceiver:
             if not ok_type:
                 raise ConfigError(f"FastReceiver: {name}={value!r} must be {kind}")
             if not in_range(value):
+                if name == "max_cfo_hz":
+                    raise ConfigError(
+                        f"FastReceiver: max_cfo_hz={value!r} is out of range: it must be >= 0 and below "
+                        f"chip_rate/4 = {cfo_bound:g} Hz (chip rate {config.chip_rate_hz:g} chip/s = "
+                        f"sample_rate_hz {config.sample_rate_hz:g} / sps {config.sps})")
                 raise ConfigError(f"FastReceiver: {name}={value!r} is out of range")
         self.config = config
         self.gain_rx_db = float(gain_rx_db)

@@ -377,7 +377,7 @@ def test_an_acquisition_reports_no_biased_reading_of_the_detecting_block():
 # ---- 7. options: type, range, mode ------------------------------------------------------------------
 @pytest.mark.parametrize("mode, options, name", [
     ("fast", {"gain_rx_db": "30"}, "gain_rx_db"), ("fast", {"gain_rx_db": None}, "gain_rx_db"),
-    ("fast", {"pfa": "0.001"}, "pfa"), ("fast", {"max_cfo_hz": None}, "max_cfo_hz"),
+    ("fast", {"pfa": "0.001"}, "pfa"), ("fast", {"max_cfo_hz": "12e3"}, "max_cfo_hz"),
     ("fast", {"fll_gain": "0.3"}, "fll_gain"), ("fast", {"track_threshold_db": None}, "track_threshold_db"),
     ("aerpaw", {"gain_rx_db": None}, "gain_rx_db"), ("aerpaw", {"costas_bw": "0.5"}, "costas_bw"),
     ("aerpaw", {"fll_bw": "0.01"}, "fll_bw"), ("aerpaw", {"lock_threshold_db": "20"}, "lock_threshold_db"),
