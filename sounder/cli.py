@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from .config import SounderConfig
 from .errors import SounderError
 from .fileio import FORMATS, IqWriter, open_iq
+from .jsonsafe import finite_or_none
 
 __all__ = ["rx_main", "tx_main"]
 
@@ -27,18 +28,6 @@ def _progress(description: str, enabled: bool):
 
     return Progress(TextColumn(description), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                     TimeRemainingColumn(), transient=True, disable=not enabled, console=Console(stderr=True))
-
-
-def _finite(value):
-    """Strict JSON: non-finite floats (an unknown SNR, the log of zero, a CIR entry that
-    overflowed float32) become null, at any depth (dicts, lists, tuples)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
 
 
 def _stdout_gone() -> None:
@@ -154,7 +143,7 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
             for part in iq.chunks(chunk):
                 for m in rx.process(part):
                     if args.json:
-                        print(json.dumps(_finite(m.to_dict(include_cir=args.cir)), allow_nan=False))
+                        print(json.dumps(finite_or_none(m.to_dict(include_cir=args.cir)), allow_nan=False))
                     else:
                         print(f"{m.period:6d} t={m.t_s:9.4f}s power={m.power_db:7.2f} dB "
                               f"quality={m.quality_db:6.2f} dB snr={m.snr_db:6.2f} dB "

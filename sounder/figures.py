@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import SounderConfig
+from .jsonsafe import finite_or_none
 from .rx import Receiver
 from .tx import Transmitter
 
@@ -58,17 +59,6 @@ def level_sweep(attenuations_db: Sequence[float], periods: int, rng: np.random.G
             rec["snr_db"].append(float(np.median([m.snr_db for m in ms])))
             rec["locked_fraction"].append(float(np.mean([m.locked for m in ms])))
     return out
-
-
-def _strict(value):
-    """Strict JSON: a non-finite float (a level where nothing was measured, the log of zero) becomes null."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _strict(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_strict(v) for v in value]
-    return value
 
 
 def _cir(mode: str, x: np.ndarray, config: SounderConfig) -> np.ndarray:
@@ -139,7 +129,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     paths = _plot(levels, args.out, SounderConfig())
     if args.json:
-        print(json.dumps(_strict({**levels, "figures": [str(q) for q in paths]}), allow_nan=False))
+        print(json.dumps(finite_or_none({**levels, "figures": [str(q) for q in paths]}), allow_nan=False))
     else:
         for i, a in enumerate(levels["attenuation_db"]):
             print(f"A={a:5.1f} dB  " + "  ".join(
