@@ -173,8 +173,8 @@ class GridPosterior:
         if mass >= 1.0:
             return p @ self.cells
         order = np.argsort(p)[::-1]
-        k = int(np.searchsorted(np.cumsum(p[order]), mass)) + 1
-        keep = order[:k]
+        k = min(int(np.searchsorted(np.cumsum(p[order]), mass)) + 1, len(p))
+        keep = np.flatnonzero(p >= p[order[k - 1]])   # every cell tied at the cutoff (argsort's order is arbitrary)
         return p[keep] @ self.cells[keep] / p[keep].sum()
 
     def map_cell(self) -> tuple[float, float]:

@@ -8,9 +8,12 @@ readings that did not lock (on the real flights it still rises with the signal).
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
+
+from search.errors import InputError
 
 __all__ = ["Bin", "Binner", "bin_samples"]
 
@@ -39,12 +42,15 @@ class Bin:
 
 def _make_bin(t, e, n, u, roll, pitch, yaw, p, q, lock_quality_db) -> Bin:
     locked = q >= lock_quality_db
+    p_locked = p[locked]
+    if np.isnan(p_locked).any():   # a NaN reading must not make the bin's power NaN (scored as unlocked)
+        p_locked = p_locked[np.isfinite(p_locked)]
     yaw_mean = float(np.degrees(np.arctan2(np.mean(np.sin(np.radians(yaw))),
                                            np.mean(np.cos(np.radians(yaw))))) % 360.0)
     return Bin(t_s=float(t[-1]), east_m=float(np.mean(e)), north_m=float(np.mean(n)),
                up_m=float(np.mean(u)), roll_deg=float(np.mean(roll)), pitch_deg=float(np.mean(pitch)),
                yaw_deg=yaw_mean, n=int(len(t)), n_locked=int(locked.sum()),
-               power_db=float(np.median(p[locked])) if locked.any() else float("nan"),
+               power_db=float(np.median(p_locked)) if len(p_locked) else float("nan"),
                quality_db=float(np.mean(q)),
                power_unlocked_db=float(np.median(p[~locked])) if not locked.all() else float("nan"))
 
@@ -55,6 +61,11 @@ def bin_samples(t_s, east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, power_
     t = np.asarray(t_s, dtype=np.float64)
     if len(t) == 0:
         return []
+    back = np.flatnonzero(~(np.diff(t) >= 0))   # also catches NaN times
+    if len(back) or not np.isfinite(t[0]):
+        i = int(back[0]) + 1 if len(back) else 0
+        raise InputError(f"bin_samples: t_s must be finite and non-decreasing; reading {i} (t = {float(t[i])!r}) "
+                         f"goes back from reading {max(i - 1, 0)} (t = {float(t[max(i - 1, 0)])!r})")
     arrays = [np.asarray(a, dtype=np.float64) for a in
               (east_m, north_m, up_m, roll_deg, pitch_deg, yaw_deg, power_db, quality_db)]
     key = np.floor(t / bin_s).astype(np.int64)
@@ -81,8 +92,9 @@ class Binner:
         once the next reading, ``period_s`` later, would fall in a later bin. So a bin ending at a
         deadline is available before the deadline, as in the batch replay (which uses every bin
         whose last reading is at or before it). ``"auto"`` uses the smallest positive spacing seen
-        so far (no early close before the second reading; dropped readings only make the real
-        spacing longer, so they never split a bin).
+        so far that is at least half the median spacing (no early close before the second
+        reading; a near-duplicate time stamp does not collapse it; dropped readings only make the
+        real spacing longer, so they never split a bin).
 
     Notes
     -----
@@ -100,6 +112,7 @@ class Binner:
         self.period_s = period_s
         self._spacing: float | None = None if period_s in (None, "auto") else float(period_s)
         self._last_t: float | None = None
+        self._gaps: list[float] = []   # positive gaps seen, sorted ("auto")
         self._key: int | None = None
         self._rows: list[tuple[float, ...]] = []
 
@@ -107,11 +120,17 @@ class Binner:
         return int(np.floor(t_s / self.bin_s))
 
     def _observe(self, t_s: float) -> None:
-        """Track the smallest positive spacing (``period_s="auto"``)."""
+        """Learn the spacing (``period_s="auto"``): the smallest positive gap that is at least half
+        the median gap so far. A near-duplicate time stamp (gaps of a few ms occur in real logs)
+        would otherwise collapse the spacing and stop the early close; on regular readings this is
+        the smallest gap, as before."""
         if self.period_s == "auto" and self._last_t is not None:
             dt = t_s - self._last_t
-            if dt > 0 and (self._spacing is None or dt < self._spacing):
-                self._spacing = dt
+            if dt > 0:
+                gaps = self._gaps
+                bisect.insort(gaps, dt)
+                med = gaps[len(gaps) // 2]
+                self._spacing = gaps[bisect.bisect_left(gaps, 0.5 * med)]
         self._last_t = t_s
 
     def _push(self, row: tuple[float, ...], early: bool) -> list[Bin]:

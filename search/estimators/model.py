@@ -108,6 +108,7 @@ class MeasurementModel:
     source: str = ""
 
     def __post_init__(self) -> None:
+        self._check_finite()
         if len(self.knots_deg) != len(self.gain_db) or len(self.knots_deg) < 2:
             raise ConfigError("model: knots_deg and gain_db must have the same length (>= 2)")
         if self.noise_log_scale is None:
@@ -140,6 +141,32 @@ class MeasurementModel:
             raise ConfigError("model: offlock_weight must be >= 0")
         if not 0 < self.mean_mass <= 1:
             raise ConfigError("model: mean_mass must be in (0, 1]")
+        if not self.level_sd_db > 0:
+            raise ConfigError(f"model: level_sd_db must be > 0 (got {self.level_sd_db})")
+        if not self.level_span_db >= 0:
+            raise ConfigError(f"model: level_span_db must be >= 0 (got {self.level_span_db})")
+        if not self.full_weight_locked >= 1:   # readings for full weight: min(1, n_locked / this)
+            raise ConfigError(f"model: full_weight_locked must be >= 1 (got {self.full_weight_locked})")
+        if not self.novelty_count > 0:
+            raise ConfigError(f"model: novelty_count must be > 0 (got {self.novelty_count})")
+        if not self.novelty_radius_m >= 0:
+            raise ConfigError(f"model: novelty_radius_m must be >= 0 (got {self.novelty_radius_m})")
+
+    def _check_finite(self) -> None:
+        """Every number (and every list entry) must be a finite number: NaN slips through ``<=``
+        comparisons, and an infinite scale or ``nu`` makes the likelihood NaN."""
+        for k in self.__dataclass_fields__:
+            v = getattr(self, k)
+            if v is None or isinstance(v, (str, bool)):
+                continue
+            vals = v if isinstance(v, (list, tuple)) else [v]
+            for x in vals:
+                try:
+                    ok = not isinstance(x, bool) and math.isfinite(float(x))
+                except (TypeError, ValueError, OverflowError):
+                    ok = False
+                if not ok:
+                    raise ConfigError(f"model: {k} must hold finite numbers (got {x!r})")
 
     # -- predictions ---------------------------------------------------------------------
     def gain(self, elevation_deg: np.ndarray) -> np.ndarray:
@@ -201,6 +228,10 @@ class MeasurementModel:
     def lock_logprob(self, predicted_db: np.ndarray, locked: bool) -> np.ndarray:
         """log P(locked or not | predicted power), the logistic widened by ``lock_width_scale``."""
         x = (np.asarray(predicted_db) - self.lock_mid_db) / (self.lock_width_db * self.lock_width_scale)
+        if self.lock_floor == 0:
+            # no floor: log-sigmoid, stable where 1 - p_lock rounds to 0 (x >~ 37 gave -inf)
+            xc = np.clip(x, -50, 50)
+            return -np.logaddexp(0.0, -xc) if locked else -np.logaddexp(0.0, xc)
         p_lock = 1.0 / (1.0 + np.exp(-np.clip(x, -50, 50)))
         p_lock = self.lock_floor + (1.0 - 2.0 * self.lock_floor) * p_lock
         return np.log(p_lock if locked else 1.0 - p_lock)

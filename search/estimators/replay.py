@@ -38,7 +38,7 @@ def time_zero(log: FlightLog) -> tuple[float, str]:
     Raises
     ------
     InputError
-        ``takeoff_t_s`` is given but is not a finite JSON number.
+        ``takeoff_t_s`` is given but is not a finite JSON number, or is after the file's last row.
     """
     t_first = float(log.t_s[0]) if len(log) else 0.0
     v = log.meta.get("takeoff_t_s") if isinstance(log.meta, dict) else None
@@ -53,6 +53,9 @@ def time_zero(log: FlightLog) -> tuple[float, str]:
     if x is None or not math.isfinite(x):
         raise InputError(f"flight {log.name!r}: sidecar takeoff_t_s = {v!r}: must be a finite JSON number "
                          "(seconds after the first row) or null")
+    if len(log) and t_first + x > float(log.t_s[-1]):
+        raise InputError(f"flight {log.name!r}: sidecar takeoff_t_s = {v!r} s is after the file's last row "
+                         f"({float(log.t_s[-1]) - t_first:g} s after the first): every row would fall in one bin")
     return t_first + x, "takeoff"
 
 
