@@ -91,7 +91,10 @@ class FoxhuntStrategy(Strategy):
         if not 0 < self.outside_mass <= 1 or self.outside_depth_m < 0 or outside_margin_m < 0:
             raise ConfigError(f"foxhunt strategy: outside_mass={self.outside_mass} must be in (0, 1], "
                               f"outside_depth_m={self.outside_depth_m} and outside_margin_m={outside_margin_m} >= 0")
-        lo, hi = field.min_alt_m + 1.0, field.max_alt_m - 1.0
+        # a metre inside the band, or its middle when the band is under 2 m wide (a fixed metre
+        # put every leg below the floor of a 20-20.5 m band)
+        margin = min(1.0, (field.max_alt_m - field.min_alt_m) / 2.0)
+        lo, hi = field.min_alt_m + margin, field.max_alt_m - margin
         self._alt_limits = (lo, hi)
         self.altitudes = [min(hi, max(lo, a)) for a in _floats(o["altitudes"], "altitudes")]
         self.outside_altitudes = [min(hi, max(lo, a)) for a in _floats(o["outside_altitudes"], "outside_altitudes")]
@@ -107,6 +110,14 @@ class FoxhuntStrategy(Strategy):
         self.inner = field.uav_area.buffer(-3.0)
         # high legs end further inside: the vehicle overshoots more after a long climb
         self.inner_outside = field.uav_area.buffer(-max(3.0, outside_margin_m))
+        # a leg's straight path must stay in the fence too: on a non-convex UAV area a leg end
+        # inside it can lie across a notch (on a convex one this never drops a candidate)
+        self._fence = field.uav_area
+        self._convex_fence = bool(self._fence.equals(self._fence.convex_hull))
+        # the leg end when no candidate leg fits (a field too small for the shortest leg)
+        c = self.inner.centroid
+        self._home_point = (float(c.x), float(c.y)) if self.inner.covers(c) else tuple(
+            float(v) for v in self.inner.representative_point().coords[0])
         self.outside_legs = 0   # legs planned for a posterior beyond the fence
         self._mission = None
         self.legs: list[tuple[float, float, float, float]] = []   # (t, e, n, alt) of each chosen leg end
@@ -190,6 +201,8 @@ class FoxhuntStrategy(Strategy):
                 te, tn = e + leg * math.sin(a), n + leg * math.cos(a)
                 if not inner.covers(shapely.Point(te, tn)):
                     continue
+                if not self._convex_fence and not self._fence.covers(shapely.LineString([(e, n), (te, tn)])):
+                    continue
                 for alt in (self._outside_altitudes(te, tn, target) if outside else self.altitudes):
                     out.append((te, tn, alt))
         return out
@@ -221,9 +234,14 @@ class FoxhuntStrategy(Strategy):
             e, n, u = drone.enu
             leg = self.plan_leg(e, n, u)
             if leg is None:
-                # outside the inner area (should not happen): head back to its centre
-                c = self.inner.centroid
-                leg = (float(c.x), float(c.y), self.alt_m)
+                # no leg fits (outside the inner area, or a field too small for the shortest
+                # leg): head for a point inside it, or wait a second when already there (a goto
+                # to where the UAV is returns at once and the loop spun without time passing)
+                he, hn = self._home_point
+                if math.hypot(he - e, hn - n) < 3.0:
+                    await mission.sleep(1.0)
+                    continue
+                leg = (he, hn, self.alt_m)
             target = self.field.to_coordinate(*leg)
             self.legs.append((mission.t_s, *leg))
             try:
