@@ -103,6 +103,13 @@ def _shut_down(feeders, emu, thread, receiver, senders) -> None:
     for s in senders:
         s.close(0)
 
+
+def _sender_and_input() -> tuple[StreamSender, TxInput]:
+    """A 1 MS/s transmitter endpoint and the emulator's input that reads it, over a fresh address."""
+    addr = _addr()
+    return (StreamSender(addr, EndpointOptions(bind=True), rate_hz=1e6, spp=4096),
+            TxInput("r1", addr, EndpointOptions(bind=False), 1e6, 1 << 16))
+
 def test_a_pose_with_a_huge_integer_is_counted_as_bad_and_the_input_goes_on() -> None:
     """``math.isfinite(10**400)`` raised OverflowError through drain(): the emulator died."""
     raw = ('{"vehicle":"uav1","t_s":0,"east_m":1' + "0" * 400 + ',"north_m":0,"up_m":0}').encode()
@@ -205,9 +212,7 @@ def test_realtime_a_silent_transmitter_is_waited_for_once_not_at_every_block(mon
 # ---- 4: samples behind the emulator's tick ------------------------------------------------------
 def test_samples_behind_the_consumed_tick_are_counted_as_skipped() -> None:
     """A burst that arrives after the emulator passed its ticks vanished uncounted."""
-    addr = _addr()
-    sender = StreamSender(addr, EndpointOptions(bind=True), rate_hz=1e6, spp=4096)
-    inp = TxInput("r1", addr, EndpointOptions(bind=False), 1e6, 1 << 16)
+    sender, inp = _sender_and_input()
     try:
         sender.send(np.ones(1000, np.complex64), time_ticks=0, eob=True, timeout_s=10.0)
         assert _wait(lambda: inp.end_tick == 1000, poll=lambda: inp.poll(1 << 20))
@@ -225,9 +230,7 @@ def test_samples_behind_the_consumed_tick_are_counted_as_skipped() -> None:
 
 def test_samples_held_before_the_first_block_are_counted_as_skipped() -> None:
     """A realtime input heard after the emulator started: its samples before the tick vanished."""
-    addr = _addr()
-    sender = StreamSender(addr, EndpointOptions(bind=True), rate_hz=1e6, spp=4096)
-    inp = TxInput("r1", addr, EndpointOptions(bind=False), 1e6, 1 << 16)
+    sender, inp = _sender_and_input()
     try:
         sender.send(np.ones(1000, np.complex64), time_ticks=0, timeout_s=10.0)
         assert _wait(lambda: inp.end_tick == 1000, poll=lambda: inp.poll(1 << 20))
