@@ -457,6 +457,7 @@ def run_mission(config: MissionConfig, *, progress: Callable[[float, float], Non
                       "in_uav_area": field_.in_uav_area(re_, rn)},
             "fast": fast,
             "final": final,
+            "deadlines_s": {"fast": float(config.fast_deadline_s), "final": float(config.final_deadline_s)},
             "violations": safety.count,
             "violation_log": [v.to_dict() for v in safety.violations],
             "flagged": safety.count > 0,

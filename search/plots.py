@@ -96,17 +96,20 @@ def _draw_map(ax, result: MissionResult) -> None:
 
 def _draw_error(ax, result: MissionResult) -> None:
     rec = result.record
+    # a record from before the deadlines were recorded ran the challenge's 180 s / 600 s
+    deadlines = rec.get("deadlines_s") or {"fast": 180.0, "final": 600.0}
+    fast_s, final_s = float(deadlines["fast"]), float(deadlines["final"])
     t, err = error_series(result)
     if t.size:
-        t_ext = np.append(t, max(t[-1], 600.0))
+        t_ext = np.append(t, max(t[-1], final_s))
         e_ext = np.append(err, err[-1])
         ax.step(t_ext, e_ext, where="post", color="tab:blue", label="error of the latest estimate")
-    ax.axvline(180.0, color="k", linestyle="--", linewidth=1, label="3 min (fast estimate)")
-    for key, colour, at in (("fast", "magenta", 180.0), ("final", "cyan", 600.0)):
+    ax.axvline(fast_s, color="k", linestyle="--", linewidth=1, label=f"{fast_s:g} s (fast estimate)")
+    for key, colour, at in (("fast", "magenta", fast_s), ("final", "cyan", final_s)):
         if not rec[key].get("missing", True):
             ax.plot(at, rec[key]["error_m"], marker="X", color=colour, markeredgecolor="k", markersize=10,
                     linestyle="none", label=f"{key}: {rec[key]['error_m']:.1f} m")
-    ax.set_xlim(0, 610)
+    ax.set_xlim(0, final_s * 61.0 / 60.0)
     ax.set_ylim(bottom=0)
     ax.set_xlabel("search time (s)")
     ax.set_ylabel("horizontal error (m)")

@@ -131,3 +131,30 @@ def test_takeoff_after_last_row_refused(tmp_path):
     meta["takeoff_t_s"] = 1.0
     (tmp_path / "late.json").write_text(json.dumps(meta))
     assert time_zero(read_flight(dst))[1] == "takeoff"
+
+
+def test_estimate_stays_in_a_non_convex_rover_area():
+    """An L-shaped area with the mass at the ends of its two arms: the mean falls in the notch;
+    the estimate is the area's nearest point to it, and its radius is measured from there."""
+    from shapely.geometry import Point, Polygon
+
+    area = Polygon([(0, 0), (100, 0), (100, 20), (20, 20), (20, 100), (0, 100)])
+    g = GridPosterior(load_model(), area, 10.0)
+    ends = [int(np.argmin(np.hypot(g.cells[:, 0] - x, g.cells[:, 1] - y))) for x, y in ((95, 10), (10, 95))]
+    g.loglik[:] = -50.0
+    g.loglik[ends, :] = 0.0
+    mean = g.cell_posterior() @ g.cells
+    assert not area.covers(Point(*mean))  # the plain mean: in the notch, outside the area
+    est = g.estimate()
+    assert area.covers(Point(est.east_m, est.north_m))
+    assert Point(est.east_m, est.north_m).distance(Point(*mean)) == pytest.approx(area.distance(Point(*mean)))
+    r = np.hypot(g.cells[ends, 0] - est.east_m, g.cells[ends, 1] - est.north_m)
+    assert est.radius90_m >= r.max()  # both arms' ends lie within the 90 % radius
+
+
+def test_estimate_in_a_convex_area_is_the_plain_mean():
+    g = GridPosterior(load_model(), box(0, 0, 100, 100), 10.0)
+    g.loglik[:, :] = np.random.default_rng(3).normal(size=g.loglik.shape)
+    mean = g.cell_posterior() @ g.cells
+    est = g.estimate()
+    assert (est.east_m, est.north_m) == (float(mean[0]), float(mean[1]))

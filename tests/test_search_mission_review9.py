@@ -322,3 +322,20 @@ def test_plot_reports_the_file_it_wrote(short_mission, tmp_path, name: str, writ
     got = plot_error(short_mission, tmp_path / ("e" + name))
     assert got == tmp_path / ("e" + written) and got.is_file()
     assert not (tmp_path / name).is_file() or name == written
+
+
+def test_error_panel_marks_the_missions_own_deadlines(short_mission) -> None:
+    """A shortened mission (fast 5 s, final 8 s) is drawn at its deadlines, not at 180 / 600 s."""
+    import matplotlib.pyplot as plt
+
+    from search.plots import _draw_error
+
+    assert short_mission.record["deadlines_s"] == {"fast": 5.0, "final": 8.0}
+    fig, ax = plt.subplots()
+    try:
+        _draw_error(ax, short_mission)
+        vertical = [line.get_xdata()[0] for line in ax.get_lines() if line.get_linestyle() == "--"]
+        assert vertical == [5.0]
+        assert ax.get_xlim()[1] == pytest.approx(8.0 * 61 / 60)
+    finally:
+        plt.close(fig)

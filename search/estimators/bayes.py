@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+import shapely.ops
 from search.estimators._logsum import logsumexp
 
 from search.errors import ConfigError
@@ -160,13 +161,23 @@ class GridPosterior:
         that share of the mass only (far, thin tails of the posterior do not pull it).
         """
         p = self.cell_posterior()
-        mean = self._core_mean(p, self.model.mean_mass)
+        mean = self._inside(self._core_mean(p, self.model.mean_mass))
         r = np.hypot(self.cells[:, 0] - mean[0], self.cells[:, 1] - mean[1])
         order = np.argsort(r)
         cum = np.cumsum(p[order])
         k = min(int(np.searchsorted(cum, prob)), len(r) - 1)
         radius = float(r[order][k]) + self.cell_m / 2
         return Estimate(float(mean[0]), float(mean[1]), radius, self.n_bins)
+
+    def _inside(self, mean: np.ndarray) -> np.ndarray:
+        """*mean*, or where it lies outside the rover area (a non-convex one: an L-shaped area's
+        mean can fall in the notch) the area's nearest point to it, which minimises the expected
+        squared error among the points of the area (that error is ``|a - mean|^2`` plus a
+        constant). A convex area always holds its cells' mean, so it is left as it is."""
+        if shapely.contains_xy(self.area, float(mean[0]), float(mean[1])):
+            return mean
+        near = shapely.ops.nearest_points(self.area, shapely.Point(float(mean[0]), float(mean[1])))[0]
+        return np.array([near.x, near.y])
 
     def _core_mean(self, p: np.ndarray, mass: float) -> np.ndarray:
         """Mean over the highest-probability cells holding *mass* of *p* (all cells at 1)."""
