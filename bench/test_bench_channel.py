@@ -33,6 +33,8 @@ from channel import _kernels as K
 from channel.emulator import EmulatorConfig
 from tests.test_channel_kernels import ref_apply
 
+__all__: list[str] = []
+
 N = 1 << 20
 EMULATOR_BLOCK = EmulatorConfig.block  # the block `foxhunt channel serve` processes by default
 SIGMA = np.full(N // 256 + 1, 1e-4)  # noise per grid segment

@@ -29,6 +29,8 @@ import pytest
 from channel import Pose, load_profile
 from channel.emulator import Emulator, EmulatorConfig, RxSpec, TxSpec
 
+__all__: list[str] = []
+
 BLOCK = 65536
 
 

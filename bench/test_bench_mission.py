@@ -19,6 +19,8 @@ import pytest
 
 from search.mission import MissionConfig, run_mission
 
+__all__: list[str] = []
+
 _BASE: dict[str, float] = {}
 
 

@@ -17,6 +17,8 @@ from sounder.rx_aerpaw import AerpawReceiver
 from sounder.rx_fast import FastReceiver
 from sounder.tx import Transmitter
 
+__all__: list[str] = []
+
 CHUNK = 1 << 20
 ROUNDS = 5  # timed runs per item; the best is compared (the machine is shared)
 

@@ -18,6 +18,8 @@ import pytest
 
 from search.run_cli import main as run_main
 
+__all__: list[str] = []
+
 SCENARIO = Path(__file__).resolve().parents[1] / "docs" / "scenarios" / "load-4x2.toml"
 _WALL: dict[str, float] = {}
 

@@ -20,6 +20,8 @@ import pytest
 
 from vusrp.bench import compare, latency, throughput
 
+__all__: list[str] = []
+
 TOTAL = 1 << 25  # fc32 samples per timed run: 256 MiB, four credit windows
 ROUNDS = 3
 RATIO_TARGET = 0.70

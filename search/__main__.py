@@ -6,4 +6,5 @@ from search.cli import main
 
 __all__: list[str] = []
 
-sys.exit(main())
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

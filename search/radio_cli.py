@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import io
 import json
 import math
 import os
@@ -44,14 +45,45 @@ def _file_mode(file_main, device_parser, argv: list[str]) -> int:
     """
     if "-h" not in argv and "--help" not in argv:
         return file_main(argv)
+    # the whole help is written at once, and a reader that leaves early (``foxhunt tx --help |
+    # head -3``) ends it quietly: printing the device part after argparse's exit raised
+    # BrokenPipeError with a traceback
+    captured = io.StringIO()
     try:
-        return file_main(argv)
+        with contextlib.redirect_stdout(captured):
+            status = file_main(argv)
     except SystemExit as exc:
         if exc.code not in (0, None):
+            _write_stdout(captured.getvalue())
             raise
-    print("\nWith --device ARGS (a radio device instead of a file):\n")
-    print(device_parser().format_help())
+    else:  # "--help" was an option's value, not a request for help: what it printed goes out as is
+        _write_stdout(captured.getvalue())
+        return status
+    _write_stdout(captured.getvalue() + "\nWith --device ARGS (a radio device instead of a file):\n\n"
+                  + device_parser().format_help() + "\n")
     return 0
+
+
+def _stdout_gone() -> None:
+    """The reader of stdout went away: send the rest to /dev/null, so neither later prints nor
+    the interpreter's final flush raise ``BrokenPipeError`` (as ``sounder.cli`` does)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # stdout without a file descriptor (captured): nothing to redirect
+        pass
+
+
+def _write_stdout(text: str) -> None:
+    """Write *text* to stdout in one write and flush it; a closed pipe ends it quietly."""
+    if not text:
+        return
+    try:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _stdout_gone()
 
 
 def _tx_parser() -> argparse.ArgumentParser:
@@ -316,9 +348,7 @@ class _Outputs:
             except BrokenPipeError:
                 # stop printing, and keep the interpreter's final flush from failing too
                 self.stdout_closed = True
-                devnull = os.open(os.devnull, os.O_WRONLY)
-                os.dup2(devnull, sys.stdout.fileno())
-                os.close(devnull)
+                _stdout_gone()
         if self._pub is not None:
             self._pub.send_string(line)
         if self._logs:

@@ -42,8 +42,11 @@ from typing import NamedTuple
 import numpy as np
 
 from .config import SounderConfig
+from .errors import ConfigError, SounderError
 
-__all__ = ["BenchInput", "Timing", "main", "make_input", "run_benchmarks", "scipy_baseline"]
+__all__ = ["DEFAULT_SEED", "BenchInput", "Timing", "main", "make_input", "run_benchmarks", "scipy_baseline"]
+
+DEFAULT_SEED = 2023  # the seed of a default run: its input (and so its numbers) are reproducible
 
 GR_PYTHON = os.environ.get("FOXHUNT_GR_PYTHON", "/usr/bin/python3")
 
@@ -80,21 +83,23 @@ _GR_SCRIPT = textwrap.dedent('''
 
 
 class BenchInput:
-    """The shared input: ``iq`` (complex64), its ``config``, and ``warm`` (samples acquired untimed)."""
+    """The shared input: ``iq`` (complex64), its ``config``, ``warm`` (samples acquired untimed)
+    and the ``seed`` it was drawn with."""
 
-    def __init__(self, config: SounderConfig, iq: np.ndarray, warm: int) -> None:
+    def __init__(self, config: SounderConfig, iq: np.ndarray, warm: int, seed: int = DEFAULT_SEED) -> None:
         self.config = config
         self.iq = iq
         self.warm = warm
+        self.seed = seed
 
 
 def make_input(seconds: float, *, config: SounderConfig = SounderConfig(), cfo_hz: float = 1500.0,
-               esn0_db: float = 20.0, seed: int = 2023) -> BenchInput:
+               esn0_db: float = 20.0, seed: int = DEFAULT_SEED) -> BenchInput:
     """*seconds* of the received waveform (carrier offset, AWGN at *esn0_db*), whole periods."""
     from .tx import waveform_period
 
     if not (math.isfinite(seconds) and seconds > 0):
-        raise ValueError(f"seconds={seconds!r} must be positive")
+        raise ConfigError(f"make_input: seconds={seconds!r} must be a positive finite number")
     p = config.period_samples
     warm_periods = 4
     n_periods = max(int(round(seconds * config.sample_rate_hz / p)), 2) + warm_periods
@@ -107,7 +112,7 @@ def make_input(seconds: float, *, config: SounderConfig = SounderConfig(), cfo_h
     x = x + np.sqrt(sigma2 / 2) * (rng.standard_normal(x.size) + 1j * rng.standard_normal(x.size))
     iq = np.ascontiguousarray(x, dtype=np.complex64)
     iq.sum()  # touch every page before anything is timed
-    return BenchInput(config, iq, warm_periods * p)
+    return BenchInput(config, iq, warm_periods * p, seed)
 
 
 class Timing(NamedTuple):
@@ -136,7 +141,7 @@ def _time_rx_fast(inp: BenchInput, chunk: int) -> Timing:
     rx = FastReceiver(inp.config)
     rx.process(inp.iq[: inp.warm])
     if rx.state != "track":
-        raise RuntimeError("benchmark input did not acquire: check the input generator")
+        raise SounderError("benchmark input did not acquire: check the input generator")
     body = inp.iq[inp.warm:]
     t0 = _clock()
     for i in range(0, body.size, chunk):
@@ -144,11 +149,20 @@ def _time_rx_fast(inp: BenchInput, chunk: int) -> Timing:
     return _since(t0)
 
 
-def _time_search(config: SounderConfig, periods: int) -> Timing:
-    """Acquisition on noise alone, per period (wall-clock and CPU seconds)."""
+def _search_rng(seed: int | np.random.Generator) -> np.random.Generator:
+    """The generator of the search benchmark's noise: *seed*'s own child stream (so it is not
+    the input's noise again), or *seed* itself when it is a ``Generator``."""
+    if isinstance(seed, np.random.Generator):
+        return seed
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+
+
+def _time_search(config: SounderConfig, periods: int, seed: int | np.random.Generator = DEFAULT_SEED) -> Timing:
+    """Acquisition on noise alone, per period (wall-clock and CPU seconds); the noise is drawn
+    from *seed* (the run's seed, or a ``Generator``)."""
     from .rx_fast import FastReceiver
 
-    rng = np.random.default_rng(7)
+    rng = _search_rng(seed)
     n = (periods + 2) * config.period_samples
     noise = (0.05 * (rng.standard_normal(n) + 1j * rng.standard_normal(n))).astype(np.complex64)
     rx = FastReceiver(config)
@@ -236,35 +250,37 @@ def _time_gr(inp: BenchInput, repeats: int) -> list[Timing]:
              repr(cfg.rolloff), str(cfg.ntaps), str(repeats)],
             capture_output=True, text=True, timeout=600, env=_gr_env())
         if proc.returncode != 0:
-            raise RuntimeError(f"GNU Radio flowgraph failed: {proc.stderr.strip()[-500:]}")
+            raise SounderError(f"GNU Radio flowgraph failed: {proc.stderr.strip()[-500:]}")
         runs = [Timing(float(line.split()[2]), float(line.split()[3])) for line in proc.stdout.splitlines()
                 if line.startswith("FOXHUNT_BENCH ")]
         if not runs:
-            raise RuntimeError(f"GNU Radio flowgraph printed no timing: {proc.stdout.strip()[-500:]}")
+            raise SounderError(f"GNU Radio flowgraph printed no timing: {proc.stdout.strip()[-500:]}")
         return runs
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
 def run_benchmarks(*, quick: bool = False, seconds: float | None = None, repeats: int | None = None,
-                   chunk: int = 1 << 20, with_gr: bool = True, progress: bool = False) -> dict:
+                   chunk: int = 1 << 20, with_gr: bool = True, progress: bool = False,
+                   seed: int = DEFAULT_SEED) -> dict:
     """Measure everything and return the results (what ``foxhunt bench --json`` prints).
 
     Each item is timed *repeats* times over the same input; ``*_msps`` is the best run by the
     wall clock (the one least disturbed by other processes on a shared machine), ``*_msps_median``
     the median, ``*_cpu_msps`` samples per CPU-second of the process (all its threads: GNU Radio
-    runs a thread per block), which a busy machine disturbs least.
+    runs a thread per block), which a busy machine disturbs least. Every input (the received
+    waveform's noise, and the noise the acquisition search runs on) is drawn from *seed*.
     """
     seconds = (1.0 if quick else 2.0) if seconds is None else float(seconds)
     repeats = (3 if quick else 7) if repeats is None else int(repeats)
-    inp = make_input(seconds)
-    low = make_input(seconds, esn0_db=-15.0)
+    inp = make_input(seconds, seed=seed)
+    low = make_input(seconds, esn0_db=-15.0, seed=seed)
     n = inp.iq.size - inp.warm
     cfg = inp.config
     steps: list[tuple[str, Callable[[], list]]] = [
         ("rx_fast", lambda: _timings(lambda: _time_rx_fast(inp, chunk), repeats)),
         ("rx_fast_low_snr", lambda: _timings(lambda: _time_rx_fast(low, chunk), repeats)),
-        ("rx_fast_search", lambda: _timings(lambda: _time_search(cfg, 4), 2 if quick else 3)),
+        ("rx_fast_search", lambda: _timings(lambda: _time_search(cfg, 4, seed), 2 if quick else 3)),
         ("rx_aerpaw", lambda: _timings(lambda: _time_rx_aerpaw(inp, chunk), repeats)),
         ("tx", lambda: _timings(lambda: _time_tx(cfg, n, chunk), repeats)),
         ("scipy_baseline", lambda: _timings(lambda: _time_scipy(inp), repeats)),
@@ -313,6 +329,7 @@ def run_benchmarks(*, quick: bool = False, seconds: float | None = None, repeats
         "input_samples": n,
         "input": "default waveform, +1.5 kHz carrier offset, Es/N0 20 dB (low_snr: -15 dB)",
         "repeats": repeats,
+        "seed": seed,
         "chunk_samples": chunk,
         "cpu_count": os.cpu_count(),
         "load_avg_1min_before": load_before,
@@ -332,6 +349,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="timings per item; the best and the median are reported (default 7, quick 3)")
     p.add_argument("--chunk", type=int, default=1 << 20, help="samples per process() call (default 2^20)")
     p.add_argument("--no-gr", action="store_true", help="skip the GNU Radio flowgraph even if installed")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED,
+                   help=f"seed of the input noise (default {DEFAULT_SEED}: a default run is reproducible)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return p
 
@@ -343,8 +362,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             (args.seconds is not None and not args.seconds > 0):
         print("foxhunt bench: error: --chunk, --repeats and --seconds must be positive", file=sys.stderr)
         return 2
+    if args.seed < 0:
+        print(f"foxhunt bench: error: --seed {args.seed} must be a non-negative integer", file=sys.stderr)
+        return 2
     res = run_benchmarks(quick=args.quick, seconds=args.seconds, repeats=args.repeats, chunk=args.chunk,
-                         with_gr=not args.no_gr, progress=sys.stderr.isatty() and not args.json)
+                         with_gr=not args.no_gr, progress=sys.stderr.isatty() and not args.json, seed=args.seed)
     if args.json:
         print(json.dumps(res))
         return 0

@@ -33,7 +33,15 @@ def sc16_to_fc32(iq: np.ndarray, full_scale: float = FULL_SCALE) -> np.ndarray:
 
 
 def fc32_to_sc16(x: np.ndarray, full_scale: float = FULL_SCALE) -> np.ndarray:
-    """Convert complex samples to int16 I/Q of shape ``(n, 2)``, rounding and saturating."""
+    """Convert complex64 samples to int16 I/Q of shape ``(n, 2)``, rounding and saturating.
+
+    complex128 is converted to complex64 first (``IqWriter.write`` hands it complex128 arrays);
+    any other dtype (real floats, int16 pairs, complex256) raises ``InputError``: a real array
+    is not I/Q, and a silent cast would hide the caller's mistake.
+    """
+    x = np.asarray(x)
+    if x.dtype.kind != "c" or x.dtype.itemsize > 16:  # complex64 or complex128, either byte order
+        raise InputError(f"fc32_to_sc16: expected complex64 samples (or complex128), got {x.dtype}")
     x = np.ascontiguousarray(x, dtype=np.complex64)
     if x.ndim != 1:
         raise InputError(f"fc32_to_sc16: expected a 1-D complex array, got shape {x.shape}")

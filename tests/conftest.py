@@ -1,4 +1,5 @@
-"""Shared pytest fixtures: seeded generators, free loopback ports, data paths."""
+"""Shared pytest fixtures: seeded generators, free loopback ports, data paths; a derandomised
+hypothesis profile."""
 
 from __future__ import annotations
 
@@ -10,6 +11,17 @@ import numpy as np
 import pytest
 
 __all__: list[str] = []
+
+# Every hypothesis test draws the same examples on every run (seeded, like the rest of the suite),
+# and no example database carries failures from one run into the next. Loaded here, before the
+# test modules are imported, so their ``@settings(...)`` inherit it.
+try:
+    from hypothesis import settings as _hypothesis_settings
+except ImportError:  # hypothesis is a test extra: the tests that use it import it themselves
+    pass
+else:
+    _hypothesis_settings.register_profile("foxhunt", derandomize=True, database=None, print_blob=True)
+    _hypothesis_settings.load_profile("foxhunt")
 
 REPO = Path(__file__).resolve().parent.parent
 # the shared reference data beside the checkout, or where FOXHUNT_SHARED_DATA says

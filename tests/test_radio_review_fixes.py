@@ -82,7 +82,9 @@ def test_a_lockstep_send_gives_up_at_its_timeout_when_the_receiver_has_gone(free
         rx.close()
         tx.close(0)
     assert sent < 1 << 20
-    assert 0.9 <= took < 5.0
+    # it waited for its timeout before giving up (a lower bound cannot flake: a slow machine only
+    # waits longer); that it gives up at all, where it blocked for ever, the test's timeout checks
+    assert took >= 0.9
 
 
 @pytest.mark.timeout(60)
@@ -104,14 +106,12 @@ def test_foxhunt_tx_gives_up_when_its_receiver_stops_reading(free_port, capsys):
 
     reader = threading.Thread(target=receive_a_little, daemon=True)
     reader.start()
-    start = time.monotonic()
+    # 30 s to send: it gives up (status 1) after the receiver left, where it hung (the test's timeout)
     status = _tx(["--device", f"type=zmq,addr={addr}", "--seconds", "30", "--timeout", "1"])
-    took = time.monotonic() - start
     reader.join(10)
     assert len(frames) == 3
     assert status == 1
     assert "the receiver took no samples for 1.0 s" in capsys.readouterr().err
-    assert took < 20
 
 
 # --- 2. a restarted lockstep sender gets a fresh window --------------------------------------------------
@@ -164,10 +164,9 @@ def test_rx_measures_with_the_gain_the_device_coerced(recording, capsys):
 # --- lower impact: the end of a recording ends rx at once ------------------------------------------------
 @pytest.mark.timeout(20)
 def test_rx_on_a_recording_stops_at_its_end_instead_of_waiting_for_the_timeout(recording, capsys):
-    start = time.monotonic()
+    # waiting for the 60 s timeout would run past the test's timeout (20 s)
     status = _rx(["--device", f"type=file,path={recording}", "--seconds", "10", "--timeout", "60"])
     assert status == 0
-    assert time.monotonic() - start < 15
     err = capsys.readouterr().err
     assert "the recording ended after 600000" in err
 

@@ -48,7 +48,11 @@ def test_model_toml_rejects_nan_in_list(tmp_path, key):
 
 
 def test_shipped_models_still_load():
-    for p in DEFAULT_MODEL.parent.glob("*.toml"):
+    shipped = sorted(DEFAULT_MODEL.parent.glob("*.toml"))
+    # the four models shipped now (a glob that finds nothing must not pass)
+    assert len(shipped) >= 4 and DEFAULT_MODEL in shipped, shipped
+    assert {"sim-free.toml", "sim-testbed.toml", "sim-twin2023.toml", "testbed2023.toml"} <= {p.name for p in shipped}
+    for p in shipped:
         load_model(p)
 
 

@@ -5,9 +5,10 @@ Two kinds of "other host" are tested:
 * loopback aliases (``127.0.0.2``, ``127.0.0.3``): two supervisors that share nothing but the
   scenario file, each binding its own interface address;
 * two network stacks: the field host's supervisor runs in its own Linux network namespace,
-  joined to the control host by a veth pair on a private 10.x subnet, so it cannot reach the
-  control host's loopback at all, and every link is CURVE-encrypted. This needs root and
-  ``ip netns``; it is skipped with the reason where they are missing.
+  joined to the control host by a veth pair on a private 10.214.x.0/24 subnet (the first one
+  that no address or route of the host overlaps), so it cannot reach the control host's
+  loopback at all, and every link is CURVE-encrypted. This needs root and ``ip netns``; it is
+  skipped with the reason where they are missing, or where every such subnet is in use.
 
 In lockstep the record does not depend on where the nodes run: a split run's record is byte
 for byte the record of the same scenario on one host.
@@ -15,13 +16,17 @@ for byte the record of the same scenario on one host.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import ipaddress
+import json
 import os
-import random
 import re
 import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -34,9 +39,17 @@ pytestmark = pytest.mark.timeout(200)
 
 
 def _free_port_base(count: int = 8) -> int:
-    """A base port with *count* free ports above it on every loopback address (best effort)."""
+    """A base port with *count* free ports above it on 127.0.0.1 (best effort).
+
+    The base is a port the system hands out for port 0 (free, and not the same for runs side by
+    side, as a fixed seed's would be); the ports above it are then tried one by one.
+    """
     for _ in range(50):
-        base = random.Random().randrange(20000, 60000)
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + count > 65536:
+            continue
         try:
             for k in range(count):
                 with socket.socket() as s:
@@ -174,11 +187,66 @@ def _netns_or_skip():
     return name
 
 
+# the subnets the veth pair may take, tried in order: 10.214.1.0/24, 10.214.2.0/24, ...
+VETH_SUBNETS = tuple(ipaddress.ip_network(f"10.214.{k}.0/24") for k in range(1, 255))
+
+
+def _host_ipv4_networks() -> list[ipaddress.IPv4Network]:
+    """The IPv4 networks this host uses: its interfaces' addresses and its routes, every table.
+
+    Catch-all routes (``default``, a VPN's ``0.0.0.0/1``: shorter than /8) are left out: a
+    connected /24 does not take traffic another route of the host sends there.
+    """
+    used: list[ipaddress.IPv4Network] = []
+    for argv in (["ip", "-j", "-4", "addr", "show"], ["ip", "-j", "-4", "route", "show", "table", "all"]):
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=30)
+        try:
+            entries = json.loads(proc.stdout) if proc.returncode == 0 else None
+        except json.JSONDecodeError:
+            entries = None
+        if not isinstance(entries, list):
+            pytest.skip(f"cannot list the host's addresses and routes with {' '.join(argv)}: "
+                        f"{proc.stderr.strip() or proc.stdout.strip()[:200]}")
+        for entry in entries:
+            prefixes = [f"{a['local']}/{a.get('prefixlen', 32)}" for a in entry.get("addr_info", [])
+                        if a.get("family") == "inet" and "local" in a]
+            if entry.get("dst") not in (None, "default"):
+                prefixes.append(entry["dst"])
+            for prefix in prefixes:
+                try:
+                    net = ipaddress.ip_network(prefix, strict=False)
+                except ValueError:
+                    continue
+                if net.version == 4 and net.prefixlen >= 8:
+                    used.append(net)
+    return used
+
+
+def _unused_subnet() -> ipaddress.IPv4Network:
+    """The first of ``VETH_SUBNETS`` that no address or route of the host overlaps (else skip)."""
+    used = _host_ipv4_networks()
+    for subnet in VETH_SUBNETS:
+        if not any(subnet.overlaps(net) for net in used):
+            return subnet
+    pytest.skip(f"every subnet of {VETH_SUBNETS[0]} .. {VETH_SUBNETS[-1]} overlaps an address or a "
+                "route of this host: no private subnet for the veth pair")
+
+
+@contextlib.contextmanager
+def _subnet_lock():
+    """Held while a subnet is chosen and taken, so two runs side by side do not take the same."""
+    with open(Path(tempfile.gettempdir()) / "foxhunt-test-veth-subnet.lock", "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def test_a_host_in_its_own_network_namespace_with_curve(tmp_path):
-    """The field host in its own network stack (a veth pair, 10.x addresses), every link CURVE."""
+    """The field host in its own network stack (a veth pair on an unused 10.214.x.0/24), every
+    link CURVE."""
     ns = _netns_or_skip()
-    net = random.Random().randrange(1, 250)
-    control, field = f"10.214.{net}.1", f"10.214.{net}.2"
     veth = (f"{ns}a", f"{ns}b")
 
     def ip(*argv: str, netns: str | None = None) -> None:
@@ -188,9 +256,12 @@ def test_a_host_in_its_own_network_namespace_with_curve(tmp_path):
     try:
         ip("link", "add", veth[0], "type", "veth", "peer", "name", veth[1])
         ip("link", "set", veth[1], "netns", ns)
-        ip("addr", "add", f"{control}/24", "dev", veth[0])
+        with _subnet_lock():  # chosen and taken at once: a run beside this one sees it in use
+            subnet = _unused_subnet()
+            control, field = (str(subnet.network_address + k) for k in (1, 2))
+            ip("addr", "add", f"{control}/{subnet.prefixlen}", "dev", veth[0])
         ip("link", "set", veth[0], "up")
-        ip("addr", "add", f"{field}/24", "dev", veth[1], netns=ns)
+        ip("addr", "add", f"{field}/{subnet.prefixlen}", "dev", veth[1], netns=ns)
         ip("link", "set", veth[1], "up", netns=ns)
         ip("link", "set", "lo", "up", netns=ns)
         from vusrp.security import create_keys

@@ -70,6 +70,8 @@ def test_the_compiled_send_is_used_only_where_the_socket_class_keeps_pyzmqs_send
     plain = ctx.socket(zmq.PAIR)
     own = Overriding(ctx, zmq.PAIR)
     peer_a, peer_b = ctx.socket(zmq.PAIR), ctx.socket(zmq.PAIR)
+    for sock in (plain, own, peer_a, peer_b):  # a lost message fails the test, not hangs it
+        sock.rcvtimeo = sock.sndtimeo = 5000
     try:
         plain.bind("inproc://fastpath-plain")
         peer_a.connect("inproc://fastpath-plain")

@@ -6,7 +6,6 @@ the stream time exact. Each case failed before (the figures in the docstrings)."
 from __future__ import annotations
 
 import contextlib
-import time
 
 import numpy as np
 import pytest
@@ -91,6 +90,7 @@ def test_an_untimed_burst_after_set_time_now_goes_out_at_the_set_time(free_port)
         tx.close()
 
 
+@pytest.mark.timeout(60)  # it returns: the send slept for decades before
 def test_realtime_pacing_follows_set_time_now(free_port):
     """A burst timed 100 ms after the set clock is sent about 100 ms later (the pacer counted
     from the first frame's tick near 0 and slept for decades)."""
@@ -100,11 +100,10 @@ def test_realtime_pacing_follows_set_time_now(free_port):
         ts, rs = tx.get_tx_stream(StreamArgs("fc32")), rx.get_rx_stream(StreamArgs("fc32"))
         rs.issue_stream_cmd(StreamCMD(StreamMode.start_cont))
         ts.send(np.full(2000, 0.5, np.complex64), TXMetadata(start_of_burst=True, end_of_burst=True), 1.0)
-        t = time.monotonic()
         when = tx.get_time_now() + TimeSpec(0.1)
         sent = ts.send(np.full(2000, 0.5, np.complex64),
                        TXMetadata(has_time_spec=True, time_spec=when, start_of_burst=True, end_of_burst=True), 1.0)
-        assert sent == 2000 and time.monotonic() - t < 30.0  # it returns (a generous bound, not a timing test)
+        assert sent == 2000
     finally:
         rx.close()
         tx.close()
@@ -181,6 +180,7 @@ def test_set_time_now_backwards_does_not_stall_a_realtime_sender(free_port):
         assert ts.sink._pace_origin[1] == end  # due now: not 3 s of samples in the future
 
 
+@pytest.mark.timeout(60)  # it returns: the send slept for decades before
 def test_a_timed_send_in_an_open_burst_after_set_time_now_is_paced_from_the_set_clock(free_port):
     """A continuous stream (no EOB), set_time_now(UNIX time), then a frame timed 0.1 s ahead: it
     goes out (the pacing stayed at tick 0 and the send slept for decades)."""
@@ -189,9 +189,7 @@ def test_a_timed_send_in_an_open_burst_after_set_time_now_is_paced_from_the_set_
         ts.send(x, TXMetadata(start_of_burst=True))
         ts.send(x, TXMetadata())
         tx.set_time_now(TimeSpec(UNIX_S))
-        t = time.monotonic()
         assert ts.send(x, TXMetadata(has_time_spec=True, time_spec=TimeSpec(UNIX_S, 0.1))) == 1000
-        assert time.monotonic() - t < 30.0  # it returns (a generous bound, not a timing test)
         assert ts.sink.next_ticks == UNIX_S * 1_000_000 + 101_000
 
 

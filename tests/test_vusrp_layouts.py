@@ -82,6 +82,7 @@ def test_the_layout_follows_inline_bytes(free_port, inline_bytes, n, parts):
     addr = f"inproc://layout-{free_port}"
     peer = ctx.socket(zmq.DEALER)
     peer.linger = 0
+    peer.rcvtimeo = peer.sndtimeo = 5000  # a missing frame fails the test, not hangs it
     peer.connect(addr)
     with StreamSender(addr, EndpointOptions(bind=True, linger_ms=0), inline_bytes=inline_bytes, context=ctx) as tx:
         peer.send(encode_frame(FrameHeader(kind=Kind.CREDIT, num_samps=1 << 20))[0])
@@ -162,6 +163,7 @@ def test_a_receiver_reads_version_1_frames_and_refuses_bad_part_counts_once_each
     ctx = zmq.Context()
     peer = ctx.socket(zmq.DEALER)
     peer.linger = 0
+    peer.rcvtimeo = peer.sndtimeo = 5000  # a missing frame fails the test, not hangs it
     peer.bind(addr)
     x = np.arange(8, dtype=np.complex64)
     with StreamReceiver(addr, EndpointOptions(bind=False), context=ctx) as rx:

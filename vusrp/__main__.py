@@ -6,5 +6,7 @@ import sys
 
 from .cli import main
 
+__all__: list[str] = []
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

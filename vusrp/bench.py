@@ -226,7 +226,7 @@ def throughput(transport: str, spp: int, total_samples: int = 1 << 25, impl: str
                repeats: int = 3) -> BenchResult:
     """Best of *repeats* runs moving *total_samples* fc32 samples in frames of *spp*."""
     if transport not in TRANSPORTS:
-        raise ValueError(f"transport {transport!r} must be one of {TRANSPORTS}")
+        raise ConfigError(f"throughput: transport {transport!r} must be one of {TRANSPORTS}")
     frames = max(2, total_samples // spp)
     best: BenchResult | None = None
     for _ in range(repeats):

@@ -38,7 +38,7 @@ import zmq
 from zmq.utils.monitor import parse_monitor_message
 
 from .endpoint import EndpointOptions, EndpointStats, close_monitor
-from .errors import ConfigError
+from .errors import ConfigError, InputError
 from .security import check_bind_address, check_tcp_port, remove_ipc_file
 from .types import rescale_ticks
 from .wire import Flag, Format, FrameHeader, Kind
@@ -347,8 +347,16 @@ class GrSink:
 
     def send(self, samples: np.ndarray, *, time_ticks: int | None = None, sob: bool = False, eob: bool = False,
              timeout_s: float | None = None, owned: bool = False) -> int:
-        """Send complex64 *samples* as raw messages; return how many went (fewer on timeout)."""
-        samples = np.ascontiguousarray(samples, dtype=np.complex64).reshape(-1)
+        """Send complex64 *samples* as raw messages; return how many went (fewer on timeout).
+
+        Raises ``InputError`` for any other dtype (complex128, real, int16 pairs): gr-zeromq's
+        items are fc32, and a silent cast would hide the caller's mistake (as ``TXStreamer.send``
+        refuses them).
+        """
+        samples = np.asarray(samples)
+        if samples.dtype != np.complex64:
+            raise InputError(f"GrSink.send: type=gr carries complex64 (fc32) items, got {samples.dtype}")
+        samples = np.ascontiguousarray(samples).reshape(-1)
         if not owned:
             samples = samples.copy()  # sent without copying below: the caller may reuse its buffer
         if time_ticks is not None and time_ticks > self.next_ticks:

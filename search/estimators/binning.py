@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from search.errors import InputError
+from search.errors import ConfigError, InputError
 
 __all__ = ["Bin", "Binner", "bin_samples"]
 
@@ -38,6 +38,17 @@ class Bin:
     @property
     def locked_fraction(self) -> float:
         return self.n_locked / self.n if self.n else 0.0
+
+
+def _positive_finite(value) -> bool:
+    """Whether *value* is a real number > 0 and finite (a bool or a string is not)."""
+    if isinstance(value, (bool, str, bytes)):
+        return False
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return False
+    return number > 0 and np.isfinite(number)
 
 
 def _make_bin(t, e, n, u, roll, pitch, yaw, p, q, lock_quality_db) -> Bin:
@@ -105,8 +116,8 @@ class Binner:
 
     def __init__(self, bin_s: float = 1.0, lock_quality_db: float = 60.0, *,
                  period_s: float | str | None = None) -> None:
-        if period_s is not None and period_s != "auto" and not (float(period_s) > 0 and np.isfinite(period_s)):
-            raise ValueError(f"Binner: period_s={period_s!r} must be None, 'auto' or a positive finite number")
+        if period_s is not None and period_s != "auto" and not _positive_finite(period_s):
+            raise ConfigError(f"Binner: period_s={period_s!r} must be None, 'auto' or a positive finite number")
         self.bin_s = bin_s
         self.lock_quality_db = lock_quality_db
         self.period_s = period_s
