@@ -28,7 +28,9 @@ import numpy as np
 
 from search.jsonsafe import json_safe
 
-__all__ = ["tx_main", "rx_main"]
+__all__ = ["tx_main", "rx_main", "PUB_MAX_SUBSCRIPTION_BYTES"]
+
+PUB_MAX_SUBSCRIPTION_BYTES = 4096  # the largest subscription message ``--pub`` accepts from a peer
 
 _CHUNK_PERIODS = 4
 
@@ -315,6 +317,9 @@ class _Outputs:
             raise ConfigError(f"--pub {addr}: cannot bind: {exc}") from exc
         self._pub = zmq.Context.instance().socket(zmq.PUB)
         self._pub.linger = 1000
+        # a PUB socket reads its subscribers' subscriptions: bounded, as every receiving socket is
+        # (one 32 MiB subscription took 1.5 GiB of the publisher's memory in libzmq's trie)
+        self._pub.setsockopt(zmq.MAXMSGSIZE, PUB_MAX_SUBSCRIPTION_BYTES)
         try:
             self._pub.bind(addr)
         except zmq.ZMQError as exc:

@@ -59,10 +59,14 @@ _PEER_EVENTS = zmq.EVENT_HANDSHAKE_SUCCEEDED | zmq.EVENT_DISCONNECTED | zmq.EVEN
 # reconnects) and none after a protocol error such as an oversized message (it gives up)
 _RETRY_WAIT_MS = 100
 _MONITOR_IDS = itertools.count()
+# the CURVE authenticator of each bound socket, by id(socket): pyzmq's Socket takes no new
+# attributes (an assignment is read as a socket option), and the entry goes when it is closed
+_AUTHENTICATORS: dict[int, object] = {}
 
 
 def _open(context: zmq.Context, kind: int, addr: str, options: EndpointOptions, max_bytes: int) -> zmq.Socket:
     sock = context.socket(kind)
+    auth = None
     try:
         sock.linger = options.linger_ms
         if options.hwm is not None:
@@ -79,7 +83,7 @@ def _open(context: zmq.Context, kind: int, addr: str, options: EndpointOptions, 
             sock.setsockopt(zmq.REQ_RELAXED, 1)
         if options.curve is not None:
             if options.bind:
-                sock._vusrp_auth = options.curve.configure_server(sock)
+                auth = options.curve.configure_server(sock)
             else:
                 options.curve.configure_client(sock)
         if options.bind:
@@ -89,12 +93,22 @@ def _open(context: zmq.Context, kind: int, addr: str, options: EndpointOptions, 
             check_tcp_port(addr)
             sock.connect(addr)
     except zmq.ZMQError as exc:
-        sock.close(0)
+        _discard(sock, auth)
         raise ConfigError(f"cannot {'bind' if options.bind else 'connect'} {addr}: {exc}") from exc
     except BaseException:
-        sock.close(0)
+        _discard(sock, auth)
         raise
+    if auth is not None:
+        _AUTHENTICATORS[id(sock)] = auth
     return sock
+
+
+def _discard(sock: zmq.Socket, auth) -> None:
+    """Close a socket that failed to open, and stop its authenticator (a running one keeps the
+    context from terminating: the caller's ``context.term()`` would block for ever)."""
+    sock.close(0)
+    if auth is not None:
+        auth.stop()
 
 
 def _close(sock: zmq.Socket, linger_ms: int, addr: str, bound: bool) -> None:
@@ -102,7 +116,7 @@ def _close(sock: zmq.Socket, linger_ms: int, addr: str, bound: bool) -> None:
         sock.close(linger_ms)
         if bound:
             remove_ipc_file(addr)
-    auth = getattr(sock, "_vusrp_auth", None)
+    auth = _AUTHENTICATORS.pop(id(sock), None)
     if auth is not None:
         auth.stop()
 
