@@ -2,6 +2,10 @@
 
 Both are ``main(argv=None) -> int`` functions; ``foxhunt tx|rx`` and ``python -m sounder tx|rx``
 run them. ``rx --json`` prints one JSON object per PN period (JSON lines), for machines.
+
+A recording with gaps (samples its recorder lost; see ``sounder.fileio``) is read with each
+gap as zeros, so later periods keep their sample indices; ``rx`` says so on stderr, and each
+JSON object then carries ``lost_samples``, the zero-filled samples within that period.
 """
 
 from __future__ import annotations
@@ -137,17 +141,26 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
                 raise SounderError("--max-cfo applies to --mode fast only (the aerpaw chain has no search)")
             options["max_cfo_hz"] = args.max_cfo
         rx = Receiver(config, mode=args.mode, gain_rx_db=args.gain_rx, return_cir=args.cir, **options)
+        for note in iq.notes:  # samples the recorder lost: said, not silently skipped
+            print(f"foxhunt rx: warning: {note}", file=sys.stderr)
         chunk = config.period_samples * 8
-        with _progress("rx", sys.stderr.isatty() and not args.json and len(iq) > 50 * chunk) as bar:
-            task = bar.add_task("rx", total=len(iq))
-            for part in iq.chunks(chunk):
+        total = len(iq) + iq.lost_samples
+        with _progress("rx", sys.stderr.isatty() and not args.json and total > 50 * chunk) as bar:
+            task = bar.add_task("rx", total=total)
+            # gaps read as zeros: the periods after one keep the recording's sample indices
+            for part in iq.timeline(chunk):
                 for m in rx.process(part):
+                    lost = iq.lost_in(m.sample_index, config.period_samples) if iq.gaps else 0
                     if args.json:
-                        print(json.dumps(finite_or_none(m.to_dict(include_cir=args.cir)), allow_nan=False))
+                        record = m.to_dict(include_cir=args.cir)
+                        if iq.gaps:
+                            record["lost_samples"] = lost  # zero-filled samples in this period
+                        print(json.dumps(finite_or_none(record), allow_nan=False))
                     else:
                         print(f"{m.period:6d} t={m.t_s:9.4f}s power={m.power_db:7.2f} dB "
                               f"quality={m.quality_db:6.2f} dB snr={m.snr_db:6.2f} dB "
-                              f"cfo={m.cfo_hz:9.1f} Hz {'locked' if m.locked else 'lost'}")
+                              f"cfo={m.cfo_hz:9.1f} Hz {'locked' if m.locked else 'lost'}"
+                              + (f" ({lost} samples lost)" if lost else ""))
                 bar.advance(task, part.size)
             sys.stdout.flush()  # here, where a closed pipe is caught, not at the interpreter's exit
     except BrokenPipeError:

@@ -9,10 +9,21 @@
   write pairs). A compressed archive, or one of several recordings, is refused: extract it.
 
 Reading is streaming (memory-mapped), so hour-long recordings need no more memory than a chunk.
+
+A SigMF recording's ``core:sha512``, when it has one, is checked at open (a truncated or
+corrupt data file is an :class:`~sounder.errors.InputError`). Samples a recorder lost are not
+in its data file; SigMF says where and how many by a capture whose ``core:global_index`` jumps
+ahead, and vusrp also by an ``overflow`` annotation (comment ``lost=N``), counted once when
+both say it. :attr:`IqFile.gaps` lists them, and :meth:`IqFile.timeline` reads the recording
+with each gap filled with zeros (what the radio path does with an overflow), so the sample
+indices and times after a gap are the recording's own.
 """
 
 from __future__ import annotations
 
+import hashlib
+import math
+import re
 import stat
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -23,12 +34,15 @@ import numpy as np
 from .convert import fc32_to_sc16, sc16_to_fc32
 from .errors import InputError
 
-__all__ = ["FORMATS", "IqFile", "format_of", "open_iq", "read_iq", "write_iq", "IqWriter"]
+__all__ = ["FORMATS", "MAX_GAP_FILL", "IqFile", "format_of", "open_iq", "read_iq", "write_iq", "IqWriter"]
 
 FORMATS = ("cf32", "sc16", "sigmf")
 _EXT = {".cf32": "cf32", ".fc32": "cf32", ".cfile": "cf32", ".sc16": "sc16",
         ".sigmf-meta": "sigmf", ".sigmf-data": "sigmf", ".sigmf": "sigmf"}
 _SIGMF_TYPES = {"cf32": "cf32_le", "sc16": "ci16_le"}
+_LOST = re.compile(r"lost=(\d+)")
+# a gap larger than this is not filled with zeros (a clock that jumped, not samples to wait through)
+MAX_GAP_FILL = 1 << 28
 
 
 def format_of(path: str | Path, fmt: str | None = None) -> str:
@@ -61,9 +75,12 @@ def _sigmf_paths(path: str | Path) -> tuple[Path, Path]:
 
 @dataclass
 class IqFile:
-    """An opened recording: ``samples`` is a read-only memory map of the raw data.
+    """An opened recording: ``raw`` is a read-only memory map of the raw data.
 
-    Use :meth:`chunks` (complex64 pieces) or :meth:`read` (all of it, complex64).
+    Use :meth:`chunks` (complex64 pieces) or :meth:`read` (all of it, complex64), or
+    :meth:`timeline` for the recording's own timeline: the same chunks with each of
+    :attr:`gaps` (``(index in raw, samples lost before it)``, SigMF only) filled with zeros.
+    :attr:`notes` says what a reader should be told (the gaps, losses that are not filled).
     """
 
     path: Path
@@ -72,9 +89,41 @@ class IqFile:
     sample_rate_hz: float | None = None
     center_freq_hz: float | None = None
     metadata: dict = field(default_factory=dict)
+    # (index in raw of the first sample after the gap, samples lost there), filled by timeline()
+    gaps: list[tuple[int, int]] = field(default_factory=list)
+    # what a reader should be told (losses not filled: before the first or after the last sample, too large)
+    notes: list[str] = field(default_factory=list)
 
     def __len__(self) -> int:
         return int(self.raw.shape[0])
+
+    @property
+    def lost_samples(self) -> int:
+        """Samples lost in the gaps :meth:`timeline` fills."""
+        return sum(lost for _, lost in self.gaps)
+
+    def timeline(self, chunk_samples: int = 1 << 18) -> Iterator[np.ndarray]:
+        """The recording as consecutive complex64 chunks of at most *chunk_samples*, each gap
+        (:attr:`gaps`) filled with that many zeros, so sample ``k`` of the stream is at the
+        recording's own sample time ``k``."""
+        if chunk_samples < 1:
+            raise InputError(f"chunk_samples={chunk_samples!r} must be >= 1")
+        position = 0
+        for index, lost in [*self.gaps, (len(self), 0)]:
+            for start in range(position, index, chunk_samples):
+                yield self._convert(self.raw[start: min(index, start + chunk_samples)])
+            for start in range(0, lost, chunk_samples):
+                yield np.zeros(min(chunk_samples, lost - start), np.complex64)
+            position = index
+
+    def lost_in(self, start: int, count: int) -> int:
+        """Zero-filled samples of :meth:`timeline` within its samples ``start .. start+count``."""
+        total, shift = 0, 0
+        for index, lost in self.gaps:
+            first = index + shift  # where the gap's zeros begin in the timeline
+            total += max(0, min(first + lost, start + count) - max(first, start))
+            shift += lost
+        return total
 
     def _convert(self, part: np.ndarray) -> np.ndarray:
         if self.raw.dtype == np.int16:
@@ -141,11 +190,94 @@ def open_iq(path: str | Path, fmt: str | None = None) -> IqFile:
         return _open_archive(archive)
     meta_path, data_path = _sigmf_paths(path)
     try:
+        # the checksum is checked below, on the bytes mapped (the package's check reads the data in 4 KiB)
         handle = sigmffile.fromfile(str(meta_path), skip_checksum=True)
     except (SigMFError, OSError, ValueError) as exc:
         raise InputError(f"{meta_path}: not a readable SigMF recording ({exc})") from exc
     kind = _sigmf_kind(handle, str(meta_path))
-    return _sigmf_iq(handle, data_path, _map_raw(data_path, kind))
+    raw = _map_raw(data_path, kind)
+    _check_sha512(handle, data_path, 0, data_path.stat().st_size, str(meta_path))
+    return _sigmf_iq(handle, data_path, raw, str(meta_path))
+
+
+def _check_sha512(handle, data_path: Path, offset: int, size: int, where: str) -> None:
+    """Raise :class:`InputError` if the data do not match the recording's ``core:sha512``."""
+    expected = handle.get_global_field("core:sha512")
+    if expected is None:
+        return
+    digest = hashlib.sha512()
+    try:
+        with open(data_path, "rb") as fh:
+            fh.seek(offset)
+            left = size
+            while left:
+                block = fh.read(min(left, 1 << 22))
+                if not block:
+                    break
+                digest.update(block)
+                left -= len(block)
+    except OSError as exc:
+        raise InputError(f"{data_path}: cannot read the data to check its core:sha512 ({exc})") from exc
+    if digest.hexdigest() != expected:
+        raise InputError(f"{where}: the data ({data_path}) do not match core:sha512 (truncated or corrupt)")
+
+
+def _sigmf_gaps(captures: list[dict], annotations: list[dict], total: int, rate_hz, where: str
+                ) -> tuple[list[tuple[int, int]], list[str]]:
+    """The gaps of a SigMF recording: ``([(index, lost), ...], notes)``.
+
+    A capture with ``core:global_index`` sets the running sample count; after sample 0 a jump
+    ahead of the samples before it is a gap (an ``overflow`` annotation at that sample says the
+    same and is not counted again). Elsewhere the ``overflow`` annotations say it (two at one
+    sample add up). Losses before the first sample, after the last one, or larger than
+    :data:`MAX_GAP_FILL` are in the notes instead.
+    """
+    noted: dict[int, int] = {}
+    for note in annotations:
+        start = note.get("core:sample_start")
+        comment = note.get("core:comment", "")
+        match = _LOST.search(comment) if isinstance(comment, str) else None
+        if note.get("core:label") == "overflow" and match and isinstance(start, int) and start >= 0:
+            noted[start] = noted.get(start, 0) + int(match.group(1))
+    ticks: dict[int, int] = {}
+    for capture in captures:
+        start, index = capture.get("core:sample_start"), capture.get("core:global_index")
+        if isinstance(start, int) and isinstance(index, int) and not isinstance(index, bool) and index >= 0:
+            ticks[start] = index
+    gaps: list[tuple[int, int]] = []
+    notes: list[str] = []
+    unit = f" ({{:.6g}} s)" if rate_hz else ""
+    tick, position = 0, 0
+    for index in sorted(set(noted) | set(ticks)):
+        if index > total:
+            continue
+        expected = tick + (index - position)
+        if index in ticks:
+            jump = ticks[index] - expected
+            tick = ticks[index]
+            lost = noted.get(index, 0) if index == 0 or jump < 0 else jump
+        else:
+            lost = noted.get(index, 0)
+            tick = expected + lost
+        position = index
+        if not lost:
+            continue
+        span = unit.format(lost / rate_hz) if rate_hz else ""
+        if index == 0:
+            notes.append(f"{where}: {lost} samples{span} were lost before the first sample recorded")
+        elif index == total:
+            notes.append(f"{where}: {lost} samples{span} were lost after the last sample recorded")
+        elif lost > MAX_GAP_FILL:
+            notes.append(f"{where}: a gap of {lost} samples{span} at sample {index} is too large to fill with "
+                         "zeros; later sample indices count the recorded samples only")
+        else:
+            gaps.append((index, lost))
+    if gaps:
+        lost = sum(n for _, n in gaps)
+        span = unit.format(lost / rate_hz) if rate_hz else ""
+        notes.append(f"{where}: {lost} samples{span} were lost in {len(gaps)} gap(s) (first at sample {gaps[0][0]}); "
+                     "they are read as zeros, so later sample indices keep the recording's timeline")
+    return gaps, notes
 
 
 def _sigmf_kind(handle, where: str) -> str:
@@ -159,11 +291,14 @@ def _sigmf_kind(handle, where: str) -> str:
     return kinds[datatype]
 
 
-def _sigmf_iq(handle, data_path: Path, raw: np.ndarray) -> IqFile:
+def _sigmf_iq(handle, data_path: Path, raw: np.ndarray, where: str) -> IqFile:
     captures = handle.get_captures()
     freq = captures[0].get("core:frequency") if captures else None
-    return IqFile(data_path, "sigmf", raw, handle.get_global_field("core:sample_rate"), freq,
-                  dict(handle.get_global_info()))
+    rate = handle.get_global_field("core:sample_rate")
+    usable_rate = rate if isinstance(rate, (int, float)) and not isinstance(rate, bool) and math.isfinite(rate) \
+        and rate > 0 else None
+    gaps, notes = _sigmf_gaps(captures, handle.get_annotations(), int(raw.shape[0]), usable_rate, where)
+    return IqFile(data_path, "sigmf", raw, rate, freq, dict(handle.get_global_info()), gaps, notes)
 
 
 def _open_archive(path: Path) -> IqFile:
@@ -208,7 +343,8 @@ def _open_archive(path: Path) -> IqFile:
         raise InputError(f"{where}: not readable SigMF metadata ({exc})") from exc
     kind = _sigmf_kind(handle, where)
     raw = _map_raw(path, kind, offset_bytes=data.offset_data, size_bytes=data.size, what=f"{path}:{data_name}")
-    return _sigmf_iq(handle, path, raw)
+    _check_sha512(handle, path, data.offset_data, data.size, where)
+    return _sigmf_iq(handle, path, raw, where)
 
 
 def read_iq(path: str | Path, fmt: str | None = None) -> np.ndarray:

@@ -332,7 +332,10 @@ def test_sc16_stream_end_to_end(free_port):
         n = rs.recv(buf, md, 5.0)
         thread.join(10)
         assert n == 2000 and md.end_of_burst
-        expected = (np.rint(x / 32767 * 2047) * 16).astype(np.int16)
+        from vusrp.frontend import sc16_scale
+        expected = (np.rint(x.astype(np.float32) / np.float32(32767) * np.float32(sc16_scale(12))) * 16).astype(np.int16)
+        on_grid = x % 16 == 0
+        np.testing.assert_array_equal(buf[on_grid], x[on_grid])
         np.testing.assert_array_equal(buf, expected)
     finally:
         rx.close()

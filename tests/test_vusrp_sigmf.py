@@ -61,8 +61,9 @@ def test_record_annotates_overflows_and_replay_reports_them_again(tmp_path, free
     handle.validate()
     assert handle.get_global_field("core:datatype") == datatype
     assert handle.get_global_field("core:sample_rate") == RATE
-    (capture,) = handle.get_captures()
+    capture, gap = handle.get_captures()
     assert capture["core:frequency"] == FREQ and capture["core:datetime"].endswith("Z")
+    assert (gap["core:sample_start"], gap["core:global_index"]) == (1000, 6000)
     (note,) = handle.get_annotations()
     assert (note["core:sample_start"], note["core:label"], note["core:comment"]) == (1000, "overflow", "lost=5000")
     per_sample = 8 if cpu_format == "fc32" else 4

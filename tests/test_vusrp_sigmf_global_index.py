@@ -53,7 +53,7 @@ def test_recorder_writes_the_tick_of_each_capture_counting_lost_samples_and_repl
     metadata = json.loads(meta_path(tmp_path / "r").read_text())
     sigmf_validate.validate(metadata, SigMFFile().get_schema())
     assert [(c["core:sample_start"], c["core:global_index"]) for c in metadata["captures"]] == [
-        (0, UNIX_TICKS), (200, UNIX_TICKS + 250)]
+        (0, UNIX_TICKS), (100, UNIX_TICKS + 150), (200, UNIX_TICKS + 250)]
     frames = _ticks_of_frames(SigMFSource(tmp_path / "r"))
     assert frames == [(UNIX_TICKS, 100, 7), (UNIX_TICKS + 150, 100, 50), (UNIX_TICKS + 250, 100, 0)]
 
@@ -125,8 +125,8 @@ def test_rx_recording_at_unix_time_replays_at_that_time_with_its_overflow(tmp_pa
         dev.close()
         feeder.join(10)
     assert (summary["samples"], summary["lost_samples"]) == (2000, 5000)
-    (capture,) = json.loads(meta_path(tmp_path / "rec").read_text())["captures"]
-    assert capture["core:global_index"] == UNIX_TICKS
+    capture, gap = json.loads(meta_path(tmp_path / "rec").read_text())["captures"]
+    assert capture["core:global_index"] == UNIX_TICKS and gap["core:global_index"] == UNIX_TICKS + 6000
     assert _replay_events(tmp_path / "rec") == [
         (1000, RXMetadataErrorCode.none, 0, UNIX_TICKS),
         (0, RXMetadataErrorCode.overflow, 5000, UNIX_TICKS + 6000),

@@ -37,7 +37,8 @@ def _parser() -> argparse.ArgumentParser:
     rec.add_argument("--json", action="store_true", help="print a JSON summary")
 
     rep = sub.add_parser("replay", help="stream a SigMF recording into a TX device")
-    rep.add_argument("--in", dest="path", required=True, help="the recording (.sigmf-meta or base name)")
+    rep.add_argument("--in", dest="path", required=True,
+                     help="the recording (.sigmf-meta, base name or .sigmf archive)")
     rep.add_argument("--device", required=True, help="TX device args")
     rep.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
                      help="read the file as fast as the receiver pulls, or paced at its rate")
@@ -85,18 +86,21 @@ def _record(args) -> dict:
 
 def _replay(args) -> dict:
     from . import open as open_device
-    from .sigmf_io import SigMFSource, meta_path
+    from .sigmf_io import probe
     from .types import (RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode, TimeSpec,
                         TuneRequest, TXMetadata)
     from .wire import Format
 
-    probe = SigMFSource(args.path)
-    fmt = "fc32" if probe.fmt == Format.FC32 else "sc16"
-    rate, freq = probe.rate_hz, probe._freq_at(0)
-    probe.close()
-    source = open_device(f"type=file,path={meta_path(args.path)},clock={args.clock},noise_dbfs=off,rate={rate},"
-                         f"freq={freq},gain_ref_db=0,adc_bits=16")
-    sink = open_device(args.device)
+    info = probe(args.path)  # the metadata checked (InputError naming the file and field), the data not read
+    fmt = "fc32" if info.fmt == Format.FC32 else "sc16"
+    # the file device takes the recording's own rate and frequency (none given here)
+    source = open_device(f"type=file,path={args.path},clock={args.clock},noise_dbfs=off,gain_ref_db=0,adc_bits=16")
+    rate, freq = source.get_rx_rate(), source.get_rx_freq()
+    try:
+        sink = open_device(args.device)
+    except BaseException:
+        source.close()
+        raise
     sent = overflows = lost = 0
     try:
         source.set_rx_gain(0)
@@ -133,7 +137,7 @@ def _replay(args) -> dict:
     finally:
         source.close()
         sink.close()
-    return {"path": str(meta_path(args.path)), "device": args.device, "samples": sent, "format": fmt,
+    return {"path": info.where, "device": args.device, "samples": sent, "format": fmt,
             "sample_rate_hz": rate, "overflows": overflows, "lost_samples": lost}
 
 
@@ -172,7 +176,9 @@ def _print_bench(rows: list[dict]) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``python -m vusrp``; return the exit status (0 ok, 1 failed, 2 bad arguments).
 
-    ``record`` fails (1) when it recorded nothing (no sender within ``--timeout``).
+    ``record`` fails (1) when it recorded nothing (no sender within ``--timeout``) or writing
+    failed (the metadata then says the recording is incomplete); a broken recording given to
+    ``replay`` is a bad argument (2), with a message naming the file and the field.
     """
     args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
@@ -201,4 +207,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except VusrpError as exc:
         print(f"python -m vusrp {args.command}: error: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, ValueError) else 1
+    except OSError as exc:  # e.g. a file the command names cannot be opened: a message, not a traceback
+        print(f"python -m vusrp {args.command}: error: {exc}", file=sys.stderr)
+        return 1
     return 0

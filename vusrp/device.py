@@ -11,8 +11,10 @@ Device arguments (all optional except where noted):
 ``addr``           ZeroMQ endpoint of both streams; ``rx_addr``/``tx_addr`` override it
 ``clock``          ``lockstep`` (default) or ``realtime``
 ``bind``           1/0; default: TX binds, RX connects (``rx_bind``/``tx_bind`` override)
-``rate``           initial RX and TX sample rate, Hz (default 1e6)
-``freq``           initial RX and TX centre frequency, Hz (default 3.4e9)
+``rate``           initial RX and TX sample rate, Hz (default 1e6; ``type=file``: the RX
+                   default is the recording's ``core:sample_rate``)
+``freq``           initial RX and TX centre frequency, Hz (default 3.4e9; ``type=file``: the
+                   RX default is the recording's first ``core:frequency``, 0 without one)
 ``gain_ref_db``    RX gain at which samples pass unscaled (default 30)
 ``tx_gain_ref_db`` TX gain at which samples pass unscaled (default 0)
 ``noise_dbfs``     RX noise floor at the reference gain, dBFS, or ``off`` (default -100)
@@ -26,7 +28,8 @@ Device arguments (all optional except where noted):
 ``allow_wildcard`` 1 to permit binding every interface
 ``curve``          directory of CURVE keys (``python -m vusrp keys DIR``)
 ``pattern``        ``type=gr``: push|pull|pub|sub|req|rep
-``path``           ``type=file``: the SigMF recording (``.sigmf-meta`` or base name)
+``path``           ``type=file``: the SigMF recording (``.sigmf-meta``, base name or a
+                   ``.sigmf`` archive); RX replays it, TX writes it (not both at once)
 =================  =====================================================================
 """
 
@@ -35,6 +38,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -148,18 +152,24 @@ class VirtualUSRP:
         self.clock = DeviceClock(self.clock_mode == "realtime")
         rate = args.float("rate", 1e6, minimum=1.0, maximum=1e9)
         freq = args.float("freq", 3.4e9, minimum=0.0, maximum=1e11)
+        rx_rate, rx_freq = rate, freq
+        if self.device_type == "file" and ("rate" not in args or "freq" not in args):
+            recorded = _recording_tuning(args.str("path"))
+            if recorded is not None:  # the recording's own tuning, where the args do not give one
+                rx_rate = rate if "rate" in args else recorded[0]
+                rx_freq = freq if "freq" in args else recorded[1]
         noise = args.get("noise_dbfs", "-100")
         noise_dbfs = None if noise.lower() in ("off", "none") else args.float("noise_dbfs", -100.0, maximum=0.0)
         self._rng = rng if rng is not None else np.random.default_rng(args.int("seed", 0))
         gain_ref = args.float("gain_ref_db", 30.0, minimum=-100, maximum=200)
-        self.rx_frontend = RxFrontEnd(self._rng, rate, freq, gain_ref, gain_ref, noise_dbfs,
+        self.rx_frontend = RxFrontEnd(self._rng, rx_rate, rx_freq, gain_ref, gain_ref, noise_dbfs,
                                       args.int("adc_bits", 12, minimum=2, maximum=16))
         tx_ref = args.float("tx_gain_ref_db", 0.0, minimum=-100, maximum=200)
         self.tx_frontend = TxFrontEnd(tx_ref, tx_ref)
         self._tx_rate = rate
         self._tx_freq = freq
         self._rx_antenna, self._tx_antenna = "RX2", "TX/RX"
-        self._rx_bandwidth, self._tx_bandwidth = rate, rate
+        self._rx_bandwidth, self._tx_bandwidth = rx_rate, rate
         self._rx_streamers: list[RXStreamer] = []
         self._tx_streamers: list[TXStreamer] = []
         curve = args.get("curve")
@@ -411,6 +421,25 @@ class VirtualUSRP:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _recording_tuning(path: str) -> tuple[float, float] | None:
+    """``(core:sample_rate, first core:frequency or 0)`` of the recording at *path*; None if there is none.
+
+    A recording that is there but broken raises its ``InputError`` (naming the file and the
+    field) at ``open``; a missing one is not an error here (a TX stream may be about to write it).
+    """
+    from .sigmf_io import _ARCHIVE, _base, meta_path, probe
+
+    if path.lower().endswith(_ARCHIVE):
+        present = Path(path).is_file()
+    else:
+        present = meta_path(path).exists() or (_base(path) == path and Path(path + _ARCHIVE).is_file())
+    if not present:
+        return None
+    info = probe(path)
+    # a recording without a frequency replays untuned (its frames say 0 Hz)
+    return info.rate_hz, 0.0 if info.center_freq_hz is None else info.center_freq_hz
 
 
 def _clip_gain(what: str, gain_range: MetaRange, gain) -> float:

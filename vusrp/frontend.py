@@ -19,9 +19,12 @@ RX, in order:
 3. **Gain**: ``10**((gain_db - gain_ref_db)/20)``. At the reference gain (30 dB, the
    AERPAW sounder's ``gain_rx_db``) the samples pass unscaled, so the sounder's power
    scale (``power_db = 20 log10|c| - gain_rx_db``) reads the same at any gain until clipping.
-4. **Full-scale clipping** of I and Q at +-1.0.
+4. **Full-scale clipping** of I and Q at +-1.0. A chain that changes nothing (no noise, the
+   reference gain, no offset) keeps a sample at exactly ``SC16_MIN`` (-32768/32767, an sc16
+   source's most negative code) instead of clipping it to -32767.
 5. **ADC quantisation** to ``adc_bits`` (12, the B205mini's AD9364) for ``sc16`` output,
-   in the MSBs of the int16 as UHD delivers them.
+   in the MSBs of the int16 as UHD delivers them (``sc16_from_fc32``). An sc16 source's
+   samples on that grid come back unchanged through a chain that changes nothing.
 
 TX (``TxFrontEnd.process``): the gain relative to its reference, then clipping at full scale.
 """
@@ -37,9 +40,11 @@ from scipy import signal
 
 from .errors import ConfigError
 
-__all__ = ["RxFrontEnd", "RxTuning", "TxFrontEnd", "fc32_from_sc16", "sc16_from_fc32", "SC16_SCALE"]
+__all__ = ["RxFrontEnd", "RxTuning", "TxFrontEnd", "fc32_from_sc16", "sc16_from_fc32", "sc16_scale", "SC16_SCALE",
+           "SC16_MIN"]
 
 SC16_SCALE = 32767.0
+SC16_MIN = np.float32(-32768.0 / SC16_SCALE)  # the int16 minimum in fc32 (UHD's scale): -1.00003
 # The band limit after a tuning offset: Kaiser(5.0) (-54 dB stopband, like the resampler's
 # default, which has 10) with this many zero crossings per side at the narrower of the two
 # rates: a transition about 10 % of that rate wide, centred on the band edge (-6 dB there);
@@ -55,14 +60,34 @@ def fc32_from_sc16(iq: np.ndarray) -> np.ndarray:
     return out
 
 
+def sc16_scale(bits: int) -> float:
+    """Codes per unit of full scale of the *bits*-bit quantiser of :func:`sc16_from_fc32`.
+
+    ``(L + 32767/step) / 2`` with ``L = 2**(bits-1) - 1`` and ``step = 2**(16-bits)``: halfway
+    between the ADC's own scale (1.0 is its top code ``L``) and UHD's int16 scale (1.0 is
+    32767, ``32767/step`` codes). So 1.0 still lands on ``L`` (and -1.0 on ``-L``), and every
+    code ``k`` comes back from the fc32 value UHD makes of it, ``k * step / 32767``: the
+    difference is under half a code at every width from 2 to 16 bits. At 16 bits it is 32767.
+    """
+    step = 1 << (16 - bits)
+    return 32767.5 / step - 0.5
+
+
 def sc16_from_fc32(x: np.ndarray, bits: int = 16) -> np.ndarray:
-    """complex64 -> int16 (n, 2), clipped, quantised to *bits* in the MSBs."""
+    """complex64 -> int16 (n, 2), quantised to *bits* in the MSBs and saturated.
+
+    The codes are ``rint(x * sc16_scale(bits))`` within the two's complement range
+    ``[-2**(bits-1), 2**(bits-1) - 1]``, shifted into the MSBs. It inverts
+    :func:`fc32_from_sc16` on every int16 value whose low ``16 - bits`` bits are zero, the
+    most negative one (-32768, -1.00003 in fc32) included, so a recording of such samples
+    comes back bit for bit through an identity chain.
+    """
     if not 1 < bits <= 16:
         raise ConfigError(f"adc_bits={bits} must be within [2, 16]")
     pairs = np.asarray(x, np.complex64).view(np.float32).reshape(-1, 2)
-    levels = float(2 ** (bits - 1) - 1)
+    top = float(2 ** (bits - 1))
     step = 1 << (16 - bits)
-    q = np.rint(np.clip(pairs, -1.0, 1.0) * np.float32(levels))
+    q = np.rint(np.clip(pairs * np.float32(sc16_scale(bits)), -top, top - 1.0))
     return (q * step).astype(np.int16)
 
 
@@ -231,7 +256,14 @@ class RxFrontEnd:
             y *= np.float32(factor)
         if self.clip:
             pairs = y.view(np.float32)
+            # an unscaled, noiseless chain passes what an sc16 source's ADC gave: its most negative
+            # code, -32768 (exactly SC16_MIN in fc32), is kept; clipping would make it -32767
+            keep = None
+            if self.noise_dbfs is None and factor == 1.0 and offset == 0.0 and pairs.size and pairs.min() < -1.0:
+                keep = pairs == SC16_MIN
             np.clip(pairs, -1.0, 1.0, out=pairs)
+            if keep is not None:
+                pairs[keep] = SC16_MIN
         return y
 
     def to_cpu(self, y: np.ndarray, cpu_format: str) -> np.ndarray:

@@ -25,6 +25,9 @@ A *frame source* has ``start()``, ``recv_frame(timeout_s) -> (FrameHeader, sampl
   ended with no command behind it returns ``broken_chain`` (0 samples) and the stream stops.
   A command issued while a ``num_done`` runs is queued behind it (its ``time_spec`` is not
   used); ``start_cont`` replaces what runs, ``stop_cont`` clears everything.
+* A stream stopped and started again on a ``type=file`` source without pacing (lockstep)
+  continues with the samples not yet delivered: a file has no backlog, and what is left of
+  the frame last read is the next samples of the file (a timed start drops those before it).
 * A fresh ``stream_now`` start on a realtime ``type=zmq`` source drops the frames that were
   queued before it (in ZeroMQ's queue, or still in the kernel's socket buffers). A realtime
   sender sends no frame before its first sample's time, so a frame stamped ``s`` that arrived
@@ -159,6 +162,7 @@ class RXStreamer:
         self._resample_skip = 0  # outputs still to drop (they precede the first input)
         self._resample_tick = 0  # RX tick of the next output kept
         self._tuning: RxTuning | None = None  # the last plan (source rate, RX rate, offset): one per change
+        self._late: TimeSpec | None = None  # a late timed start found at the command, reported by recv
         self.overflows = 0
         self.lost_samples = 0
         self.spp = _parse_spp(stream_args.args) or 2040
@@ -175,6 +179,7 @@ class RXStreamer:
     def issue_stream_cmd(self, cmd: StreamCMD) -> None:
         """Start, stop, or take a fixed number of samples (UHD's stream modes; see the module docstring)."""
         mode = StreamMode(cmd.stream_mode)
+        self._late = None  # a later command replaces a late one not yet reported
         if mode == StreamMode.stop_cont:
             self._streaming = False
             self._remaining = None
@@ -192,7 +197,12 @@ class RXStreamer:
                 self._queued.append((count, more))  # after the num_done that runs
             return
         fresh = not self._streaming
-        if fresh:
+        resume = fresh and getattr(self.source, "resumable", False)
+        if resume:
+            # A file without pacing has no backlog: what it has not delivered (the rest of a
+            # frame, the filter's history) is the next samples, not stale ones.
+            self._sync_rate()
+        elif fresh:
             # A fresh start: what queued while stopped is not an overflow, nor is the filter's
             # history part of the new stream.
             self._chunks.clear()
@@ -211,6 +221,8 @@ class RXStreamer:
         self._queued.clear()
         self._start_time = None if cmd.stream_now else cmd.time_spec
         self._start_tick = None if cmd.stream_now else cmd.time_spec.to_ticks(self._rate)
+        if resume and self._start_time is not None:
+            self._start_in_kept()
         if fresh and cmd.stream_now and self._realtime:
             self._drop_backlog()
 
@@ -222,6 +234,12 @@ class RXStreamer:
             return 0
         if self._new_bad_frames():
             metadata.error_code = RXMetadataErrorCode.bad_packet
+            return 0
+        if self._late is not None:
+            # a timed start on a resumed file whose next sample is already past the time
+            metadata.error_code = RXMetadataErrorCode.late
+            metadata.has_time_spec = True
+            metadata.time_spec, self._late = self._late, None
             return 0
         if not self._streaming:
             time.sleep(max(0.0, timeout))  # UHD waits the whole timeout
@@ -294,6 +312,36 @@ class RXStreamer:
             self._bad_seen = bad
             return True
         return False
+
+    def _start_in_kept(self) -> None:
+        """A timed start on a resumed file: drop the samples kept from before it.
+
+        When the first one kept is already past the time, the command is late (UHD's
+        ``ERROR_CODE_LATE_COMMAND`` on the next ``recv``) and the stream does not start.
+        """
+        while self._chunks:
+            chunk = self._chunks[0]
+            start = self._start_time.to_ticks(chunk.rate_hz)  # a chunk counts ticks at its own rate
+            count = chunk.silence or chunk.samples.shape[0]
+            if chunk.first_tick > start:
+                self._late = TimeSpec.from_ticks(chunk.first_tick, chunk.rate_hz)
+                self._streaming = False
+                self._remaining = None
+                self._start_tick = self._start_time = None
+                return
+            if chunk.first_tick + count <= start:
+                self._chunks.pop(0)  # before the start: not part of this stream
+                continue
+            skip = start - chunk.first_tick
+            if chunk.silence:
+                chunk.silence -= skip
+            else:
+                chunk.samples = chunk.samples[skip:]
+            chunk.first_tick = start
+            chunk.sob = False
+            chunk.overflow = None  # a loss before the commanded start is not part of this stream
+            self._start_tick = self._start_time = None
+            return
 
     def _report_overflow(self, metadata: RXMetadata, chunk: _Chunk) -> None:
         """Report, once, the loss just before *chunk* (whose first sample is the next good one)."""
