@@ -467,3 +467,18 @@ def test_a_compressed_or_corrupt_archive_is_an_input_error_saying_what_to_do(tmp
         SigMFSource(archive)
     with pytest.raises(InputError, match=r"missing\.sigmf not found"):
         SigMFSource(tmp_path / "missing.sigmf")
+
+
+@pytest.mark.parametrize("fmt, bad", [("fc32", np.zeros(4, np.complex128)), ("fc32", np.zeros(4, np.float32)),
+                                      ("sc16", np.zeros((4, 2), np.float64)), ("sc16", np.zeros(8, np.int16))])
+def test_the_recorder_refuses_samples_of_another_type(tmp_path, fmt, bad):
+    """complex128 or real floats were cast silently (floats truncated to int16 in sc16)."""
+    from vusrp.sigmf_io import SigMFRecorder
+
+    rec = SigMFRecorder(tmp_path / "r", fmt=fmt, rate_hz=1e6, center_freq_hz=1e9)
+    try:
+        with pytest.raises(InputError, match=fmt):
+            rec.write(bad)
+        assert rec.samples_written == 0
+    finally:
+        rec.close()

@@ -232,12 +232,22 @@ class SigMFRecorder:
             stops there (see the class notes).
         ConfigError
             The recorder is closed.
+        InputError
+            *samples* is not complex64 (``fc32``) or int16 pairs (``sc16``).
         """
         if self.closed:
             raise ConfigError(f"SigMF recorder {self.data}: write after close")
         if self.failure is not None:
             raise SigMFWriteError(f"SigMF recorder: writing {self.data} failed earlier ({self.failure}); the "
                                   f"recording stopped at {self.samples_written} samples")
+        samples = np.asarray(samples)
+        # a silent cast would write what the caller did not mean: complex128 halved in
+        # precision, real floats as I only, floats truncated to int16
+        want = np.complex64 if self.fmt == "fc32" else np.int16
+        if samples.dtype != want or (self.fmt == "sc16" and (samples.ndim != 2 or samples.shape[-1] != 2)):
+            shape = "(n,)" if self.fmt == "fc32" else "(n, 2)"
+            raise InputError(f"SigMF recorder {self.data}: a {self.fmt} recording takes {np.dtype(want).name} "
+                             f"samples of shape {shape}, got {samples.dtype} {samples.shape}")
         if self.fmt == "fc32":
             arr = np.ascontiguousarray(samples, dtype="<c8").reshape(-1)
         else:
