@@ -7,9 +7,11 @@ emulator process, ``channel.emulator:main``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import shlex
 import sys
 import tempfile
 from pathlib import Path
@@ -21,6 +23,7 @@ from .errors import ChannelError, ConfigError, InputError
 __all__ = ["main", "build_parser"]
 
 SUBCOMMANDS = ("profiles", "show", "replay", "fit", "validate")
+FIT_DEFAULTS = {"seed": 0, "iterations": 3, "name": "testbed"}  # the parser's, and what the recorded command leaves out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,20 +36,28 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("profiles", help="list the shipped profiles")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p = sub.add_parser("show", help="print a profile (a shipped name or a TOML path)")
-    p.add_argument("profile")
+    p.add_argument("profile", help="a shipped name, or a file: a path ending in .toml or holding a /, or an "
+                                   "existing file in the working folder (refused as ambiguous when it is also "
+                                   "a shipped name: write ./NAME)")
     p.add_argument("--json", action="store_true", help="print as JSON instead of TOML")
     p = sub.add_parser("replay", help="simulate measurements along a recorded trajectory")
-    p.add_argument("--flight", required=True, type=Path, help="flight CSV (rover position from its .json sidecar)")
+    p.add_argument("--flight", required=True, type=Path,
+                   help="flight CSV (rover position from its .json sidecar); only the trajectory is read: "
+                        "power_db/quality_db, if present, are ignored")
     p.add_argument("--profile", required=True, help="profile name or TOML path")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, type=Path, help="output CSV: t_s,power_db,quality_db")
     p.add_argument("--rover", nargs=2, type=float, metavar=("LAT", "LON"), help="rover position (instead of the sidecar)")
     p = sub.add_parser("fit", help="fit a profile to real flights")
-    p.add_argument("--flights", required=True, nargs="+", type=Path)
-    p.add_argument("--out", required=True, type=Path, help="profile TOML to write")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--iterations", type=int, default=3, help="censoring-correction iterations")
-    p.add_argument("--name", default="testbed")
+    p.add_argument("--flights", required=True, nargs="+", type=Path,
+                   help="flight CSVs with power_db/quality_db (each file once)")
+    p.add_argument("--out", required=True, type=Path,
+                   help="profile file to write; must end in .toml (a name without it would read back as a "
+                        "shipped profile)")
+    p.add_argument("--seed", type=int, default=FIT_DEFAULTS["seed"], help="0 .. 2**63 - 1 (default 0)")
+    p.add_argument("--iterations", type=int, default=FIT_DEFAULTS["iterations"],
+                   help="censoring-correction iterations")
+    p.add_argument("--name", default=FIT_DEFAULTS["name"], help="the profile's [profile] name")
     p.add_argument("--json", action="store_true", help="print the fitted profile as JSON")
     p = sub.add_parser("validate", help="real against simulated on recorded flights")
     p.add_argument("--flights", required=True, nargs="+", type=Path)
@@ -55,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="for each flight: fit on the others, validate on it, with a free-space baseline "
                         "fitted the same way (ignores --profile)")
     p.add_argument("--iterations", type=int, default=3, help="censoring-correction iterations of the --loo fits")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="0 or more (with --loo at most 2**63 - 1: the fits record it)")
     p.add_argument("--n-seeds", type=int, default=3, help="replays per flight")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--plot", type=Path, metavar="DIR", help="write comparison plots (PNG) here")
@@ -80,15 +91,33 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         _check_counts(args)
-        return {"profiles": _profiles, "show": _show, "replay": _replay, "fit": _fit,
-                "validate": _validate}[args.command](args)
+        rc = {"profiles": _profiles, "show": _show, "replay": _replay, "fit": _fit,
+              "validate": _validate}[args.command](args)
+        sys.stdout.flush()  # inside the try: a reader gone before the final flush is handled here
+        return rc
+    except BrokenPipeError:
+        # the reader of stdout went away (``show testbed | head -1``): it took what it wanted
+        _stdout_gone()
+        return 0
     except ChannelError as exc:
         print(f"foxhunt channel {args.command}: error: {exc}", file=sys.stderr)
         return 2
 
 
+def _stdout_gone() -> None:
+    """Send the rest of stdout to /dev/null, so neither later prints nor the interpreter's final
+    flush raise ``BrokenPipeError`` (as ``sounder.cli`` does)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # stdout without a file descriptor (captured): nothing to redirect
+        pass
+
+
 def _check_counts(args: argparse.Namespace) -> None:
-    """Refuse a negative ``--seed`` or ``--iterations``, or ``--n-seeds`` below 1, before any flight is read or fitted.
+    """Refuse a negative ``--seed`` or ``--iterations``, or ``--n-seeds`` below 1, before any flight is read or fitted;
+    and for ``fit`` and ``validate --loo``, a ``--seed`` beyond 2**63 - 1 (the fits record it in ``[fit] seed``).
 
     numpy would raise a bare ``ValueError`` (a traceback) at the first replay, minutes into a fit.
     """
@@ -96,6 +125,10 @@ def _check_counts(args: argparse.Namespace) -> None:
         value = getattr(args, attr, None)
         if value is not None and value < lo:
             raise ConfigError(f"{option} = {value}: must be an integer >= {lo}")
+    if args.command == "fit" or (args.command == "validate" and args.leave_one_out):
+        from .fit import check_fit_seed
+
+        check_fit_seed(args.seed, "--seed")
 
 
 def _jsonable(o):
@@ -191,34 +224,67 @@ def _replay(args) -> int:
     from .replay import replay_flight
 
     _check_output_file(args.out, "--out")
-    flight = read_flight(args.flight, rover=tuple(args.rover) if args.rover else None)
+    # the trajectory only: the flight's own measurements are not used, so not checked either
+    flight = read_flight(args.flight, rover=tuple(args.rover) if args.rover else None, trajectory_only=True)
     sim = replay_flight(flight, args.profile, args.seed)
     write_measurements(args.out, flight.t_s, sim["power_db"], sim["quality_db"])
     print(f"wrote {len(flight)} rows to {args.out}", file=sys.stderr)
     return 0
 
 
-def _progress():
+@contextlib.contextmanager
+def _progress(args, label: str, unit: str):
+    """``(log, tick)`` for long work: ``log(msg)`` prints a timestamped line on stderr,
+    ``tick(done, total)`` moves a progress bar, drawn (on stderr) only when stderr is a terminal
+    and ``--json`` is not given (``tick`` is then a no-op), as ``foxhunt mission``/``campaign`` do."""
     from rich.console import Console
 
-    console = Console(stderr=True)
-    return lambda msg: console.log(msg)
+    err = Console(stderr=True)
+
+    def log(msg: str) -> None:
+        err.log(msg, markup=False)  # the text quotes file names, which may hold brackets
+
+    if not err.is_terminal or getattr(args, "json", False):
+        yield log, (lambda done, total: None)
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn(f"[bold]{label}[/bold]"), BarColumn(), MofNCompleteColumn(), TextColumn(unit),
+                  TimeElapsedColumn(), console=err, transient=True) as bar:
+        task = bar.add_task(label, total=None)
+        yield log, (lambda done, total: bar.update(task, completed=done, total=total))
+
+
+def _fit_command(args) -> str:
+    """The command that was run, as a shell line (each word quoted where it must be)."""
+    words = ["foxhunt", "channel", "fit", "--flights", *(str(p) for p in args.flights), "--out", str(args.out)]
+    for key in ("seed", "iterations", "name"):
+        value = getattr(args, key)
+        if value != FIT_DEFAULTS[key]:
+            words += [f"--{key}", str(value)]
+    if args.json:
+        words.append("--json")
+    return shlex.join(words)
 
 
 def _fit(args) -> int:
-    from .fit import fit_profile
+    from .fit import check_fit_flights, fit_profile, fit_steps
     from .flights import read_flight
     from .profile import profile_to_toml
 
     # the fit takes minutes: an --out that cannot be written is refused first
     _check_output_file(args.out, "--out")
+    if args.out.suffix != ".toml":
+        # `--out myfit` wrote ./myfit, which `show myfit` took for a shipped name
+        raise ConfigError(f"--out {args.out}: the profile file's name must end in .toml "
+                          f"(e.g. --out {args.out}.toml)")
     flights = [read_flight(p) for p in args.flights]
-    prof = fit_profile(flights, seed=args.seed, iterations=args.iterations, name=args.name, progress=_progress())
-    cmd = "foxhunt channel fit --flights " + " ".join(str(p) for p in args.flights) + f" --out {args.out}"
-    if args.seed:
-        cmd += f" --seed {args.seed}"
-    if args.iterations != 3:
-        cmd += f" --iterations {args.iterations}"
+    check_fit_flights(flights)  # the same file twice, too few lost rows...: before any work
+    with _progress(args, "fit", "steps") as (log, tick):
+        tick(0, fit_steps(args.iterations))
+        prof = fit_profile(flights, seed=args.seed, iterations=args.iterations, name=args.name,
+                           progress=log, tick=tick)
+    cmd = _fit_command(args)
     prof = prof.replace(source=cmd)
     header = ("Fitted by `foxhunt channel fit` (channel/fit.py) to real flights; do not edit by hand.\n"
               f"Command: {cmd}")
@@ -244,15 +310,25 @@ def _validate(args) -> int:
     if args.plot:
         _check_plot_folder(args.plot)  # before the replays, not after them
     flights = [read_flight(p) for p in args.flights]
-    log = _progress()
     if args.leave_one_out:
         from .loo import leave_one_out
 
-        result = leave_one_out(flights, seed=args.seed, n_seeds=args.n_seeds, iterations=args.iterations,
-                               progress=log)
+        with _progress(args, "leave-one-out", "steps (fits and replays)") as (log, tick):
+            result = leave_one_out(flights, seed=args.seed, n_seeds=args.n_seeds, iterations=args.iterations,
+                                   progress=log, tick=tick)
     else:
-        result = validate_flights(flights, args.profile, seed=args.seed, n_seeds=args.n_seeds,
-                                  progress=lambda name: log(f"replayed {name}"))
+        with _progress(args, "validate", "flights replayed") as (log, tick):
+            done = 0
+            tick(0, len(flights))
+
+            def replayed(name: str) -> None:
+                nonlocal done
+                done += 1
+                log(f"replayed {name}")
+                tick(done, len(flights))
+
+            result = validate_flights(flights, args.profile, seed=args.seed, n_seeds=args.n_seeds,
+                                      progress=replayed)
         result["mode"] = "profile"
         result["summary"] = summarize(result["flights"])
     if args.plot:

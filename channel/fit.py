@@ -34,14 +34,16 @@ from typing import Callable
 import numpy as np
 from scipy.optimize import least_squares
 
-from .errors import InputError
+from .errors import ConfigError, InputError
 from .estimator import estimate, iq_noise_to_bin_db
-from .flights import Flight
+from .flights import Flight, flight_keys
 from .link import BOLTZMANN_DBM_HZ, Link
 from .profile import Profile, profile_from_dict
+from .replay import check_seed
 from .validate import LOST_QUALITY_DB, MIN_ALT_M, fluctuation_1s_db
 
-__all__ = ["fit_profile", "TEMPLATE", "NODES_DEG", "DISTANCE_NODES_M"]
+__all__ = ["fit_profile", "TEMPLATE", "NODES_DEG", "DISTANCE_NODES_M", "check_fit_flights", "check_fit_seed",
+           "fit_steps", "SEED_MAX"]
 
 NODES_DEG = tuple(float(x) for x in range(0, 95, 5))
 AZIMUTH_NODES_DEG = tuple(float(x) for x in range(0, 360, 45))
@@ -59,6 +61,10 @@ OVERHEAD_NODES_DEG = (65.0, 70.0, 75.0, 80.0, 85.0, 90.0)  # the first node stay
 OVERHEAD_MIN_ROWS = 40  # rows (subsampled) a node needs
 MIN_FLIGHTS_AZIMUTH = 4  # the airframe azimuth tables are fitted from this many flights on
 GAIN_LIMIT_DB = 20.0  # no installation/airframe table entry beyond this (a fit on few flights is ill-posed)
+MIN_LOST_ROWS = 50  # clearly lost airborne rows the noise-floor estimate needs
+MIN_LOCKED_BINS = 20  # locked 1-s bins (of LOCKED_BIN_ROWS rows or more) the level fit needs
+LOCKED_BIN_ROWS = 10
+SEED_MAX = 2 ** 63 - 1  # the fit records its seed in [fit] seed, a TOML (64-bit) integer
 
 TEMPLATE: dict = {
     "profile": {"name": "testbed", "description": "fitted to the 2023 AERPAW testbed flights"},
@@ -125,15 +131,91 @@ def _replay(flights, prof_dict, seed):
     return out
 
 
-def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, name: str = "testbed",
-                progress: Callable[[str], None] | None = None) -> Profile:
-    """Fit the testbed model to ``flights`` (each with power/quality columns); see the module doc."""
+def check_fit_seed(seed: int, name: str = "seed") -> int:
+    """``seed`` as an ``int`` if a fit can use and record it (an integer in [0, 2**63 - 1]).
+
+    Raises
+    ------
+    ConfigError
+        It is negative, not an integer, or beyond the 64-bit range of the ``[fit] seed`` record
+        (refused up front: the record is written after the whole fit).
+    """
+    seed = check_seed(seed, name)
+    if seed > SEED_MAX:
+        raise ConfigError(f"{name} = {seed}: must be at most 2**63 - 1 (the fit records it in [fit] seed, "
+                          "a 64-bit TOML integer)")
+    return seed
+
+
+def check_fit_flights(flights: list[Flight]) -> list[str]:
+    """Refuse flights that cannot be fitted, with the checks that need no model; their keys.
+
+    Parameters
+    ----------
+    flights : list of Flight
+        The training flights.
+
+    Returns
+    -------
+    list of str
+        :func:`channel.flights.flight_keys` of the flights (the file stem, with parent folders
+        where stems repeat), as ``[fit] flights`` records them.
+
+    Raises
+    ------
+    InputError
+        No flight; a flight without ``power_db``/``quality_db``; the same file twice (it would
+        weigh twice, and change the fit); fewer than ``MIN_LOST_ROWS`` clearly lost airborne rows
+        (the noise floor) or ``MIN_LOCKED_BINS`` locked 1-s bins (the level fit) in all flights.
+    """
     if not flights:
         raise InputError("fit_profile: no flights given")
     for f in flights:
         if f.power_db is None or f.quality_db is None:
             raise InputError(f"{f.path}: fitting needs power_db and quality_db columns")
+    keys = flight_keys(flights)
+    lost = bins = 0
+    for f in flights:
+        air = f.track.up_m >= MIN_ALT_M
+        lost += int(np.sum(air & (f.quality_db < CLEARLY_LOST_QUALITY_DB)))
+        lock = air & (f.quality_db >= LOCKED_QUALITY_DB)
+        _, counts = np.unique(np.floor(f.t_s[lock]).astype(np.int64), return_counts=True)
+        bins += int(np.sum(counts >= LOCKED_BIN_ROWS))
+    if lost < MIN_LOST_ROWS:
+        raise InputError(f"fit_profile: fewer than {MIN_LOST_ROWS} clearly lost rows ({lost}: quality < "
+                         f"{CLEARLY_LOST_QUALITY_DB} dB at >= {MIN_ALT_M} m): cannot estimate the noise floor")
+    if bins < MIN_LOCKED_BINS:
+        raise InputError(f"fit_profile: only {bins} locked 1-s bins in the flights (need {MIN_LOCKED_BINS}: "
+                         f"{LOCKED_BIN_ROWS} rows or more with quality >= {LOCKED_QUALITY_DB} dB at >= {MIN_ALT_M} m)")
+    return keys
+
+
+def fit_steps(iterations: int) -> int:
+    """The number of steps :func:`fit_profile` reports through ``tick``: noise, level, shadowing,
+    dropouts, tracking, each censoring iteration, tracking by replay, overhead, fading."""
+    return 8 + int(iterations)
+
+
+def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, name: str = "testbed",
+                progress: Callable[[str], None] | None = None,
+                tick: Callable[[int, int], None] | None = None) -> Profile:
+    """Fit the testbed model to ``flights`` (each with power/quality columns); see the module doc.
+
+    ``progress`` gets a line per stage; ``tick(done, total)`` is called after each of the
+    :func:`fit_steps` steps (a progress bar). Everything :func:`check_fit_flights` and
+    :func:`check_fit_seed` refuse is refused before any work.
+    """
+    check_fit_seed(seed)
+    keys = check_fit_flights(flights)
     say = progress or (lambda msg: None)
+    total_steps = fit_steps(iterations)
+    done_steps = 0
+
+    def step() -> None:
+        nonlocal done_steps
+        done_steps += 1
+        if tick is not None:
+            tick(done_steps, total_steps)
     prof = _update(TEMPLATE, profile={"name": name})
     air = [f.track.up_m >= MIN_ALT_M for f in flights]
 
@@ -156,6 +238,7 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
     ktb = BOLTZMANN_DBM_HZ + 10 * math.log10(290.0 * 2e6)
     prof = _update(prof, link={"iq_scale_db": iq_noise_db - (ktb + nf)})
     say(f"noise: floor median {np.median(floor):.1f} dB -> per-bin noise {noise_bin_db:.1f} dB")
+    step()
 
     # 2. level + elevation gain + airframe azimuth gain on locked 1-s bins
     nodes = np.asarray(NODES_DEG)
@@ -225,19 +308,23 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
                             "airframe_blend_deg": list(BLEND_DEG)})
     say(f"level: per-flight sigma {level_sigma:.2f} dB; 1-s residual sigma {sigma_res:.2f} dB; "
         f"azimuth gain low {np.round(az_low, 1).tolist()} high {np.round(az_high, 1).tolist()}")
+    step()
 
     # 3. shadowing: residual spread and correlation distance along the tracks
     corr_m = _correlation_distance(flights, air, preds, level, prof)
     prof = _update(prof, shadowing={"sigma_db": round(sigma_res, 3), "correlation_m": round(corr_m, 2)})
     say(f"shadowing: sigma {sigma_res:.2f} dB, correlation {corr_m:.1f} m")
+    step()
 
     # 4. dropouts where the model predicts a strong signal
     prof = _update(prof, dropout=_fit_dropouts(flights, air, preds, level, gain, nodes, noise_bin_db))
     say(f"dropout: {prof['dropout']}")
+    step()
 
     # 4b. the receiver's level-driven loss of lock (AERPAW's loops have no AGC)
     prof = _update(prof, receiver=_fit_tracking(flights, air, preds, level, prof, noise_bin_db, sigma_res))
     say(f"tracking: {prof['receiver']}")
+    step()
 
     # 5. censoring correction: backfit the elevation gain and the distance excess loss on replays
     light = [f.subsample(FIT_SUBSAMPLE) for f in flights]
@@ -257,15 +344,19 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
         loss[dnodes <= EXCESS_FREE_M] = 0.0
         prof = _update(prof, link={"excess_loss_db": [round(float(v), 3) for v in loss]})
         say(f"censoring correction {it + 1}/{iterations}")
+        step()
     # 5b. tracking level and width: the pooled lost fraction (secant on the level) and the 1-s
     #     fluctuation (a small grid on the width), by replays
     if prof["receiver"].get("track_level_db", -200.0) > -200.0:
         prof = _fit_tracking_by_replay(light, light_air, prof, seed, say, noise_bin_db)
+    step()
     prof = _update(prof, receiver=_fit_overhead(light, light_air, prof, seed))
     say(f"overhead loss of lock: {prof['receiver']['overhead_unlock']} at {prof['receiver']['overhead_elevation_deg']} deg")
+    step()
     prof = _update(prof, fading={"k_factor_db": _fit_k_factor(light, light_air, prof, seed)})
     say(f"fading: K = {prof['fading']['k_factor_db']} dB")
-    prof["fit"] = {"flights": [f.name for f in flights], "seed": seed, "iterations": iterations,
+    step()
+    prof["fit"] = {"flights": keys, "seed": seed, "iterations": iterations,
                    "noise_bin_db": round(noise_bin_db, 3), "residual_sigma_1s_db": round(sigma_res, 3),
                    "level_per_flight_db": [round(float(v - np.mean(level)), 3) for v in level]}
     return profile_from_dict(prof, "<fit>")

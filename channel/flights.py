@@ -6,7 +6,9 @@ gives ``rover_lat_deg``, ``rover_lon_deg`` and optionally ``rover_antenna_height
 ``power_db``/``quality_db`` are optional (a planned trajectory has none) and ``time_local``,
 ``speed_mps``, ``vz_mps`` may be missing (the column, or a value: an empty or ``nan`` cell). A
 UTF-8 byte-order mark (a spreadsheet's export) is ignored. Broken files raise :class:`InputError`
-naming the file, the line and the column.
+naming the file, the line and the column. Consecutive rows may be at most ``MAX_GAP_S`` (10
+minutes) apart: a replay draws the receiver's random processes for every sounder period of the
+span, so a gap of days (a typo in ``t_s``) would take minutes and gigabytes.
 """
 
 from __future__ import annotations
@@ -22,13 +24,16 @@ import numpy as np
 from .errors import InputError
 from .geometry import EnuFrame, Pose, PoseTrack
 
-__all__ = ["Flight", "read_flight", "read_sidecar", "REQUIRED_COLUMNS", "write_measurements", "flight_keys"]
+__all__ = ["Flight", "read_flight", "read_sidecar", "REQUIRED_COLUMNS", "write_measurements", "flight_keys",
+           "MAX_GAP_S"]
 
 REQUIRED_COLUMNS = ("t_s", "lat_deg", "lon_deg", "alt_m", "roll_deg", "pitch_deg", "yaw_deg")
 OPTIONAL_COLUMNS = ("speed_mps", "vz_mps", "power_db", "quality_db")
 MAY_BE_MISSING = ("speed_mps", "vz_mps")  # values that may be empty or nan (vz_mps then comes from alt_m)
 DEFAULT_ROVER_HEIGHT_M = 1.5
 ROVER_RANGES = (("rover_lat_deg", -90, 90), ("rover_lon_deg", -180, 360))  # sidecar and rover=(lat, lon)
+MEASUREMENT_COLUMNS = ("power_db", "quality_db")
+MAX_GAP_S = 600.0  # the longest time between consecutive rows (the recorded flights have < 0.2 s)
 
 
 @dataclass
@@ -99,12 +104,29 @@ def read_sidecar(csv_path: str | Path) -> dict:
     return meta
 
 
-def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None) -> Flight:
+def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None,
+                trajectory_only: bool = False) -> Flight:
     """Read a flight CSV (and its sidecar, unless ``rover=(lat, lon)`` is given).
 
     The ENU frame is anchored at the first row's position (the take-off point); ``up_m`` is
     ``alt_m``. Horizontal velocities come from the positions (central differences), the vertical
     one from ``vz_mps`` when present.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV.
+    rover : (lat_deg, lon_deg), optional
+        The rover position instead of the sidecar's.
+    trajectory_only : bool
+        Read the trajectory only (what a replay uses): the ``power_db``/``quality_db`` columns are
+        neither parsed nor checked, and the flight has none (``None``).
+
+    Raises
+    ------
+    InputError
+        Naming the file and the line: a missing column, a cell that is not a number, times that do
+        not increase or jump by more than ``MAX_GAP_S``, a position out of range, a bad sidecar.
     """
     path = Path(path)
     if rover is not None:
@@ -126,7 +148,8 @@ def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None) -
         missing = [c for c in REQUIRED_COLUMNS if c not in header]
         if missing:
             raise InputError(f"{path}:1: missing column(s) {', '.join(missing)} (have: {', '.join(header)})")
-        wanted = REQUIRED_COLUMNS + tuple(c for c in OPTIONAL_COLUMNS if c in header)
+        wanted = REQUIRED_COLUMNS + tuple(c for c in OPTIONAL_COLUMNS if c in header
+                                          and not (trajectory_only and c in MEASUREMENT_COLUMNS))
         index = [header.index(c) for c in wanted]
         rows: list[list[float]] = []
         lines: list[int] = []  # the file line of each kept row: blank lines are skipped
@@ -167,6 +190,11 @@ def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None) -
     if bad.size:
         raise InputError(f"{path}:{lines[bad[0] + 1]}: t_s = {float(t[bad[0] + 1])!r} does not increase "
                          f"(previous {float(t[bad[0]])!r})")
+    gap = np.flatnonzero(np.diff(t) > MAX_GAP_S)
+    if gap.size:
+        k = gap[0]
+        raise InputError(f"{path}:{lines[k + 1]}: t_s = {float(t[k + 1])!r} is {float(t[k + 1] - t[k]):.6g} s after "
+                         f"the previous row ({float(t[k])!r}): rows may be at most {MAX_GAP_S:g} s apart")
     for c, lo, hi in (("lat_deg", -90, 90), ("lon_deg", -180, 360)):
         out = np.flatnonzero((col[c] < lo) | (col[c] > hi))
         if out.size:

@@ -181,6 +181,28 @@ def _check_tx_pose(p: Pose) -> None:
             raise InputError(f"Link: tx_pose.{f}={v!r} is not a finite number")
 
 
+TRACK_DRAW_CHUNK = 64  # blocks of tracking draws generated per generator call (bounds the temporary)
+
+
+def _grow_track_draws(u: np.ndarray, rng: np.random.Generator, blocks: int) -> np.ndarray:
+    """``u`` (3 x n) with ``blocks`` more blocks of tracking draws appended, in one new array.
+
+    The draws are those of ``blocks`` calls ``rng.uniform(size=(3, TRACK_BLOCK))`` in turn, each
+    appended as 3 x ``TRACK_BLOCK`` columns (so every seed's stream stays as it was): the generator
+    fills a ``(c, 3, TRACK_BLOCK)`` array in that order, which is laid out block by block. Appending
+    one block at a time copied the whole array per block (quadratic in the span of a flight)."""
+    n = u.shape[1]
+    out = np.empty((3, n + blocks * TRACK_BLOCK))
+    out[:, :n] = u
+    pos = n
+    for start in range(0, blocks, TRACK_DRAW_CHUNK):
+        c = min(TRACK_DRAW_CHUNK, blocks - start)
+        draws = rng.uniform(size=(c, 3, TRACK_BLOCK))
+        out[:, pos:pos + c * TRACK_BLOCK] = draws.transpose(1, 0, 2).reshape(3, c * TRACK_BLOCK)
+        pos += c * TRACK_BLOCK
+    return out
+
+
 class Link:
     """A channel realisation between one TX and one RX.
 
@@ -470,8 +492,10 @@ class Link:
                 self._track_u = self._track_u[:, old:].copy()
                 base += old
                 st[3] = float(base)
-        while base + self._track_u.shape[1] <= k_max:
-            self._track_u = np.concatenate([self._track_u, self._track_rng.uniform(size=(3, TRACK_BLOCK))], axis=1)
+        have = self._track_u.shape[1]
+        if base + have <= k_max:
+            blocks = (k_max - base - have) // TRACK_BLOCK + 1  # as many as the one-block-at-a-time loop drew
+            self._track_u = _grow_track_draws(self._track_u, self._track_rng, blocks)
 
     def set_cfo_hz(self, cfo_hz: float) -> None:
         """Change the link's fixed carrier offset (Hz), e.g. to add a TX/RX tuning difference.

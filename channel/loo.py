@@ -22,7 +22,6 @@ from .errors import InputError
 from .flights import Flight
 from .link import Link
 from .profile import Profile
-from .replay import check_seed
 from .validate import (
     LOST_QUALITY_DB,
     MIN_ALT_M,
@@ -90,7 +89,8 @@ def _summarize(per: dict) -> dict:
 
 
 def leave_one_out(flights: list[Flight], *, seed: int = 0, n_seeds: int = 3, iterations: int = 3,
-                  progress: Callable[[str], None] | None = None) -> dict:
+                  progress: Callable[[str], None] | None = None,
+                  tick: Callable[[int, int], None] | None = None) -> dict:
     """Fit on all flights but one, validate on that one, for every flight.
 
     Returns ``{"mode": "leave-one-out", "flights": {name: metrics}, "overall": pooled metrics,
@@ -98,27 +98,52 @@ def leave_one_out(flights: list[Flight], *, seed: int = 0, n_seeds: int = 3, ite
     {name: the held-out fold's fitted profile as a dict}}``; ``name`` is the file stem, or
     ``folder/stem`` where stems repeat (:func:`channel.validate.check_validation_flights`, which
     also refuses, before any fit, a flight without measurements or airborne rows and the same file
-    twice).
+    twice). Every fold's training set is checked (:func:`channel.fit.check_fit_flights`: enough
+    lost rows and locked bins) before the first fit; an error names the fold (``fold k/n, without
+    NAME``). ``progress`` gets a line per stage; ``tick(done, total)`` counts the folds' fit steps
+    and replays (a progress bar).
     """
-    from .fit import (
-        fit_profile,  # fit imports validate; keep the import graph one-way at load time
+    from .fit import (  # fit imports validate; keep the import graph one-way at load time
+        check_fit_flights,
+        check_fit_seed,
+        fit_profile,
+        fit_steps,
     )
 
-    # refuse bad counts now, not after the first (minutes-long) fold fit
-    check_seed(seed)
+    # refuse bad counts now, not after the first (minutes-long) fold fit; each fold's fit records
+    # the seed in its [fit] table, a 64-bit integer
+    check_fit_seed(seed)
     check_n_seeds(n_seeds)
     if len(flights) < 2:
         raise InputError("leave-one-out validation needs at least 2 flights")
     # keyed by stem alone, a second flight.csv replaced the first's fold; the same file twice
     # would be fitted on itself
     keys = check_validation_flights(flights)
+    n = len(flights)
+    folds = [[f for j, f in enumerate(flights) if j != i] for i in range(n)]
+    for i, (train, key) in enumerate(zip(folds, keys)):
+        try:
+            check_fit_flights(train)
+        except InputError as exc:
+            raise InputError(f"fold {i + 1}/{n}, without {key}: {exc}") from exc
     say = progress or (lambda msg: None)
+    per_fold = fit_steps(iterations) + 1  # the fit's steps and the held-out flight's replays
+    total = n * per_fold
+
+    def fold_tick(i: int):
+        if tick is None:
+            return None
+        return lambda done, _total: tick(i * per_fold + done, total)
+
     per, per_fs, fits = {}, {}, {}
     real_all, sim_all, fs_all = [], [], []
     for i, (held, key) in enumerate(zip(flights, keys)):
-        train = [f for j, f in enumerate(flights) if j != i]
-        say(f"fold {i + 1}/{len(flights)}: fit without {key}")
-        prof = fit_profile(train, seed=seed, iterations=iterations)
+        train = folds[i]
+        say(f"fold {i + 1}/{n}: fit without {key}")
+        try:
+            prof = fit_profile(train, seed=seed, iterations=iterations, tick=fold_tick(i))
+        except InputError as exc:
+            raise InputError(f"fold {i + 1}/{n}, without {key}: {exc}") from exc
         free = free_space_baseline(prof, train)
         seeds = [seed + 1000 * i + 17 + k for k in range(n_seeds)]
         real = _real_rows(held)
@@ -130,6 +155,8 @@ def leave_one_out(flights: list[Flight], *, seed: int = 0, n_seeds: int = 3, ite
         real_all.append(real)
         sim_all.extend(sims)
         fs_all.extend(fsims)
+        if tick is not None:
+            tick((i + 1) * per_fold, total)
         m = per[key]
         say(f"{key}: RMSE el {m['rmse_elevation_db']:.2f} dB (free space "
             f"{per_fs[key]['rmse_elevation_db']:.2f}), d {m['rmse_distance_db']:.2f} dB (free space "

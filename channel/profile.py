@@ -45,8 +45,16 @@ __all__ = [
 PROFILE_DIR = Path(__file__).resolve().parent / "profiles"
 
 
+# Ranges of the list fields' entries, dB. The fit produces airframe gains within [-30, 20] dB and
+# excess losses within [0, 40] dB; a passive installation gives no more than a few dB of gain, an
+# airframe null or clutter a few tens of dB of loss. Beyond these a table entry is a typo (1e308
+# overflowed to inf and wrote nan rows; an excess loss of -500 dB was a 500 dB gain).
+AIRFRAME_GAIN_RANGE_DB = (-60.0, 30.0)
+EXCESS_LOSS_MAX_DB = 200.0
+
+
 def _p(default, lo=None, hi=None, doc=""):
-    """A profile field with an inclusive range check."""
+    """A profile field with an inclusive range check (of each entry, for a list field)."""
     return field(default=default, metadata={"lo": lo, "hi": hi, "doc": doc})
 
 
@@ -60,8 +68,8 @@ class LinkBudget:
     tx_level_sigma_db: float = _p(0.0, 0.0, 20.0, "per-realisation spread of the transmit level (flight to flight)")
     free_space: bool = _p(True, doc="apply free-space loss (False: path gain 0 dB, for loopback tests)")
     distance_exponent: float = _p(2.0, 1.0, 6.0, "path-loss exponent (2 = free space)")
-    excess_distance_m: tuple = _p((), doc="nodes of the excess (clutter) loss against 3-D distance")
-    excess_loss_db: tuple = _p((), doc="excess loss at the nodes, dB (held constant beyond the ends)")
+    excess_distance_m: tuple = _p((), 0.0, 1e6, "nodes of the excess (clutter) loss against 3-D distance")
+    excess_loss_db: tuple = _p((), 0.0, EXCESS_LOSS_MAX_DB, "excess loss at the nodes, dB (held constant beyond the ends)")
 
 
 @dataclass(frozen=True)
@@ -85,12 +93,12 @@ class AntennaModel:
     rx_pattern: str = _p("isotropic")
     rx_axis: str = _p("up", doc="body direction of the RX antenna's polar axis: up | down")
     attitude: bool = _p(True, doc="rotate the RX antenna with the vehicle's roll/pitch/yaw")
-    airframe_elevation_deg: tuple = _p((), doc="nodes of the installation gain vs elevation")
-    airframe_gain_db: tuple = _p((), doc="installation (airframe) gain at the nodes, dB")
-    airframe_azimuth_deg: tuple = _p((), doc="body azimuth nodes (0 = the rover ahead of the UAV's nose, cw), [0, 360)")
-    airframe_azimuth_low_db: tuple = _p((), doc="airframe gain vs body azimuth at low elevation")
-    airframe_azimuth_high_db: tuple = _p((), doc="airframe gain vs body azimuth at high elevation")
-    airframe_blend_deg: tuple = _p((10.0, 40.0), doc="elevations where the low table ends and the high one is whole")
+    airframe_elevation_deg: tuple = _p((), -90.0, 90.0, "nodes of the installation gain vs elevation")
+    airframe_gain_db: tuple = _p((), *AIRFRAME_GAIN_RANGE_DB, "installation (airframe) gain at the nodes, dB")
+    airframe_azimuth_deg: tuple = _p((), 0.0, 360.0, "body azimuth nodes (0 = the rover ahead of the UAV's nose, cw), [0, 360)")
+    airframe_azimuth_low_db: tuple = _p((), *AIRFRAME_GAIN_RANGE_DB, "airframe gain vs body azimuth at low elevation")
+    airframe_azimuth_high_db: tuple = _p((), *AIRFRAME_GAIN_RANGE_DB, "airframe gain vs body azimuth at high elevation")
+    airframe_blend_deg: tuple = _p((10.0, 40.0), -90.0, 90.0, "elevations where the low table ends and the high one is whole")
 
 
 @dataclass(frozen=True)
@@ -156,8 +164,8 @@ class ReceiverModel:
     track_width_db: float = _p(3.0, 0.1, 50.0, "logistic width of the tracking-loss probability")
     track_hold_s: float = _p(0.3, 0.0, 100.0, "mean time the receiver stays in one tracking state")
     track_depth_db: float = _p(40.0, 0.0, 200.0, "largest loss of the correlation peak while the loops are off lock (uniform up to it)")
-    overhead_elevation_deg: tuple = _p((), doc="elevation nodes (rising) of the extra loss of lock near overhead")
-    overhead_unlock: tuple = _p((), doc="probability (0..1) that a period is off lock at the nodes whatever the level (0 below the first node, the last value above the last)")
+    overhead_elevation_deg: tuple = _p((), -90.0, 90.0, "elevation nodes (rising) of the extra loss of lock near overhead")
+    overhead_unlock: tuple = _p((), 0.0, 1.0, doc="probability (0..1) that a period is off lock at the nodes whatever the level (0 below the first node, the last value above the last)")
     track_iq: bool = _p(True, doc="apply the modelled loss of lock to the IQ as well, so a receiver without the testbed's loop behaviour reads what the testbed receiver reported; false when the IQ feeds a receiver that loses lock by itself")
 
 
@@ -272,9 +280,13 @@ def _is_finite_number(v: Any) -> bool:
 def _check_value(where: str, sec: str, key: str, f: dataclasses.Field, value: Any) -> Any:
     default = f.default
     name = f"{where}: [{sec}] {key}"
-    if isinstance(default, tuple):  # lists of numbers
+    lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
+    if isinstance(default, tuple):  # lists of numbers, each entry within [lo, hi]
         if not isinstance(value, list) or not all(_is_finite_number(v) for v in value):
             raise ConfigError(f"{name} = {_short(value)}: must be a list of finite numbers")
+        for i, v in enumerate(value):
+            if (lo is not None and v < lo) or (hi is not None and v > hi):
+                raise ConfigError(f"{name}[{i}] = {_short(v)}: must be in [{lo:g}, {hi:g}]")
         return tuple(float(v) for v in value)
     if isinstance(default, bool):
         if not isinstance(value, bool):
@@ -292,7 +304,6 @@ def _check_value(where: str, sec: str, key: str, f: dataclasses.Field, value: An
             raise ConfigError(f"{name} = {_short(value)}: must be an integer")
     elif not _is_finite_number(value):
         raise ConfigError(f"{name} = {_short(value)}: must be a finite number")
-    lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         raise ConfigError(f"{name} = {_short(value)}: must be in [{lo}, {hi}]")
     return type(default)(value)
@@ -437,21 +448,33 @@ def list_profiles() -> list[str]:
 def load_profile(name_or_path) -> Profile:
     """Load a shipped profile by name (``"free"``, ``"twin2023"``, ``"testbed"``) or a TOML path.
 
+    Text ending in ``.toml`` or holding a ``/`` (or ``\\``) is a path. Other text is a shipped name,
+    unless an existing file of that name is in the working folder: that file is read, and when the
+    text names a shipped profile too (``./testbed`` beside the shipped ``testbed``) it is refused as
+    ambiguous rather than silently reading one of the two.
+
     Raises
     ------
     ConfigError
-        The name is unknown, the file is missing or not valid TOML, or a field is wrong (the
-        message names the file and the field).
+        The name is unknown or ambiguous, the file is missing or not valid TOML, or a field is
+        wrong (the message names the file and the field).
     """
     if isinstance(name_or_path, Profile):
         return name_or_path
     text = str(name_or_path)
     path = Path(text)
     if path.suffix != ".toml" and "/" not in text and "\\" not in text:
-        path = PROFILE_DIR / f"{text}.toml"
-        if not path.exists():
-            raise ConfigError(f"unknown channel profile {text!r} (shipped: {', '.join(list_profiles())}; "
-                              "or give a path to a .toml file)")
+        shipped = PROFILE_DIR / f"{text}.toml"
+        local = path.is_file()
+        if local and shipped.is_file():
+            raise ConfigError(f"profile {text!r} is ambiguous: it names the shipped profile and the file ./{text} "
+                              f"in the working folder; write ./{text} for the file, or {shipped} for the "
+                              "shipped profile (or rename the file)")
+        if not local:
+            path = shipped
+            if not path.exists():
+                raise ConfigError(f"unknown channel profile {text!r} (shipped: {', '.join(list_profiles())}; "
+                                  "or give a path to a .toml file)")
     try:
         raw = path.read_bytes()
     except OSError as exc:
