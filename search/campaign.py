@@ -17,6 +17,13 @@ Rovers (:func:`parse_rovers`): ``spots`` (the field's hiding spots), ``random:N`
 uniformly over the rover area with ``rover_seed``), ``LAT,LON;LAT,LON;...``, or a file (one
 ``LAT,LON`` per line, ``#`` comments; or JSON: a list of ``[lat, lon]`` pairs or of objects with
 ``lat``/``lon``). Every rover must lie in the rover area.
+
+Bounds, checked before anything flies: at most :data:`MAX_ROVERS` rovers, :data:`MAX_SEEDS` seeds
+and :data:`MAX_MISSIONS` missions per campaign; ``random:N`` gives up (ConfigError) when
+:data:`MAX_ROVER_MISSES` draws in a row miss a rover area that fills too little of its bounding
+box. Existing field and profile files named by relative paths are shipped to the missions as
+absolute paths (a Dask worker may run in another folder); the records still give the user's
+profile text and the field's file stem, as ``foxhunt mission --json`` does.
 """
 
 from __future__ import annotations
@@ -33,8 +40,10 @@ import shapely
 
 from .errors import ConfigError, InputError, SearchError
 from .field import Field
+from .mission import MissionConfig
 
 __all__ = [
+    "CampaignMissionConfig",
     "CampaignSpec",
     "MissionFailed",
     "Rover",
@@ -51,6 +60,9 @@ __all__ = [
 
 MAX_SEED = (1 << 63) - 1   # numpy's SeedSequence takes any int >= 0; the records store int64
 MAX_SEEDS = 100_000        # seeds per campaign: a config list, built before anything flies
+MAX_ROVERS = 100_000       # rovers per campaign (random:N, a list or a file)
+MAX_MISSIONS = 1_000_000   # strategies x rovers x profiles x seeds: about 0.4 GB of configs at the bound
+MAX_ROVER_MISSES = 100_000  # random:N: draws in a row outside the rover area before giving up
 DASK_WORKER_WAIT_S = 60.0  # how long a campaign waits for a Dask cluster's first worker
 
 
@@ -192,23 +204,40 @@ def _rovers_from_file(field_: Field, path: Path) -> list[Rover]:
 
 
 def random_rovers(field_: Field, n: int, rover_seed: int) -> list[Rover]:
-    """*n* rovers uniform over the rover area (rejection sampling in its box, seeded)."""
+    """*n* rovers uniform over the rover area (rejection sampling in its box, seeded).
+
+    ConfigError when :data:`MAX_ROVER_MISSES` draws in a row miss the area (an area that fills
+    almost nothing of its bounding box would otherwise be sampled for ever).
+    """
     rng = np.random.default_rng(rover_seed)
     area = field_.rover_area
     shapely.prepare(area)
     x0, y0, x1, y1 = area.bounds
     out: list[Rover] = []
+    misses = 0
     while len(out) < n:
         e, nn = rng.uniform(x0, x1), rng.uniform(y0, y1)
         if shapely.contains_xy(area, e, nn):
             c = field_.to_coordinate(e, nn, 0.0)
             out.append(Rover(f"r{len(out) + 1}", c.lat, c.lon))
+            misses = 0
+            continue
+        misses += 1
+        if misses >= MAX_ROVER_MISSES:
+            box = (x1 - x0) * (y1 - y0)
+            share = area.area / box if box > 0 else 0.0
+            raise ConfigError(f"--rovers random:{n}: {misses} draws in a row missed the rover area of field "
+                              f"{field_.name} (it fills {share:.2g} of its bounding box; {len(out)} rovers "
+                              "drawn); list the rovers or give a file instead")
     return out
 
 
 def parse_rovers(text: str, field_: Field, rover_seed: int = 0) -> list[Rover]:
     """The campaign's rovers from ``--rovers`` (see the module docstring); a repeated rover raises ConfigError."""
     rovers = _parse_rovers(text, field_, rover_seed)
+    if len(rovers) > MAX_ROVERS:
+        raise ConfigError(f"--rovers {str(text).strip()[:80]!r}: {len(rovers)} rovers; at most {MAX_ROVERS} "
+                          "per campaign")
     _check_distinct(rovers, f"--rovers {str(text).strip()!r}")
     return rovers
 
@@ -229,6 +258,8 @@ def _parse_rovers(text: str, field_: Field, rover_seed: int) -> list[Rover]:
             raise ConfigError(f"--rovers {t!r}: expected random:N with an integer N >= 1") from exc
         if n < 1:
             raise ConfigError(f"--rovers {t!r}: expected random:N with an integer N >= 1")
+        if n > MAX_ROVERS:
+            raise ConfigError(f"--rovers {t!r}: at most {MAX_ROVERS} rovers per campaign")
         if isinstance(rover_seed, bool) or int(rover_seed) < 0:
             raise ConfigError(f"--rover-seed {rover_seed!r}: must be an integer >= 0")
         return random_rovers(field_, n, int(rover_seed))
@@ -240,6 +271,39 @@ def _parse_rovers(text: str, field_: Field, rover_seed: int) -> list[Rover]:
     items = [x.strip() for x in t.split(";") if x.strip()]
     return [_rover_at(field_, *_pair(x, f"--rovers item #{i + 1}"), f"p{i + 1}", f"--rovers item #{i + 1}")
             for i, x in enumerate(items)]
+
+
+@dataclass(frozen=True)
+class CampaignMissionConfig(MissionConfig):
+    """A campaign mission: a :class:`~search.mission.MissionConfig` whose profile file, when its
+    ``profile`` names one, is also given as an absolute path (``profile_file``).
+
+    The mission loads the profile from ``profile_file`` (a Dask worker may run in another folder)
+    while its record keeps ``profile`` as the user wrote it.
+    """
+
+    profile_file: str | None = None
+
+
+def _absolute_file(text: str | None) -> str | None:
+    """*text* as an absolute path when it names an existing file here (no symlink resolved, so
+    the file's stem, which the records give, is kept); otherwise *text* unchanged."""
+    if text is None:
+        return None
+    path = Path(text)
+    return str(path.absolute()) if path.is_file() else text
+
+
+def _profile_file(text: str) -> str | None:
+    """The absolute path of the profile file *text* names (as :func:`channel.load_profile` reads
+    it), or None for a shipped profile's name (or a file that is not there)."""
+    from channel import list_profiles
+
+    path = Path(text)
+    pathlike = path.suffix == ".toml" or "/" in text or "\\" in text
+    if not pathlike and text in list_profiles():
+        return None   # a shipped name (load_profile itself refuses a local file of that name too)
+    return str(path.absolute()) if path.is_file() else None
 
 
 @dataclass(frozen=True)
@@ -257,9 +321,18 @@ class CampaignSpec:
     final_deadline_s: float | None = None
 
     def configs(self) -> list:
-        """The missions' :class:`~search.mission.MissionConfig` list, validated."""
-        from .mission import MissionConfig
+        """The missions' :class:`CampaignMissionConfig` list, validated.
 
+        At most :data:`MAX_MISSIONS` missions (ConfigError before any is built). An existing
+        field file and profile files are given by absolute paths (see the module docstring).
+        """
+        total = len(self.strategies) * len(self.rovers) * len(self.profiles) * len(self.seeds)
+        if total > MAX_MISSIONS:
+            raise ConfigError(f"{len(self.strategies)} strategies x {len(self.rovers)} rovers x "
+                              f"{len(self.profiles)} profiles x {len(self.seeds)} seeds = {total} missions; "
+                              f"at most {MAX_MISSIONS} per campaign")
+        field_path = _absolute_file(self.field_path)
+        profile_files = {p: _profile_file(p) for p in self.profiles}
         extra: dict[str, float] = {}
         if self.fast_deadline_s is not None:
             extra["fast_deadline_s"] = float(self.fast_deadline_s)
@@ -272,20 +345,32 @@ class CampaignSpec:
             for r in self.rovers:
                 for p in self.profiles:
                     for seed in self.seeds:
-                        cfg = MissionConfig(strategy=s, rover=r.spec, profile=p, seed=int(seed),
-                                            fidelity=self.fidelity, field_path=self.field_path,
-                                            options=dict(self.options.get(s, {})), **extra)
+                        cfg = CampaignMissionConfig(strategy=s, rover=r.spec, profile=p, seed=int(seed),
+                                                    fidelity=self.fidelity, field_path=field_path,
+                                                    options=dict(self.options.get(s, {})),
+                                                    profile_file=profile_files[p], **extra)
                         cfg.validate()
                         out.append(cfg)
         return out
 
 
 def run_one(config) -> dict:
-    """Fly one mission and return its record as ``foxhunt mission --json`` prints it."""
-    from .mission import run_mission
+    """Fly one mission and return its record as ``foxhunt mission --json`` prints it.
+
+    A :class:`CampaignMissionConfig`'s profile is read from its ``profile_file`` (the record
+    still gives ``profile`` as written).
+    """
+    from .mission import channel_link, run_mission
     from .outputs import mission_json
 
-    return mission_json(run_mission(config))
+    profile_file = getattr(config, "profile_file", None)
+    if profile_file is None:
+        return mission_json(run_mission(config))
+
+    def link(_name, rover_pose, rng, sounder):
+        return channel_link(profile_file, rover_pose, rng, sounder)
+
+    return mission_json(run_mission(config, link_factory=link))
 
 
 def run_campaign(configs: Sequence, *, workers: int = 1, scheduler: Any = None,
@@ -359,7 +444,7 @@ def _run_dask(configs: list, scheduler: Any, finished: Callable[[int, dict], Non
     own = not isinstance(scheduler, Client)
     try:
         client = Client(scheduler, timeout="5s") if own else scheduler
-    except (OSError, TimeoutError, ValueError) as exc:  # ValueError: not an address distributed can parse
+    except Exception as exc:  # OSError, TimeoutError, ValueError (no address), TypeError (ucx:// unavailable), ...
         raise ConfigError(f"--scheduler {scheduler!r}: cannot connect ({exc})") from exc
     futures = []
     try:
@@ -434,7 +519,8 @@ def summarise(records: Sequence[dict], rovers: Sequence[Rover]) -> dict:
 def plot_error_cdf(records: Sequence[dict], path: str | Path,
                    deadlines_s: tuple[float | None, float | None] = (None, None)) -> Path:
     """Save the empirical error CDFs: one panel per profile, a colour per strategy, the final
-    estimate solid and the fast one dashed (a missing estimate never reaches the top).
+    estimate solid and the fast one dashed (a missing estimate never reaches the top; a strategy
+    with no estimate at all is a line flat at 0, ``STRATEGY final: no estimates`` in the legend).
 
     *deadlines_s* (fast, final) are the campaign's, for the titles (None: the mission defaults).
     """
@@ -451,24 +537,32 @@ def plot_error_cdf(records: Sequence[dict], path: str | Path,
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     fig, axes = plt.subplots(1, max(1, len(profiles)), figsize=(6.5 * max(1, len(profiles)), 4.8), squeeze=False)
     for ax, profile in zip(axes[0], profiles):
+        any_estimate = False
         for i, strategy in enumerate(strategies):
             recs = [r for r in records if r["profile"] == profile and r["strategy"] == strategy]
+            if not recs:
+                continue
+            colour = colours[i % len(colours)]
             for key, style in (("final", "-"), ("fast", "--")):
                 errs = np.sort([r[key]["error_m"] for r in recs if r[key]["error_m"] is not None])
                 if errs.size == 0:
+                    # no estimate at all: a CDF flat at 0 across the panel, named in the legend
+                    ax.axhline(0.0, color=colour, linestyle=style, linewidth=2.0,
+                               label=f"{strategy} {key}: no estimates")
                     continue
+                any_estimate = True
                 frac = np.arange(1, errs.size + 1) / len(recs)
                 ax.step(np.concatenate([[0.0], errs]), np.concatenate([[0.0], frac]), where="post",
-                        color=colours[i % len(colours)], linestyle=style, label=f"{strategy} {key}")
+                        color=colour, linestyle=style, label=f"{strategy} {key}")
         ax.set_xscale("symlog", linthresh=10.0)
         ax.set_xlim(left=0)
-        ax.set_ylim(0, 1.02)
+        ax.set_ylim(-0.02, 1.02)   # below 0: a CDF flat at 0 (no estimates) stays visible
         ax.set_xlabel("horizontal error (m)")
         ax.set_ylabel("fraction of missions")
         ax.grid(alpha=0.3, which="both")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, ncol=2, loc="lower right")
-        else:
+        if not any_estimate:
             ax.text(0.5, 0.5, "no estimates", transform=ax.transAxes, ha="center")
         fast_s = FAST_DEADLINE_S if deadlines_s[0] is None else deadlines_s[0]
         final_s = FINAL_DEADLINE_S if deadlines_s[1] is None else deadlines_s[1]

@@ -11,8 +11,11 @@ table (fast and final errors per rover and on average: mean, median, 90th percen
 strategy and profile); ``--json`` prints ``{"missions": [records as foxhunt mission --json],
 "rovers": [...], "summary": {...}}``; ``--out DIR`` writes ``campaign.json``, ``summary.json``,
 ``report.txt`` and ``cdf.png``. Every setting, ``--out`` and ``--plot`` included, is checked
-before anything flies (exit status 2 and the reason); a mission that fails stops the campaign
-and is named (:class:`~search.campaign.MissionFailed`).
+before anything flies (exit status 2 and the reason): each output folder must take a file (one is
+created and deleted there) and the ``--plot`` format must render here (``.pgf`` needs TeX); a
+mission that fails stops the campaign and is named (:class:`~search.campaign.MissionFailed`). If
+an output still cannot be written after the campaign, the JSON (``--json``) or the report is
+printed first, then the reason (exit status 2): no result is lost.
 """
 
 from __future__ import annotations
@@ -20,7 +23,9 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import os
 import sys
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -126,9 +131,45 @@ def _spec_from_args(args):
     return spec, spec.configs()
 
 
+def _check_writable(folder: Path, option: str, target: Path) -> None:
+    """InputError unless a file can be created (and is then deleted) in *folder*, and *target*,
+    when it exists already, may be overwritten."""
+    try:
+        fd, name = tempfile.mkstemp(prefix=".foxhunt-campaign-", suffix=".tmp", dir=folder)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        raise InputError(f"{option} {target}: cannot write in folder {folder} ({exc.strerror or exc})") from exc
+    if target.is_file() and not os.access(target, os.W_OK):
+        raise InputError(f"{option} {target}: the file exists and cannot be overwritten")
+
+
+def _check_plot_format(plot: Path) -> None:
+    """ConfigError unless matplotlib can save a small figure in *plot*'s format here (``.pgf``
+    runs TeX, which may not be installed)."""
+    from matplotlib.figure import Figure
+
+    kinds = Figure().canvas.get_supported_filetypes()
+    kind = plot.suffix.lstrip(".").lower()
+    if kind not in kinds:
+        raise ConfigError(f"--plot {plot}: the file name must end in one of "
+                          f"{', '.join('.' + k for k in sorted(kinds))}")
+    fig = Figure(figsize=(1.0, 1.0))
+    ax = fig.add_subplot()
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="x")
+    ax.set_xlabel("error (m)")
+    ax.legend()
+    try:
+        fig.savefig(io.BytesIO(), format=kind)
+    except Exception as exc:   # e.g. pgf without TeX: RuntimeError('xelatex' not found)
+        raise ConfigError(f"--plot {plot}: matplotlib cannot write .{kind} files here ({type(exc).__name__}: "
+                          f"{exc}); choose another format such as .png, .pdf or .svg") from exc
+
+
 def _check_outputs(args) -> None:
-    """Refuse an ``--out`` that cannot be a folder and a ``--plot`` that cannot be written (its
-    folder missing, or a format matplotlib does not write), before the campaign flies."""
+    """Refuse an ``--out`` that cannot be a folder one can write in and a ``--plot`` that cannot
+    be written (its folder missing or read-only, or a format matplotlib cannot write here),
+    before the campaign flies."""
     if args.out:
         out = Path(args.out)
         try:
@@ -138,18 +179,18 @@ def _check_outputs(args) -> None:
         for name in ("campaign.json", "summary.json", "report.txt", "cdf.png"):
             if (out / name).is_dir():
                 raise InputError(f"--out {out}: {name} is a folder there; it must be a file")
+        _check_writable(out, "--out", out)
+        for name in ("campaign.json", "summary.json", "report.txt", "cdf.png"):
+            if (out / name).is_file() and not os.access(out / name, os.W_OK):
+                raise InputError(f"--out {out}: {name} exists there and cannot be overwritten")
     if args.plot:
         plot = Path(args.plot)
         if not plot.parent.is_dir():
             raise InputError(f"--plot {plot}: folder {plot.parent} does not exist")
         if plot.is_dir():
             raise InputError(f"--plot {plot}: is a folder")
-        from matplotlib.figure import Figure
-
-        kinds = Figure().canvas.get_supported_filetypes()
-        if plot.suffix.lstrip(".").lower() not in kinds:
-            raise ConfigError(f"--plot {plot}: the file name must end in one of "
-                              f"{', '.join('.' + k for k in sorted(kinds))}")
+        _check_writable(plot.parent, "--plot", plot)
+        _check_plot_format(plot)
 
 
 def _plot(records, path: Path, deadlines, option: str) -> Path:
@@ -159,10 +200,45 @@ def _plot(records, path: Path, deadlines, option: str) -> Path:
         return plot_error_cdf(records, path, deadlines)
     except OSError as exc:
         raise InputError(f"{option} {path}: cannot write the plot ({exc.strerror or exc})") from exc
+    except Exception as exc:  # a backend that fails (pgf without TeX, a codec missing): ours, not a traceback
+        raise InputError(f"{option} {path}: cannot draw the plot ({type(exc).__name__}: {exc})") from exc
+
+
+def _refuse(err, exc: SearchError) -> int:
+    from rich.markup import escape
+
+    err.print(f"[red]foxhunt campaign: {escape(str(exc))}[/red]", soft_wrap=True, highlight=False)
+    return 2
+
+
+def _write_outputs(args, records, summary, data, title, deadlines, outputs: dict[str, str]) -> None:
+    """Write ``--out``'s files and ``--plot``, recording each written path in *outputs*."""
+    from rich.console import Console
+
+    if args.out:
+        out = Path(args.out)
+        text = io.StringIO()
+        Console(file=text, width=240, color_system=None).print(report_table(summary, title))
+        files = {"campaign": ("campaign.json", json.dumps(data, indent=1) + "\n"),
+                 "summary": ("summary.json", json.dumps(summary, indent=2) + "\n"),
+                 "report": ("report.txt", text.getvalue())}
+        for key, (name, body) in files.items():
+            try:
+                (out / name).write_text(body, encoding="utf-8")
+            except OSError as exc:
+                raise InputError(f"--out {out}: cannot write {name} ({exc.strerror or exc})") from exc
+            outputs[key] = str(out / name)
+        outputs["cdf_plot"] = str(_plot(records, out / "cdf.png", deadlines, "--out"))
+    if args.plot:
+        outputs["plot"] = str(_plot(records, Path(args.plot), deadlines, "--plot"))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``foxhunt campaign`` with *argv*; return the exit status (2 on a refused setting)."""
+    """Run ``foxhunt campaign`` with *argv*; return the exit status (2 on a refused setting).
+
+    An output that cannot be written after the campaign flew exits 2 too, but only after the
+    JSON (``--json``) or the report has been printed: the results are never lost.
+    """
     args = build_parser().parse_args(argv)
     from rich.console import Console
 
@@ -192,36 +268,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             records = run_campaign(configs, workers=args.workers, scheduler=args.scheduler)
         summary = summarise(records, spec.rovers)
-        data = {"missions": records, "rovers": summary["rovers"], "summary": summary}
-        title = (f"campaign: {len(records)} missions | {spec.fidelity} fidelity | seeds "
-                 f"{','.join(str(s) for s in spec.seeds)} | errors in metres")
-        outputs: dict[str, str] = {}
-        deadlines = (spec.fast_deadline_s, spec.final_deadline_s)
-        if args.out:
-            out = Path(args.out)
-            text = io.StringIO()
-            Console(file=text, width=240, color_system=None).print(report_table(summary, title))
-            files = {"campaign": ("campaign.json", json.dumps(data, indent=1) + "\n"),
-                     "summary": ("summary.json", json.dumps(summary, indent=2) + "\n"),
-                     "report": ("report.txt", text.getvalue())}
-            for key, (name, body) in files.items():
-                try:
-                    (out / name).write_text(body, encoding="utf-8")
-                except OSError as exc:
-                    raise InputError(f"--out {out}: cannot write {name} ({exc.strerror or exc})") from exc
-                outputs[key] = str(out / name)
-            outputs["cdf_plot"] = str(_plot(records, out / "cdf.png", deadlines, "--out"))
-        if args.plot:
-            outputs["plot"] = str(_plot(records, Path(args.plot), deadlines, "--plot"))
     except SearchError as exc:
-        from rich.markup import escape
-
-        err.print(f"[red]foxhunt campaign: {escape(str(exc))}[/red]", soft_wrap=True, highlight=False)
-        return 2
+        return _refuse(err, exc)
+    data = {"missions": records, "rovers": summary["rovers"], "summary": summary}
+    title = (f"campaign: {len(records)} missions | {spec.fidelity} fidelity | seeds "
+             f"{','.join(str(s) for s in spec.seeds)} | errors in metres")
+    outputs: dict[str, str] = {}
+    failure: SearchError | None = None
+    try:
+        _write_outputs(args, records, summary, data, title, (spec.fast_deadline_s, spec.final_deadline_s), outputs)
+    except SearchError as exc:
+        failure = exc   # the results go to stdout first: a failed write must not lose them
     if args.json:
         if outputs:
             data["outputs"] = outputs
-        print(json.dumps(data))
+        print(json.dumps(data), flush=True)
     else:
         out_console = Console()
         if not out_console.is_terminal:
@@ -229,6 +290,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         out_console.print(report_table(summary, title))
         for name, path in outputs.items():
             print(f"{name}: {path}")
+        sys.stdout.flush()
+    if failure is not None:
+        return _refuse(err, failure)
     return 0
 
 
