@@ -14,6 +14,13 @@ Its device args (UHD's ``DeviceAddr`` syntax, passed by the bridge as UHD would 
 ``fake_overflow_at=N``            after sample N, an overflow that loses ``fake_lost=L`` samples
 ``fake_tx_dump=PATH``             TX samples appended to PATH, their metadata to PATH.json
 Every method checks that the bridge handed it real uhd types (TypeError otherwise).
+
+Its streamers treat a numpy buffer as UHD 4.3's bindings do (``stream_python.hpp``,
+``wrap_recv``/``wrap_send``): a C-contiguous copy is made of any other buffer (what ``recv``
+writes there is lost), a 2-D array is (channels, samples) so it holds ``shape[1]`` samples,
+a 1-D array ``size`` samples, and the samples are raw bytes (8 per fc32 sample, 4 per sc16)
+from the array's start, whatever its dtype. Like UHD, ``recv`` before a stream command
+waits out its timeout.
 """
 
 from __future__ import annotations
@@ -70,6 +77,18 @@ def __getattr__(name):  # the metadata classes are built on first use, when uhd 
     return cls
 
 
+_SAMPLE_BYTES = {"fc32": 8, "sc16": 4}
+
+
+def _uhd_view(buffer):
+    """(the array UHD's bindings work on, how many samples it holds) for a numpy *buffer*."""
+    import numpy as np
+
+    _check(buffer, np.ndarray, "the buffer")
+    array = np.require(buffer, requirements=["C", "A"])  # PyArray_FROM_OF(.., NPY_ARRAY_CARRAY)
+    return array, int(array.shape[1]) if array.ndim > 1 else int(array.size)
+
+
 def _check(value, cls, what):
     if not isinstance(value, cls):
         raise TypeError(f"fake MultiUSRP: {what} must be a real {cls.__name__}, got {type(value).__name__}")
@@ -99,9 +118,10 @@ class _RxStreamer:
 
         t = _uhd().types
         _check(md, t.RXMetadata, "the metadata")
-        _check(buffer, np.ndarray, "the buffer")
+        buffer, nsamps = _uhd_view(buffer)
         values = md._values
         if not self.streaming:
+            time.sleep(float(timeout))  # UHD waits out the timeout for samples that never come
             values["error_code"] = t.RXMetadataErrorCode.timeout
             return 0
         if self.codes:
@@ -113,16 +133,19 @@ class _RxStreamer:
             self.next_k += int(self.device.opts.get("fake_lost", 0))
             values["error_code"] = t.RXMetadataErrorCode.overflow
             return 0
-        n = buffer.shape[0]
+        n = nsamps
         if not self.overflowed and overflow_at >= 0:
             n = min(n, overflow_at - self.next_k)
         k = np.arange(self.next_k, self.next_k + n)
         if self.cpu_format == "fc32":
-            buffer[:n] = (k - 1j * k).astype(np.complex64)
+            samples = (k - 1j * k).astype(np.complex64)
         else:
-            pairs = buffer[:n].view(np.int16).reshape(n, 2)
-            pairs[:, 0] = k % 32768
-            pairs[:, 1] = -(k % 32768)
+            samples = np.stack([k % 32768, -(k % 32768)], axis=1).astype(np.int16)
+        raw = samples.view(np.uint8).reshape(-1)
+        if raw.size > buffer.nbytes:  # UHD would write past the array's end
+            raise RuntimeError(f"fake MultiUSRP: {n} {self.cpu_format} samples overrun a {buffer.dtype} "
+                               f"{buffer.shape} buffer")
+        buffer.reshape(-1).view(np.uint8)[:raw.size] = raw
         values["has_time_spec"] = True
         values["time_spec"] = t.TimeSpec.from_ticks(self.next_k, self.device.rx_rate)
         values["start_of_burst"] = self.next_k == 0
@@ -138,20 +161,28 @@ class _TxStreamer:
     def get_max_num_samps(self):
         return 2040
 
+    def get_num_channels(self):
+        return 1
+
     def send(self, buffer, md, timeout=0.1):
         t = _uhd().types
         _check(md, t.TXMetadata, "the TX metadata")
+        buffer, n = _uhd_view(buffer)
+        size = n * _SAMPLE_BYTES[self.cpu_format]
+        if size > buffer.nbytes:  # UHD would read past the array's end
+            raise RuntimeError(f"fake MultiUSRP: {n} {self.cpu_format} samples overrun a {buffer.dtype} "
+                               f"{buffer.shape} buffer")
         path = self.device.opts.get("fake_tx_dump")
         if path:
             with open(path, "ab") as handle:
-                handle.write(buffer.tobytes())
+                handle.write(buffer.tobytes()[:size])
             with open(path + ".json", "a") as handle:
-                handle.write(json.dumps({"n": int(buffer.shape[0]), "sob": md.start_of_burst, "eob": md.end_of_burst,
+                handle.write(json.dumps({"n": n, "sob": md.start_of_burst, "eob": md.end_of_burst,
                                          "has_time_spec": md.has_time_spec,
                                          "time": md.time_spec.get_real_secs()}) + "\n")
         if md.end_of_burst:
             self.events.append(md.time_spec)
-        return int(buffer.shape[0])
+        return n
 
     def recv_async_msg(self, async_md, timeout=0.1):
         t = _uhd().types

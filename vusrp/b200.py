@@ -20,7 +20,11 @@ So ``B200USRP(args)`` (what ``vusrp.open("type=b200,...")`` builds) picks where 
   where uhd streams (``python=``, else ``$FOXHUNT_UHD_PYTHON``, else ``/usr/bin/python3``);
 * ``bridge=1`` (or any ``python=``): always the bridge; ``bridge=0``: always in process.
 
-Both give the same API and the same ``DeviceNotFound`` (UHD's message) without hardware.
+Both give the same API and the same ``DeviceNotFound`` (UHD's message) without hardware:
+the same sample buffers (complex64 for ``fc32``, int16 ``(n, 2)`` for ``sc16``, handed to UHD
+as one element per sample), the same ``RXMetadata.lost_samples`` at an overflow
+(``uhd_bridge_values.RxLookahead``), and vusrp's ``TimeSpec``/``TuneRequest``/``StreamCMD``
+mapped to and from UHD's in every ``MultiUSRP`` method, keyword arguments included.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from .args import DeviceArgs
 from .errors import DeviceNotFound, InputError, UHDCompatError
 from .types import (RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, StreamMode, TimeSpec, TuneRequest,
                     TuneRequestPolicy, TuneResult, TXAsyncMetadata, TXMetadata, TXMetadataEventCode)
+from .uhd_bridge_values import RxLookahead, flat_buffer
 
 __all__ = [
     "B200USRP",
@@ -208,19 +213,82 @@ def from_uhd_async_metadata(uam, metadata: TXAsyncMetadata | None = None) -> TXA
     return metadata
 
 
+def _to_uhd_value(value: Any) -> Any:
+    """A ``MultiUSRP`` argument: vusrp's UHD-shaped types become the real ones (as the bridge's codec does)."""
+    if isinstance(value, TimeSpec):
+        return to_uhd_time_spec(value)
+    if isinstance(value, TuneRequest):
+        return to_uhd_tune_request(value)
+    if isinstance(value, StreamCMD):
+        return to_uhd_stream_cmd(value)
+    if isinstance(value, StreamArgs):
+        return to_uhd_stream_args(value)
+    if isinstance(value, TXMetadata):
+        return to_uhd_tx_metadata(value)
+    if isinstance(value, (list, tuple)):
+        return type(value)(_to_uhd_value(v) for v in value)
+    return value
+
+
+def _from_uhd_value(value: Any) -> Any:
+    """A ``MultiUSRP`` result: UHD's time and tune result become vusrp's (ranges, sensors stay UHD's)."""
+    if isinstance(value, (list, tuple)):
+        return type(value)(_from_uhd_value(v) for v in value)
+    types = load_uhd().types
+    if isinstance(value, types.TimeSpec):
+        return from_uhd_time_spec(value)
+    if isinstance(value, types.TuneResult):
+        return from_uhd_tune_result(value)
+    return value
+
+
+def _uhd_array(rows: np.ndarray) -> np.ndarray:
+    """C-contiguous *rows* (``flat_buffer``'s) as UHD's bindings count samples: a 1-D array, one element each.
+
+    UHD 4.3's ``recv``/``send`` take a 2-D array as (channels, samples), so an sc16 ``(n, 2)``
+    buffer would move 2 samples: it goes as its ``uint32`` view (as the bridge's buffers do).
+    """
+    return rows if rows.dtype == np.complex64 else rows.view(np.uint32).reshape(-1)
+
+
 class _RxStreamer:
-    def __init__(self, streamer) -> None:
+    """UHD's RX streamer in this process, with vusrp's buffers and ``RXMetadata.lost_samples``.
+
+    Parameters
+    ----------
+    streamer : uhd.usrp.RXStreamer
+    cpu_format : str
+        The streamer's ``fc32`` (complex64 buffers) or ``sc16`` (int16 ``(n, 2)``).
+    rate_hz : callable, optional
+        The RX rate, to count the samples an overflow lost (without it: ``lost_samples`` 0).
+    """
+
+    def __init__(self, streamer, cpu_format: str = "fc32", rate_hz=None) -> None:
         self._s = streamer
         self._uhd = load_uhd()
+        self._cpu_format = cpu_format
+        self._lookahead = RxLookahead(self._fetch, rate_hz, cpu_format)
 
     def get_max_num_samps(self) -> int:
         return int(self._s.get_max_num_samps())
 
-    def recv(self, buffer: np.ndarray, metadata: RXMetadata, timeout: float = 0.1) -> int:
+    def get_num_channels(self) -> int:
+        return int(self._s.get_num_channels())
+
+    def _fetch(self, dest: np.ndarray, metadata: RXMetadata, timeout: float) -> int:
         umd = self._uhd.types.RXMetadata()
-        n = self._s.recv(buffer, umd, timeout)
+        target = dest if dest.flags.c_contiguous else np.empty_like(dest)  # UHD would fill a copy of a strided one
+        n = int(self._s.recv(_uhd_array(target), umd, timeout))
+        if not 0 <= n <= dest.shape[0]:
+            raise InputError(f"uhd recv: {n} samples for a {dest.shape[0]}-sample buffer")
+        if target is not dest:
+            dest[:n] = target[:n]
         from_uhd_rx_metadata(umd, metadata)
-        return int(n)
+        return n
+
+    def recv(self, buffer: np.ndarray, metadata: RXMetadata, timeout: float = 0.1) -> int:
+        """UHD's ``recv``: fill *buffer* (complex64, or int16 ``(n, 2)``), return how many samples."""
+        return self._lookahead.recv(buffer, metadata, timeout)
 
     def issue_stream_cmd(self, cmd: StreamCMD) -> None:
         self._s.issue_stream_cmd(to_uhd_stream_cmd(cmd))
@@ -230,15 +298,23 @@ class _RxStreamer:
 
 
 class _TxStreamer:
-    def __init__(self, streamer) -> None:
+    """UHD's TX streamer in this process, with vusrp's buffers (see ``_RxStreamer``)."""
+
+    def __init__(self, streamer, cpu_format: str = "fc32") -> None:
         self._s = streamer
         self._uhd = load_uhd()
+        self._cpu_format = cpu_format
 
     def get_max_num_samps(self) -> int:
         return int(self._s.get_max_num_samps())
 
+    def get_num_channels(self) -> int:
+        return int(self._s.get_num_channels())
+
     def send(self, buffer: np.ndarray, metadata: TXMetadata, timeout: float = 0.1) -> int:
-        return int(self._s.send(buffer, to_uhd_tx_metadata(metadata), timeout))
+        """UHD's ``send`` of *buffer* (complex64, or int16 ``(n, 2)``); returns how many samples UHD took."""
+        rows = np.ascontiguousarray(flat_buffer(buffer, self._cpu_format, "send"))
+        return int(self._s.send(_uhd_array(rows), to_uhd_tx_metadata(metadata), timeout))
 
     def recv_async_msg(self, async_metadata: TXAsyncMetadata, timeout: float = 0.1) -> bool:
         uam = self._uhd.types.TXAsyncMetadata()
@@ -291,10 +367,23 @@ class B200USRP:
         self.args = args
 
     def __getattr__(self, name: str) -> Any:
-        # Settings that take and return plain numbers/strings pass straight through.
+        # every other MultiUSRP method, its arguments (keywords too) and result mapped as the bridge does
         if name.startswith("_"):
             raise AttributeError(name)
-        return getattr(self._usrp, name)
+        usrp = self.__dict__.get("_usrp")
+        if usrp is None:
+            raise AttributeError(f"{type(self).__name__} has no attribute {name!r} (the device is closed)")
+        attr = getattr(usrp, name)
+        if not callable(attr):
+            return _from_uhd_value(attr)
+
+        def method(*args: Any, **kwargs: Any) -> Any:
+            return _from_uhd_value(attr(*(_to_uhd_value(a) for a in args),
+                                        **{k: _to_uhd_value(v) for k, v in kwargs.items()}))
+
+        method.__name__ = method.__qualname__ = name
+        method.__doc__ = getattr(attr, "__doc__", None)
+        return method
 
     def set_rx_freq(self, tune_request: TuneRequest | float, chan: int = 0) -> TuneResult:
         request = tune_request if isinstance(tune_request, TuneRequest) else TuneRequest(float(tune_request))
@@ -312,11 +401,13 @@ class B200USRP:
 
     def get_rx_stream(self, stream_args: StreamArgs) -> _RxStreamer:
         check_streaming()
-        return _RxStreamer(self._usrp.get_rx_stream(to_uhd_stream_args(stream_args)))
+        usrp, chan = self._usrp, int(stream_args.channels[0])
+        return _RxStreamer(usrp.get_rx_stream(to_uhd_stream_args(stream_args)), stream_args.cpu_format,
+                           lambda: float(usrp.get_rx_rate(chan)))
 
     def get_tx_stream(self, stream_args: StreamArgs) -> _TxStreamer:
         check_streaming()
-        return _TxStreamer(self._usrp.get_tx_stream(to_uhd_stream_args(stream_args)))
+        return _TxStreamer(self._usrp.get_tx_stream(to_uhd_stream_args(stream_args)), stream_args.cpu_format)
 
     def issue_stream_cmd(self, cmd: StreamCMD, chan: int = 0) -> None:
         self._usrp.issue_stream_cmd(to_uhd_stream_cmd(cmd), chan)

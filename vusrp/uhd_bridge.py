@@ -10,9 +10,11 @@ this side keeps vusrp's UHD-shaped API, so code is the same whichever way the de
 Transport: PAIR sockets over ``ipc://`` in a private (0700) temporary directory, one for
 control and one per streamer; JSON messages plus raw sample parts (``uhd_bridge_protocol``),
 JSON and raw samples only (no Python object serialisation), bounded sizes. Every wait has a deadline and checks that the bridge is alive, so
-a dead or stuck bridge is a ``UHDCompatError`` naming it, never a hang. The process is
-reaped on ``close()``, when the last object using it is collected, and at interpreter exit;
-the bridge itself exits when its parent process is gone.
+a dead or stuck bridge is a ``UHDCompatError`` naming it, never a hang (also in another
+thread using another of its streamers). The process is reaped on ``close()``, when the last
+object using it is collected, and at interpreter exit; the bridge itself exits when its
+parent process is gone. An interpreter that cannot import uhd, numpy or zmq is a
+``DeviceNotFound`` naming it.
 
 Test hook: ``$FOXHUNT_UHD_BRIDGE_DEVICE=/path/file.py`` (or ``device_module=``) makes the
 bridge load that file's ``MultiUSRP`` instead of UHD's (see ``uhd_bridge_server``).
@@ -38,10 +40,9 @@ import zmq
 from . import uhd_bridge_protocol as proto
 from .args import DeviceArgs
 from .errors import ConfigError, DeviceNotFound, InputError, UHDCompatError
-from .types import (RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, TimeSpec, TuneRequest, TuneResult,
-                    TXAsyncMetadata, TXMetadata)
-from .uhd_bridge_values import (BridgeMetaRange, BridgeSensorValue, decode_async_metadata, decode_rx_metadata,
-                                decode_value, encode_value)
+from .types import RXMetadata, StreamArgs, StreamCMD, TimeSpec, TuneRequest, TuneResult, TXAsyncMetadata, TXMetadata
+from .uhd_bridge_values import (BridgeMetaRange, BridgeSensorValue, RxLookahead, decode_async_metadata,
+                                decode_rx_metadata, decode_value, encode_value, flat_buffer)
 
 __all__ = [
     "BridgeUSRP",
@@ -65,6 +66,7 @@ DEVICE_MODULE_ENV = "FOXHUNT_UHD_BRIDGE_DEVICE"
 BRIDGE_KEYS = ("bridge", "python", "bridge_timeout", "device_module")  # device args for vusrp, not for UHD
 SERVER = Path(__file__).resolve().parent / "uhd_bridge_server.py"
 _SLICE_MS = 100  # how often a wait checks that the bridge is still alive
+_RELEASE_S = 10.0  # how long shutdown waits for another thread to let go of a link (it does within a slice)
 
 
 def bridge_python(args: DeviceArgs | None = None) -> str:
@@ -81,7 +83,7 @@ class _State:
     def __init__(self) -> None:
         self.popen: subprocess.Popen | None = None
         self.context = zmq.Context()
-        self.sockets: list[zmq.Socket] = []
+        self.sockets: list[tuple[zmq.Socket, threading.RLock]] = []  # each with the lock of the link using it
         self.tmpdir = tempfile.mkdtemp(prefix="foxhunt-uhd-")  # mode 0700: only this user reaches the sockets
         self.log_path = Path(self.tmpdir) / "bridge.log"
         self.log = open(self.log_path, "wb")  # noqa: SIM115 - closed in shutdown
@@ -97,18 +99,30 @@ class _State:
         return text
 
     def shutdown(self) -> None:
+        """Ask the bridge to exit, close the sockets, reap the process (from any thread, once).
+
+        ZeroMQ sockets are not thread-safe: each is closed holding its link's lock. A link
+        in use by another thread is let go within one poll slice (its wait sees ``closed``
+        and raises ``UHDCompatError``); the calling thread may hold its own link's lock.
+        """
         with self.lock:
             if self.closed:
                 return
             self.closed = True
+            sockets = list(self.sockets)
+        held = [entry for entry in sockets if entry[1].acquire(timeout=_RELEASE_S)]
         popen = self.popen
-        if popen is not None and popen.poll() is None and self.sockets:
-            try:  # ask first: the bridge releases the radio cleanly
-                self.sockets[0].send_multipart(proto.encode_message({"id": 0, "op": "exit"}), zmq.NOBLOCK)
-            except zmq.ZMQError:
-                pass
-        for sock in self.sockets:
-            sock.close(0)
+        try:
+            if popen is not None and popen.poll() is None and held and held[0] is sockets[0]:  # the control socket
+                try:  # ask first: the bridge releases the radio cleanly
+                    sockets[0][0].send_multipart(proto.encode_message({"id": 0, "op": "exit"}), zmq.NOBLOCK)
+                except zmq.ZMQError:
+                    pass
+            for sock, _ in held:
+                sock.close(0)
+        finally:
+            for _, lock in held:
+                lock.release()
         if popen is not None:
             for action in (None, popen.terminate, popen.kill):
                 if action is not None and popen.poll() is None:
@@ -120,7 +134,8 @@ class _State:
                     continue
             if popen.poll() is None:
                 popen.wait()
-        self.context.term()
+        if len(held) == len(sockets):  # term() would wait for a socket still open
+            self.context.term()
         self.log.close()
         shutil.rmtree(self.tmpdir, ignore_errors=True)
 
@@ -128,36 +143,46 @@ class _State:
 class _Link:
     """One PAIR socket to the bridge with deadline-bounded, liveness-checked request/reply."""
 
-    def __init__(self, process: BridgeProcess, sock: zmq.Socket, what: str) -> None:
+    def __init__(self, process: BridgeProcess, sock: zmq.Socket, lock: threading.RLock, what: str) -> None:
         self.process = process
         self.sock = sock
         self.what = what
-        self.lock = threading.Lock()
+        self.lock = lock  # shared with _State.shutdown, which closes the socket holding it
         self._ids = itertools.count(1)
 
     def call(self, op: str, wait_s: float, payload: Any = None, **fields: Any) -> tuple[Any, Any]:
-        """Send ``op`` and return (result, payload); remote failures come back as ``_RemoteError``."""
+        """Send ``op`` and return (result, payload); remote failures come back as ``_RemoteError``.
+
+        A ZeroMQ failure is a ``UHDCompatError`` (saying the bridge is closed or gone where it is).
+        """
         with self.lock:
-            self.process.check_alive(f"{self.what} {op}")
-            request_id = next(self._ids)
             try:
-                parts = proto.encode_message({"id": request_id, "op": op, **fields}, payload)
+                return self._call(op, wait_s, payload, fields)
+            except zmq.ZMQError as exc:
+                self.process.check_alive(f"{self.what} {op}")
+                raise UHDCompatError(f"{self.what} {op}: {self.process.describe()}: {exc}") from exc
+
+    def _call(self, op: str, wait_s: float, payload: Any, fields: dict[str, Any]) -> tuple[Any, Any]:
+        self.process.check_alive(f"{self.what} {op}")
+        request_id = next(self._ids)
+        try:
+            parts = proto.encode_message({"id": request_id, "op": op, **fields}, payload)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
+        deadline = time.monotonic() + wait_s
+        self._wait(zmq.POLLOUT, deadline, op)
+        self.sock.send_multipart(parts, copy=False)
+        while True:
+            self._wait(zmq.POLLIN, deadline, op)
+            try:
+                reply, data = proto.decode_message(self.sock.recv_multipart(copy=False))
             except ValueError as exc:
-                raise ConfigError(str(exc)) from exc
-            deadline = time.monotonic() + wait_s
-            self._wait(zmq.POLLOUT, deadline, op)
-            self.sock.send_multipart(parts, copy=False)
-            while True:
-                self._wait(zmq.POLLIN, deadline, op)
-                try:
-                    reply, data = proto.decode_message(self.sock.recv_multipart(copy=False))
-                except ValueError as exc:
-                    raise InputError(f"{self.what} {op}: {exc}") from exc
-                if reply.get("id") == request_id:
-                    break
-            if not reply.get("ok"):
-                raise _RemoteError(str(reply.get("error")), str(reply.get("message")))
-            return reply.get("result"), data
+                raise InputError(f"{self.what} {op}: {exc}") from exc
+            if reply.get("id") == request_id:
+                break
+        if not reply.get("ok"):
+            raise _RemoteError(str(reply.get("error")), str(reply.get("message")))
+        return reply.get("result"), data
 
     def _wait(self, event: int, deadline: float, op: str) -> None:
         while not self.sock.poll(_SLICE_MS, event):
@@ -201,7 +226,7 @@ class BridgeProcess:
         self._stream_ids = itertools.count(1)
         self.hello: dict[str, Any] = {}
         try:
-            self.control = _Link(self, self._bind("control"), "uhd bridge control")
+            self.control = _Link(self, *self._bind("control"), "uhd bridge control")
             self._start(device_module)
         except BaseException:
             self.close()
@@ -211,13 +236,18 @@ class BridgeProcess:
     def pid(self) -> int | None:
         return self._state.popen.pid if self._state.popen is not None else None
 
-    def _bind(self, name: str) -> zmq.Socket:
-        sock = self._state.context.socket(zmq.PAIR)
+    def _bind(self, name: str) -> tuple[zmq.Socket, threading.RLock]:
+        state = self._state
+        lock = threading.RLock()
+        with state.lock:
+            if state.closed:
+                raise UHDCompatError(f"uhd bridge {name}: {self.describe()} is closed")
+            sock = state.context.socket(zmq.PAIR)
+            state.sockets.append((sock, lock))
         sock.setsockopt(zmq.LINGER, 0)
         sock.setsockopt(zmq.MAXMSGSIZE, proto.MAX_PAYLOAD_BYTES + proto.MAX_CONTROL_BYTES)
-        self._state.sockets.append(sock)
-        sock.bind(f"ipc://{self._state.tmpdir}/{name}")
-        return sock
+        sock.bind(f"ipc://{state.tmpdir}/{name}")
+        return sock, lock
 
     def _start(self, device_module: str | None) -> None:
         if not (Path(self.python).is_file() and os.access(self.python, os.X_OK)):
@@ -232,6 +262,12 @@ class BridgeProcess:
         deadline = time.monotonic() + self.timeout_s
         sock = self.control.sock
         while not sock.poll(_SLICE_MS, zmq.POLLIN):
+            if self._state.popen.poll() == proto.EXIT_MISSING_MODULE:
+                tail = self._state.log_tail()
+                raise DeviceNotFound(f"type=b200: the uhd bridge interpreter {self.python} cannot import the modules "
+                                     f"the bridge needs (uhd, numpy, zmq: Debian's python3-uhd, python3-numpy, "
+                                     f"python3-zmq); set python= or ${PYTHON_ENV}"
+                                     + (f"; it said:\n{tail}" if tail else ""))
             self.check_alive("uhd bridge start")
             if time.monotonic() > deadline:
                 self.fail("did not say hello in time")
@@ -265,7 +301,7 @@ class BridgeProcess:
 
     def open_stream(self, direction: str, stream_args: StreamArgs) -> tuple[_Link, dict]:
         """A new streamer in the bridge and the link that serves it."""
-        link = _Link(self, self._bind(f"{direction}-{next(self._stream_ids)}"), f"uhd bridge {direction} streamer")
+        link = _Link(self, *self._bind(f"{direction}-{next(self._stream_ids)}"), f"uhd bridge {direction} streamer")
         addr = link.sock.getsockopt_string(zmq.LAST_ENDPOINT)
         try:
             result, _ = self.control.call(f"get_{direction}_stream", self.timeout_s,
@@ -327,16 +363,16 @@ class _BridgeRxStreamer(_BridgeStreamer):
     UHD reports an overflow with no count; the next ``recv`` carries the time of the next
     good sample. To give vusrp's ``RXMetadata.lost_samples`` at the overflow itself (as the
     virtual devices do), the overflow's ``recv`` makes that next ``recv`` at once, holds its
-    result for the caller's next call, and reports the gap in samples.
+    result for the caller's next call, and reports the gap in samples (``RxLookahead``, the
+    same as the in-process adapter's).
     """
 
     def __init__(self, link: _Link, info: dict, cpu_format: str, rate_hz: Callable[[], float]) -> None:
         super().__init__(link, info, cpu_format)
-        self._rate_hz = rate_hz
-        self._last: tuple[TimeSpec, int] | None = None  # (time, count) of the last samples handed out
-        self._held: tuple[np.ndarray, dict] | None = None
+        self._lookahead = RxLookahead(self._fetch, rate_hz, cpu_format, proto.MAX_SAMPLES_PER_CALL)
 
-    def _fetch(self, want: int, timeout: float) -> tuple[np.ndarray, dict]:
+    def _fetch(self, dest: np.ndarray, metadata: RXMetadata, timeout: float) -> int:
+        want = dest.shape[0]
         try:
             result, data = self._link.call("recv", float(timeout) + self._margin_s, nsamps=want,
                                            timeout=float(timeout))
@@ -347,39 +383,14 @@ class _BridgeRxStreamer(_BridgeStreamer):
         size = proto.SAMPLE_BYTES[self._cpu_format]
         if not 0 <= n <= want or raw.nbytes != n * size:
             raise InputError(f"uhd bridge recv: {n} samples in {raw.nbytes} bytes for a {want}-sample request")
-        dtype = np.complex64 if self._cpu_format == "fc32" else np.int16
-        samples = np.frombuffer(raw, dtype)
-        return (samples if self._cpu_format == "fc32" else samples.reshape(-1, 2)), result["md"]
-
-    def _take_held(self, want: int) -> tuple[np.ndarray, dict]:
-        samples, md = self._held  # type: ignore[misc]
-        self._held = None
-        if samples.shape[0] > want:  # a smaller buffer this time: keep the rest, with its own time
-            rest_time = decode_value(md["time_spec"]) + want / self._rate_hz()
-            self._held = (samples[want:], {**md, "time_spec": encode_value(rest_time), "start_of_burst": False})
-            samples = samples[:want]
-        return samples, md
+        decode_rx_metadata(result["md"], metadata)
+        samples = np.frombuffer(raw, np.complex64 if self._cpu_format == "fc32" else np.int16)
+        dest[:n] = samples if self._cpu_format == "fc32" else samples.reshape(-1, 2)
+        return n
 
     def recv(self, buffer: np.ndarray, metadata: RXMetadata, timeout: float = 0.1) -> int:
         """UHD's ``recv`` in the bridge: fill *buffer*, return how many samples."""
-        out = _flat(buffer, self._cpu_format, "recv")
-        want = min(out.shape[0], proto.MAX_SAMPLES_PER_CALL)
-        samples, md = self._take_held(want) if self._held is not None else self._fetch(want, timeout)
-        decode_rx_metadata(md, metadata)
-        if metadata.error_code == RXMetadataErrorCode.overflow and self._last is not None:
-            self._held = self._fetch(want, timeout)
-            after = self._held[1]
-            if self._held[0].shape[0] and after["has_time_spec"]:
-                rate_hz = self._rate_hz()
-                last_time, last_n = self._last
-                gap = decode_value(after["time_spec"]).to_ticks(rate_hz) - (last_time.to_ticks(rate_hz) + last_n)
-                metadata.lost_samples = max(0, gap)
-        n = samples.shape[0]
-        if n:
-            out[:n] = samples
-            if metadata.has_time_spec:
-                self._last = (metadata.time_spec, n)
-        return n
+        return self._lookahead.recv(buffer, metadata, timeout)
 
     def issue_stream_cmd(self, cmd: StreamCMD) -> None:
         try:
@@ -390,14 +401,36 @@ class _BridgeRxStreamer(_BridgeStreamer):
 
 class _BridgeTxStreamer(_BridgeStreamer):
     def send(self, buffer: np.ndarray, metadata: TXMetadata, timeout: float = 0.1) -> int:
-        """UHD's ``send`` in the bridge; returns how many samples UHD took."""
-        samples = np.ascontiguousarray(_flat(buffer, self._cpu_format, "send")[:proto.MAX_SAMPLES_PER_CALL])
+        """UHD's ``send`` in the bridge; returns how many samples UHD took.
+
+        A buffer over one message's limit (``MAX_SAMPLES_PER_CALL``) goes as several sends
+        of one burst: start of burst and time on the first, end of burst on the last. It
+        stops early only where UHD takes fewer samples than it was given (its timeout).
+        """
+        samples = flat_buffer(buffer, self._cpu_format, "send")
+        total, limit, sent = samples.shape[0], proto.MAX_SAMPLES_PER_CALL, 0
+        while True:
+            piece = np.ascontiguousarray(samples[sent:sent + limit])
+            first, last = sent == 0, sent + piece.shape[0] >= total
+            md = metadata if first and last else TXMetadata(
+                has_time_spec=metadata.has_time_spec and first, time_spec=metadata.time_spec if first else TimeSpec(),
+                start_of_burst=metadata.start_of_burst and first, end_of_burst=metadata.end_of_burst and last)
+            n = self._send(piece, md, timeout)
+            sent += n
+            if last or n < piece.shape[0]:
+                return sent
+
+    def _send(self, piece: np.ndarray, metadata: TXMetadata, timeout: float) -> int:
         try:
-            result, _ = self._link.call("send", float(timeout) + self._margin_s, payload=memoryview(samples).cast("B"),
-                                        md=encode_value(metadata), timeout=float(timeout))
+            result, _ = self._link.call("send", float(timeout) + self._margin_s,
+                                        payload=piece.reshape(-1).view(np.uint8), md=encode_value(metadata),
+                                        timeout=float(timeout))
         except _RemoteError as exc:
             raise exc.to_vusrp("send") from None
-        return int(result["n"])
+        n = int(result["n"])
+        if not 0 <= n <= piece.shape[0]:
+            raise InputError(f"uhd bridge send: UHD took {n} of {piece.shape[0]} samples")
+        return n
 
     def recv_async_msg(self, async_metadata: TXAsyncMetadata, timeout: float = 0.1) -> bool:
         try:
@@ -408,17 +441,6 @@ class _BridgeTxStreamer(_BridgeStreamer):
             return False
         decode_async_metadata(result["md"], async_metadata)
         return True
-
-
-def _flat(buffer: np.ndarray, cpu_format: str, where: str) -> np.ndarray:
-    if cpu_format == "fc32":
-        if buffer.dtype != np.complex64:
-            raise InputError(f"{where}: an fc32 streamer needs a complex64 buffer, got {buffer.dtype}")
-        return buffer.reshape(-1)
-    if buffer.dtype != np.int16 or buffer.shape[-1:] != (2,):
-        raise InputError(f"{where}: an sc16 streamer needs an int16 buffer of shape (n, 2), got "
-                         f"{buffer.dtype} {buffer.shape}")
-    return buffer.reshape(-1, 2)
 
 
 class BridgeUSRP:
@@ -461,19 +483,25 @@ class BridgeUSRP:
         """The bridge process's id (None once closed)."""
         return None if self._process.closed else self._process.pid
 
-    def _call(self, method: str, *args: Any) -> Any:
+    def _call(self, method: str, *args: Any, **kwargs: Any) -> Any:
         try:
             result, _ = self._process.control.call("call", self._process.timeout_s, method=method,
-                                                   args=encode_value(list(args)))
+                                                   args=encode_value(list(args)),
+                                                   kwargs={str(k): encode_value(v) for k, v in kwargs.items()})
         except _RemoteError as exc:
             raise exc.to_vusrp(f"MultiUSRP.{method}") from None
         return decode_value(result)
 
     def __getattr__(self, name: str) -> Any:
-        # every other MultiUSRP method runs in the bridge, its arguments and result mapped
+        # every other MultiUSRP method runs in the bridge, its arguments (keywords too) and result mapped
         if name.startswith("_") or name not in self.__dict__.get("_methods", ()):
             raise AttributeError(f"{type(self).__name__} has no attribute {name!r}")
-        return lambda *args: self._call(name, *args)
+
+        def method(*args: Any, **kwargs: Any) -> Any:
+            return self._call(name, *args, **kwargs)
+
+        method.__name__ = method.__qualname__ = name
+        return method
 
     def set_rx_freq(self, tune_request: TuneRequest | float, chan: int = 0) -> TuneResult:
         request = tune_request if isinstance(tune_request, TuneRequest) else TuneRequest(float(tune_request))
@@ -485,7 +513,8 @@ class BridgeUSRP:
 
     def get_rx_stream(self, stream_args: StreamArgs) -> _BridgeRxStreamer:
         link, info = self._process.open_stream("rx", stream_args)
-        return _BridgeRxStreamer(link, info, stream_args.cpu_format, lambda: float(self._call("get_rx_rate", 0)))
+        chan = int(stream_args.channels[0])
+        return _BridgeRxStreamer(link, info, stream_args.cpu_format, lambda: float(self._call("get_rx_rate", chan)))
 
     def get_tx_stream(self, stream_args: StreamArgs) -> _BridgeTxStreamer:
         link, info = self._process.open_stream("tx", stream_args)

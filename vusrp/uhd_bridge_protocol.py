@@ -32,6 +32,7 @@ __all__ = [
     "MAX_SAMPLES_PER_CALL",
     "SAMPLE_BYTES",
     "TAG",
+    "EXIT_MISSING_MODULE",
     "encode_message",
     "decode_message",
 ]
@@ -42,6 +43,7 @@ MAX_PAYLOAD_BYTES = 1 << 25
 SAMPLE_BYTES = {"fc32": 8, "sc16": 4}
 MAX_SAMPLES_PER_CALL = MAX_PAYLOAD_BYTES // max(SAMPLE_BYTES.values())
 TAG = "$"
+EXIT_MISSING_MODULE = 4  # the bridge's exit status when its interpreter cannot import uhd, numpy or zmq
 
 
 def encode_message(message: dict[str, Any], payload: Any = None) -> list[Any]:
@@ -72,7 +74,8 @@ def decode_message(parts: list[Any]) -> tuple[dict[str, Any], Any]:
     Raises
     ------
     ValueError
-        Naming what is wrong: the part count, a size over its limit, bad JSON, a non-object.
+        Naming what is wrong: the part count, a size over its limit, bad JSON (also JSON
+        nested too deeply to parse), a non-object.
     """
     if not 1 <= len(parts) <= 2:
         raise ValueError(f"uhd bridge: a message has 1 or 2 parts, got {len(parts)}")
@@ -83,6 +86,8 @@ def decode_message(parts: list[Any]) -> tuple[dict[str, Any], Any]:
         message = json.loads(head.decode())
     except (UnicodeDecodeError, ValueError) as exc:
         raise ValueError(f"uhd bridge: control part is not JSON: {exc}") from exc
+    except RecursionError:  # nesting under the size limit can still exhaust the parser's stack
+        raise ValueError("uhd bridge: control part is JSON nested too deeply to parse") from None
     if not isinstance(message, dict):
         raise ValueError(f"uhd bridge: control part must be a JSON object, got {type(message).__name__}")
     payload = parts[1] if len(parts) == 2 else None

@@ -9,7 +9,8 @@ own NumPy never enters this interpreter).
 It connects a PAIR socket to the client's control address, says hello, then serves
 requests (see ``uhd_bridge_protocol``). Each streamer gets its own PAIR socket and thread,
 so RX and TX stream at once. It exits when told, when the control socket reports a broken
-message it cannot answer, or when its parent process is gone.
+message it cannot answer, or when its parent process is gone. If the interpreter cannot
+import uhd, numpy or zmq it exits with ``EXIT_MISSING_MODULE`` (the client's ``DeviceNotFound``).
 
 Test hook: ``--device-module PATH`` loads a Python file whose ``MultiUSRP`` replaces
 ``uhd.usrp.MultiUSRP`` (it may also provide ``RXMetadata`` / ``TXAsyncMetadata``
@@ -386,6 +387,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device-module", help="test hook: a Python file whose MultiUSRP replaces uhd's")
     parser.add_argument("--private-dir", help="the client's socket directory: removed here if the client dies")
     args = parser.parse_args(argv)
+    try:
+        import numpy  # noqa: F401 - what the bridge needs, before anything else
+        import uhd  # noqa: F401
+        import zmq  # noqa: F401
+    except ImportError as exc:  # this interpreter has no uhd (or numpy, or zmq): no device here
+        print(f"uhd bridge: {sys.executable} cannot import {exc.name or 'a module it needs'}: {exc}", flush=True)
+        return proto.EXIT_MISSING_MODULE
     try:
         bridge = Bridge(args.control, args.parent, args.device_module)
     except Exception:  # noqa: BLE001 - the client shows this output when the bridge exits

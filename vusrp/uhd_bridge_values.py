@@ -1,11 +1,15 @@
 """The bridge's value mapping: vusrp's UHD-shaped types to and from the bridge's tagged JSON.
 
 The other half (JSON to and from the real ``uhd`` types) is in ``uhd_bridge_server.Codec``;
-the format is described in ``uhd_bridge_protocol``.
+the format is described in ``uhd_bridge_protocol``. Also here, shared by the bridge client
+(``vusrp.uhd_bridge``) and the in-process adapter (``vusrp.b200``): ``flat_buffer`` (the
+sample buffer check) and ``RxLookahead`` (UHD's ``recv`` plus ``RXMetadata.lost_samples``).
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -18,10 +22,12 @@ from .types import (RXMetadata, RXMetadataErrorCode, StreamArgs, StreamCMD, Stre
 __all__ = [
     "BridgeMetaRange",
     "BridgeSensorValue",
+    "RxLookahead",
     "decode_async_metadata",
     "decode_rx_metadata",
     "decode_value",
     "encode_value",
+    "flat_buffer",
 ]
 
 _TAG = proto.TAG
@@ -31,14 +37,21 @@ def _time_spec(ts: TimeSpec) -> dict:
     return {_TAG: "TimeSpec", "full": ts.get_full_secs(), "frac": ts.get_frac_secs()}
 
 
+def _policy_name(policy: Any) -> str:
+    try:
+        return TuneRequestPolicy(policy).name  # a member or its plain value
+    except ValueError:
+        raise ConfigError(f"TuneRequest: {policy!r} is not a TuneRequestPolicy") from None
+
+
 def encode_value(value: Any) -> Any:
     """A vusrp value as the bridge's JSON (UHD types become tagged objects)."""
     if isinstance(value, TimeSpec):
         return _time_spec(value)
     if isinstance(value, TuneRequest):
         return {_TAG: "TuneRequest", "target_freq": float(value.target_freq), "rf_freq": float(value.rf_freq),
-                "dsp_freq": float(value.dsp_freq), "rf_freq_policy": value.rf_freq_policy.name,
-                "dsp_freq_policy": value.dsp_freq_policy.name, "args": value.args}
+                "dsp_freq": float(value.dsp_freq), "rf_freq_policy": _policy_name(value.rf_freq_policy),
+                "dsp_freq_policy": _policy_name(value.dsp_freq_policy), "args": value.args}
     if isinstance(value, StreamCMD):
         return {_TAG: "StreamCMD", "stream_mode": StreamMode(value.stream_mode).name,
                 "num_samps": int(value.num_samps), "stream_now": bool(value.stream_now),
@@ -161,3 +174,101 @@ def decode_async_metadata(md: dict, metadata: TXAsyncMetadata) -> TXAsyncMetadat
     metadata.time_spec = decode_value(md["time_spec"])
     metadata.event_code = TXMetadataEventCode(code)
     return metadata
+
+
+def flat_buffer(buffer: np.ndarray, cpu_format: str, where: str) -> np.ndarray:
+    """*buffer* as one sample per row: complex64 ``(n,)`` for fc32, int16 ``(n, 2)`` for sc16.
+
+    A view of *buffer* where its layout allows (a reshape that must copy gives a copy: see
+    ``RxLookahead.recv``, which writes such a copy back).
+
+    Raises
+    ------
+    InputError
+        If *buffer* is not a numpy array of the streamer's format (complex64; int16 pairs).
+    """
+    if not isinstance(buffer, np.ndarray):
+        raise InputError(f"{where}: the sample buffer must be a numpy array, got {type(buffer).__name__}")
+    if cpu_format == "fc32":
+        if buffer.dtype != np.complex64:
+            raise InputError(f"{where}: an fc32 streamer needs a complex64 buffer, got {buffer.dtype}")
+        return buffer.reshape(-1)
+    if cpu_format != "sc16":
+        raise InputError(f"{where}: cpu_format {cpu_format!r} is not fc32 or sc16")
+    if buffer.dtype != np.int16 or buffer.shape[-1:] != (2,):
+        raise InputError(f"{where}: an sc16 streamer needs an int16 buffer of shape (n, 2), got "
+                         f"{buffer.dtype} {buffer.shape}")
+    return buffer.reshape(-1, 2)
+
+
+def _copy_metadata(source: RXMetadata, target: RXMetadata) -> RXMetadata:
+    for f in dataclasses.fields(RXMetadata):
+        setattr(target, f.name, getattr(source, f.name))
+    return target
+
+
+class RxLookahead:
+    """UHD's ``recv`` with vusrp's ``RXMetadata.lost_samples`` counted at an overflow.
+
+    UHD reports an overflow with no count; the next ``recv`` carries the time of the next
+    good sample. To give ``lost_samples`` at the overflow itself (as the virtual devices
+    do), the overflow's ``recv`` makes that next ``recv`` at once, holds its result for the
+    caller's next call (split if that buffer is smaller), and reports the gap in samples.
+
+    Parameters
+    ----------
+    fetch : callable
+        ``fetch(dest, metadata, timeout) -> n``: one UHD ``recv`` into *dest* (rows as
+        ``flat_buffer`` gives them) that fills the vusrp *metadata*.
+    rate_hz : callable or None
+        The RX sample rate (asked only at an overflow or a split); None: no look-ahead
+        (``lost_samples`` stays 0).
+    cpu_format : str
+        ``fc32`` or ``sc16``.
+    limit : int, optional
+        The most samples one ``fetch`` may ask for.
+    """
+
+    def __init__(self, fetch: Callable[[np.ndarray, RXMetadata, float], int], rate_hz: Callable[[], float] | None,
+                 cpu_format: str, limit: int | None = None) -> None:
+        self._fetch = fetch
+        self._rate_hz = rate_hz
+        self._cpu_format = cpu_format
+        self._limit = limit
+        self._last: tuple[TimeSpec, int] | None = None  # (time, count) of the last samples handed out
+        self._held: tuple[np.ndarray, RXMetadata] | None = None
+
+    def _take_held(self, dest: np.ndarray, metadata: RXMetadata) -> int:
+        samples, md = self._held  # type: ignore[misc]
+        self._held = None
+        want = dest.shape[0]
+        if samples.shape[0] > want:  # a smaller buffer this time: keep the rest, with its own time
+            rest = dataclasses.replace(md, time_spec=md.time_spec + want / self._rate_hz(), start_of_burst=False)
+            self._held = (samples[want:], rest)
+            md = dataclasses.replace(md, end_of_burst=False)
+            samples = samples[:want]
+        _copy_metadata(md, metadata)
+        n = samples.shape[0]
+        dest[:n] = samples
+        return n
+
+    def recv(self, buffer: np.ndarray, metadata: RXMetadata, timeout: float) -> int:
+        """Fill *buffer* (checked with ``flat_buffer``) and *metadata*; return how many samples."""
+        out = flat_buffer(buffer, self._cpu_format, "recv")
+        want = out.shape[0] if self._limit is None else min(out.shape[0], self._limit)
+        dest = out[:want]
+        n = self._take_held(dest, metadata) if self._held is not None else int(self._fetch(dest, metadata, timeout))
+        if metadata.error_code == RXMetadataErrorCode.overflow and self._last is not None and self._rate_hz:
+            scratch, after = np.empty_like(dest), RXMetadata()
+            got = int(self._fetch(scratch, after, timeout))
+            self._held = (scratch[:got], after)
+            if got and after.has_time_spec:
+                rate_hz = self._rate_hz()
+                last_time, last_n = self._last
+                gap = after.time_spec.to_ticks(rate_hz) - (last_time.to_ticks(rate_hz) + last_n)
+                metadata.lost_samples = max(0, gap)
+        if n and metadata.has_time_spec:
+            self._last = (metadata.time_spec, n)
+        if n and not np.may_share_memory(out, buffer):  # the reshape had to copy: hand the samples back
+            buffer[...] = out.reshape(buffer.shape)
+        return n
