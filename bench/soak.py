@@ -11,8 +11,25 @@ emulator's memory (VmRSS) and counters are sampled. At the end it reports:
   transmitter dropped at its high-water mark: the emulator's ``tx.lost_samples``, announced by
   GAP), late (a transmitter behind by more than the slack), towards a receiver (the emulator's
   ``rx.dropped_samples``, reported by the receiver as overflows with the exact count);
-* *unexplained* drops: what a receiver lost that no counter accounts for (must be 0);
+* *missing* samples: the stream's samples (``--seconds`` x 2 MS/s) that a receiver neither got nor
+  was told it lost (``expected - received``; ``received`` counts the reported losses), with where
+  they lie: before the emulator's first block (its ``start_tick``: the transmitters stream from
+  tick 0), after its last one (its final ``tick``), or in between;
+* *unexplained* drops: what a receiver lost that no counter accounts for (must be 0): the
+  difference between its reported loss and the emulator's count, plus its missing samples (no
+  counter counts those; the breakdown only says where they are);
+* every process's exit status (a receiver exits 1 when it did not get its count);
 * the emulator's memory at the first and last sample and the peak, and its CPU share.
+
+Samples missing at the start: each transmitter binds its address and starts its clock at once; the
+emulator connects to it (ZeroMQ retries every 100 ms), and the frames sent before that connection
+is up find no peer and are dropped at the transmitter's high-water mark. The first frame that gets
+through carries ``GAP`` with their count, but the emulator starts its stream at that frame and does
+not count a first frame's ``GAP`` (``channel/emulator_io.py``, ``TxInput.poll``), so they are in no
+counter. ``docs/measured/soak-600s.json`` is 131,072 samples short (8 frames of 16,384): its
+emulator stats were not kept, but its count ends on the stream's last, partial block (1.2e9 mod
+16,384), so the emulator ended on the transmitter's EOB and the shortfall is not at the end; two
+3-s runs of this script missed 17 and 4 frames at the start in the same way.
 """
 
 from __future__ import annotations
@@ -27,7 +44,7 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["soak", "main"]
+__all__ = ["soak", "account", "main"]
 
 RATE_HZ = 2e6
 
@@ -110,23 +127,21 @@ def soak(seconds: float, rovers: int = 1, uavs: int = 1, profile: str = "testbed
                     p.kill()
                     p.wait()
     wall = time.monotonic() - t0
-    receivers = {}
-    unexplained = 0
+    outputs = {}
     for j in range(uavs):
-        name = f"uav{j + 1}"
         text = (work / f"rx{j + 1}.out").read_text().strip()
-        got = json.loads(text) if text else {"samples": 0, "lost_samples": 0, "overflows": 0}
-        dropped = final_stats["rx"][name]["dropped_samples"]
-        # a receiver that joined late or stopped early is not a drop: count only inside the stream
-        unexplained += abs(got["lost_samples"] - dropped)
-        receivers[name] = {**got, "emulator_dropped": dropped}
+        outputs[f"uav{j + 1}"] = json.loads(text) if text else None
+    statuses = {name: p.returncode for name, p in procs.items()}
+    accounting = account(total, outputs, {f"uav{j + 1}": statuses[f"rx{j + 1}"] for j in range(uavs)}, final_stats)
     rss = [s["rss_kib"] for s in samples if s["rss_kib"]]
     after_warmup = [s["rss_kib"] for s in samples if s["rss_kib"] and s["t_s"] >= 30] or rss
     return {
         "seconds": seconds, "rovers": rovers, "uavs": uavs, "links": rovers * uavs, "profile": profile,
-        "rate_hz_per_link": RATE_HZ, "wall_s": round(wall, 1), "receivers": receivers,
+        "rate_hz_per_link": RATE_HZ, "wall_s": round(wall, 1), "expected_samples_per_receiver": total,
+        "receivers": accounting["receivers"], "missing_samples": accounting["missing_samples"],
         "upstream_lost": {k: v["lost_samples"] for k, v in final_stats["tx"].items()},
-        "late_samples": final_stats["late_samples"], "unexplained_drops": unexplained,
+        "late_samples": final_stats["late_samples"], "unexplained_drops": accounting["unexplained_drops"],
+        "exit_status": statuses,
         "emulator_rss_kib": {"first": rss[0] if rss else None, "last": rss[-1] if rss else None,
                              "peak": max(rss) if rss else None,
                              "after_30s_min": min(after_warmup) if after_warmup else None,
@@ -135,6 +150,44 @@ def soak(seconds: float, rovers: int = 1, uavs: int = 1, profile: str = "testbed
         "emulator_busy_share": round(final_stats["busy_s"] / max(final_stats["wall_s"], 1e-9), 3),
         "memory_samples": samples, "workdir": str(work),
     }
+
+
+def account(expected: int, outputs: dict[str, dict | None], exit_status: dict[str, int | None],
+            final_stats: dict) -> dict:
+    """Every receiver's samples against the stream's *expected* count (see the module docstring).
+
+    *outputs*: each receiver's JSON line (``search.nodes.rx_probe``; None when it printed none),
+    *exit_status*: its exit status, *final_stats*: the emulator's last ``--stats``. Returns
+    ``{"receivers": {...}, "missing_samples": n, "unexplained_drops": n}``.
+    """
+    start = final_stats.get("start_tick")
+    end = final_stats.get("tick")
+    # what every transmitter announced lost upstream (the emulator counts a first frame's GAP
+    # too): a stream's samples before the emulator's start are explained up to the least of them
+    upstream = [t.get("lost_samples", 0) for t in final_stats.get("tx", {}).values()]
+    announced_at_start = min(upstream) if upstream else 0
+    receivers = {}
+    missing_total = unexplained = 0
+    for name, got in outputs.items():
+        got = got if got is not None else {"samples": 0, "lost_samples": 0, "overflows": 0}
+        dropped = final_stats["rx"][name]["dropped_samples"]
+        received = got["samples"]  # received or reported lost (rx_probe counts a reported loss as come)
+        missing = expected - received
+        # the stream runs from tick 0 to `expected` at every transmitter; the emulator sent [start, end)
+        at_start = min(max(start, 0), expected) if start is not None else expected
+        at_end = min(max(expected - end, 0), expected - at_start) if end is not None else 0
+        receivers[name] = {
+            **got, "emulator_dropped": dropped, "expected_samples": expected, "missing_samples": missing,
+            "missing_before_emulator_start": at_start, "missing_after_emulator_end": at_end,
+            "missing_elsewhere": missing - at_start - at_end,
+            "announced_before_emulator_start": min(at_start, announced_at_start),
+            "exit_status": exit_status.get(name),
+        }
+        missing_total += missing
+        # a reported loss must match the emulator's count, and a sample that never came is counted
+        # by nobody, unless the transmitters announced it lost before the emulator's start
+        unexplained += abs(got["lost_samples"] - dropped) + abs(missing - min(at_start, announced_at_start))
+    return {"receivers": receivers, "missing_samples": missing_total, "unexplained_drops": unexplained}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -153,7 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         brief = {k: v for k, v in result.items() if k != "memory_samples"}
         print(json.dumps(brief, indent=1))
-    return 0 if result["unexplained_drops"] == 0 else 1
+    receivers_ok = all(r["exit_status"] == 0 for r in result["receivers"].values())
+    return 0 if result["unexplained_drops"] == 0 and receivers_ok else 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -73,11 +73,20 @@ def test_bench_apply_kernel_every_effect(benchmark):
     assert numpy_s / kernel_s > 1.0
 
 
-def test_bench_link_apply_iq_testbed(benchmark):
-    """The whole public path: generating the gain grid for the block, then the kernel."""
+# The >= 100 MS/s per link target as a same-run ratio: on the reference machine (README, "Throughput",
+# ``python bench/test_bench_channel.py``) the plain-numpy gain grid path (``use_kernels = False``) ran 54 MS/s
+# per CPU-second at 65,536 samples, so 100 MS/s there is 100 / 54 = 1.85x that path, timed here on the same block
+# (the README's rows use every_effect_profile(), this test plain ``testbed``: its numpy path ran 48 MS/cpu-s here).
+LINK_TARGET_MSPS = 100.0
+NUMPY_PATH_REFERENCE_MSPS = 54.0
+LINK_OVER_NUMPY_PATH_MIN = LINK_TARGET_MSPS / NUMPY_PATH_REFERENCE_MSPS
+
+
+def _testbed_link_run(block: int, use_kernels: bool):
+    """``Link.apply_iq`` on ``testbed``, one block per call along a moving UAV's track (a fresh link)."""
     rng = np.random.default_rng(2)
     link = Link(load_profile("testbed"), Pose(0.0, 0.0, 0.0, 1.5), rng)
-    block = 65_520
+    link.use_kernels = use_kernels
     x = (0.3 * (rng.standard_normal(block) + 1j * rng.standard_normal(block))).astype(np.complex64)
     t = [0.0]
 
@@ -87,9 +96,38 @@ def test_bench_link_apply_iq_testbed(benchmark):
         b = Pose(t[0], 80.0 + t[0], 40.0, 30.0, 2.0, -3.0, 45.0, 8.0, 0.0, 0.0)
         link.apply_iq(x, a, b)
 
-    run()
+    run()  # compile outside the timing
+    return run
+
+
+def _best_cpu_s(run, rounds: int) -> float:
+    best = np.inf
+    for _ in range(rounds):
+        c0 = time.process_time()
+        run()
+        best = min(best, time.process_time() - c0)
+    return best
+
+
+def test_bench_link_apply_iq_testbed(benchmark):
+    """The whole public path: generating the gain grid for the block, then the kernel; against the same
+    link with the plain-numpy gain grid (``use_kernels = False``), timed here on the same block."""
+    block = 65_520
+    run = _testbed_link_run(block, True)
     benchmark.pedantic(run, rounds=30, iterations=1, warmup_rounds=2)
-    benchmark.extra_info.update(samples=block, msps=block / benchmark.stats.stats.min / 1e6)
+    numpy_run = _testbed_link_run(block, False)
+    kernel_cpu_s = _best_cpu_s(run, 10)  # per CPU-second, as the README's figures
+    numpy_cpu_s = _best_cpu_s(numpy_run, 10)
+    ratio = numpy_cpu_s / kernel_cpu_s
+    benchmark.extra_info.update(samples=block, msps=block / benchmark.stats.stats.min / 1e6,
+                                cpu_msps=block / kernel_cpu_s / 1e6, numpy_path_cpu_msps=block / numpy_cpu_s / 1e6,
+                                speedup_vs_numpy_path=ratio)
+    print(f"\napply_iq testbed {block}: {block / kernel_cpu_s / 1e6:.0f} MS/cpu-s, numpy gain grid "
+          f"{block / numpy_cpu_s / 1e6:.0f} MS/cpu-s: {ratio:.2f}x (target {LINK_OVER_NUMPY_PATH_MIN:.2f}x)")
+    # >= 100 MS/s per link (README "channel throughput" target), as a ratio to the numpy path in this run
+    assert ratio >= LINK_OVER_NUMPY_PATH_MIN, (
+        f"the kernel path is {ratio:.2f}x the plain-numpy path, below {LINK_OVER_NUMPY_PATH_MIN:.2f}x "
+        f"({LINK_TARGET_MSPS:.0f} MS/s where that path runs {NUMPY_PATH_REFERENCE_MSPS:.0f})")
 
 
 GR_SAMPLES = 1 << 23

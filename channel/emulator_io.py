@@ -113,6 +113,12 @@ class TxInput:
             self.center_freq_hz = header.center_freq_hz
             if self.end_tick is None:
                 self.first_tick = tick
+                if header.flags & Flag.GAP and header.lost_samps:
+                    # the transmitter's clock ran before this input was connected: what it could
+                    # not send is counted here (the stream starts at this frame), never silently
+                    self.stats.lost_samples += header.lost_samps
+                    log.warning("TX %s: %d samples lost upstream before its first frame (tick %d)", self.name,
+                                header.lost_samps, tick)
             elif tick > self.end_tick:
                 jump = tick - self.end_tick
                 # GAP: the sender counted its loss (docs/wire.md); a longer jump is silence besides.

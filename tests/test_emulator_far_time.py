@@ -357,3 +357,25 @@ def test_a_new_timeline_drops_what_a_transmitter_sent_before_the_emulator_starte
             a.skip_to(far + (1 << 28), far)  # a real sample inside the silence is still an error
     finally:
         a.close()
+
+
+def test_a_gap_on_the_first_frame_is_counted_as_lost() -> None:
+    """A transmitter whose clock ran before the emulator connected sends its first frame with
+    GAP and the count it could not send: counted, not ignored (the 600-s soak lost 131,072 such
+    samples in no counter)."""
+    addr = f"tcp://127.0.0.1:{_port()}"
+    sender = StreamSender(addr, EndpointOptions(bind=True), rate_hz=RATE_HZ, spp=1000)
+    inp = TxInput("r0", addr, EndpointOptions(bind=False, linger_ms=0), RATE_HZ, 1 << 20)
+    try:
+        sender._pending_lost = 5000  # what a realtime sender with no peer dropped (vusrp's own count)
+        sender.send(np.ones(1000, np.complex64), time_ticks=5000, sob=True, timeout_s=10.0)
+        deadline = time.monotonic() + 10.0
+        while inp.stats.frames < 1 and time.monotonic() < deadline:
+            inp.poll(1 << 20)
+            time.sleep(0.01)
+        s = inp.stats
+        assert (s.frames, s.samples, s.lost_samples, s.silence_samples) == (1, 1000, 5000, 0)
+        assert inp.first_tick == 5000
+    finally:
+        inp.close()
+        sender.close(0)
