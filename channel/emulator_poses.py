@@ -316,6 +316,7 @@ class PoseInput:
             self.context.term()
             raise
         self.socket = sock
+        self._bound = pattern == "pull"
 
     def _bad(self, what: str) -> None:
         self.stats.bad += 1
@@ -367,9 +368,13 @@ class PoseInput:
             accepted += 1
 
     def close(self) -> None:
-        """Close the socket."""
+        """Close the socket (and remove the socket file of an ``ipc://`` address it bound)."""
         if not self.socket.closed:
             self.socket.close(0)
+            if self._bound:
+                from vusrp.security import remove_ipc_file
+
+                remove_ipc_file(self.addr)  # libzmq leaves it behind: whoever binds cleans up
             if self._auth is not None:
                 self._auth.stop()
             self.context.term()

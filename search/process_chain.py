@@ -181,8 +181,8 @@ class ProcessChain:
         raw = self._meas.recv()
         try:
             msg = json.loads(raw)
-        except (ValueError, UnicodeDecodeError) as exc:
-            self._bad(f"not JSON: {exc}")
+        except (ValueError, UnicodeDecodeError, RecursionError) as exc:  # RecursionError: nested too deep
+            self._bad(f"not JSON: {type(exc).__name__}: {str(exc)[:80]}")
             return None
         if not isinstance(msg, dict):
             self._bad(f"not a JSON object: {type(msg).__name__}")

@@ -203,6 +203,11 @@ class _Socket:
             hwm = opts.hwm if opts.hwm is not None else (_REALTIME_HWM if opts.clock == "realtime" else 1000)
             sock.sndhwm = hwm
             sock.rcvhwm = hwm
+            # A bound on each message *part* (libzmq disconnects a peer that sends a larger one),
+            # not on a message: libzmq assembles all the parts of a message before delivering any,
+            # so a peer that can connect can still make this socket hold many parts of up to the
+            # limit each. The defence against untrusted peers is that they cannot connect:
+            # loopback binds by default, CURVE otherwise (docs/wire.md, "Message size").
             sock.setsockopt(zmq.MAXMSGSIZE, receive_limit_bytes)
             if opts.curve is not None:
                 if opts.bind:
@@ -707,7 +712,7 @@ class StreamReceiver(_Socket):
         self._rcvtimeo = -1  # the socket's ZMQ_RCVTIMEO, cached (setting it is a system call)
         self._last_seq: dict[int, int] = {}
         self.max_samps = self.options.max_samps
-        # largest legal message: header + max_samps fc32 samples
+        # largest legal message part: header + max_samps fc32 samples (ZMQ_MAXMSGSIZE is per part)
         self._open(HEADER_SIZE + self.max_samps * sample_bytes(Format.FC32))
         # The socket's connection events (see _check_peers), read only between waits, never per frame.
         self._peers = 0  # senders attached (handshakes minus their disconnections)
@@ -861,7 +866,8 @@ class StreamReceiver(_Socket):
         """The next valid data frame, or None after *timeout_s* (None: wait forever).
 
         Malformed frames are counted in ``stats.bad_frames``, logged and skipped. The
-        returned samples are a zero-copy view of the message (see ``wire.decode_frame``:
+        returned samples are aligned to the sample size and normally a zero-copy view of the
+        message, a copy where libzmq delivered it misaligned (see ``wire.decode_frame``:
         read-only for a two-part frame, whose buffer over ``inproc`` is the sender's own);
         the credit for them is returned to the sender when the next frame is asked for.
         """

@@ -5,9 +5,17 @@ A data frame carries exactly ``num_samps`` samples in the header's format, ``cf3
 (8 bytes per sample) or ``ci16_le`` (4 bytes per sample), in one of two layouts:
 
 * two parts (version 1): the header alone in part 0, the samples in part 1. Both ends move
-  large sample buffers without copying (``copy=False``) and the buffer stays aligned.
-* inline (version 2, flag ``INLINE``): one part, the header followed by the samples. For
-  small frames: one ZeroMQ message part instead of two costs less than the copy it takes.
+  large sample buffers without copying (``copy=False``).
+* inline (version 2, flag ``INLINE``): one part, the header followed by the samples (at byte
+  offset 56, a multiple of 8). For small frames: one ZeroMQ message part instead of two costs
+  less than the copy it takes.
+
+The sample array that ``decode_parts`` returns is aligned to the sample size: 8 bytes for
+``fc32``, 4 for ``sc16``. The wire layout alone cannot promise it: over ``tcp`` and ``ipc``
+libzmq hands out a message of less than its 8 KiB receive batch as a slice of the shared
+receive buffer, at any address. Such a misaligned array (one flag test tells) is copied
+into an aligned one; an aligned one (every large part, which libzmq allocates itself) is a
+zero-copy view.
 
 A frame is written in the lowest version that can express it (two-part frames and credit
 as version 1), so a version-1 peer still reads everything but inline frames, which it
@@ -182,10 +190,12 @@ def decode_frame(parts: list[Any], max_samps: int = MAX_SAMPS) -> tuple[FrameHea
     Returns
     -------
     (FrameHeader, ndarray)
-        The samples as a zero-copy view (complex64, or int16 (n, 2)); empty for ``CREDIT``
-        frames. A two-part frame's view is read-only (over ``inproc`` its buffer is the
-        sender's); an inline frame's views the message itself and is as writable as the
-        buffer given.
+        The samples (complex64, or int16 (n, 2)), aligned to the sample size (8 bytes for
+        fc32, 4 for sc16); empty for ``CREDIT`` frames. Normally a zero-copy view of the
+        message; a copy where the message's buffer is not so aligned (a small message over
+        ``tcp``/``ipc``, which libzmq hands out as a slice of its shared receive buffer). A
+        two-part frame's array is read-only (over ``inproc`` its buffer is the sender's); an
+        inline frame's is as writable as the buffer given.
 
     Raises
     ------
@@ -232,8 +242,8 @@ def decode_parts(head: Any, body: Any = None, max_samps: int = MAX_SAMPS) -> tup
         raise FrameError(f"center_freq_hz must be finite, got {fields[9]!r}")
     if fields[7] and not fields[2] & _GAP:
         raise FrameError(f"lost_samps={fields[7]} without the GAP flag")
-    dtype, size, inline, pairs = layout
-    if dtype is None:  # CREDIT
+    view, size, inline, word, empty = layout
+    if view is None:  # CREDIT
         if head_nbytes != HEADER_SIZE:
             raise FrameError(f"header is {head_nbytes} bytes, expected {HEADER_SIZE}")
         if body is not None:
@@ -250,8 +260,14 @@ def decode_parts(head: Any, body: Any = None, max_samps: int = MAX_SAMPS) -> tup
             raise FrameError(f"inline frame is {head_nbytes} bytes, header says {num_samps} samples "
                              f"= {expected} bytes")
         # a view of the message itself: the receiver's own copy (never the sender's buffer), so it
-        # is left as writable as the buffer is (bytes: read-only; zmq.Frame: writable)
-        samples = np.frombuffer(head, dtype, num_samps * 2 if pairs else num_samps, HEADER_SIZE)
+        # is left as writable as the buffer is (bytes: read-only; zmq.Frame: writable). Made as
+        # one unsigned word per sample (u8, u4), whose alignment is the sample size, so that one
+        # flag test tells whether the samples are aligned, then viewed as the samples (complex64,
+        # or int16 pairs: a subarray dtype, which makes the (n, 2) shape)
+        samples = np.frombuffer(head, word, num_samps, HEADER_SIZE)
+        if not samples.flags.aligned:  # a small message in libzmq's shared receive buffer
+            samples = _aligned_copy(samples)
+        return _NEW_HEADER(FrameHeader, fields), samples.view(view)
     else:
         if head_nbytes != HEADER_SIZE:
             raise FrameError(f"header is {head_nbytes} bytes, expected {HEADER_SIZE}")
@@ -262,11 +278,23 @@ def decode_parts(head: Any, body: Any = None, max_samps: int = MAX_SAMPS) -> tup
         if body_nbytes != expected:
             raise FrameError(f"sample part is {body_nbytes} bytes, header says {num_samps} samples "
                              f"= {expected} bytes")
-        samples = np.frombuffer(body, dtype) if expected else _EMPTY_OF[dtype]
+        if not expected:
+            return _NEW_HEADER(FrameHeader, fields), empty
+        samples = np.frombuffer(body, word)  # one word per sample: see the inline case
+        if not samples.flags.aligned:
+            samples = _aligned_copy(samples)
+        samples = samples.view(view)
         samples.setflags(write=False)  # over inproc a zero-copy part is the sender's own buffer
-    if pairs:
-        samples = samples.reshape(-1, 2)
     return _NEW_HEADER(FrameHeader, fields), samples
+
+
+def _aligned_copy(words: np.ndarray) -> np.ndarray:
+    """A copy of *words* in memory aligned to their size (numpy allocates at least 16-byte aligned),
+    as writable as *words*."""
+    copy = words.copy()
+    if not words.flags.writeable:
+        copy.setflags(write=False)
+    return copy
 
 
 def _byte_view(part: Any) -> memoryview:
@@ -305,21 +333,28 @@ for _empty in _EMPTY_OF.values():
     _empty.flags.writeable = False
 
 
+_WORDS = {8: np.dtype("<u8"), 4: np.dtype("<u4")}  # an unsigned word of each sample size (its alignment)
+# what the words are viewed as: complex64; int16 pairs as a subarray dtype (the view is (n, 2) int16)
+_VIEWS = {Format.FC32: _DTYPES[Format.FC32], Format.SC16: np.dtype((_DTYPES[Format.SC16], (2,)))}
+_EMPTY_SAMPLES = {Format.FC32: _EMPTY_OF[_DTYPES[Format.FC32]],
+                  Format.SC16: _EMPTY_OF[_DTYPES[Format.SC16]].reshape(0, 2)}
+
+
 def _layouts() -> dict[tuple, tuple]:
-    """Every valid header prefix (magic, version, kind, format, flags as a u64) -> (dtype or None for CREDIT,
-    bytes per sample, inline, sc16 pairs)."""
+    """Every valid header prefix (magic, version, kind, format, flags as a u64) -> (sample view dtype or None
+    for CREDIT, bytes per sample, inline, the word dtype of one sample, the empty sample array)."""
     table = {}
     for version in VERSIONS:
         for kind in Kind:
             for fmt in Format:
-                dtype, size = _DTYPES_BY_INT[int(fmt)]
+                size = _DTYPES_BY_INT[int(fmt)][1]
                 for flags in range(_KNOWN_FLAGS + _INLINE + 1):
                     inline = bool(flags & _INLINE)
                     if flags & ~(_KNOWN_FLAGS | _INLINE) or (inline and (version < VERSION_INLINE or kind != Kind.DATA)):
                         continue
                     prefix = _PREFIX_FROM(MAGIC + bytes([version, int(kind), int(fmt), flags]))[0]
-                    table[prefix] = (
-                        None if kind == Kind.CREDIT else dtype, size, inline, fmt == Format.SC16)
+                    table[prefix] = (None if kind == Kind.CREDIT else _VIEWS[fmt], size, inline, _WORDS[size],
+                                     _EMPTY_SAMPLES[fmt])
     return table
 
 

@@ -32,17 +32,108 @@ import sys
 
 import zmq
 
-from channel.emulator_poses import MAX_POSE_BYTES, PoseTrackBuffer, parse_pose_message
+from channel.emulator_poses import MAX_POSE_BYTES, MAX_POSE_T_S, PoseTrackBuffer, parse_pose_message
 from channel.errors import InputError
 from channel.geometry import Pose
 
-__all__ = ["main", "MergedStreams", "CentroidEstimator", "track_from", "ESTIMATE_EVERY_S", "MAX_REPEATED_ESTIMATES"]
+__all__ = ["main", "MergedStreams", "CentroidEstimator", "track_from", "parse_measurement", "ESTIMATE_EVERY_S",
+           "MAX_REPEATED_ESTIMATES", "MAX_POWER_DB"]
 
 log = logging.getLogger("search.nodes.strategy")
 MAX_MESSAGE_BYTES = 4096
 ESTIMATE_EVERY_S = 1.0
 # A jump in measurement time needing more repeated estimate lines than this writes two instead
 MAX_REPEATED_ESTIMATES = 60
+# |power_db| of a measurement at most (10 ** (power_db / 10) overflows a float beyond 3083 dB)
+MAX_POWER_DB = 1000.0
+
+
+def _short(v: object) -> str:
+    """*v* for an error message, at most 40 characters (a 400-digit integer is not logged whole)."""
+    text = repr(v) if not isinstance(v, int) or abs(v) < 10 ** 30 else f"<an integer of {len(str(abs(v)))} digits>"
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _number(msg: dict, key: str, lo: float, hi: float, optional: bool) -> None:
+    """Refuse (``ValueError``) ``msg[key]`` unless it is a finite number in [lo, hi] (or None/absent if *optional*)."""
+    v = msg.get(key)
+    if v is None:
+        if optional:
+            return
+        raise ValueError(f"'{key}' is missing")
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"'{key}'={_short(v)} must be a number")
+    try:
+        f = float(v)  # an int beyond the float range overflows
+    except OverflowError:
+        f = math.nan
+    ok = math.isfinite(f) and lo <= f <= hi
+    if not ok:
+        raise ValueError(f"'{key}'={_short(v)} must be a finite number within [{lo:g}, {hi:g}]")
+
+
+def _count(msg: dict, key: str, optional: bool) -> None:
+    """Refuse (``ValueError``) ``msg[key]`` unless it is an integer >= 0 (or absent if *optional*)."""
+    if key not in msg:
+        if optional:
+            return
+        raise ValueError(f"'{key}' is missing")
+    v = msg[key]
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise ValueError(f"'{key}'={_short(v)} must be an integer >= 0")
+
+
+def parse_measurement(raw: bytes, uavs, rovers) -> dict | None:
+    """Decode and validate one message of a UAV's receiver node (``search.nodes.rx``).
+
+    Returns the message, or None for one that needs nothing done (``progress``). Every field
+    the node reads or writes is checked here, on receipt, so that a message queued for release
+    can never fail later: ``uav`` one of *uavs*; ``type`` ``m`` (the default), ``gap``, ``done``
+    or ``progress``; for ``m`` and ``gap`` a ``t_s`` within [0, ``MAX_POSE_T_S``] (a time no
+    pose track can cover would hold the UAV's queue for ever); for ``m`` a ``rover`` of
+    *rovers*, ``power_db`` within +-``MAX_POWER_DB`` or None, ``quality_db`` finite or None,
+    ``period`` an integer >= 0 or None, ``locked`` a bool or None; for ``gap`` a ``lost_samples``
+    integer >= 0; for ``done`` ``samples``, ``lost_samples`` and ``overflows`` integers >= 0
+    where present.
+
+    Raises
+    ------
+    ValueError
+        Naming what is wrong: not JSON (nested too deep, too long a number, not UTF-8), not an
+        object, an unknown UAV, type or rover, a missing or bad field.
+    """
+    try:
+        msg = json.loads(raw)
+    except (ValueError, RecursionError) as exc:  # ValueError: JSONDecodeError, UnicodeDecodeError, int digits
+        raise ValueError(f"not JSON: {type(exc).__name__}: {str(exc)[:80]}") from None
+    if not isinstance(msg, dict):
+        raise ValueError(f"not a JSON object: {type(msg).__name__}")
+    uav = msg.get("uav")
+    if not isinstance(uav, str) or uav not in uavs:
+        raise ValueError(f"not a message of a known UAV: 'uav'={_short(uav)}")
+    kind = msg.get("type", "m")
+    if kind == "progress":
+        return None
+    if kind == "done":
+        for key in ("samples", "lost_samples", "overflows"):
+            _count(msg, key, optional=True)
+        return msg
+    if kind not in ("m", "gap"):
+        raise ValueError(f"unknown message type {_short(kind)}")
+    _number(msg, "t_s", 0.0, MAX_POSE_T_S, optional=False)
+    if kind == "gap":
+        _count(msg, "lost_samples", optional=False)
+        return msg
+    rover = msg.get("rover")
+    if not isinstance(rover, str) or rover not in rovers:
+        raise ValueError(f"unknown rover {_short(rover)}")
+    _number(msg, "power_db", -MAX_POWER_DB, MAX_POWER_DB, optional=True)
+    _number(msg, "quality_db", -math.inf, math.inf, optional=True)
+    if msg.get("period") is not None:
+        _count(msg, "period", optional=False)
+    if msg.get("locked") is not None and not isinstance(msg["locked"], bool):
+        raise ValueError(f"'locked'={_short(msg['locked'])} must be true or false")
+    return msg
 
 
 class CentroidEstimator:
@@ -134,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s strategy %(levelname)s %(message)s",
                         stream=sys.stderr)
     from vusrp.errors import SecurityError
-    from vusrp.security import CurveKeys, check_bind_address
+    from vusrp.security import CurveKeys, check_bind_address, remove_ipc_file
 
     try:
         for addr in (args.pull, args.poses):
@@ -148,12 +239,33 @@ def main(argv: list[str] | None = None) -> int:
     pull = contexts[0].socket(zmq.PULL)
     poses = contexts[1].socket(zmq.PULL)
     authenticators = []
-    for sock, addr, limit in ((pull, args.pull, MAX_MESSAGE_BYTES), (poses, args.poses, MAX_POSE_BYTES)):
-        sock.linger = 0
-        sock.setsockopt(zmq.MAXMSGSIZE, limit)
-        if curve is not None:
-            authenticators.append(curve.configure_server(sock))
-        sock.bind(addr)
+    bound = []  # ipc socket files this node made: removed when it ends
+    try:
+        try:
+            for sock, addr, limit in ((pull, args.pull, MAX_MESSAGE_BYTES), (poses, args.poses, MAX_POSE_BYTES)):
+                sock.linger = 0
+                sock.setsockopt(zmq.MAXMSGSIZE, limit)
+                if curve is not None:
+                    authenticators.append(curve.configure_server(sock))
+                sock.bind(addr)
+                bound.append(addr)
+        except (SecurityError, zmq.ZMQError) as exc:  # a bad key file, an address in use
+            print(f"strategy: error: {exc}", file=sys.stderr)
+            return 2
+        return _serve(args, pull, poses)
+    finally:
+        pull.close()
+        poses.close()
+        for addr in bound:
+            remove_ipc_file(addr)
+        for auth in authenticators:
+            auth.stop()
+        for ctx in contexts:
+            ctx.term()
+
+
+def _serve(args: argparse.Namespace, pull: zmq.Socket, poses: zmq.Socket) -> int:
+    """Merge, estimate and record until every UAV is done; return the exit status."""
     # made on each UAV's first pose (track_from): a track knows no time before it has one
     tracks: dict[str, PoseTrackBuffer | None] = {u: None for u in args.uav}
     merged = MergedStreams(args.uav)
@@ -203,12 +315,12 @@ def main(argv: list[str] | None = None) -> int:
                 except zmq.Again:
                     break
                 try:
-                    msg = json.loads(raw)
-                    if not isinstance(msg, dict) or msg.get("uav") not in merged.queues:
-                        raise ValueError("not a message of a known UAV")
-                except ValueError as exc:
+                    msg = parse_measurement(raw, merged.queues, estimator.sums)
+                except ValueError as exc:  # never fatal: counted, logged, dropped
                     counts["bad_messages"] += 1
-                    log.warning("bad message: %s", exc)
+                    log.warning("bad message dropped (%s); %d so far", exc, counts["bad_messages"])
+                    continue
+                if msg is None:  # progress: nothing to do
                     continue
                 if msg.get("type") == "done":  # queued too: it is written in merged order, after the UAV's last
                     merged.put(msg["uav"], {**msg, "t_s": math.inf})
@@ -242,9 +354,6 @@ def main(argv: list[str] | None = None) -> int:
                     counts["lost_samples"] += int(item["lost_samples"])
                     write({"type": "gap", "uav": item["uav"], "t_s": t, "lost_samples": int(item["lost_samples"])})
                     continue
-                if item.get("rover") not in estimator.sums:
-                    counts["bad_messages"] += 1
-                    continue
                 pose = tracks[item["uav"]].at(t)
                 estimator.add(item["rover"], pose, item.get("power_db"), bool(item.get("locked")))
                 counts["measurements"] += 1
@@ -260,12 +369,6 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     finally:
         record.close()
-        pull.close()
-        poses.close()
-        for auth in authenticators:
-            auth.stop()
-        for ctx in contexts:
-            ctx.term()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -66,27 +66,50 @@ def load_state(vehicle: Vehicle, state: dict) -> None:
         object.__setattr__(vehicle, name, tuple(value) if name in _TUPLES else value)
 
 
+def _finite(value, what: str) -> float:
+    """*value* as a finite float; ``ValueError`` (``OverflowError`` for an int beyond the float range) if not."""
+    if isinstance(value, bool):
+        raise TypeError(f"{what}={value!r} must be a number")
+    f = float(value)
+    if not math.isfinite(f):
+        raise ValueError(f"{what}={f!r} must be finite")
+    return f
+
+
+def _args(request: dict) -> list:
+    args = request.get("args", [])
+    if not isinstance(args, list):
+        raise TypeError(f"'args' must be a list, got {type(args).__name__}")
+    return args
+
+
 def _handle(vehicle: Vehicle, request: dict, push: zmq.Socket, seq: list[int], name: str,
             stopping: Sized = ()) -> dict:
-    """Run one request on *vehicle*; raise :class:`_Stopped` if *stopping* is set while a pose waits."""
+    """Run one request on *vehicle*; raise :class:`_Stopped` if *stopping* is set while a pose waits.
+
+    Every argument is checked before the vehicle changes: a non-finite one would leave it in a
+    state no later step could send a pose of.
+    """
     op = request.get("op")
     if op == "step":
-        dt_s = float(request["dt_s"])
-        if not (math.isfinite(dt_s) and 0 < dt_s <= 1.0):
+        dt_s = _finite(request["dt_s"], "dt_s")
+        if not 0 < dt_s <= 1.0:
             raise ValueError(f"dt_s={dt_s!r} must be in (0, 1] s")
+        stamp = request.get("stamp_s")
+        if stamp is not None:
+            stamp = _finite(stamp, "stamp_s")
         vehicle.step(dt_s)
         pose = vehicle.pose()
-        stamp = request.get("stamp_s")
         if stamp is not None:   # the period's exact end in samples: the emulator's block boundary
-            pose = dataclasses.replace(pose, t_s=float(stamp))
+            pose = dataclasses.replace(pose, t_s=stamp)
         # lossless, so it waits at the high-water mark, but a blocking send would swallow SIGTERM
         if not send_or_stop(push, pose_message(name, pose, seq=seq[0]), stopping):
             raise _Stopped
         seq[0] += 1
-    elif op in _COMMANDS:
-        getattr(vehicle, op)(*[float(a) if a is not None else None for a in request.get("args", [])])
+    elif isinstance(op, str) and op in _COMMANDS:
+        getattr(vehicle, op)(*[_finite(a, f"{op} argument") if a is not None else None for a in _args(request)])
     elif op == "set_speed":
-        vehicle.speed_mps = float(request["args"][0])
+        vehicle.speed_mps = _finite(_args(request)[0], "set_speed argument")
     elif op not in ("state", "stop"):
         raise ValueError(f"unknown op {op!r}")
     return {"state": state_of(vehicle)}
@@ -106,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     """Serve one vehicle until ``stop``, SIGTERM or SIGINT; return the exit status."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s vehicle %(levelname)s %(message)s", stream=sys.stderr)
-    from vusrp.security import check_bind_address
+    from vusrp.security import check_bind_address, remove_ipc_file
 
     try:
         check_bind_address(args.rep, False)
@@ -119,10 +142,24 @@ def main(argv: list[str] | None = None) -> int:
     rep.linger = 0
     rep.setsockopt(zmq.MAXMSGSIZE, MAX_REQUEST_BYTES)
     rep.rcvtimeo = 200
-    rep.bind(args.rep)
+    try:
+        rep.bind(args.rep)
+    except zmq.ZMQError as exc:
+        print(f"vehicle_server: --rep {args.rep}: {exc}", file=sys.stderr)
+        rep.close(0)
+        ctx.term()
+        return 2
     push = ctx.socket(zmq.PUSH)
     push.linger = 2000
-    push.connect(args.push)
+    try:
+        push.connect(args.push)
+    except zmq.ZMQError as exc:
+        print(f"vehicle_server: --push {args.push}: {exc}", file=sys.stderr)
+        push.close(0)
+        rep.close(0)
+        remove_ipc_file(args.rep)
+        ctx.term()
+        return 2
     seq = [0]
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
@@ -145,10 +182,12 @@ def main(argv: list[str] | None = None) -> int:
                 reply = _handle(vehicle, request, push, seq, args.name, stopping)
             except _Stopped:
                 break
-            except (ValueError, KeyError, TypeError, IndexError) as exc:
+            except (ValueError, KeyError, TypeError, IndexError, OverflowError, RecursionError) as exc:
+                # OverflowError: float() of an int beyond the float range (JSON allows 10**400);
+                # RecursionError: JSON nested too deep for the decoder; never fatal
                 bad += 1
                 log.warning("bad request dropped (%s); %d so far", exc, bad)
-                reply = {"error": f"{type(exc).__name__}: {exc}"}
+                reply = {"error": f"{type(exc).__name__}: {str(exc)[:200]}"}
             rep.send(json.dumps(reply).encode())
             served += 1
             if op == "stop":
@@ -156,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         log.info("%d requests served, %d bad, %d poses sent", served, bad, seq[0])
         rep.close(0)
+        remove_ipc_file(args.rep)  # an ipc:// bind leaves its socket file behind
         push.close()
         ctx.term()
     return 0
