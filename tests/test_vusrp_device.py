@@ -259,7 +259,9 @@ def test_front_end_gain_noise_clipping_quantisation(rng):
     q = fe.to_cpu(fe.process(np.array([0.3 + 0.7j, -1.5 + 0.001j], np.complex64), 0, 1e9), "sc16")
     assert q.dtype == np.int16 and q.shape == (2, 2)
     assert np.all(q % 16 == 0)  # 12 bits in the MSBs
-    np.testing.assert_array_equal(q, [[round(0.3 * 2047) * 16, round(0.7 * 2047) * 16], [-2047 * 16, 2 * 16]])
+    # the nearest 12-bit code in UHD's sc16 scale (32767 / 16 codes per unit), saturating at -2048..2047
+    per_unit = 32767 / 16
+    np.testing.assert_array_equal(q, [[round(0.3 * per_unit) * 16, round(0.7 * per_unit) * 16], [-2048 * 16, 2 * 16]])
 
 
 def test_front_end_noise_is_chunking_independent():

@@ -84,7 +84,8 @@ def test_fc32_input_is_still_quantised_to_12_bits_at_full_scale():
     x = np.array([1.0 + 0.7j, -1.0 + 0.3j, 2.0 - 2.0j, 1e-5 + 0j], np.complex64)
     q = sc16_from_fc32(x, 12)
     assert np.all(q % 16 == 0)
-    np.testing.assert_array_equal(q, [[2047 * 16, 1433 * 16], [-2047 * 16, 614 * 16],
+    # 1.0 is 2047.9 codes: the top code 2047 by saturation, -1.0 the bottom one, -2048
+    np.testing.assert_array_equal(q, [[2047 * 16, 1434 * 16], [-2048 * 16, 614 * 16],
                                       [2047 * 16, -2048 * 16], [0, 0]])
 
 

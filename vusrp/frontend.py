@@ -23,7 +23,8 @@ RX, in order:
    reference gain, no offset) keeps a sample at exactly ``SC16_MIN`` (-32768/32767, an sc16
    source's most negative code) instead of clipping it to -32767.
 5. **ADC quantisation** to ``adc_bits`` (12, the B205mini's AD9364) for ``sc16`` output,
-   in the MSBs of the int16 as UHD delivers them (``sc16_from_fc32``). An sc16 source's
+   in the MSBs of the int16 as UHD delivers them (``sc16_from_fc32``): the code whose fc32
+   value, as UHD converts it, is nearest the sample. An sc16 source's
    samples on that grid come back unchanged through a chain that changes nothing.
 
 TX (``TxFrontEnd.process``): the gain relative to its reference, then clipping at full scale.
@@ -61,16 +62,14 @@ def fc32_from_sc16(iq: np.ndarray) -> np.ndarray:
 
 
 def sc16_scale(bits: int) -> float:
-    """Codes per unit of full scale of the *bits*-bit quantiser of :func:`sc16_from_fc32`.
-
-    ``(L + 32767/step) / 2`` with ``L = 2**(bits-1) - 1`` and ``step = 2**(16-bits)``: halfway
-    between the ADC's own scale (1.0 is its top code ``L``) and UHD's int16 scale (1.0 is
-    32767, ``32767/step`` codes). So 1.0 still lands on ``L`` (and -1.0 on ``-L``), and every
-    code ``k`` comes back from the fc32 value UHD makes of it, ``k * step / 32767``: the
-    difference is under half a code at every width from 2 to 16 bits. At 16 bits it is 32767.
+    """Codes per unit of full scale of the *bits*-bit quantiser of :func:`sc16_from_fc32`:
+    ``32767 / step`` with ``step = 2**(16-bits)``, the inverse of UHD's sc16 -> fc32 scale
+    (``fc32_from_sc16``: code ``k`` in the MSBs reads ``k * step / 32767``). So the ADC gives the
+    code whose fc32 value is nearest the sample (a uniform quantiser on UHD's output grid), every
+    code comes back from the value UHD makes of it, and the top of the range saturates: at 12
+    bits 1.0 is 2047.9 codes (2047, the top code) and -1.0 is -2048. At 16 bits it is 32767.
     """
-    step = 1 << (16 - bits)
-    return 32767.5 / step - 0.5
+    return SC16_SCALE / (1 << (16 - bits))
 
 
 def sc16_from_fc32(x: np.ndarray, bits: int = 16) -> np.ndarray:
