@@ -24,12 +24,12 @@ emulator's memory (VmRSS) and counters are sampled. At the end it reports:
 Samples missing at the start: each transmitter binds its address and starts its clock at once; the
 emulator connects to it (ZeroMQ retries every 100 ms), and the frames sent before that connection
 is up find no peer and are dropped at the transmitter's high-water mark. The first frame that gets
-through carries ``GAP`` with their count, but the emulator starts its stream at that frame and does
-not count a first frame's ``GAP`` (``channel/emulator_io.py``, ``TxInput.poll``), so they are in no
-counter. ``docs/measured/soak-600s.json`` is 131,072 samples short (8 frames of 16,384): its
-emulator stats were not kept, but its count ends on the stream's last, partial block (1.2e9 mod
-16,384), so the emulator ended on the transmitter's EOB and the shortfall is not at the end; two
-3-s runs of this script missed 17 and 4 frames at the start in the same way.
+through carries ``GAP`` with their count; the emulator starts its stream at that frame and counts
+that ``GAP`` in the transmitter's ``lost_samples`` (``channel/emulator_io.py``, ``TxInput.poll``;
+before 2026-12-18 it did not, and the 600-s soak's 131,072 such samples were in no counter).
+``account`` calls them explained up to what the transmitters announced. The receiver
+(``search.nodes.rx_probe``) exits 1 when it got fewer samples than asked for, which such a start
+makes it do: that exit is a failure here only where its shortfall is not explained.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["soak", "account", "main"]
+__all__ = ["soak", "account", "receiver_ok", "main"]
 
 RATE_HZ = 2e6
 
@@ -190,6 +190,14 @@ def account(expected: int, outputs: dict[str, dict | None], exit_status: dict[st
     return {"receivers": receivers, "missing_samples": missing_total, "unexplained_drops": unexplained}
 
 
+def receiver_ok(r: dict) -> bool:
+    """A receiver's run is good: exit 0, or exit 1 (fewer samples than asked for) where every
+    missing sample is one the transmitters announced lost before the emulator's start."""
+    if r["exit_status"] == 0:
+        return True
+    return r["exit_status"] == 1 and r["missing_samples"] == r["announced_before_emulator_start"]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="bench/soak.py", description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=600.0, help="soak duration (default 600)")
@@ -206,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         brief = {k: v for k, v in result.items() if k != "memory_samples"}
         print(json.dumps(brief, indent=1))
-    receivers_ok = all(r["exit_status"] == 0 for r in result["receivers"].values())
+    receivers_ok = all(receiver_ok(r) for r in result["receivers"].values())
     return 0 if result["unexplained_drops"] == 0 and receivers_ok else 1
 
 

@@ -46,3 +46,13 @@ def test_a_reported_loss_that_the_emulator_did_not_count_is_unexplained():
     got = _got()
     got["uav1"]["lost_samples"] += 10
     assert soak.account(TOTAL, got, {"uav1": 0}, _stats(START))["unexplained_drops"] == 10
+
+
+def test_a_receiver_short_only_by_the_announced_start_loss_is_a_good_run():
+    """rx_probe exits 1 when short of its count; a shortfall the transmitters announced is fine."""
+    acc = soak.account(TOTAL, _got(), {"uav1": 1}, _stats(START))
+    assert soak.receiver_ok(acc["receivers"]["uav1"])
+    acc = soak.account(TOTAL, _got(), {"uav1": 1}, _stats(0))  # the same shortfall, announced by nobody
+    assert not soak.receiver_ok(acc["receivers"]["uav1"])
+    acc = soak.account(TOTAL, _got(), {"uav1": 2}, _stats(START))  # a crash is never fine
+    assert not soak.receiver_ok(acc["receivers"]["uav1"])

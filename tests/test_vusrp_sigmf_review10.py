@@ -483,3 +483,35 @@ def test_the_recorder_refuses_samples_of_another_type(tmp_path, fmt, bad):
         assert rec.samples_written == 0
     finally:
         rec.close()
+
+
+def test_a_tx_device_writes_over_a_broken_recording(tmp_path):
+    """Without rate=/freq= the device reads the recording's tuning at open; a broken one there is
+    not an error (a TX stream may be about to write the path afresh); an RX stream refuses it."""
+    from vusrp import TXMetadata
+
+    base = tmp_path / "stale"
+    meta_path(base).write_text("not json")  # a leftover, broken metadata file
+    dev = vusrp.open(f"type=file,path={base}")
+    try:
+        with pytest.raises(InputError, match="stale"):
+            dev.get_rx_stream(StreamArgs("fc32"))
+        ts = dev.get_tx_stream(StreamArgs("fc32"))
+        x = np.full(100, 0.5, np.complex64)
+        assert ts.send(x, TXMetadata(start_of_burst=True, end_of_burst=True), 1.0) == 100
+    finally:
+        dev.close()
+    assert SigMFSource(base).total == 100
+
+
+def test_a_recorder_dropped_without_close_lets_go_of_its_file(tmp_path):
+    """A recorder abandoned by an exception in the caller must not keep its file (by inode, which
+    the file system reuses) locked against replay for the rest of the process."""
+    import gc
+
+    rec = SigMFRecorder(tmp_path / "a", "fc32", 1e6, 1e9)
+    key = rec._key
+    assert key in sigmf_io._RECORDING
+    del rec
+    gc.collect()
+    assert key not in sigmf_io._RECORDING

@@ -35,6 +35,7 @@ Device arguments (all optional except where noted):
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass
@@ -44,7 +45,7 @@ import numpy as np
 
 from .args import CLOCKS, DeviceArgs
 from .endpoint import DEFAULT_MAX_SAMPS, DEFAULT_SPP, DEFAULT_WINDOW, EndpointOptions, StreamReceiver, StreamSender
-from .errors import ConfigError
+from .errors import ConfigError, InputError
 from .frontend import RxFrontEnd, TxFrontEnd
 from .rx import RXStreamer
 from .security import CurveKeys, check_tcp_port
@@ -52,6 +53,8 @@ from .tx import TXStreamer
 from .types import StreamArgs, StreamCMD, TimeSpec, TuneRequest, TuneRequestPolicy, TuneResult
 
 __all__ = ["VirtualUSRP", "DeviceClock", "MetaRange", "GAIN_RANGE_RX_DB", "GAIN_RANGE_TX_DB"]
+
+log = logging.getLogger(__name__)
 
 GAIN_RANGE_RX_DB = (0.0, 76.0, 1.0)  # B205mini (AD9364) RX gain range and step
 GAIN_RANGE_TX_DB = (0.0, 89.75, 0.25)
@@ -426,8 +429,9 @@ class VirtualUSRP:
 def _recording_tuning(path: str) -> tuple[float, float] | None:
     """``(core:sample_rate, first core:frequency or 0)`` of the recording at *path*; None if there is none.
 
-    A recording that is there but broken raises its ``InputError`` (naming the file and the
-    field) at ``open``; a missing one is not an error here (a TX stream may be about to write it).
+    A missing recording is not an error here, nor is a broken one (logged, the defaults kept):
+    the device does not know yet whether a TX stream will write the path afresh; an RX stream
+    refuses a broken recording when it opens it (``SigMFSource``), naming the file and the field.
     """
     from .sigmf_io import _ARCHIVE, _base, meta_path, probe
 
@@ -437,7 +441,11 @@ def _recording_tuning(path: str) -> tuple[float, float] | None:
         present = meta_path(path).exists() or (_base(path) == path and Path(path + _ARCHIVE).is_file())
     if not present:
         return None
-    info = probe(path)
+    try:
+        info = probe(path)
+    except InputError as exc:
+        log.warning("type=file: %s; the rate and frequency defaults are kept (an RX stream will refuse it)", exc)
+        return None
     # a recording without a frequency replays untuned (its frames say 0 Hz)
     return info.rate_hz, 0.0 if info.center_freq_hz is None else info.center_freq_hz
 

@@ -90,6 +90,16 @@ def _hold(table: dict[tuple[int, int], int], key: tuple[int, int]) -> None:
         table[key] = table.get(key, 0) + 1
 
 
+def _drop_recording(file, key: tuple[int, int]) -> None:
+    """What a recorder holds, let go: its data file closed (a no-op after ``close``) and its entry."""
+    try:
+        file.close()
+    except OSError:
+        pass  # a write that failed is reported by close() or write(); a dropped recorder has no one to tell
+    finally:
+        _release(_RECORDING, key)
+
+
 def _release(table: dict[tuple[int, int], int], key: tuple[int, int]) -> None:
     with _OPEN_LOCK:
         left = table.get(key, 0) - 1
@@ -209,6 +219,10 @@ class SigMFRecorder:
         info = os.fstat(self._file.fileno())
         self._key = (info.st_dev, info.st_ino)
         _hold(_RECORDING, self._key)
+        # a recorder dropped without close() (an exception in the caller) lets go of its file
+        # too: else the inode, which the file system reuses once the file is deleted, would stay
+        # locked for the process's life
+        self._unhold = weakref.finalize(self, _drop_recording, self._file, self._key)
         self._item = 8 if fmt == "fc32" else 4
         self.samples_written = 0
         self.start_ticks: int | None = None
@@ -361,7 +375,7 @@ class SigMFRecorder:
                 if self.failure is None:
                     self._fail(0, exc)
         finally:
-            _release(_RECORDING, self._key)
+            self._unhold()  # releases the file once, whichever of close() and the finaliser comes first
         info = {
             "core:datatype": _DATATYPES[self.fmt],
             "core:sample_rate": self.rate_hz,
@@ -906,9 +920,9 @@ def record(device, path: str | Path, num_samps: int, *, cpu_format: str = "fc32"
     shape = (16384,) if cpu_format == "fc32" else (16384, 2)
     buffer = np.zeros(shape, np.complex64 if cpu_format == "fc32" else np.int16)
     md = RXMetadata()
-    streamer.issue_stream_cmd(StreamCMD(StreamMode.start_cont))
     got = overflows = lost = 0
     try:
+        streamer.issue_stream_cmd(StreamCMD(StreamMode.start_cont))  # inside: a failure closes the recorder
         while got < num_samps:
             want = min(buffer.shape[0], num_samps - got)
             n = streamer.recv(buffer[:want], md, timeout_s)
