@@ -17,6 +17,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from sounder.pipes import stdout_gone
 
 from .errors import ChannelError, ConfigError, InputError
 
@@ -97,22 +98,11 @@ def main(argv: list[str] | None = None) -> int:
         return rc
     except BrokenPipeError:
         # the reader of stdout went away (``show testbed | head -1``): it took what it wanted
-        _stdout_gone()
+        stdout_gone()
         return 0
     except ChannelError as exc:
         print(f"foxhunt channel {args.command}: error: {exc}", file=sys.stderr)
         return 2
-
-
-def _stdout_gone() -> None:
-    """Send the rest of stdout to /dev/null, so neither later prints nor the interpreter's final
-    flush raise ``BrokenPipeError`` (as ``sounder.cli`` does)."""
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        os.close(devnull)
-    except (OSError, ValueError):  # stdout without a file descriptor (captured): nothing to redirect
-        pass
 
 
 def _check_counts(args: argparse.Namespace) -> None:

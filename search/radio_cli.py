@@ -16,7 +16,6 @@ import contextlib
 import io
 import json
 import math
-import os
 import signal
 import sys
 import threading
@@ -25,6 +24,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from sounder.pipes import stdout_gone
 
 from search.jsonsafe import json_safe
 
@@ -66,17 +66,6 @@ def _file_mode(file_main, device_parser, argv: list[str]) -> int:
     return 0
 
 
-def _stdout_gone() -> None:
-    """The reader of stdout went away: send the rest to /dev/null, so neither later prints nor
-    the interpreter's final flush raise ``BrokenPipeError`` (as ``sounder.cli`` does)."""
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        os.close(devnull)
-    except (OSError, ValueError):  # stdout without a file descriptor (captured): nothing to redirect
-        pass
-
-
 def _write_stdout(text: str) -> None:
     """Write *text* to stdout in one write and flush it; a closed pipe ends it quietly."""
     if not text:
@@ -85,7 +74,7 @@ def _write_stdout(text: str) -> None:
         sys.stdout.write(text)
         sys.stdout.flush()
     except BrokenPipeError:
-        _stdout_gone()
+        stdout_gone()
 
 
 def _tx_parser() -> argparse.ArgumentParser:
@@ -353,7 +342,7 @@ class _Outputs:
             except BrokenPipeError:
                 # stop printing, and keep the interpreter's final flush from failing too
                 self.stdout_closed = True
-                _stdout_gone()
+                stdout_gone()
         if self._pub is not None:
             self._pub.send_string(line)
         if self._logs:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from collections.abc import Sequence
 
@@ -21,6 +20,7 @@ from .config import SounderConfig
 from .errors import SounderError
 from .fileio import FORMATS, IqWriter, open_iq
 from .jsonsafe import finite_or_none
+from .pipes import stdout_gone
 
 __all__ = ["rx_main", "tx_main"]
 
@@ -32,17 +32,6 @@ def _progress(description: str, enabled: bool):
 
     return Progress(TextColumn(description), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                     TimeRemainingColumn(), transient=True, disable=not enabled, console=Console(stderr=True))
-
-
-def _stdout_gone() -> None:
-    """The reader of stdout went away (``... | head -1``): send the rest to /dev/null, so
-    neither later prints nor the interpreter's final flush raise ``BrokenPipeError``."""
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        os.close(devnull)
-    except (OSError, ValueError):  # stdout without a file descriptor (captured): nothing to redirect
-        pass
 
 
 def _tx_parser() -> argparse.ArgumentParser:
@@ -99,7 +88,7 @@ def tx_main(argv: Sequence[str] | None = None) -> int:
             print(f"wrote {summary['samples']} samples ({summary['seconds']:.3f} s) to {summary['out']}",
                   flush=True)
     except BrokenPipeError:
-        _stdout_gone()  # the file is written: the summary's reader left, not an error
+        stdout_gone()  # the file is written: the summary's reader left, not an error
     return 0
 
 
@@ -166,7 +155,7 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:
         # the reader went away (``foxhunt rx ... --json | head -1``): it took what it wanted, so
         # stop quietly with status 0, as the device mode does
-        _stdout_gone()
+        stdout_gone()
         return 0
     except SounderError as exc:
         print(f"foxhunt rx: error: {exc}", file=sys.stderr)
