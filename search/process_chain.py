@@ -14,7 +14,11 @@ transmitter has delivered it and the vehicle's pose track covers its end; the re
 reports, after each block it measured, how many samples it has consumed (``progress``). A batch of
 periods is complete when the receiver has consumed all of its samples, so the strategy sees
 exactly the measurements the receiver emitted by then, whatever the process timing: the same seed
-gives the same mission record.
+gives the same mission record (over ``ipc`` and ``tcp`` alike). It is not the in-process IQ
+mission's record bit for bit: the emulator draws its links' realisations from its own seed
+streams and the receiver node's device adds its noise floor, so the two are alike in every
+count (measurements, periods, lock) but their estimates differ by noise (a 20-s mission's final
+error 19.8 against 19.7 m).
 
 A node that exits early is a failure naming the node and the tail of its log.
 """
