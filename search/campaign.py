@@ -435,6 +435,21 @@ def run_campaign(configs: Sequence, *, workers: int = 1, scheduler: Any = None,
     return results  # type: ignore[return-value]
 
 
+def _check_scheduler_transport(scheduler: Any) -> None:
+    """Refuse an address whose transport ``distributed`` cannot make a connector for (``ucx://``
+    without UCX) before any ``Client`` exists: a ``Client`` that fails that way could hang in its
+    own clean-up, holding a lock, for over a minute."""
+    if not isinstance(scheduler, str) or "://" not in scheduler:
+        return  # "host:port" is tcp; anything else is Client's to refuse
+    from distributed.comm.registry import get_backend
+
+    scheme = scheduler.split("://", 1)[0]
+    try:
+        get_backend(scheme).get_connector()
+    except Exception as exc:  # ValueError: unknown scheme; TypeError, ImportError: transport unavailable here
+        raise ConfigError(f"--scheduler {scheduler!r}: cannot connect ({type(exc).__name__}: {exc})") from exc
+
+
 def _run_dask(configs: list, scheduler: Any, finished: Callable[[int, dict], None],
               failed: Callable[[int, BaseException], SearchError]) -> None:
     try:
@@ -442,6 +457,8 @@ def _run_dask(configs: list, scheduler: Any, finished: Callable[[int, dict], Non
     except ImportError as exc:  # pragma: no cover - distributed is a test dependency
         raise ConfigError("--scheduler needs the 'distributed' package (pip install 'foxhunt[distributed]')") from exc
     own = not isinstance(scheduler, Client)
+    if own:
+        _check_scheduler_transport(scheduler)
     try:
         client = Client(scheduler, timeout="5s") if own else scheduler
     except Exception as exc:  # OSError, TimeoutError, ValueError (no address), TypeError (ucx:// unavailable), ...
