@@ -204,6 +204,7 @@ def parse_endpoint_spec(text: str, kind: str) -> TxSpec | RxSpec:
     """Parse ``name=rover1,addr=tcp://127.0.0.1:5000,east=1,north=2,up=1.5`` (``--tx``/``--rx``)."""
     from vusrp.args import parse_args
     from vusrp.errors import ConfigError as VusrpConfigError
+    from vusrp.security import check_tcp_port
 
     where = f"--{kind} {text!r}"
     try:
@@ -216,6 +217,14 @@ def parse_endpoint_spec(text: str, kind: str) -> TxSpec | RxSpec:
         raise ConfigError(f"{where}: unknown keys {sorted(unknown)} (known: {sorted(known)})")
     if "addr" not in args or "://" not in args["addr"]:
         raise ConfigError(f"{where}: addr=tcp://HOST:PORT or ipc://PATH is required")
+    try:
+        # a transmitter's address is connected to: a tcp port out of 1-65535 (libzmq takes 70000
+        # as another port), or a transport that is not tcp/ipc, would be waited on for ever
+        check_tcp_port(args["addr"])
+    except VusrpConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+    if not args["addr"].startswith(("tcp://", "ipc://")):
+        raise ConfigError(f"{where}: addr={args['addr']!r}: the emulator's endpoints are tcp:// or ipc://")
     name = args.get("name") or args["addr"]
     pose = Pose(0.0, _num(args, "east", 0.0, where), _num(args, "north", 0.0, where), _num(args, "up", 0.0, where),
                 _num(args, "roll", 0.0, where), _num(args, "pitch", 0.0, where), _num(args, "yaw", 0.0, where),

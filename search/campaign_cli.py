@@ -33,6 +33,8 @@ from .errors import ConfigError, InputError, SearchError
 
 __all__ = ["build_parser", "main", "report_table"]
 
+MAX_WORKERS = 1024  # processes of the local pool (a larger count overflowed the OS's semaphores)
+
 _MAX_ROVER_COLUMNS = 6
 
 
@@ -115,8 +117,8 @@ def _spec_from_args(args):
             raise ConfigError(f"--profiles: {p!r}: {exc}") from exc
     if args.fidelity not in FIDELITIES:
         raise ConfigError(f"--fidelity {args.fidelity!r}: choose one of {', '.join(FIDELITIES)}")
-    if args.workers < 1:
-        raise ConfigError(f"--workers {args.workers}: must be >= 1")
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise ConfigError(f"--workers {args.workers}: must be in 1-{MAX_WORKERS}")
     if args.rover_seed < 0:
         raise ConfigError(f"--rover-seed {args.rover_seed}: must be >= 0")
     field_ = Field.load(args.field)

@@ -14,9 +14,13 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from sounder.pipes import stdout_gone
+
 from .errors import ConfigError, InputError, SearchError
 
 __all__ = ["main", "build_parser", "parse_options"]
+
+MAX_SEARCH_S = 86400.0  # the longest --max-seconds: a day of search
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,8 +61,9 @@ def _deadlines(max_seconds: float | None) -> dict:
     """The deadlines for ``--max-seconds`` (a shortened search, for quick looks and tests)."""
     if max_seconds is None:
         return {}
-    if not (max_seconds > 0 and max_seconds < float("inf")):
-        raise ConfigError(f"--max-seconds={max_seconds}: must be > 0 and finite")
+    # a search beyond a day is a typo (2**70 s ran for ever); the challenge's is 600 s
+    if not (0 < max_seconds <= MAX_SEARCH_S):
+        raise ConfigError(f"--max-seconds={max_seconds}: must be in (0, {MAX_SEARCH_S:g}] s")
     from .strategy import FAST_DEADLINE_S
 
     return {"fast_deadline_s": min(FAST_DEADLINE_S, max_seconds), "final_deadline_s": float(max_seconds)}
@@ -106,6 +111,14 @@ def _summary(console, data: dict) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``foxhunt mission`` with *argv*; return the exit status (2 on a refused setting)."""
+    try:
+        return _main(argv)
+    except BrokenPipeError:  # the reader of stdout left (``foxhunt mission --json | head -c1``)
+        stdout_gone()
+        return 0
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     from rich.console import Console
 

@@ -56,7 +56,7 @@ def load_strategy(spec: str) -> type[Strategy]:
         module_name, _, class_name = spec.partition(":")
         try:
             module = importlib.import_module(module_name)
-        except ImportError as exc:
+        except (ImportError, ValueError, TypeError) as exc:  # ValueError/TypeError: an empty or relative name
             raise StrategyError(f"strategy {spec!r}: cannot import module {module_name!r} ({exc})") from exc
         try:
             cls = getattr(module, class_name)

@@ -18,10 +18,14 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from sounder.pipes import stdout_gone
+
 from search.errors import SearchError
 from search.jsonsafe import json_safe
 
 __all__ = ["main"]
+
+MIN_CELL_M, MAX_CELL_M = 0.5, 100.0  # posterior grid spacings --cell-m accepts
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -46,6 +50,14 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``foxhunt replay`` with *argv*; return the exit status."""
+    try:
+        return _main(argv)
+    except BrokenPipeError:  # the reader of stdout left (``foxhunt replay --json | head -c1``)
+        stdout_gone()
+        return 0
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = _parser().parse_args(argv)
     from search.estimators.model import load_model
     from search.estimators.replay import replay_flight
@@ -60,8 +72,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         # NaN fails every comparison, so test for what is allowed rather than against <= 0
         if not deadlines or not all(math.isfinite(d) and d > 0 for d in deadlines):
             raise SearchError(f"--deadlines {args.deadlines!r}: need comma-separated finite positive seconds")
-        if not (math.isfinite(args.cell_m) and args.cell_m > 0):
-            raise SearchError(f"--cell-m {args.cell_m!r}: need a finite positive grid spacing (m)")
+        # below 0.5 m the rover area's grid needs GBs (0.05 m: 7.4 GiB), beyond 100 m it has no cell
+        if not (math.isfinite(args.cell_m) and MIN_CELL_M <= args.cell_m <= MAX_CELL_M):
+            raise SearchError(f"--cell-m {args.cell_m!r}: need a grid spacing of {MIN_CELL_M:g}-{MAX_CELL_M:g} m")
         field = Field.load(args.field)
         model = load_model(args.model)
         home = (field.home.lat, field.home.lon)

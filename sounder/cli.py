@@ -24,6 +24,8 @@ from .pipes import stdout_gone
 
 __all__ = ["rx_main", "tx_main"]
 
+MAX_CENTER_FREQ_HZ = 1e12  # the largest --center-freq (SigMF's schema bound)
+
 
 def _progress(description: str, enabled: bool):
     """A rich progress bar on stderr (shown only for long work on a terminal)."""
@@ -61,6 +63,10 @@ def tx_main(argv: Sequence[str] | None = None) -> int:
     try:
         if not (math.isfinite(args.seconds) and args.seconds >= 0):
             raise SounderError(f"--seconds={args.seconds!r} must be a non-negative number")
+        # SigMF's core:frequency is a finite number (NaN wrote invalid JSON; inf and 1e21 failed
+        # the schema with a traceback); 0-1e12 Hz covers every radio and SigMF's own bound
+        if not (math.isfinite(args.center_freq) and 0.0 <= args.center_freq <= MAX_CENTER_FREQ_HZ):
+            raise SounderError(f"--center-freq={args.center_freq!r} must be a frequency in 0-{MAX_CENTER_FREQ_HZ:g} Hz")
         config = SounderConfig(sample_rate_hz=args.sample_rate, gold_index=args.gold, amplitude=args.amplitude)
         total = int(round(args.seconds * config.sample_rate_hz))
         tx = Transmitter(config)
@@ -78,6 +84,9 @@ def tx_main(argv: Sequence[str] | None = None) -> int:
     except SounderError as exc:
         print(f"foxhunt tx: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the disk is full, the file cannot be written: say so, no traceback
+        print(f"foxhunt tx: error: cannot write {args.out}: {exc}", file=sys.stderr)
+        return 1
     summary = {"out": str(writer.data_path), "format": writer.format, "samples": writer.samples_written,
                "seconds": writer.samples_written / config.sample_rate_hz, "sample_rate_hz": config.sample_rate_hz,
                "gold_index": args.gold}

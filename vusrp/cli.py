@@ -91,6 +91,9 @@ def _replay(args) -> dict:
                         TuneRequest, TXMetadata)
     from .wire import Format
 
+    # a wait beyond a day is a typo (inf overflowed the socket's poll); NaN fails every comparison
+    if not (math.isfinite(args.timeout) and 0 <= args.timeout <= 86400):
+        raise ConfigError(f"--timeout={args.timeout!r} must be a number of seconds in 0-86400")
     info = probe(args.path)  # the metadata checked (InputError naming the file and field), the data not read
     fmt = "fc32" if info.fmt == Format.FC32 else "sc16"
     # the file device takes the recording's own rate and frequency (none given here)
