@@ -115,6 +115,11 @@ def _check_counts(args: argparse.Namespace) -> None:
         value = getattr(args, attr, None)
         if value is not None and value < lo:
             raise ConfigError(f"{option} = {value}: must be an integer >= {lo}")
+    # replays per flight and censoring iterations cost minutes each: 2**70 was a MemoryError after 33 s
+    for attr, option, hi in (("n_seeds", "--n-seeds", 1000), ("iterations", "--iterations", 1000)):
+        value = getattr(args, attr, None)
+        if value is not None and value > hi:
+            raise ConfigError(f"{option} = {value}: must be at most {hi}")
     if args.command == "fit" or (args.command == "validate" and args.leave_one_out):
         from .fit import check_fit_seed
 

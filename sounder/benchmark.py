@@ -358,9 +358,11 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """``foxhunt bench [--quick] [--json]``."""
     args = _parser().parse_args(argv)
-    if args.chunk < 1 or (args.repeats is not None and args.repeats < 1) or \
-            (args.seconds is not None and not args.seconds > 0):
-        print("foxhunt bench: error: --chunk, --repeats and --seconds must be positive", file=sys.stderr)
+    # bounded too: inf seconds, or a chunk of 2**70 samples, ended in a traceback
+    if not 1 <= args.chunk <= 1 << 26 or (args.repeats is not None and not 1 <= args.repeats <= 1000) or \
+            (args.seconds is not None and not 0 < args.seconds <= 3600):
+        print("foxhunt bench: error: --chunk must be 1-2**26 samples, --repeats 1-1000 and --seconds in (0, 3600]",
+              file=sys.stderr)
         return 2
     if args.seed < 0:
         print(f"foxhunt bench: error: --seed {args.seed} must be a non-negative integer", file=sys.stderr)

@@ -90,3 +90,20 @@ def test_vusrp_replay_timeout_is_checked(timeout, capsys, tmp_path):
     assert main(["replay", "--in", str(tmp_path / "none"), "--device", "type=zmq,addr=tcp://127.0.0.1:5611",
                  "--timeout", timeout]) == 2
     assert "--timeout" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args", [["--seconds", "inf"], ["--seconds", "1e300"], ["--chunk", str(2 ** 70)],
+                                  ["--repeats", "0"]])
+def test_bench_options_are_bounded(args, capsys):
+    from sounder.benchmark import main
+
+    assert main(["--quick", "--no-gr", *args]) == 2
+    assert "foxhunt bench: error" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("option", ["--n-seeds", "--iterations"])
+def test_channel_replay_counts_are_bounded(option, capsys):
+    from channel.cli import main
+
+    assert main(["validate", "--flights", "nowhere.csv", "--profile", "free", option, str(2 ** 70)]) == 2
+    assert option in capsys.readouterr().err
