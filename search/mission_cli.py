@@ -14,7 +14,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from sounder.pipes import stdout_gone
+from sounder.pipes import quiet_on_closed_stdout
 
 from .errors import ConfigError, InputError, SearchError
 
@@ -109,16 +109,9 @@ def _summary(console, data: dict) -> None:
         console.print(f"[yellow]strategy stopped early: {data['strategy_error']}[/yellow]")
 
 
+@quiet_on_closed_stdout
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``foxhunt mission`` with *argv*; return the exit status (2 on a refused setting)."""
-    try:
-        return _main(argv)
-    except BrokenPipeError:  # the reader of stdout left (``foxhunt mission --json | head -c1``)
-        stdout_gone()
-        return 0
-
-
-def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     from rich.console import Console
 

@@ -18,7 +18,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from sounder.pipes import stdout_gone
+from sounder.pipes import quiet_on_closed_stdout
 
 from search.errors import SearchError
 from search.jsonsafe import json_safe
@@ -48,16 +48,9 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+@quiet_on_closed_stdout
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``foxhunt replay`` with *argv*; return the exit status."""
-    try:
-        return _main(argv)
-    except BrokenPipeError:  # the reader of stdout left (``foxhunt replay --json | head -c1``)
-        stdout_gone()
-        return 0
-
-
-def _main(argv: Sequence[str] | None) -> int:
     args = _parser().parse_args(argv)
     from search.estimators.model import load_model
     from search.estimators.replay import replay_flight

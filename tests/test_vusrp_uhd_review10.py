@@ -25,6 +25,7 @@ import pytest
 import zmq
 
 import vusrp
+from tests.test_vusrp_uhd_bridge import _fake, _gone  # the bridge tests' own helpers
 from tests.peers import REQUIRE_PEERS
 from vusrp import uhd_bridge
 from vusrp import uhd_bridge_protocol as proto
@@ -263,23 +264,6 @@ def test_inprocess_streamers_report_their_channels(inprocess_python):
 
 
 # the bridge ---------------------------------------------------------------------------------------------
-def _fake(**options: str):
-    args = ",".join(["type=b200", "bridge=1", f"device_module={FAKE}", *(f"{k}={v}" for k, v in options.items())])
-    return vusrp.open(args)
-
-
-def _gone(pid: int, wait_s: float = 20.0) -> bool:
-    deadline = time.monotonic() + wait_s
-    while time.monotonic() < deadline:
-        try:
-            if psutil.Process(pid).status() == psutil.STATUS_ZOMBIE:
-                return True
-        except psutil.NoSuchProcess:
-            return True
-        time.sleep(0.05)
-    return False
-
-
 # 3. a send over one message's limit is still one burst
 @pytest.mark.parametrize("cpu_format", ["fc32", "sc16"])
 def test_bridge_send_over_the_message_limit_is_one_burst(bridge_python, tmp_path, monkeypatch, cpu_format):
