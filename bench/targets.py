@@ -39,6 +39,7 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from search.estimators.model import POINT_ESTIMATES  # noqa: E402
 from search.estimators.crb import crb_rms_m  # noqa: E402
 from search.field import Field  # noqa: E402
 from search.mission import MissionConfig, run_mission  # noqa: E402
@@ -64,10 +65,11 @@ def draw_rovers(field: Field, n: int, rng: np.random.Generator) -> list[tuple[fl
     return out[:n]
 
 
-def _mission(field: Field, profile: str, e: float, n: float, seed: int, strategy: str) -> dict:
+def _mission(field: Field, profile: str, e: float, n: float, seed: int, strategy: str,
+             options: dict | None = None) -> dict:
     c = field.to_coordinate(e, n, 0.0)
     cfg = MissionConfig(strategy=strategy, rover=f"{c.lat:.9f},{c.lon:.9f}", profile=profile, seed=seed,
-                        fidelity="measurement")
+                        fidelity="measurement", options=dict(options or {}))
     cpu0 = time.process_time()
     res = run_mission(cfg)
     cpu = time.process_time() - cpu0
@@ -133,15 +135,17 @@ def _mission_job(job: tuple) -> dict:
 
 
 def run_profile(profile: str, n: int, rover_seed: int, seed0: int, strategy: str = "foxhunt",
-                log=print, workers: int = 1) -> dict:
+                log=print, workers: int = 1, options: dict | None = None) -> dict:
     """Fly *n* random-rover missions on *profile*; return rows, summary and target check.
+
+    *options* are the strategy's options (``--option KEY=VALUE``).
 
     With *workers* > 1 the missions run on a process pool; each is seeded on its own, so the
     rows are the same as one process gives, in the same order.
     """
     field = Field.load()
     rovers = draw_rovers(field, n, np.random.default_rng(rover_seed))
-    jobs = [(profile, e, nn, seed0 + k, strategy) for k, (e, nn) in enumerate(rovers)]
+    jobs = [(profile, e, nn, seed0 + k, strategy, options) for k, (e, nn) in enumerate(rovers)]
     rows = []
     with ProcessPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
         done = pool.map(_mission_job, jobs) if pool else (_mission(field, *job) for job in jobs)
@@ -154,15 +158,16 @@ def run_profile(profile: str, n: int, rover_seed: int, seed0: int, strategy: str
     return {"rows": rows, "summary": s, "targets": _check(profile, s)}
 
 
-def run_replay(log=print) -> dict:
-    """Leave-one-flight-out replay of the shared testbed flights."""
+def run_replay(log=print, point_estimate: str | None = None) -> dict:
+    """Leave-one-flight-out replay of the shared testbed flights (*point_estimate*: see
+    :func:`search.estimators.__main__.lofo`)."""
     from search.estimators.__main__ import lofo, summarise
 
     paths = sorted(FLIGHTS.glob("testbed_*.csv"))
     if not paths:
         return {"skipped": f"no flights under {FLIGHTS}"}
     cpu0 = time.process_time()
-    recs = lofo(paths, Field.load())
+    recs = lofo(paths, Field.load(), point_estimate=point_estimate)
     rows = []
     for r in recs:
         f, g = r["estimates"][0], r["estimates"][-1]
@@ -223,6 +228,10 @@ def main(argv=None) -> int:
     p.add_argument("--rover-seed", type=int, default=2023, help="seed of the rover draw")
     p.add_argument("--seed", type=int, default=100, help="first mission seed (one per mission)")
     p.add_argument("--strategy", default="foxhunt")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="strategy option for the missions (repeatable), e.g. --option point_estimate=median")
+    p.add_argument("--point-estimate", choices=POINT_ESTIMATES, default=None,
+                   help="the point the replay part's models report (default: the fit's, mean)")
     p.add_argument("--workers", type=int, default=1, help="processes for the missions (same rows as 1)")
     p.add_argument("--quick", action="store_true", help="4 + 3 missions, no replay")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -232,6 +241,12 @@ def main(argv=None) -> int:
     if args.quick:
         args.testbed, args.twin = 4, 3
         parts = [x for x in parts if x != "replay"]
+    options = {}
+    for item in args.option:
+        key, sep, value = item.partition("=")
+        if not (sep and key.strip()):
+            p.error(f"--option {item!r}: expected KEY=VALUE")
+        options[key.strip()] = value.strip()
     unknown = set(parts) - set(TARGETS)
     if unknown:
         p.error(f"unknown parts {sorted(unknown)} (choose from {', '.join(TARGETS)})")
@@ -242,11 +257,13 @@ def main(argv=None) -> int:
     results: dict = {}
     for part in parts:
         if part == "replay":
-            results[part] = run_replay(log)
+            results[part] = run_replay(log, args.point_estimate)
         else:
             n = args.testbed if part == "testbed" else args.twin
-            results[part] = run_profile(part, n, args.rover_seed, args.seed, args.strategy, log, args.workers)
-    doc = {"strategy": args.strategy, "rover_seed": args.rover_seed, "first_seed": args.seed, "results": results}
+            results[part] = run_profile(part, n, args.rover_seed, args.seed, args.strategy, log, args.workers,
+                                        options)
+    doc = {"strategy": args.strategy, "options": options, "point_estimate": args.point_estimate,
+           "rover_seed": args.rover_seed, "first_seed": args.seed, "results": results}
     if args.out:
         args.out.write_text(json.dumps(doc, indent=2))
     if args.json:

@@ -16,6 +16,7 @@ import json
 import math
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 from sounder.pipes import quiet_on_closed_stdout
@@ -30,6 +31,7 @@ MIN_CELL_M, MAX_CELL_M = 0.5, 100.0  # posterior grid spacings --cell-m accepts
 
 def _parser() -> argparse.ArgumentParser:
     from search.estimators import ESTIMATORS
+    from search.estimators.model import POINT_ESTIMATES
 
     p = argparse.ArgumentParser(prog="foxhunt replay", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -37,6 +39,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="flight file (.csv, .mat or *_power_log.txt); repeat for several")
     p.add_argument("--estimator", default="bayes", choices=ESTIMATORS, help="estimator (default: bayes)")
     p.add_argument("--model", type=Path, default=None, help="measurement model TOML (default: shipped)")
+    p.add_argument("--point-estimate", choices=POINT_ESTIMATES, default=None,
+                   help="bayes: report the posterior mean or its spatial median (default: the model's)")
     p.add_argument("--field", type=Path, default=None, help="field GeoJSON (default: AFAR 2023)")
     p.add_argument("--deadlines", default="180,600",
                    help="comma-separated seconds after the first row (after the take-off when the sidecar gives takeoff_t_s)")
@@ -70,6 +74,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise SearchError(f"--cell-m {args.cell_m!r}: need a grid spacing of {MIN_CELL_M:g}-{MAX_CELL_M:g} m")
         field = Field.load(args.field)
         model = load_model(args.model)
+        if args.point_estimate is not None:
+            model = replace(model, point_estimate=args.point_estimate)
         home = (field.home.lat, field.home.lon)
         records = []
         for f in args.flight:

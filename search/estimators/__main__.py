@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from search.errors import SearchError
+from search.estimators.model import POINT_ESTIMATES
 
 __all__ = ["main", "fit_flights", "fit_profile", "lofo", "select_settings", "settings_grid", "posteriors_at",
            "CANDIDATES", "FIT_CANDIDATES"]
@@ -126,15 +127,21 @@ def _final_error_m(fb, model, area, deadline_s: float, cell_m: float) -> float:
     return float(np.hypot(est.east_m - fb.rover_east_m, est.north_m - fb.rover_north_m))
 
 
+def _with_point(model, point_estimate: str | None):
+    """*model* with its ``point_estimate`` replaced by *point_estimate* (None: as it is)."""
+    return model if point_estimate is None else replace(model, point_estimate=point_estimate)
+
+
 def settings_grid(candidates=CANDIDATES, fit_candidates=FIT_CANDIDATES) -> list[dict[str, float]]:
     """Every combination of a fit setting and an estimator setting, fit settings outermost."""
     return [{**f, **c} for f in fit_candidates for c in candidates]
 
 
 def select_settings(fbs: list, field, tempering: float, candidates=CANDIDATES, fit_candidates=FIT_CANDIDATES,
-                    cell_m: float = INNER_CELL_M) -> tuple[dict[str, float], list[float]]:
+                    cell_m: float = INNER_CELL_M, point_estimate: str | None = None) -> tuple[dict[str, float], list[float]]:
     """The combination of :func:`settings_grid` with the smallest mean final error,
-    leave-one-flight-out over *fbs* (one fit per fold and fit setting).
+    leave-one-flight-out over *fbs* (one fit per fold and fit setting), the errors those of
+    the *point_estimate* (None: the fitted model's, the mean).
 
     Returns the chosen settings and each combination's mean error (in the grid's order).
     """
@@ -146,32 +153,35 @@ def select_settings(fbs: list, field, tempering: float, candidates=CANDIDATES, f
         for f, fit_kw in enumerate(fit_candidates):
             mi = _fit(rest, **fit_kw)
             for c, cand in enumerate(candidates):
-                m = replace(mi, tempering=tempering, **cand)
+                m = _with_point(replace(mi, tempering=tempering, **cand), point_estimate)
                 errs[f, c, i] = _final_error_m(fb, m, field.rover_area, max(DEADLINES_S), cell_m)
     score = errs.mean(axis=2).ravel()
     return settings_grid(candidates, fit_candidates)[int(np.argmin(score))], [float(x) for x in score]
 
 
 def fit_flights(paths: list[Path], field, *, calibrate: bool = True, source: str = "", progress=None,
-                fbs: list | None = None, selection_tempering: float | None = None):
+                fbs: list | None = None, selection_tempering: float | None = None,
+                point_estimate: str | None = None):
     """Fit a model on *paths*; with *calibrate*, choose the settings and the tempering leave-one-flight-out.
 
     The settings (:func:`settings_grid`) are chosen first, at *selection_tempering* (default:
-    the shipped model's); then the tempering is calibrated for coverage with them.
+    the shipped model's); then the tempering is calibrated for coverage with them. With
+    *point_estimate* the model (and every model of the selection) reports that point.
     """
     from search.estimators.fit import calibrate_tempering, checkpoint_logliks
     from search.estimators.model import load_model
 
     fbs = fbs if fbs is not None else _prepare(paths, field)
     if not (calibrate and len(fbs) >= 3):
-        return _fit(fbs, source=source), {}
+        return _with_point(_fit(fbs, source=source), point_estimate), {}
     t_select = load_model().tempering if selection_tempering is None else selection_tempering
-    chosen, scores = select_settings(fbs, field, t_select)
+    chosen, scores = select_settings(fbs, field, t_select, point_estimate=point_estimate)
     fit_kw, model_kw = _split(chosen)
-    model = replace(_fit(fbs, source=source, **fit_kw), **model_kw)
+    model = _with_point(replace(_fit(fbs, source=source, **fit_kw), **model_kw), point_estimate)
     items = []
     for i, fb in enumerate(fbs):
-        mi = replace(_fit([x for j, x in enumerate(fbs) if j != i], **fit_kw), **model_kw)
+        mi = _with_point(replace(_fit([x for j, x in enumerate(fbs) if j != i], **fit_kw), **model_kw),
+                         point_estimate)
         post, lls = checkpoint_logliks(fb, mi, field.rover_area)
         items.append((post, lls, (fb.rover_east_m, fb.rover_north_m)))
         if progress:
@@ -210,7 +220,8 @@ def fit_profile(profile: str, field, n_flights: int = 12, seed: int = 1, *, cali
 
 
 def lofo(paths: list[Path], field, estimator: str = "bayes", tempering: float | str | None = None,
-         settings: str = "inner", folds: list[int] | None = None) -> list[dict]:
+         settings: str = "inner", folds: list[int] | None = None,
+         point_estimate: str | None = None) -> list[dict]:
     """Leave-one-flight-out replay: one record per flight (see :func:`replay_flight`).
 
     Each flight is replayed with a model fitted on the other flights only. With *settings*
@@ -221,6 +232,8 @@ def lofo(paths: list[Path], field, estimator: str = "bayes", tempering: float | 
     (:func:`fit_flights`: the settings are chosen at the shipped tempering, then the
     tempering for 90 % coverage of their inner held-out posteriors). *folds* replays only
     those flights (indices into *paths*; every flight still serves the others' fits).
+    *point_estimate* (``"mean"`` or ``"median"``; None: the fitted model's, the mean) is the
+    point every model of the fold reports, in the inner selection too.
     """
     from search.estimators.model import load_model
     from search.estimators.replay import replay_flight
@@ -243,16 +256,16 @@ def lofo(paths: list[Path], field, estimator: str = "bayes", tempering: float | 
         others = [x for j, x in enumerate(fbs) if j != i]
         if inner_tempering:
             model, cov = fit_flights([q for j, q in enumerate(paths) if j != i], field, fbs=others,
-                                     selection_tempering=t)
+                                     selection_tempering=t, point_estimate=point_estimate)
             chosen = cov["settings"]
             scores = list(cov["settings_mean_final_m"].values())
         else:
             if settings == "inner":
-                chosen, scores = select_settings(others, field, t)
+                chosen, scores = select_settings(others, field, t, point_estimate=point_estimate)
             else:
                 chosen, scores = {k: getattr(shipped, k) for k in CANDIDATES[0]}, []
             fit_kw, model_kw = _split(chosen)
-            model = replace(_fit(others, **fit_kw), tempering=t, **model_kw)
+            model = _with_point(replace(_fit(others, **fit_kw), tempering=t, **model_kw), point_estimate)
         rec = replay_flight(read_flight(p), field, estimator, model)
         rec["model_tempering"] = model.tempering
         rec["settings"] = chosen
@@ -319,16 +332,21 @@ def main(argv=None) -> int:
                     help="replay only these flights (comma-separated indices into --flights)")
     pl.add_argument("--settings", choices=("inner", "shipped"), default="inner",
                     help="choose the settings by inner cross-validation (default) or take the shipped model's")
+    pl.add_argument("--point-estimate", choices=POINT_ESTIMATES, default=None,
+                    help="the point every model reports: posterior mean or spatial median (default: the fit's, mean)")
     pl.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
 
     from search.field import Field
+
+    from channel.errors import ChannelError
 
     try:
         field = Field.load()
         paths = [p for p in _expand(args.flights) if p.stem not in set(getattr(args, "leave_out", []))]
         if not paths:
             raise SearchError("no flight files matched")
+        _check_args(args, paths)
         if args.cmd == "fit" and args.profile:
             from search.estimators.model import DATA_DIR
 
@@ -348,7 +366,8 @@ def main(argv=None) -> int:
             model.save(out)
             print(f"wrote {out} (tempering {model.tempering}, coverage by tempering {cov})")
             return 0
-        records = lofo(paths, field, args.estimator, args.tempering, args.settings, args.folds)
+        records = lofo(paths, field, args.estimator, args.tempering, args.settings, args.folds,
+                       point_estimate=args.point_estimate)
         summary = summarise(records)
         if args.json:
             json.dump({"flights": records, "summary": summary}, sys.stdout, indent=2)
@@ -357,9 +376,35 @@ def main(argv=None) -> int:
             print(_table(records))
             print(json.dumps(summary, indent=2))
         return 0
-    except SearchError as exc:
+    except (SearchError, ChannelError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+
+
+MAX_SYNTHETIC_FLIGHTS = 1000
+
+
+def _check_args(args, paths: list[Path]) -> None:
+    """Refuse, before any fit, what would otherwise end in a traceback after minutes of work."""
+    if args.cmd == "fit":
+        if args.profile and not 1 <= args.n_flights <= MAX_SYNTHETIC_FLIGHTS:
+            raise SearchError(f"--n-flights {args.n_flights}: need 1-{MAX_SYNTHETIC_FLIGHTS}")
+        if args.profile and args.seed < 0:
+            raise SearchError(f"--seed {args.seed}: need an integer >= 0 (a numpy seed)")
+        if args.profile:
+            from channel import load_profile
+
+            load_profile(args.profile)   # an unknown profile is named now, not after the import of the fit
+        if args.out is not None:
+            if args.out.is_dir():
+                raise SearchError(f"--out {args.out}: is a folder; give the model TOML's path")
+            if not args.out.parent.is_dir():
+                raise SearchError(f"--out {args.out}: folder {args.out.parent} does not exist")
+    elif args.cmd == "lofo" and args.folds is not None:
+        bad = [k for k in args.folds if not 0 <= k < len(paths)]
+        if bad:
+            raise SearchError(f"--folds {','.join(map(str, bad))}: out of range (there are {len(paths)} flights, "
+                              f"indices 0-{len(paths) - 1})")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -20,7 +20,11 @@ from search.errors import ConfigError
 from search.estimators.binning import Bin
 from search.estimators.model import MeasurementModel, antenna_direction_deg, antenna_elevation_deg
 
-__all__ = ["Estimate", "GridPosterior", "grid_cells"]
+__all__ = ["Estimate", "GridPosterior", "grid_cells", "spatial_median"]
+
+#: spatial_median stops when an iteration moves the point less than this (m)
+MEDIAN_TOL_M = 1e-3
+MEDIAN_MAX_ITER = 500
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,46 @@ def grid_cells(area, cell_m: float) -> np.ndarray:
     if len(cells) == 0:
         raise ConfigError("grid_cells: the area holds no grid cell")
     return cells
+
+
+def spatial_median(points: np.ndarray, weights: np.ndarray, tol_m: float = MEDIAN_TOL_M,
+                   max_iter: int = MEDIAN_MAX_ITER) -> np.ndarray:
+    """The weighted spatial (geometric) median of *points*: the point minimising
+    ``sum(w * |x - points|)``.
+
+    Weiszfeld's iteration from the weighted mean, with Vardi and Zhang's step when the iterate
+    lands on a point (there plain Weiszfeld divides by zero; their step moves off it unless it
+    is the median). Points of zero weight are ignored.
+
+    Parameters
+    ----------
+    points : (n, 2) array
+    weights : (n,) array of weights >= 0, not all 0
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or w.shape != (len(pts),):
+        raise ConfigError(f"spatial_median: need (n, 2) points and n weights (got {pts.shape}, {w.shape})")
+    if not (np.all(np.isfinite(w)) and np.all(w >= 0) and w.sum() > 0):
+        raise ConfigError("spatial_median: weights must be finite, >= 0 and not all 0")
+    nz = w > 0
+    pts, w = pts[nz], w[nz] / w.sum()
+    x = w @ pts
+    for _ in range(max_iter):
+        d = np.hypot(pts[:, 0] - x[0], pts[:, 1] - x[1])
+        at = d <= 1e-12
+        inv = np.where(at, 0.0, w / np.where(at, 1.0, d))
+        t = inv @ pts / inv.sum() if inv.sum() > 0 else x
+        eta = float(w[at].sum())
+        if eta > 0:   # the iterate sits on a point of weight eta (Vardi-Zhang)
+            r = np.hypot(*(inv @ (pts - x)))
+            if r <= eta:   # that point is the median
+                return x
+            t = (1 - eta / r) * t + min(1.0, eta / r) * x
+        if np.hypot(*(t - x)) < tol_m:
+            return t
+        x = t
+    return x
 
 
 class GridPosterior:
@@ -155,13 +199,21 @@ class GridPosterior:
         return np.exp(lp - logsumexp(lp))
 
     def estimate(self, prob: float = 0.9) -> Estimate:
-        """Posterior mean and the radius around it holding ``prob`` of the posterior mass.
+        """Point estimate and the radius around it holding ``prob`` of the posterior mass.
 
-        With ``model.mean_mass`` < 1 the mean is taken over the most probable cells holding
-        that share of the mass only (far, thin tails of the posterior do not pull it).
+        The point is the posterior mean (``model.point_estimate = "mean"``) or the posterior's
+        spatial median (``"median"``, :func:`spatial_median`). With ``model.mean_mass`` < 1
+        either is taken over the most probable cells holding that share of the mass only (far,
+        thin tails of the posterior do not pull it). A point outside a non-convex rover area is
+        moved to the area's nearest point.
         """
         p = self.cell_posterior()
-        mean = self._inside(self._core_mean(p, self.model.mean_mass))
+        if self.model.point_estimate == "median":
+            keep, w = self._core(p, self.model.mean_mass)
+            point = spatial_median(self.cells[keep], w)
+        else:
+            point = self._core_mean(p, self.model.mean_mass)
+        mean = self._inside(point)
         r = np.hypot(self.cells[:, 0] - mean[0], self.cells[:, 1] - mean[1])
         order = np.argsort(r)
         cum = np.cumsum(p[order])
@@ -183,10 +235,18 @@ class GridPosterior:
         """Mean over the highest-probability cells holding *mass* of *p* (all cells at 1)."""
         if mass >= 1.0:
             return p @ self.cells
+        keep, w = self._core(p, mass)
+        return w @ self.cells[keep] / w.sum()
+
+    @staticmethod
+    def _core(p: np.ndarray, mass: float) -> tuple[np.ndarray, np.ndarray]:
+        """Indices and probabilities of the highest-probability cells holding *mass* of *p*."""
+        if mass >= 1.0:
+            return np.arange(len(p)), p
         order = np.argsort(p)[::-1]
         k = min(int(np.searchsorted(np.cumsum(p[order]), mass)) + 1, len(p))
         keep = np.flatnonzero(p >= p[order[k - 1]])   # every cell tied at the cutoff (argsort's order is arbitrary)
-        return p[keep] @ self.cells[keep] / p[keep].sum()
+        return keep, p[keep]
 
     def map_cell(self) -> tuple[float, float]:
         """The most probable cell (for comparison only; the mean is the robust estimate)."""

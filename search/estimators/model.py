@@ -31,7 +31,9 @@
   readings are pure noise, the fit leaves the weight at 0.
 * the level prior is Gaussian plus a ``level_floor`` share of uniform mass.
 * the estimate is the posterior mean over the most probable cells holding ``mean_mass`` of
-  the mass (1: the plain posterior mean).
+  the mass (1: the plain posterior mean), or with ``point_estimate = "median"`` the posterior's
+  spatial (geometric) median, the point of least expected distance to the rover: the Bayes
+  estimate for the error a mission is scored by (the mean is the one for squared error).
 * ``tempering`` scales every log-likelihood (bins are correlated in time; it is fitted so the
   90 % regions cover the truth ~90 % of the time).
 """
@@ -52,6 +54,7 @@ from search.errors import ConfigError, InputError
 
 __all__ = [
     "MeasurementModel",
+    "POINT_ESTIMATES",
     "DATA_DIR",
     "DEFAULT_MODEL",
     "load_model",
@@ -62,6 +65,14 @@ __all__ = [
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 DEFAULT_MODEL = DATA_DIR / "testbed2023.toml"
+#: what :meth:`GridPosterior.estimate` reports: the posterior mean (least expected squared
+#: error) or its spatial median (least expected distance)
+POINT_ESTIMATES = ("mean", "median")
+#: the largest magnitude a model's number may have (dB, degrees, metres, counts: a fitted
+#: model's are all far below; 1e300 had passed and made every radius 2 m)
+MAX_MAGNITUDE = 1e6
+_TEXT_FIELDS = ("source", "point_estimate")
+MAX_TEMPERING = 100.0
 
 
 @dataclass
@@ -95,6 +106,7 @@ class MeasurementModel:
     offlock_slope: float = 0.0
     offlock_sigma_db: float = 5.0
     mean_mass: float = 1.0
+    point_estimate: str = "mean"
     tempering: float = 1.0
     bin_s: float = 1.0
     lock_quality_db: float = 60.0
@@ -133,6 +145,9 @@ class MeasurementModel:
                      "bin_s", "tempering", "lock_width_scale", "offlock_sigma_db"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"model: {name} must be > 0 (got {getattr(self, name)})")
+        if not self.tempering <= MAX_TEMPERING:
+            raise ConfigError(f"model: tempering must be at most {MAX_TEMPERING:g} (got {self.tempering}): it "
+                              "scales every log-likelihood, and a calibrated one is under 1")
         if not 0 <= self.lock_floor < 0.5:
             raise ConfigError("model: lock_floor must be in [0, 0.5)")
         if not 0 <= self.level_floor < 1:
@@ -141,6 +156,9 @@ class MeasurementModel:
             raise ConfigError("model: offlock_weight must be >= 0")
         if not 0 < self.mean_mass <= 1:
             raise ConfigError("model: mean_mass must be in (0, 1]")
+        if self.point_estimate not in POINT_ESTIMATES:
+            raise ConfigError(f"model: point_estimate must be one of {', '.join(POINT_ESTIMATES)} "
+                              f"(got {self.point_estimate!r})")
         if not self.level_sd_db > 0:
             raise ConfigError(f"model: level_sd_db must be > 0 (got {self.level_sd_db})")
         if not self.level_span_db >= 0:
@@ -153,20 +171,37 @@ class MeasurementModel:
             raise ConfigError(f"model: novelty_radius_m must be >= 0 (got {self.novelty_radius_m})")
 
     def _check_finite(self) -> None:
-        """Every number (and every list entry) must be a finite number: NaN slips through ``<=``
-        comparisons, and an infinite scale or ``nu`` makes the likelihood NaN."""
-        for k in self.__dataclass_fields__:
+        """Every number (and every list entry) must be a finite number of at most
+        :data:`MAX_MAGNITUDE`: NaN slips through ``<=`` comparisons, an infinite scale or ``nu``
+        makes the likelihood NaN, and a TOML string where a number belongs failed later in a
+        comparison (a traceback). Text fields (``source``, ``point_estimate``) and the flag
+        ``use_attitude`` must be text and a boolean."""
+        for k, f in self.__dataclass_fields__.items():
             v = getattr(self, k)
-            if v is None or isinstance(v, (str, bool)):
+            if k in _TEXT_FIELDS:
+                if not isinstance(v, str):
+                    raise ConfigError(f"model: {k} must be a string (got {v!r})")
                 continue
-            vals = v if isinstance(v, (list, tuple)) else [v]
+            if isinstance(f.default, bool):
+                if not isinstance(v, bool):
+                    raise ConfigError(f"model: {k} must be true or false (got {v!r})")
+                continue
+            if v is None:
+                continue
+            is_list = "list" in str(f.type)
+            if is_list != isinstance(v, (list, tuple)):
+                raise ConfigError(f"model: {k} must be {'a list of numbers' if is_list else 'a number'} (got {v!r})")
+            vals = v if is_list else [v]
             for x in vals:
-                try:
-                    ok = not isinstance(x, bool) and math.isfinite(float(x))
-                except (TypeError, ValueError, OverflowError):
-                    ok = False
+                ok = isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
+                if ok:
+                    try:
+                        ok = math.isfinite(float(x)) and abs(float(x)) <= MAX_MAGNITUDE
+                    except OverflowError:   # an int beyond float's range
+                        ok = False
                 if not ok:
-                    raise ConfigError(f"model: {k} must hold finite numbers (got {x!r})")
+                    raise ConfigError(f"model: {k} must hold finite numbers of at most {MAX_MAGNITUDE:g} "
+                                      f"in magnitude (got {x!r})")
 
     # -- predictions ---------------------------------------------------------------------
     def gain(self, elevation_deg: np.ndarray) -> np.ndarray:

@@ -19,6 +19,8 @@ with predictions below the lock threshold clipped there (an unlocked bin says li
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from search.estimators._logsum import logsumexp
 
@@ -49,10 +51,12 @@ class OnlineEstimator:
     period_s : float, "auto" or None
         Reading spacing given to the :class:`Binner`: ``"auto"`` (default) learns it from the
         readings, ``None`` closes a bin only at the next bin's first reading (one reading late).
+    point_estimate : {"mean", "median"} or None
+        The point every model reports (see :meth:`GridPosterior.estimate`); None: each model's own.
     """
 
     def __init__(self, area, model="auto", cell_m: float = 5.0, select_after_bins: int = 40,
-                 period_s: float | str | None = "auto") -> None:
+                 period_s: float | str | None = "auto", point_estimate: str | None = None) -> None:
         if isinstance(model, MeasurementModel):
             models = [model]
             names = ["custom"]
@@ -64,6 +68,9 @@ class OnlineEstimator:
             models = [load_model(model)]
         if not models:
             raise ConfigError("OnlineEstimator: no model")
+        if point_estimate is not None:
+            # checked by the model (an unknown name is refused there)
+            models = [replace(m, point_estimate=point_estimate) for m in models]
         self.names = names
         self.posteriors = [GridPosterior(m, area, cell_m) for m in models]
         self.select_after_bins = select_after_bins

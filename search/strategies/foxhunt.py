@@ -19,7 +19,9 @@ Options: ``model`` (auto), ``alt_m`` (take-off altitude, 40), ``speed_mps`` (9.5
 and for a rover far beyond the fence (see :meth:`FoxhuntStrategy.outside_mode`)
 ``outside_elevation_deg`` (40; 0: the fixed ``outside_altitudes``), ``outside_altitudes`` ("90"),
 ``outside_mass`` (0.5), ``outside_depth_m`` (25), ``outside_margin_m`` (6),
-``outside_min_sigma_db`` (2).
+``outside_min_sigma_db`` (2), and ``point_estimate`` (the point reported: ``model``, the model's
+own, by default; ``mean`` or ``median``, see :meth:`GridPosterior.estimate
+<search.estimators.bayes.GridPosterior.estimate>`).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import numpy as np
 import shapely
 
 from search.errors import ConfigError, SafetyViolation
+from search.estimators.model import POINT_ESTIMATES
 from search.estimators.online import OnlineEstimator
 from search.strategy import MeasurementRecord, PosteriorMap, Strategy, check_flight_limits
 
@@ -38,7 +41,8 @@ __all__ = ["FoxhuntStrategy"]
 _DEFAULTS = {"model": "auto", "alt_m": "40", "speed_mps": "9.5", "cell_m": "5", "hypotheses": "150",
              "altitudes": "25,40,60,90", "legs_m": "40,80,140", "outside_altitudes": "90",
              "outside_mass": "0.5", "outside_margin_m": "6",
-             "outside_depth_m": "25", "outside_min_sigma_db": "2", "outside_elevation_deg": "40"}
+             "outside_depth_m": "25", "outside_min_sigma_db": "2", "outside_elevation_deg": "40",
+             "point_estimate": "model"}
 
 
 def _floats(text: str, key: str) -> list[float]:
@@ -102,7 +106,11 @@ class FoxhuntStrategy(Strategy):
         if not self.legs_m:
             # an empty list would leave the planner no candidate leg
             raise ConfigError(f"foxhunt strategy: option legs_m={o['legs_m']!r} has no positive leg length")
-        self.estimator = OnlineEstimator(field.rover_area, o["model"], self.cell_m)
+        if o["point_estimate"] not in ("model", *POINT_ESTIMATES):
+            raise ConfigError(f"foxhunt strategy: option point_estimate={o['point_estimate']!r} must be one of "
+                              f"model, {', '.join(POINT_ESTIMATES)}")
+        self.estimator = OnlineEstimator(field.rover_area, o["model"], self.cell_m,
+                                         point_estimate=None if o["point_estimate"] == "model" else o["point_estimate"])
         # cells of the posterior grid more than outside_depth_m beyond the fence
         cells = self.estimator.posterior.cells
         depth = shapely.distance(field.uav_area, shapely.points(cells))

@@ -1,0 +1,67 @@
+"""Bad inputs to the estimators' CLI and to model TOMLs end in a message naming them, not a
+traceback (each case below had ended in one)."""
+
+from __future__ import annotations
+
+import pytest
+
+from search.errors import ConfigError
+from search.estimators.__main__ import main
+from search.estimators.model import MeasurementModel, load_model
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["fit", "--profile", "nosuch", "--out", "{tmp}/m.toml"], "unknown channel profile 'nosuch'"),
+    (["fit", "--profile", "testbed", "--seed", "-1", "--out", "{tmp}/m.toml"], "--seed -1"),
+    (["fit", "--profile", "testbed", "--n-flights", "0", "--out", "{tmp}/m.toml"], "--n-flights 0"),
+    (["fit", "--out", "{tmp}"], "is a folder"),
+    (["fit", "--out", "{tmp}/no/such/m.toml"], "does not exist"),
+    (["lofo", "--folds", "0,99"], "--folds 99: out of range"),
+])
+def test_estimators_cli_refuses_bad_arguments_by_name(argv, match, tmp_path, capsys):
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert match in err and "Traceback" not in err
+    assert not (tmp_path / "m.toml").exists()
+
+
+@pytest.mark.parametrize("line, match", [
+    ('tempering = "x"', "tempering must hold finite numbers"),
+    ("tempering = 1e300", "tempering must hold finite numbers"),
+    ("tempering = 1000.0", "tempering must be at most 100"),
+    ("knots_deg = 5", "knots_deg must be a list"),
+    ("tempering = [1]", "tempering must be a number"),
+    ("use_attitude = 1", "use_attitude must be true or false"),
+    ("point_estimate = 3", "point_estimate must be a string"),
+    ('gain_db = ["a"]', "gain_db must hold finite numbers"),
+    ("nu = " + "9" * 400, "nu must hold finite numbers"),
+])
+def test_model_toml_values_of_the_wrong_type_or_size_are_refused(line, match, tmp_path):
+    p = tmp_path / "m.toml"
+    p.write_text(f"[model]\n{line}\n")
+    with pytest.raises(ConfigError, match=match):
+        load_model(p)
+
+
+def test_shipped_models_and_a_default_model_pass_the_checks():
+    from search.estimators.model import DATA_DIR
+
+    for p in sorted(DATA_DIR.glob("*.toml")):
+        load_model(p)
+    MeasurementModel()
+
+
+def test_replay_with_a_broken_model_exits_2_naming_the_field(tmp_path, capsys):
+    from pathlib import Path
+
+    from search.replay_cli import main as replay
+
+    flight = Path("../shared/data/afar2023/flights/testbed_team288_loc3.csv")
+    if not flight.exists():
+        pytest.skip("the shared flights are not here")
+    p = tmp_path / "m.toml"
+    p.write_text('[model]\ntempering = "x"\n')
+    assert replay(["--flight", str(flight), "--model", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert "tempering" in err and "Traceback" not in err
