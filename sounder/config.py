@@ -16,7 +16,10 @@ import numpy as np
 
 from .errors import ConfigError
 
-__all__ = ["SounderConfig"]
+__all__ = ["SounderConfig", "MAX_SAMPLE_RATE_HZ"]
+
+#: the fastest sample rate a :class:`SounderConfig` takes (Hz)
+MAX_SAMPLE_RATE_HZ = 1e9
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,10 @@ class SounderConfig:
 
         if not (real(self.sample_rate_hz) and math.isfinite(self.sample_rate_hz) and self.sample_rate_hz > 0):
             raise bad("sample_rate_hz", "must be a positive finite number")
+        # no radio the sounder runs on samples faster (a B205mini: 61.44 MS/s); 1e12 had made
+        # `foxhunt tx --seconds 0.01` write 80 GB, and 1e300 gave 1e-296-s periods
+        if self.sample_rate_hz > MAX_SAMPLE_RATE_HZ:
+            raise bad("sample_rate_hz", f"must be at most {MAX_SAMPLE_RATE_HZ:g} Hz")
         for name in ("sps", "ntaps", "pn_degree", "pn_seed"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):

@@ -17,10 +17,12 @@ from .config import SounderConfig
 from .errors import ConfigError
 from .measurement import Measurement
 
-__all__ = ["MODES", "Mode", "Receiver"]
+__all__ = ["MODES", "MAX_GAIN_RX_DB", "Mode", "Receiver"]
 
 Mode = Literal["fast", "aerpaw"]
 MODES: tuple[str, ...] = ("fast", "aerpaw")
+#: the largest receiver gain (dB, either sign) a :class:`Receiver` takes
+MAX_GAIN_RX_DB = 200.0
 
 
 class Receiver:
@@ -52,6 +54,13 @@ class Receiver:
                  return_cir: bool = False, **options) -> None:
         if mode not in MODES:
             raise ConfigError(f"Receiver: mode={mode!r} must be one of {MODES}")
+        # a gain beyond any front end's turned every power into -1e21 dB, silently
+        try:
+            gain_ok = abs(float(gain_rx_db)) <= MAX_GAIN_RX_DB
+        except (TypeError, ValueError, OverflowError):
+            gain_ok = False
+        if not gain_ok:
+            raise ConfigError(f"Receiver: gain_rx_db={gain_rx_db!r} must be a number within +-{MAX_GAIN_RX_DB:g} dB")
         self.config = config
         self.mode = mode
         if mode == "aerpaw":

@@ -65,3 +65,45 @@ def test_replay_with_a_broken_model_exits_2_naming_the_field(tmp_path, capsys):
     assert replay(["--flight", str(flight), "--model", str(p)]) == 2
     err = capsys.readouterr().err
     assert "tempering" in err and "Traceback" not in err
+
+
+def test_sounder_tx_refuses_a_sample_rate_beyond_any_radio_before_writing(tmp_path, capsys):
+    """``foxhunt tx --seconds 0.01 --sample-rate 1e12`` had written 80 GB."""
+    from sounder.cli import tx_main
+
+    out = tmp_path / "x.sigmf-data"
+    assert tx_main(["--out", str(out), "--seconds", "0.01", "--sample-rate", "1e12"]) == 2
+    assert "sample_rate_hz" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "x.sigmf-meta").exists()
+
+
+@pytest.mark.parametrize("extra, match", [
+    (["--gain-rx", "1e21"], "gain_rx_db=1e+21"),
+    (["--gain-rx", "nan"], "gain_rx_db=nan"),
+    (["--sample-rate", "1e300"], "sample_rate_hz=1e+300"),
+])
+def test_sounder_rx_refuses_a_gain_or_rate_beyond_any_front_end(extra, match, tmp_path, capsys):
+    from sounder.cli import rx_main, tx_main
+
+    rec = tmp_path / "r.sigmf-data"
+    assert tx_main(["--out", str(rec), "--seconds", "0.1"]) == 0
+    capsys.readouterr()
+    assert rx_main(["--in", str(rec), "--json", *extra]) == 2
+    captured = capsys.readouterr()
+    assert match in captured.err and captured.out == ""
+
+
+def test_sounder_bounds_are_inclusive_of_real_radios():
+    from sounder.config import MAX_SAMPLE_RATE_HZ, SounderConfig
+    from sounder.errors import ConfigError as SounderConfigError
+    from sounder.rx import MAX_GAIN_RX_DB, Receiver
+
+    SounderConfig(sample_rate_hz=61.44e6)
+    SounderConfig(sample_rate_hz=MAX_SAMPLE_RATE_HZ)
+    Receiver(gain_rx_db=-MAX_GAIN_RX_DB)
+    Receiver(gain_rx_db=76.0)
+    with pytest.raises(SounderConfigError, match="sample_rate_hz"):
+        SounderConfig(sample_rate_hz=MAX_SAMPLE_RATE_HZ * 1.01)
+    for bad in (MAX_GAIN_RX_DB + 1, float("inf"), "30"):
+        with pytest.raises(SounderConfigError, match="gain_rx_db"):
+            Receiver(gain_rx_db=bad)
