@@ -705,7 +705,7 @@ class StreamReceiver(_Socket):
         if window < 1:
             raise ConfigError(f"window={window} must be >= 1")
         self.window = int(window)
-        self._grant_threshold = max(1, self.window // 8)
+        self._grant_threshold = max(1, self.window // 2)
         self._to_grant = 0
         self._acks_owed = 0  # EOB acknowledgements that found the sender's queue full
         self._started = False
