@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -226,5 +227,36 @@ def test_an_acknowledgement_that_finds_the_queue_full_is_sent_later(free_port, m
         assert tx.credit == 1 << 22
     finally:
         tx.close()
+        rx.close()
+        ctx.term()
+
+
+def test_credit_comes_back_in_half_window_batches(free_port):
+    """The receiver returns credit once it owes half its window (RFC 1122's receiver-side
+    silly-window avoidance), not every eighth: a consumer of 8 frames of an eighth of the window
+    each sends the sender 2 credit frames after the first window, not 8."""
+    addr = f"inproc://fastpath-halfwindow-{free_port}"
+    ctx = zmq.Context()
+    window, spp = 8192, 1024
+    tx, rx = _pair(addr, ctx, window=window, spp=spp)
+    try:
+        rx.start()
+        tx.wait_credit(5.0)
+        assert tx.stats.credits == 1 and tx.credit == window
+        x = np.ones(spp, np.complex64)
+        for k in range(8):
+            assert tx.send(x, timeout_s=5.0) == spp
+            frame = rx.recv_frame(5.0)
+            assert frame is not None and frame[1].shape[0] == spp
+            del frame
+        rx.recv_frame(0)   # returns what the last frame owed (nothing more is queued)
+        assert tx.wait_credit(5.0)
+        deadline = time.monotonic() + 5.0
+        while tx.credit < window and time.monotonic() < deadline:
+            tx.wait_credit(0.05)
+        assert tx.credit == window
+        assert tx.stats.credits == 1 + 2
+    finally:
+        tx.close(0)
         rx.close()
         ctx.term()
