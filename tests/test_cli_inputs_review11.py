@@ -107,3 +107,35 @@ def test_sounder_bounds_are_inclusive_of_real_radios():
     for bad in (MAX_GAIN_RX_DB + 1, float("inf"), "30"):
         with pytest.raises(SounderConfigError, match="gain_rx_db"):
             Receiver(gain_rx_db=bad)
+
+
+def test_sigmf_recorder_refuses_values_outside_sigmf_before_creating_the_file(tmp_path):
+    """A rate of 1e300 or a frequency of 2e12 had recorded every sample and then failed SigMF's
+    schema at close, with a traceback."""
+    from vusrp.errors import ConfigError as VusrpConfigError
+    from vusrp.sigmf_io import SIGMF_MAX_HZ, SigMFRecorder
+
+    for rate, freq, match in ((1e300, 3.4e9, "sample rate"), (0.0, 3.4e9, "sample rate"),
+                              (float("nan"), 3.4e9, "sample rate"), (2e6, 2e12, "centre frequency"),
+                              (2e6, float("inf"), "centre frequency")):
+        with pytest.raises(VusrpConfigError, match=match):
+            SigMFRecorder(tmp_path / "r", "fc32", rate, freq)
+        assert not list(tmp_path.iterdir())
+    with SigMFRecorder(tmp_path / "ok", "fc32", SIGMF_MAX_HZ, -SIGMF_MAX_HZ) as rec:
+        with pytest.raises(VusrpConfigError, match="centre frequency"):
+            rec.set_frequency(-2e12)
+
+
+def test_vusrp_record_with_an_out_of_schema_frequency_exits_2_and_writes_nothing(tmp_path, capsys):
+    from sounder.cli import tx_main
+    from vusrp.cli import main as vusrp_main
+
+    src = tmp_path / "src.sigmf-data"
+    assert tx_main(["--out", str(src), "--seconds", "0.01"]) == 0
+    capsys.readouterr()
+    for extra in (["--freq", "2e12"], ["--rate", "1e300"]):
+        assert vusrp_main(["record", "--device", f"type=file,path={tmp_path / 'src'}", "--out",
+                           str(tmp_path / "rec"), "--samples", "1000", *extra]) == 2
+        err = capsys.readouterr().err
+        assert "SigMF recorder" in err and "Traceback" not in err
+        assert not list(tmp_path.glob("rec*"))

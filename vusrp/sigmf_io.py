@@ -50,7 +50,7 @@ from .types import rescale_ticks
 from .wire import Flag, Format, FrameHeader, Kind
 
 __all__ = ["SigMFRecorder", "SigMFSource", "SigMFSink", "SigMFWriteError", "RecordingInfo", "probe", "meta_path",
-           "data_path", "record"]
+           "data_path", "record", "SIGMF_MAX_HZ"]
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +64,18 @@ _MAX_GLOBAL_INDEX = (1 << 63) - 1  # the SigMF schema's bound on core:global_ind
 _EMPTY_SHA512 = hashlib.sha512(b"").hexdigest()
 _META, _DATA, _ARCHIVE = ".sigmf-meta", ".sigmf-data", ".sigmf"
 _INCOMPLETE = "incomplete"  # the annotation label of a recording whose data write failed
+
+
+#: SigMF's bound on core:sample_rate and on |core:frequency| (Hz)
+SIGMF_MAX_HZ = 1e12
+
+
+def _check_frequency(center_freq_hz: float) -> float:
+    freq = float(center_freq_hz)
+    if not (math.isfinite(freq) and abs(freq) <= SIGMF_MAX_HZ):
+        raise ConfigError(f"SigMF recorder: centre frequency {freq!r} Hz must be within +-{SIGMF_MAX_HZ:g} "
+                          "(SigMF's core:frequency)")
+    return freq
 
 
 class SigMFWriteError(VusrpError, OSError):
@@ -197,8 +209,15 @@ class SigMFRecorder:
                  description: str = "vusrp recording") -> None:
         if fmt not in _DATATYPES:
             raise ConfigError(f"SigMF recorder: fmt={fmt!r} must be fc32 or sc16")
+        # SigMF's schema bounds, checked before the file exists: a rate of 1e300 or a frequency
+        # of 2e12 had recorded every sample and then failed the schema at close (a traceback)
+        rate_hz = float(rate_hz)
+        if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= SIGMF_MAX_HZ):
+            raise ConfigError(f"SigMF recorder: sample rate {rate_hz!r} Hz must be in (0, {SIGMF_MAX_HZ:g}] "
+                              "(SigMF's core:sample_rate)")
+        _check_frequency(center_freq_hz)
         self.fmt = fmt
-        self.rate_hz = float(rate_hz)
+        self.rate_hz = rate_hz
         self.description = description
         self.meta = meta_path(path)
         self.data = data_path(path)
@@ -323,7 +342,7 @@ class SigMFRecorder:
 
     def set_frequency(self, center_freq_hz: float) -> None:
         """Start a new capture segment if the centre frequency changed."""
-        freq = float(center_freq_hz)
+        freq = _check_frequency(center_freq_hz)
         last = self._captures[-1]
         if freq == last[1]:
             return
