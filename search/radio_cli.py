@@ -191,12 +191,14 @@ def tx_main(argv: Sequence[str] | None = None) -> int:
 def _tx_device(args) -> int:
     import vusrp
     from sounder import SounderConfig, SounderError, Transmitter
+    from sounder.cli import check_radio_options
 
     from search.errors import SearchError
 
     try:
         _check_seconds("--seconds", args.seconds)
         _check_seconds("--timeout", args.timeout)
+        check_radio_options(sample_rate=args.sample_rate)
         options = {"sample_rate_hz": args.sample_rate, "gold_index": args.gold}
         if args.amplitude is not None:
             options["amplitude"] = args.amplitude
@@ -397,6 +399,7 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
 def _rx_device(args, stop: _StopRequest) -> int:
     import vusrp
     from sounder import Receiver, SounderConfig, SounderError
+    from sounder.cli import check_radio_options
 
     from search.errors import SearchError
 
@@ -405,6 +408,7 @@ def _rx_device(args, stop: _StopRequest) -> int:
     try:
         _check_seconds("--seconds", args.seconds)
         _check_seconds("--timeout", args.timeout)
+        check_radio_options(sample_rate=args.sample_rate, gain_rx=args.gain_rx)
         config = SounderConfig(sample_rate_hz=args.sample_rate, gold_index=args.gold)
         total = int(round(args.seconds * config.sample_rate_hz))
         device = vusrp.open(args.device)

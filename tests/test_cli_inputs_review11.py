@@ -73,14 +73,14 @@ def test_sounder_tx_refuses_a_sample_rate_beyond_any_radio_before_writing(tmp_pa
 
     out = tmp_path / "x.sigmf-data"
     assert tx_main(["--out", str(out), "--seconds", "0.01", "--sample-rate", "1e12"]) == 2
-    assert "sample_rate_hz" in capsys.readouterr().err
+    assert "--sample-rate=1000000000000.0 must be a rate in (0, 1e+09] Hz" in capsys.readouterr().err
     assert not out.exists() and not (tmp_path / "x.sigmf-meta").exists()
 
 
 @pytest.mark.parametrize("extra, match", [
-    (["--gain-rx", "1e21"], "gain_rx_db=1e+21"),
-    (["--gain-rx", "nan"], "gain_rx_db=nan"),
-    (["--sample-rate", "1e300"], "sample_rate_hz=1e+300"),
+    (["--gain-rx", "1e21"], "--gain-rx=1e+21 must be a gain within +-200 dB"),
+    (["--gain-rx", "nan"], "--gain-rx=nan"),
+    (["--sample-rate", "1e300"], "--sample-rate=1e+300"),
 ])
 def test_sounder_rx_refuses_a_gain_or_rate_beyond_any_front_end(extra, match, tmp_path, capsys):
     from sounder.cli import rx_main, tx_main
@@ -139,3 +139,20 @@ def test_vusrp_record_with_an_out_of_schema_frequency_exits_2_and_writes_nothing
         err = capsys.readouterr().err
         assert "SigMF recorder" in err and "Traceback" not in err
         assert not list(tmp_path.glob("rec*"))
+
+
+@pytest.mark.parametrize("cmd, extra, match", [
+    ("rx", ["--gain-rx", "1e21"], "--gain-rx=1e+21"),
+    ("rx", ["--sample-rate", "0"], "--sample-rate=0.0"),
+    ("tx", ["--sample-rate", "1e12"], "--sample-rate=1000000000000.0"),
+])
+def test_device_mode_tx_and_rx_name_the_bad_option(cmd, extra, match, tmp_path, capsys):
+    from search.cli import main as foxhunt
+
+    src = tmp_path / "src.sigmf-data"
+    assert foxhunt(["tx", "--out", str(src), "--seconds", "0.1"]) == 0
+    capsys.readouterr()
+    dev = f"type=file,path={tmp_path / ('src' if cmd == 'rx' else 'out')}"
+    assert foxhunt([cmd, "--device", dev, "--seconds", "0.1", *extra]) == 2
+    assert match in capsys.readouterr().err
+    assert not list(tmp_path.glob("out*"))
