@@ -25,7 +25,7 @@ from .errors import InputError
 from .geometry import EnuFrame, Pose, PoseTrack
 
 __all__ = ["Flight", "read_flight", "read_sidecar", "REQUIRED_COLUMNS", "write_measurements", "flight_keys",
-           "MAX_GAP_S"]
+           "MAX_GAP_S", "vertical_velocity"]
 
 REQUIRED_COLUMNS = ("t_s", "lat_deg", "lon_deg", "alt_m", "roll_deg", "pitch_deg", "yaw_deg")
 OPTIONAL_COLUMNS = ("speed_mps", "vz_mps", "power_db", "quality_db")
@@ -110,7 +110,8 @@ def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None,
 
     The ENU frame is anchored at the first row's position (the take-off point); ``up_m`` is
     ``alt_m``. Horizontal velocities come from the positions (central differences), the vertical
-    one from ``vz_mps`` when present.
+    one from ``vz_mps`` when present, its sign convention taken from the data
+    (:func:`vertical_velocity`; ``meta["vz_convention"]`` says which).
 
     Parameters
     ----------
@@ -209,12 +210,10 @@ def read_flight(path: str | Path, *, rover: tuple[float, float] | None = None,
     e, n, _ = frame.to_enu(col["lat_deg"], col["lon_deg"], np.zeros_like(t))
     re_, rn, _ = frame.to_enu(rover_lat, rover_lon, 0.0)
     rover_pose = Pose(t_s=0.0, east_m=float(re_), north_m=float(rn), up_m=meta["rover_antenna_height_m"])
-    vu = col.get("vz_mps")
-    if vu is not None and not np.all(np.isfinite(vu)):
-        vu = None
+    vu, convention = vertical_velocity(col.get("vz_mps"), col["alt_m"], t)
+    meta = {**meta, "vz_convention": convention}
     track = PoseTrack(t, e, n, col["alt_m"], col["roll_deg"], col["pitch_deg"], col["yaw_deg"],
-                      ve_mps=_smooth_gradient(e, t), vn_mps=_smooth_gradient(n, t),
-                      vu_mps=vu if vu is not None else _smooth_gradient(col["alt_m"], t))
+                      ve_mps=_smooth_gradient(e, t), vn_mps=_smooth_gradient(n, t), vu_mps=vu)
     return Flight(path=path, frame=frame, track=track, lat_deg=col["lat_deg"], lon_deg=col["lon_deg"],
                   rover_pose=rover_pose, power_db=col.get("power_db"), quality_db=col.get("quality_db"), meta=meta)
 
@@ -281,6 +280,36 @@ def flight_keys(flights: list[Flight]) -> list[str]:
         for i, name in names.items():
             keys[i] = name
     return keys
+
+
+#: |correlation| of ``vz_mps`` with the altitude's rate from which its sign convention is taken
+VZ_SIGN_MIN_CORRELATION = 0.5
+
+
+def vertical_velocity(vz_mps: np.ndarray | None, alt_m: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, str]:
+    """The upward velocity (m/s) of a track and where it came from.
+
+    ``vz_mps`` has no agreed sign: the 2023 testbed logs record ArduPilot's NED vertical
+    speed (positive *down*: its correlation with the altitude's rate is -0.83 to -0.99 on all
+    eight flights), the digital twin's and foxhunt's own files positive up (+0.995). So the
+    column's sign is taken from the data: ``"up"`` when it rises with the altitude (correlation
+    above :data:`VZ_SIGN_MIN_CORRELATION`), ``"down"`` (negated) when it falls with it; when
+    it is missing, not finite everywhere, or the flight climbs too little to tell,
+    ``"from_alt"``: the altitude's smoothed rate. (Before, a testbed flight's climb was read as
+    a descent: the line-of-sight Doppler of a replay was off by up to 13.5 Hz.)
+    """
+    rate = _smooth_gradient(np.asarray(alt_m, dtype=np.float64), t_s)
+    if vz_mps is None or not np.all(np.isfinite(vz_mps)):
+        return rate, "from_alt"
+    vz = np.asarray(vz_mps, dtype=np.float64)
+    if np.std(vz) == 0 or np.std(rate) == 0:
+        return rate, "from_alt"
+    r = float(np.corrcoef(vz, rate)[0, 1])
+    if r > VZ_SIGN_MIN_CORRELATION:
+        return vz, "up"
+    if r < -VZ_SIGN_MIN_CORRELATION:
+        return -vz, "down"
+    return rate, "from_alt"
 
 
 def _smooth_gradient(x: np.ndarray, t: np.ndarray, window_s: float = 0.5) -> np.ndarray:

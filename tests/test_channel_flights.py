@@ -29,7 +29,10 @@ def test_reads_a_small_flight(tmp_path):
     f = read_flight(path)
     assert len(f) == 20 and f.power_db is not None
     assert f.rover_pose.up_m == 1.5 and f.rover_pose.north_m == pytest.approx(85.1, abs=0.5)
-    np.testing.assert_allclose(f.track.vu_mps, 0.0)  # from vz_mps
+    # vz_mps is 0 throughout while the altitude climbs 10 m/s: its sign cannot be told from the
+    # data, so the altitude's rate is used (channel.flights.vertical_velocity)
+    assert f.meta["vz_convention"] == "from_alt"
+    np.testing.assert_allclose(f.track.vu_mps, 10.0)
 
 
 @pytest.mark.parametrize("rows,header,match", [
