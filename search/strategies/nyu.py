@@ -2,7 +2,8 @@
 
 ``nyu_early`` (:class:`NyuEarlyStrategy`): the annealed hill-climb. At 30 m, fly along N/E/S/W;
 a step is ``clip(20 exp(-k/5) (10+m)/10 * 40 m * bound_factor, 2.5, 100)`` with ``k`` the total
-steps and ``m`` the steps already taken on the current heading (momentum); measure 5 s after each
+steps and ``m`` the steps on the current heading (momentum), this step included (the team's
+``go_forward`` counts the step before it sizes it: the first is k = m = 1); measure 5 s after each
 step, keep going while the power does not drop, else turn right 90 degrees and remember a
 "boundary" on that heading where the power fell (``bound_factor`` 0.5 when the step would cross
 it). Estimate: the best point (reported after every step, its radius the last step).
@@ -14,7 +15,10 @@ the north or west edge, the rover may be outside: fly a 100 m leg perpendicular 
 turn each sample's power into a distance with a linear RSS-to-distance law fitted beforehand in
 the digital twin (``power = 43.4 - 0.0919 * distance_m``: the 2023 twin's free-space level fitted
 over 50-150 m, as the team fitted theirs in the twin), then place the rover that far past the edge
-(the median over the leg; the estimate stays there). Then Bayesian optimisation with the
+(the median over the leg): that coordinate (north for the north edge, east for the west edge)
+stays there, the other follows the best observed point, as in the team's code. (Before, both
+stayed at the leg's estimate for the rest of the mission: a rover 2.5 m inside the north edge
+ended 18 m off, with the best observed point 0.6 m from it.) Then Bayesian optimisation with the
 ``bayesian-optimization`` package (UCB, kappa = 1, GP kernel Matern(nu=1.5) + WhiteKernel): fly
 to each suggestion, register the last and the best sample of the leg. Estimate: the best observed
 point (radius 20 m). Two settings keep a 10-minute mission to tens of CPU seconds: a leg lasts at
@@ -82,6 +86,7 @@ class NyuEarlyStrategy(Strategy):
             raise ConfigError(f"nyu_early strategy: need 0 < speed_mps <= {field.max_speed_mps:g} and dwell_s > 0")
         self.sampler = Sampler()
         self.bounds: dict[float, float] = {}   # heading -> along-axis coordinate past which power fell
+        self.steps: list[tuple[int, int, float]] = []   # (k, m, step length) of every step, for inspection
 
     def on_measurement(self, m: MeasurementRecord) -> None:
         self.sampler.add(m)
@@ -104,17 +109,18 @@ class NyuEarlyStrategy(Strategy):
             de, dn = _HEADINGS[heading]
             e, n, _ = drone.enu
             along = e * de + n * dn
+            k += 1   # this step counts (the team's code increments before sizing the step)
+            m += 1
             step = early_step_m(k, m)
             if heading in self.bounds and along < self.bounds[heading] <= along + step:
                 step = early_step_m(k, m, 0.5)   # a boundary lies within the step: be cautious
+            self.steps.append((k, m, step))
             te, tn = clamp_to_area(self.field.uav_area, e + step * de, n + step * dn)
             target = self.field.to_coordinate(te, tn, o["alt_m"])
             try:
                 await drone.goto_coordinates(target, tolerance=1.0)
             except SafetyViolation:
                 pass
-            k += 1
-            m += 1
             power = await self._measure(mission)
             if power > best[0]:
                 best = (power, drone.position)
@@ -149,6 +155,7 @@ class NyuStrategy(Strategy):
         self.sampler = Sampler(every_s=0.2)
         self.observed: list[tuple[float, float, float]] = []   # (e, n, power) registered points
         self.oob: tuple[str, float] | None = None               # (edge, rover distance past it) if triggered
+        self._fixed: dict[int, float] = {}   # axis (0 east, 1 north) -> coordinate an out-of-bounds leg set
 
     def on_measurement(self, m: MeasurementRecord) -> None:
         self.sampler.add(m)
@@ -177,8 +184,10 @@ class NyuStrategy(Strategy):
         await drone.set_groundspeed(o["speed_mps"])
         # 1. south edge east -> west, then west edge south -> north (EDGE_M inside: room to turn)
         m_ = EDGE_M
-        await self._leg(drone, mission, x1 - m_, y0 + m_)
+        first = await self._leg(drone, mission, x1 - m_, y0 + m_)
+        self._report_best_so_far(mission, first)
         south = await self._leg(drone, mission, x0 + m_, y0 + m_)
+        self._report_best_so_far(mission, first + south)
         west = await self._leg(drone, mission, x0 + m_, y1 - m_)
         bs, bw = best_row(south), best_row(west)
         est_e = bs[0] if bs else 0.5 * (x0 + x1)
@@ -195,12 +204,14 @@ class NyuStrategy(Strategy):
             d = self.rss_distance_past_edge(rows, y1, axis=1)
             if d is not None:
                 est_n, self.oob = y1 + d, ("north", d)
+                self._fixed[1] = est_n
         if near_west:
             rows = await self._out_of_bounds(drone, mission, (x0 + EDGE_M, start_n), (1.0, 0.0))
             legs.append(rows)
             d = self.rss_distance_past_edge(rows, x0, axis=0)
             if d is not None:
                 est_e, self.oob = x0 - d, ("west", d)
+                self._fixed[0] = est_e
         self._report(mission, est_e, est_n, 40.0)
         # 3. Bayesian optimisation over the UAV area
         from bayes_opt import BayesianOptimization, acquisition
@@ -220,10 +231,18 @@ class NyuStrategy(Strategy):
                 nxt = opt.suggest()
             rows = await self._leg(drone, mission, float(nxt["x"]), float(nxt["y"]), o["min_leg_s"])
             self._register(opt, rows)
-            if self.observed and self.oob is None:
+            if self.observed:
                 k = int(np.argmax([p for _, _, p in self.observed]))
                 est_e, est_n, _ = self.observed[k]
+                est_e, est_n = self._fixed.get(0, est_e), self._fixed.get(1, est_n)
             self._report(mission, est_e, est_n, 20.0)
+
+    def _report_best_so_far(self, mission, rows) -> None:
+        """Before the sweeps end, the best sample so far (a mission shorter than the sweeps,
+        ``--max-seconds 90``, had no estimate at all)."""
+        b = best_row(rows)
+        if b is not None:
+            self._report(mission, b[0], b[1], 100.0)
 
     def _register(self, opt, rows) -> None:
         """Register the last and the best sample of a leg (inside the optimiser's bounds)."""

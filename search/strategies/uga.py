@@ -16,16 +16,21 @@ Reproduced from the challenge paper's description of the team's method:
   UAV-area grid, approached by at most ``step_m`` (30 m) per waypoint.
 * **Estimate.** ``argmax(mean - 2 std)`` over the rover-area grid, reported after every accepted
   sample; its 90 % radius is the 90th percentile distance of the grid cells whose lower bound is
-  within ``radius_db`` of the best one. When the last ``settle_n`` estimates lie within
-  ``settle_m`` of each other, the UAV flies a circle of ``circle_n`` (18) waypoints of radius
-  ``circle_r_m`` (50 m) around the estimate (those inside the fence), sampling at each, then
-  carries on with UCB. A new circle is flown only if the estimate has moved ``settle_m`` or more
-  from the last circle's centre.
+  within ``radius_db`` of the best one. Once, when the estimates have settled (after
+  ``settle_after_s``, 180 s of the mission, the last ``settle_n`` (5) estimates within
+  ``settle_m`` (20 m) of their centre), the UAV flies the final circle of ``circle_n`` (18)
+  waypoints of radius ``circle_r_m`` (50 m) around the estimate (those inside the fence),
+  sampling at each, then carries on with UCB. These settling rules are the team's code's
+  (SunLab-UGA's AFAR script: settling is counted after the 3-minute mark, on five estimates
+  within 20 m, and the circle is flown once). Before, 3 estimates within 10 m from the second
+  sample on started a circle at 113-183 s, around the cell next to a scripted waypoint (with 2-4
+  samples, ``mean - 2 std`` peaks beside the strongest one), and a new one whenever the estimate
+  moved 10 m: 3-4 UCB legs were left in a 10-minute mission.
 
 Options (strings accepted): ``alt_m`` (40), ``speed_mps`` (8), ``hover_s`` (6),
 ``quality_var_db2`` (4), ``kappa`` (2), ``step_m`` (30), ``guide_grid_m`` (10),
 ``rover_grid_m`` (5), ``length_scale_m`` (60), ``circle_r_m`` (50), ``circle_n`` (18),
-``settle_m`` (10), ``settle_n`` (3), ``radius_db`` (2).
+``settle_m`` (20), ``settle_n`` (5), ``settle_after_s`` (180), ``radius_db`` (2).
 """
 
 from __future__ import annotations
@@ -45,7 +50,8 @@ __all__ = ["HoverSample", "UgaStrategy", "area_grid", "lcb_estimate", "make_gp"]
 
 _DEFAULTS = {"alt_m": 40.0, "speed_mps": 8.0, "hover_s": 6.0, "quality_var_db2": 4.0, "kappa": 2.0,
              "step_m": 30.0, "guide_grid_m": 10.0, "rover_grid_m": 5.0, "length_scale_m": 60.0,
-             "circle_r_m": 50.0, "circle_n": 18.0, "settle_m": 10.0, "settle_n": 3.0, "radius_db": 2.0}
+             "circle_r_m": 50.0, "circle_n": 18.0, "settle_m": 20.0, "settle_n": 5.0, "settle_after_s": 180.0,
+             "radius_db": 2.0}
 _SCRIPTED = ((0.5, 0.5), (0.15, 0.85), (0.15, 0.15))   # fractions of the UAV area's box, after the first sample
 _MAX_FIRST_TRIES = 12
 
@@ -106,8 +112,9 @@ class UgaStrategy(Strategy):
                     "circle_r_m", "settle_m"):
             if not o[key] > 0:
                 raise ConfigError(f"uga strategy: {key} must be > 0")
-        if o["circle_n"] < 3 or o["settle_n"] < 2 or o["kappa"] < 0 or o["radius_db"] < 0:
-            raise ConfigError("uga strategy: need circle_n >= 3, settle_n >= 2, kappa >= 0, radius_db >= 0")
+        if o["circle_n"] < 3 or o["settle_n"] < 2 or o["kappa"] < 0 or o["radius_db"] < 0 or o["settle_after_s"] < 0:
+            raise ConfigError("uga strategy: need circle_n >= 3, settle_n >= 2, kappa >= 0, radius_db >= 0, "
+                              "settle_after_s >= 0")
         self.o = o
         self.inner = field.uav_area.buffer(-3.0)
         shapely.prepare(self.inner)
@@ -193,15 +200,15 @@ class UgaStrategy(Strategy):
             te, tn = e + (te - e) * self.o["step_m"] / d, n + (tn - n) * self.o["step_m"] / d
         return float(te), float(tn)
 
-    def _settled(self) -> tuple[float, float] | None:
+    def _settled(self, t_s: float) -> tuple[float, float] | None:
+        """The centre of the final circle, once: after ``settle_after_s``, when the last
+        ``settle_n`` estimates lie within ``settle_m`` of their centre; else None."""
         k = int(self.o["settle_n"])
-        if len(self.accepted) < 2 or len(self.estimates) < k:
+        if self.circles or t_s < self.o["settle_after_s"] or len(self.accepted) < 2 or len(self.estimates) < k:
             return None
         last = np.asarray(self.estimates[-k:])
         centre = last.mean(axis=0)
         if np.max(np.hypot(last[:, 0] - centre[0], last[:, 1] - centre[1])) > self.o["settle_m"]:
-            return None
-        if self.circles and math.hypot(*(centre - np.asarray(self.circles[-1]))) < self.o["settle_m"]:
             return None
         return float(centre[0]), float(centre[1])
 
@@ -239,7 +246,7 @@ class UgaStrategy(Strategy):
                 return
             await self._sample_at(drone, mission, x0 + fx * (x1 - x0), y0 + fy * (y1 - y0))
         while mission.time_left_s > o["hover_s"] + 2:
-            centre = self._settled() if self._gp is not None else None
+            centre = self._settled(mission.t_s) if self._gp is not None else None
             if centre is not None:
                 self.circles.append(centre)
                 await self._circle(drone, mission, centre)
