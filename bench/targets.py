@@ -65,6 +65,10 @@ def draw_rovers(field: Field, n: int, rng: np.random.Generator) -> list[tuple[fl
     return out[:n]
 
 
+MAX_MISSIONS = 1000
+MAX_WORKERS = 64
+
+
 def _mission(field: Field, profile: str, e: float, n: float, seed: int, strategy: str,
              options: dict | None = None) -> dict:
     c = field.to_coordinate(e, n, 0.0)
@@ -241,6 +245,16 @@ def main(argv=None) -> int:
     if args.quick:
         args.testbed, args.twin = 4, 3
         parts = [x for x in parts if x != "replay"]
+    if not (0 <= args.testbed <= MAX_MISSIONS and 0 <= args.twin <= MAX_MISSIONS):
+        p.error(f"--testbed and --twin must be within [0, {MAX_MISSIONS}] missions")
+    if not 1 <= args.workers <= MAX_WORKERS:
+        p.error(f"--workers must be within [1, {MAX_WORKERS}]")
+    if args.seed < 0 or args.rover_seed < 0:
+        p.error("--seed and --rover-seed must be >= 0 (numpy seeds)")
+    if not parts:
+        p.error("--parts names no part")
+    if args.out is not None and (args.out.is_dir() or not args.out.parent.is_dir()):
+        p.error(f"--out {args.out}: need a file path in an existing folder")
     options = {}
     for item in args.option:
         key, sep, value = item.partition("=")

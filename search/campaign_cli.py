@@ -23,13 +23,13 @@ from __future__ import annotations
 import argparse
 import io
 import json
-import os
 import sys
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from .cliargs import nonempty
 from .errors import ConfigError, InputError, SearchError
+from .output_checks import check_outputs
 
 __all__ = ["build_parser", "main", "report_table"]
 
@@ -56,8 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--final-deadline", type=float, default=None,
                    help="shorten every mission to this search time in seconds (the fast deadline is min(180, it))")
     p.add_argument("--json", action="store_true", help="print one JSON object (missions + summary)")
-    p.add_argument("--out", default=None, help="folder for campaign.json, summary.json, report.txt, cdf.png")
-    p.add_argument("--plot", default=None, help="save the error CDF plot (PNG) here")
+    p.add_argument("--out", type=nonempty, default=None, help="folder for campaign.json, summary.json, report.txt, cdf.png")
+    p.add_argument("--plot", type=nonempty, default=None, help="save the error CDF plot (PNG) here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return p
 
@@ -133,66 +133,14 @@ def _spec_from_args(args):
     return spec, spec.configs()
 
 
-def _check_writable(folder: Path, option: str, target: Path) -> None:
-    """InputError unless a file can be created (and is then deleted) in *folder*, and *target*,
-    when it exists already, may be overwritten."""
-    try:
-        fd, name = tempfile.mkstemp(prefix=".foxhunt-campaign-", suffix=".tmp", dir=folder)
-        os.close(fd)
-        os.unlink(name)
-    except OSError as exc:
-        raise InputError(f"{option} {target}: cannot write in folder {folder} ({exc.strerror or exc})") from exc
-    if target.is_file() and not os.access(target, os.W_OK):
-        raise InputError(f"{option} {target}: the file exists and cannot be overwritten")
-
-
-def _check_plot_format(plot: Path) -> None:
-    """ConfigError unless matplotlib can save a small figure in *plot*'s format here (``.pgf``
-    runs TeX, which may not be installed)."""
-    from matplotlib.figure import Figure
-
-    kinds = Figure().canvas.get_supported_filetypes()
-    kind = plot.suffix.lstrip(".").lower()
-    if kind not in kinds:
-        raise ConfigError(f"--plot {plot}: the file name must end in one of "
-                          f"{', '.join('.' + k for k in sorted(kinds))}")
-    fig = Figure(figsize=(1.0, 1.0))
-    ax = fig.add_subplot()
-    ax.plot([0.0, 1.0], [0.0, 1.0], label="x")
-    ax.set_xlabel("error (m)")
-    ax.legend()
-    try:
-        fig.savefig(io.BytesIO(), format=kind)
-    except Exception as exc:   # e.g. pgf without TeX: RuntimeError('xelatex' not found)
-        raise ConfigError(f"--plot {plot}: matplotlib cannot write .{kind} files here ({type(exc).__name__}: "
-                          f"{exc}); choose another format such as .png, .pdf or .svg") from exc
+CAMPAIGN_FILES = ("campaign.json", "summary.json", "report.txt", "cdf.png")
 
 
 def _check_outputs(args) -> None:
     """Refuse an ``--out`` that cannot be a folder one can write in and a ``--plot`` that cannot
     be written (its folder missing or read-only, or a format matplotlib cannot write here),
     before the campaign flies."""
-    if args.out:
-        out = Path(args.out)
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise InputError(f"--out {out}: cannot create the folder ({exc.strerror or exc})") from exc
-        for name in ("campaign.json", "summary.json", "report.txt", "cdf.png"):
-            if (out / name).is_dir():
-                raise InputError(f"--out {out}: {name} is a folder there; it must be a file")
-        _check_writable(out, "--out", out)
-        for name in ("campaign.json", "summary.json", "report.txt", "cdf.png"):
-            if (out / name).is_file() and not os.access(out / name, os.W_OK):
-                raise InputError(f"--out {out}: {name} exists there and cannot be overwritten")
-    if args.plot:
-        plot = Path(args.plot)
-        if not plot.parent.is_dir():
-            raise InputError(f"--plot {plot}: folder {plot.parent} does not exist")
-        if plot.is_dir():
-            raise InputError(f"--plot {plot}: is a folder")
-        _check_writable(plot.parent, "--plot", plot)
-        _check_plot_format(plot)
+    check_outputs(args.out, args.plot, CAMPAIGN_FILES)
 
 
 def _plot(records, path: Path, deadlines, option: str) -> Path:

@@ -16,7 +16,9 @@ from pathlib import Path
 
 from sounder.pipes import quiet_on_closed_stdout
 
+from .cliargs import nonempty
 from .errors import ConfigError, InputError, SearchError
+from .output_checks import check_outputs
 
 __all__ = ["main", "build_parser", "parse_options"]
 
@@ -28,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="foxhunt mission",
         description="Fly one 'Find a Rover' search mission in the digital twin (virtual time, deterministic).",
     )
-    p.add_argument("--strategy", default=None,
+    p.add_argument("--strategy", type=nonempty, default=None,
                    help="registered strategy name or module:Class (default: foxhunt if registered, else aerpaw)")
     p.add_argument("--rover", default="spot2", help="spot1|spot2|spot3 or LAT,LON inside the rover area (default spot2)")
     p.add_argument("--profile", default="testbed", help="channel profile name (free, twin2023, testbed) or TOML path")
@@ -49,8 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="strategy option (repeatable), e.g. --option alt_m=40")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
-    p.add_argument("--plot", default=None, metavar="FILE.png", help="save the map + error plot")
-    p.add_argument("--out", default=None, metavar="DIR",
+    p.add_argument("--plot", type=nonempty, default=None, metavar="FILE.png", help="save the map + error plot")
+    p.add_argument("--out", type=nonempty, default=None, metavar="DIR",
                    help="write mission.json, flight.csv (+ flight.json sidecar), mission.png, error.png")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--list-strategies", action="store_true", help="list the registered strategies and exit")
@@ -109,6 +111,10 @@ def _summary(console, data: dict) -> None:
         console.print(f"[yellow]strategy stopped early: {data['strategy_error']}[/yellow]")
 
 
+#: what ``--out`` holds (``write_outputs``; with ``--processes`` also ``logs/``)
+MISSION_FILES = ("mission.json", "flight.csv", "flight.json", "mission.png", "error.png")
+
+
 @quiet_on_closed_stdout
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``foxhunt mission`` with *argv*; return the exit status (2 on a refused setting)."""
@@ -134,6 +140,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                log_dir=(str(Path(args.out) / "logs") if args.out and args.processes else None),
                                **_deadlines(args.max_seconds))
         config.validate()
+        # before the flight: a mission's results had been lost to an --out or --plot that could
+        # not be written, found only after it
+        check_outputs(args.out, args.plot, MISSION_FILES)
         show_progress = not args.no_progress and err.is_terminal
         if show_progress:
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from sounder.pipes import stdout_gone
 
+from search.cliargs import nonempty
 from search.jsonsafe import json_safe
 
 __all__ = ["tx_main", "rx_main", "PUB_MAX_SUBSCRIPTION_BYTES"]
@@ -261,8 +262,8 @@ def _rx_parser() -> argparse.ArgumentParser:
     p.add_argument("--center-freq", type=float, default=3.4e9, help="centre frequency in Hz (default 3.4e9)")
     p.add_argument("--timeout", type=float, default=10.0,
                    help="stop after this many seconds without samples (default 10)")
-    p.add_argument("--pub", metavar="ADDR", default=None, help="publish measurements (JSON) on a ZeroMQ PUB socket")
-    p.add_argument("--log", metavar="DIR", default=None, help="write power_log.csv / quality_log.csv into DIR")
+    p.add_argument("--pub", type=nonempty, metavar="ADDR", default=None, help="publish measurements (JSON) on a ZeroMQ PUB socket")
+    p.add_argument("--log", type=nonempty, metavar="DIR", default=None, help="write power_log.csv / quality_log.csv into DIR")
     p.add_argument("--json", action="store_true", help="print one JSON object per period (JSON lines)")
     return p
 

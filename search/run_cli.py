@@ -31,6 +31,7 @@ from pathlib import Path
 
 from vusrp.endpoint import DEFAULT_WINDOW
 
+from .cliargs import nonempty_path
 from .errors import SearchError
 from .scenario import RX_SEED_STRIDE, Scenario, load_scenario
 from .supervisor import STOP_STATUS, NodeAddresses, NodeSpec, RunFailed, Supervisor
@@ -138,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
         "Run a scenario (TOML) as supervised separate processes: rover transmitters, the channel emulator, "
         "UAV vehicles and receivers, the strategy."))
     p.add_argument("scenario", type=Path, help="scenario TOML (see docs/scenarios/)")
-    p.add_argument("--out", type=Path, default=None, help="run folder (default ./foxhunt-runs/NAME)")
+    p.add_argument("--out", type=nonempty_path, default=None, help="run folder (default ./foxhunt-runs/NAME)")
     p.add_argument("--timeout", type=float, default=None, help="fail the run after this many wall seconds")
     p.add_argument("--host", default=None, help="run only the nodes the scenario's [hosts] places on this host "
                    "(required when it names several)")

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 from .config import SounderConfig
 from .errors import SounderError
-from .fileio import FORMATS, IqWriter, open_iq
+from .fileio import FORMATS, IqWriter, format_of, open_iq
 from .jsonsafe import finite_or_none
 from .pipes import stdout_gone
 
@@ -38,6 +38,28 @@ def check_radio_options(sample_rate: float | None = None, gain_rx: float | None 
         raise SounderError(f"--sample-rate={sample_rate!r} must be a rate in (0, {MAX_SAMPLE_RATE_HZ:g}] Hz")
     if gain_rx is not None and not (math.isfinite(gain_rx) and abs(gain_rx) <= MAX_GAIN_RX_DB):
         raise SounderError(f"--gain-rx={gain_rx!r} must be a gain within +-{MAX_GAIN_RX_DB:g} dB")
+
+
+def _sample_type(args) -> str:
+    """The sample type ``foxhunt tx`` will write: sc16 for ``.sc16`` files and ci16 SigMF."""
+    fmt = args.format or format_of(args.out)
+    return "sc16" if fmt == "sc16" or (fmt == "sigmf" and args.sigmf_datatype == "sc16") else "cf32"
+
+
+def _check_room(out: str, nbytes: int) -> None:
+    """Refuse a write larger than the free space of *out*'s file system (``--seconds 1e300``
+    had filled the disk at 1 GB/s)."""
+    import shutil
+    from pathlib import Path
+
+    folder = Path(out).resolve().parent
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return   # the writer names the folder's problem
+    if nbytes > free:
+        raise SounderError(f"{out}: {nbytes / 1e9:.3g} GB of samples do not fit in the {free / 1e9:.3g} GB free "
+                           f"on its file system (shorten --seconds)")
 
 
 def _progress(description: str, enabled: bool):
@@ -83,6 +105,9 @@ def tx_main(argv: Sequence[str] | None = None) -> int:
         check_radio_options(sample_rate=args.sample_rate)
         config = SounderConfig(sample_rate_hz=args.sample_rate, gold_index=args.gold, amplitude=args.amplitude)
         total = int(round(args.seconds * config.sample_rate_hz))
+        if total < 1:
+            raise SounderError(f"--seconds={args.seconds!r} at {config.sample_rate_hz:g} Hz is no sample")
+        _check_room(args.out, total * (4 if _sample_type(args) == "sc16" else 8))
         tx = Transmitter(config)
         writer = IqWriter(args.out, args.format, sample_rate_hz=config.sample_rate_hz,
                           center_freq_hz=args.center_freq, sigmf_datatype=args.sigmf_datatype,

@@ -16,10 +16,12 @@ import numpy as np
 
 from .errors import ConfigError
 
-__all__ = ["SounderConfig", "MAX_SAMPLE_RATE_HZ"]
+__all__ = ["SounderConfig", "MAX_SAMPLE_RATE_HZ", "MAX_AMPLITUDE"]
 
 #: the fastest sample rate a :class:`SounderConfig` takes (Hz)
 MAX_SAMPLE_RATE_HZ = 1e9
+#: the largest linear amplitude (full scale is 1; far below float32's range)
+MAX_AMPLITUDE = 1e6
 
 
 @dataclass(frozen=True)
@@ -110,8 +112,9 @@ class SounderConfig:
                 # gold() builds v from the default m-sequence: another u breaks the Gold bound
                 raise bad("pn_mask", f"Gold codes (gold_index={self.gold_index}) use the default mask "
                           f"{default_mask(self.pn_degree):#x} for degree {self.pn_degree}; leave pn_mask None")
-        if not (real(self.amplitude) and math.isfinite(self.amplitude) and self.amplitude > 0):
-            raise bad("amplitude", "must be a positive finite number")
+        if not (real(self.amplitude) and math.isfinite(self.amplitude) and 0 < self.amplitude <= MAX_AMPLITUDE):
+            # beyond float32's range the waveform became -inf with exit 0 (1e300)
+            raise bad("amplitude", f"must be a positive number of at most {MAX_AMPLITUDE:g}")
         for name in ("sample_rate_hz", "rolloff", "amplitude"):
             # a numpy scalar is stored as a Python float: numpy 2 keeps float32 arithmetic (an
             # np.float32 rate would make t_s = index / rate a float32)

@@ -121,8 +121,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", action="store_true", help="print the medians as JSON")
     args = p.parse_args(argv)
-    if args.periods < 1:
-        p.error("--periods must be >= 1")
+    if not 1 <= args.periods <= 10_000:
+        p.error("--periods must be within [1, 10000]")
+    if args.seed < 0:
+        p.error("--seed must be >= 0 (a numpy seed)")
+    if args.out.exists() and not args.out.is_dir():
+        p.error(f"--out {args.out}: is a file, not a folder")
     attenuations = np.arange(0.0, 91.0, 5.0)
     levels = level_sweep(attenuations, args.periods, np.random.default_rng(args.seed))
     args.out.mkdir(parents=True, exist_ok=True)

@@ -156,3 +156,111 @@ def test_device_mode_tx_and_rx_name_the_bad_option(cmd, extra, match, tmp_path, 
     assert foxhunt([cmd, "--device", dev, "--seconds", "0.1", *extra]) == 2
     assert match in capsys.readouterr().err
     assert not list(tmp_path.glob("out*"))
+
+
+# ---- the second fuzz of 2026-12-18 -------------------------------------------------------
+def test_tx_refuses_a_file_larger_than_the_disk_a_huge_amplitude_and_no_sample(tmp_path, capsys):
+    from sounder.cli import tx_main
+
+    out = tmp_path / "x.cf32"
+    for extra, match in ((["--seconds", "1e300"], "do not fit"),            # had filled the disk
+                         (["--seconds", "0.01", "--amplitude", "1e300"], "amplitude"),   # -inf samples, exit 0
+                         (["--seconds", "0.01", "--sample-rate", "1"], "is no sample")):   # an empty file, exit 0
+        assert tx_main(["--out", str(out), *extra]) == 2
+        assert match in capsys.readouterr().err
+        assert not out.exists()
+
+
+@pytest.mark.parametrize("line, match", [
+    ("level_step_db = 1e-9", "levels each side"),       # 224 GiB
+    ("level_span_db = 100000", "levels each side"),
+    ("bin_s = 1e-6", "bin_s must be within"),
+])
+def test_model_toml_that_would_need_gigabytes_is_refused(line, match, tmp_path):
+    p = tmp_path / "m.toml"
+    p.write_text(f"[model]\n{line}\n")
+    with pytest.raises(ConfigError, match=match):
+        load_model(p)
+
+
+@pytest.mark.parametrize("argv", [
+    ["mission", "--out", ""], ["mission", "--plot", ""], ["mission", "--strategy", ""],
+    ["campaign", "--strategies", "foxhunt", "--out", ""], ["campaign", "--strategies", "foxhunt", "--plot", ""],
+    ["run", "x.toml", "--out", ""], ["rx", "--device", "type=file,path=x", "--log", ""],
+    ["rx", "--device", "type=file,path=x", "--pub", " "],
+    ["channel", "validate", "--flights", "f.csv", "--plot", ""],
+])
+def test_empty_paths_and_addresses_are_refused_by_name(argv, capsys):
+    from search.cli import main as foxhunt
+
+    with pytest.raises(SystemExit) as exc:
+        foxhunt(argv)
+    assert exc.value.code == 2
+    assert "must not be empty" in capsys.readouterr().err
+
+
+def test_vusrp_record_and_keys_refuse_empty_and_folder_names(tmp_path, capsys):
+    from vusrp.cli import main as vusrp_main
+
+    for out in ("", str(tmp_path) + "/", str(tmp_path), str(tmp_path / ".sigmf-meta")):
+        with pytest.raises(SystemExit) as exc:
+            vusrp_main(["record", "--device", "type=file,path=x", "--out", out, "--samples", "10"])
+        assert exc.value.code == 2
+    with pytest.raises(SystemExit):
+        vusrp_main(["keys", ""])
+    assert not list(tmp_path.iterdir())
+
+
+def test_mission_output_paths_are_checked_before_the_flight(tmp_path, monkeypatch, capsys):
+    import search.mission as mission
+    from search.mission_cli import main as mission_main
+
+    def no_flight(*a, **k):
+        raise AssertionError("the mission flew before its outputs were checked")
+
+    monkeypatch.setattr(mission, "run_mission", no_flight)
+    (tmp_path / "f").write_text("a file")
+    assert mission_main(["--out", str(tmp_path / "f" / "run")]) == 2
+    assert "--out" in capsys.readouterr().err
+    assert mission_main(["--plot", str(tmp_path / "p.xyz")]) == 2
+    assert "--plot" in capsys.readouterr().err
+
+
+def test_the_rx_node_exits_after_giving_up_instead_of_hanging(free_port):
+    """It had logged "giving up" and then waited for ever in ctx.term() (an open monitor socket)."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "search.nodes.rx", "--device", f"type=zmq,addr=tcp://127.0.0.1:{free_port}",
+           "--uav", "u", "--rover", "r:0", "--seconds", "1", "--timeout", "1",
+           "--push", f"tcp://127.0.0.1:{free_port + 1}"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1 and "giving up" in proc.stderr
+
+
+def test_bench_tools_bound_their_counts(capsys):
+    from sounder.figures import main as figures
+    from vusrp.cli import main as vusrp_main
+
+    assert vusrp_main(["bench", "--samples", str(10 ** 20)]) == 2
+    assert "--samples" in capsys.readouterr().err
+    assert vusrp_main(["bench", "--rounds", str(10 ** 20)]) == 2
+    for argv in (["--seed", "-1"], ["--periods", str(10 ** 20)]):
+        with pytest.raises(SystemExit):
+            figures(argv)
+    targets = _targets_module()
+    for argv in (["--testbed", str(10 ** 20)], ["--workers", "0"], ["--seed", "-1"], ["--parts", ""],
+                 ["--out", "/"]):
+        with pytest.raises(SystemExit):
+            targets.main(argv)
+
+
+def _targets_module():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "bench" / "targets.py"
+    spec = importlib.util.spec_from_file_location("bench_targets_review11", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

@@ -405,7 +405,7 @@ def test_rx_sample_rate_zero_is_an_error(tmp_path: Path, capsys):
     write_iq(path, Transmitter().generate(2 * P))
     assert rx_main(["--in", str(path), "--sample-rate", "0", "--json"]) == 2
     captured = capsys.readouterr()
-    assert captured.out == "" and "foxhunt rx: error:" in captured.err and "sample_rate" in captured.err
+    assert captured.out == "" and "foxhunt rx: error:" in captured.err and "--sample-rate" in captured.err
 
 
 def test_rx_input_directory_is_an_error(tmp_path: Path, capsys):

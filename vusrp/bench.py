@@ -354,10 +354,15 @@ def check_suite(transports, sizes, total_samples: int, rounds: int) -> None:
     for spp in sizes:
         if not 1 <= spp <= DEFAULT_MAX_SAMPS:
             raise ConfigError(f"--sizes: {spp} samples per frame must be within [1, {DEFAULT_MAX_SAMPS}]")
-    if total_samples < 1:
-        raise ConfigError(f"--samples={total_samples} must be >= 1")
-    if rounds < 1:
-        raise ConfigError(f"--rounds={rounds} must be >= 1")
+    # upper bounds: 1e20 samples or rounds had run for ever
+    if not 1 <= total_samples <= MAX_BENCH_SAMPLES:
+        raise ConfigError(f"--samples={total_samples} must be within [1, {MAX_BENCH_SAMPLES}]")
+    if not 1 <= rounds <= MAX_BENCH_ROUNDS:
+        raise ConfigError(f"--rounds={rounds} must be within [1, {MAX_BENCH_ROUNDS}]")
+
+
+MAX_BENCH_SAMPLES = 1 << 32   # samples per timed run (32 GiB of fc32 through the transport)
+MAX_BENCH_ROUNDS = 100
 
 
 def run_suite(transports=TRANSPORTS, sizes=(1024, 16384, 65536, 262144), total_samples: int = 1 << 25,

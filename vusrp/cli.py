@@ -22,13 +22,36 @@ from .errors import ConfigError, StreamTimeout, VusrpError
 __all__ = ["main"]
 
 
+def _nonempty(text: str) -> str:
+    """An option's value that must not be empty (``""`` had meant the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must not be empty")
+    return text
+
+
+def _base_name(text: str) -> str:
+    """A recording's base name: not empty, not a folder, not ending in a separator (``""`` and
+    ``DIR/`` had recorded into hidden ``.sigmf-meta`` / ``.sigmf-data`` files)."""
+    from pathlib import Path
+
+    from .sigmf_io import meta_path
+
+    _nonempty(text)
+    if text.endswith(("/", os.sep)) or Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder; give the recording's base name (DIR/NAME)")
+    if meta_path(text).name == ".sigmf-meta":
+        raise argparse.ArgumentTypeError(f"{text!r} has no name before its SigMF suffix")
+    return text
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m vusrp", description="Virtual USRP tools: SigMF, benchmark, keys.")
     sub = p.add_subparsers(dest="command", required=True)
 
     rec = sub.add_parser("record", help="record a device's RX stream into a SigMF recording")
     rec.add_argument("--device", required=True, help='device args, e.g. "type=zmq,addr=tcp://127.0.0.1:5555"')
-    rec.add_argument("--out", required=True, help="recording base name (NAME.sigmf-meta / NAME.sigmf-data)")
+    rec.add_argument("--out", required=True, type=_base_name,
+                     help="recording base name (NAME.sigmf-meta / NAME.sigmf-data)")
     rec.add_argument("--samples", type=int, required=True, help="number of samples to record")
     rec.add_argument("--format", choices=("fc32", "sc16"), default="fc32", help="cf32_le or ci16_le (default fc32)")
     rec.add_argument("--rate", type=float, default=None, help="RX sample rate in Hz (default: the device's)")
@@ -53,7 +76,7 @@ def _parser() -> argparse.ArgumentParser:
     ben.add_argument("--json", action="store_true", help="print the rows as JSON")
 
     keys = sub.add_parser("keys", help="write CURVE server/client key pairs into DIR and authorise the client")
-    keys.add_argument("directory")
+    keys.add_argument("directory", type=_nonempty)
     keys.add_argument("--force", action="store_true", help="replace keys already in DIR (refused otherwise)")
     keys.add_argument("--json", action="store_true", help="print the key paths as JSON")
     return p

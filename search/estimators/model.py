@@ -73,6 +73,8 @@ POINT_ESTIMATES = ("mean", "median")
 MAX_MAGNITUDE = 1e6
 _TEXT_FIELDS = ("source", "point_estimate")
 MAX_TEMPERING = 100.0
+MAX_LEVEL_STEPS = 500   # transmit levels on each side of the prior's mean (the shipped models: 15)
+MIN_BIN_S, MAX_BIN_S = 0.1, 60.0
 
 
 @dataclass
@@ -163,6 +165,13 @@ class MeasurementModel:
             raise ConfigError(f"model: level_sd_db must be > 0 (got {self.level_sd_db})")
         if not self.level_span_db >= 0:
             raise ConfigError(f"model: level_span_db must be >= 0 (got {self.level_span_db})")
+        # the posterior holds cells x levels numbers: level_step_db = 1e-9 had asked for 224 GiB
+        if self.level_span_db / self.level_step_db > MAX_LEVEL_STEPS:
+            raise ConfigError(f"model: level_span_db / level_step_db = {self.level_span_db / self.level_step_db:.6g} "
+                              f"levels each side; at most {MAX_LEVEL_STEPS}")
+        if not MIN_BIN_S <= self.bin_s <= MAX_BIN_S:
+            raise ConfigError(f"model: bin_s must be within [{MIN_BIN_S:g}, {MAX_BIN_S:g}] s (got {self.bin_s}): "
+                              "a bin holds several sounder periods (32.8 ms)")
         if not self.full_weight_locked >= 1:   # readings for full weight: min(1, n_locked / this)
             raise ConfigError(f"model: full_weight_locked must be >= 1 (got {self.full_weight_locked})")
         if not self.novelty_count > 0:

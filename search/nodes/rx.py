@@ -122,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                       "power_db": _finite(m.power_db), "quality_db": _finite(m.quality_db),
                       "snr_db": _finite(m.snr_db), "locked": bool(m.locked)})
 
+    reconnects = None
     try:
         device.set_rx_rate(args.rate)
         device.set_rx_gain(args.gain_rx)
@@ -161,9 +162,11 @@ def main(argv: list[str] | None = None) -> int:
                 send({"type": "progress", "uav": args.uav, "samples": got})
         send({"type": "done", "uav": args.uav, "samples": got, "lost_samples": lost_total, "overflows": overflows})
         log.info("%d samples, %d overflows, %d lost", got, overflows, lost_total)
-        reconnects.close()
         return 0
     finally:
+        # its monitor socket, left open, made ctx.term() below wait for ever (after "giving up")
+        if reconnects is not None:
+            reconnects.close()
         device.close()
         push.close()
         ctx.term()
