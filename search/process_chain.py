@@ -117,8 +117,14 @@ class ProcessChain:
         self.log_dir = Path(log_dir) if log_dir is not None else self._folder
         self.log_dir.mkdir(parents=True, exist_ok=True)
         addr = self._addresses
-        tx_addr, rx_addr, poses_addr, meas_addr, vehicle_addr = (addr(name) for name in
-                                                                   ("tx", "rx", "poses", "meas", "vehicle"))
+        try:
+            tx_addr, rx_addr, poses_addr, meas_addr, vehicle_addr = (addr(name) for name in
+                                                                       ("tx", "rx", "poses", "meas", "vehicle"))
+        except BaseException:   # e.g. an ipc path too long: leave no folder behind
+            self._addresses.cleanup()
+            if self._folder is not None:
+                shutil.rmtree(self._folder, ignore_errors=True)
+            raise
         rate = repr(sounder.sample_rate_hz)
         self._ctx = zmq.Context()
         self._meas = self._ctx.socket(zmq.PULL)
@@ -132,7 +138,7 @@ class ProcessChain:
             "tx": [python, "-m", "search", "tx", "--device", f"type=zmq,addr={tx_addr},clock=lockstep",
                    "--seconds", repr(float(seconds) + 1.0), "--gold", "0", "--sample-rate", rate,
                    "--timeout", "3600"],
-            "channel": [python, "-m", "channel", "serve", "--profile", str(profile), "--clock", "lockstep",
+            "channel": [python, "-m", "channel", "serve", f"--profile={profile}", "--clock", "lockstep",
                         "--seed", str(int(seed)), "--rate", rate, "--block", str(sounder.period_samples),
                         "--poses", poses_addr, "--rx-timeout", "3600",
                         "--tx", f"name={_ROVER},addr={tx_addr},east={rover_pose.east_m!r},"

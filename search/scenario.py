@@ -79,6 +79,7 @@ STRATEGIES = ("centroid", "raise")
 POLICIES = ("never", "on-failure", "always")
 MAX_ROVERS = 16
 MAX_UAVS = 8
+MAX_WAYPOINTS = 1000   # per UAV (they travel on the vehicle node's command line)
 _NAME = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 # [run] name: the default run folder is ./foxhunt-runs/NAME, so one path component, no "/", no
 # NUL, no leading dot (not "." or ".."); hyphens and capitals are allowed ("two-rovers")
@@ -348,6 +349,9 @@ def load_scenario(path: str | Path, *, field_path: str | Path | None = None) -> 
         if not isinstance(wps, list) or not wps:
             raise where.error("uav", i, "waypoints" if "waypoints" in u else None,
                               "a list of [east_m, north_m] pairs is required")
+        if len(wps) > MAX_WAYPOINTS:
+            # they travel on the vehicle node's command line: 40,000 exceeded the system's limit
+            raise where.error("uav", i, "waypoints", f"{len(wps)} waypoints; at most {MAX_WAYPOINTS}")
         points = []
         for k, wp in enumerate(wps):
             if (not isinstance(wp, list) or len(wp) != 2
@@ -404,6 +408,9 @@ def _placement(where: _Where, path: Path, data: dict, run: dict, transport: str)
     curve_dir = None
     if curve is not None:
         curve_path = Path(curve) if Path(curve).is_absolute() else (path.parent / curve).resolve()
+        if any(c in str(curve_path) for c in ",="):
+            # the folder goes into device args (key=value,...): a ',' or '=' there split them
+            raise where.error("run", None, "curve", f"{curve_path}: a CURVE key folder's path may not hold ',' or '='")
         if not (curve_path / "server.key").is_file() or not (curve_path / "client.key_secret").is_file():
             raise where.error("run", None, "curve", f"{curve_path} holds no CURVE keys "
                               f"(make them with: python -m vusrp keys {curve_path})")

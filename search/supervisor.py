@@ -41,7 +41,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import SearchError
+from .errors import ConfigError, SearchError
 
 __all__ = ["NodeAddresses", "NodeSpec", "NodeState", "RunFailed", "STOP_STATUS", "Supervisor", "log_tail"]
 
@@ -57,6 +57,9 @@ if hasattr(signal, "SIGHUP"):  # POSIX only
 
 
 MAX_PORT_TRIES = 100  # bind-to-0 attempts for one tcp port before giving up
+
+
+MAX_IPC_PATH_BYTES = 107   # a Unix socket path's limit (sun_path) less its final NUL
 
 
 class NodeAddresses:
@@ -79,7 +82,13 @@ class NodeAddresses:
 
     def __call__(self, name: str) -> str:
         if self.transport == "ipc":
-            return f"ipc://{self.folder}/{name}"
+            path = f"{self.folder}/{name}"
+            if len(path.encode()) > MAX_IPC_PATH_BYTES:
+                # libzmq refuses it at bind time, after the nodes have been set up
+                raise ConfigError(f"ipc socket path {path} is longer than {MAX_IPC_PATH_BYTES} bytes (the "
+                                  f"temporary folder {self.folder.parent} is too deep): set a shorter TMPDIR "
+                                  "or use the tcp transport")
+            return f"ipc://{path}"
         if name not in self._given:
             self.reserve([name])
         return self._given[name]
@@ -190,8 +199,11 @@ class Supervisor:
         with open(logfile, "a", encoding="utf-8") as out:
             out.write(f"--- start {node.restarts} at {time.strftime('%H:%M:%S')}: {' '.join(node.spec.argv)}\n")
             out.flush()
-            node.proc = subprocess.Popen(list(node.spec.argv), stdout=out, stderr=subprocess.STDOUT,
-                                         stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
+            try:
+                node.proc = subprocess.Popen(list(node.spec.argv), stdout=out, stderr=subprocess.STDOUT,
+                                             stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
+            except OSError as exc:   # e.g. E2BIG: an argument list over the system's limit
+                raise RunFailed(f"node {node.spec.name!r} could not start: {exc}") from exc
         node.state = "running"
         node.started_at = time.monotonic()
         node.started_wall = time.time()

@@ -264,3 +264,54 @@ def _targets_module():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def _scenario_text() -> str:
+    from pathlib import Path
+
+    return (Path(__file__).resolve().parent.parent / "docs" / "scenarios" / "two-rovers.toml").read_text()
+
+
+def test_scenario_refuses_too_many_waypoints_and_a_curve_path_that_splits_device_args(tmp_path):
+    """40,000 waypoints had passed --check and ended the run in E2BIG; a CURVE folder with ',' or
+    '=' had passed too, and every radio node then failed on its device args."""
+    from search.errors import ConfigError as SearchConfigError
+    from search.scenario import MAX_WAYPOINTS, load_scenario
+    from vusrp.cli import main as vusrp_main
+
+    text = _scenario_text()
+    many = "[" + ", ".join("[-20.0, 0.0]" for _ in range(MAX_WAYPOINTS + 1)) + "]"
+    p = tmp_path / "many.toml"
+    p.write_text(text.replace("waypoints = [[-50.0, 50.0], [-200.0, 120.0]]", f"waypoints = {many}"))
+    with pytest.raises(SearchConfigError, match="waypoints; at most"):
+        load_scenario(p)
+    keys = tmp_path / "k,x=1"
+    assert vusrp_main(["keys", str(keys)]) == 0
+    p = tmp_path / "curve.toml"
+    p.write_text(text.replace('rx_mode = "aerpaw"', f'rx_mode = "aerpaw"\ncurve = "{keys}"'))
+    with pytest.raises(SearchConfigError, match="may not hold"):
+        load_scenario(p)
+
+
+def test_a_node_that_cannot_start_is_a_run_failure_not_a_traceback(tmp_path):
+    from search.supervisor import NodeSpec, RunFailed, Supervisor
+
+    sup = Supervisor([NodeSpec("big", ("/bin/true", "x" * (1 << 18)))], tmp_path)   # one 256 KiB argument
+    with pytest.raises(RunFailed, match="could not start"):
+        sup.run(timeout_s=10)
+
+
+def test_process_chain_names_a_too_deep_tmpdir_and_leaves_no_folder(tmp_path, monkeypatch):
+    import tempfile
+
+    from search.errors import ConfigError as SearchConfigError
+    from search.supervisor import NodeAddresses
+
+    deep = tmp_path / ("d" * 110)
+    deep.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(deep))
+    addr = NodeAddresses("ipc")
+    with pytest.raises(SearchConfigError, match="set a shorter TMPDIR"):
+        addr("tx")
+    addr.cleanup()
+    assert not list(deep.iterdir())
