@@ -315,3 +315,30 @@ def test_process_chain_names_a_too_deep_tmpdir_and_leaves_no_folder(tmp_path, mo
         addr("tx")
     addr.cleanup()
     assert not list(deep.iterdir())
+
+
+@pytest.mark.parametrize("extra, match", [
+    (["--rover", "r:x"], "NAME:GOLD"), (["--rover", "r:0", "--rate", "0"], "sample_rate_hz"),
+    (["--rover", "r:99999"], "gold_index"), (["--rover", "r:0", "--gain-rx", "nan"], "gain_rx_db"),
+    (["--rover", "r:0", "--timeout", "nan"], "--timeout"), (["--rover", "r:0", "--curve", "/nonexistent"], "curve"),
+])
+def test_rx_node_refuses_bad_arguments_with_exit_2(extra, match, free_port, capsys):
+    from search.nodes.rx import main as rx_node
+
+    argv = ["--device", f"type=zmq,addr=tcp://127.0.0.1:{free_port}", "--uav", "u", "--seconds", "1",
+            "--push", f"tcp://127.0.0.1:{free_port + 1}", *extra]
+    assert rx_node(argv) == 2
+    assert match in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra, match", [
+    (["--seconds", "1e300"], "--seconds"), (["--seconds", "-1"], "--seconds"), (["--seconds", "nan"], "--seconds"),
+    (["--seconds", "1", "--alt", "inf"], "--alt"), (["--seconds", "1", "--speed", "0"], "--speed"),
+])
+def test_vehicle_node_refuses_bad_arguments_with_exit_2(extra, match, free_port, capsys):
+    """--seconds 1e300 had grown its memory without bound; -1 sent no final pose and stayed up."""
+    from search.nodes.vehicle import main as vehicle_node
+
+    assert vehicle_node(["--name", "u", "--waypoints", "0,0;10,0", "--push", f"tcp://127.0.0.1:{free_port}",
+                         *extra]) == 2
+    assert match in capsys.readouterr().err

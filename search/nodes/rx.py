@@ -91,25 +91,44 @@ def main(argv: list[str] | None = None) -> int:
     import vusrp
     from sounder import Receiver, SounderConfig
 
-    rovers = []
-    for item in args.rover:
-        name, _, gold = item.partition(":")
-        rovers.append((name, int(gold)))
-    if not (math.isfinite(args.seconds) and args.seconds > 0):
-        print(f"rx: --seconds={args.seconds} must be > 0", file=sys.stderr)
+    from sounder import SounderError
+
+    # every argument is checked before a socket exists: each of these had ended in a traceback
+    # (and --timeout nan never gave up)
+    try:
+        rovers = []
+        for item in args.rover:
+            name, _, gold = item.partition(":")
+            if not name or not gold.strip().lstrip("-").isdigit():
+                raise ValueError(f"--rover {item!r}: need NAME:GOLD (GOLD a whole number)")
+            rovers.append((name, int(gold)))
+        if not (math.isfinite(args.seconds) and args.seconds > 0):
+            raise ValueError(f"--seconds={args.seconds} must be > 0")
+        if not (math.isfinite(args.timeout) and args.timeout > 0):
+            raise ValueError(f"--timeout={args.timeout} must be a finite number of seconds > 0")
+        if not args.push.strip():
+            raise ValueError("--push: an empty address")
+        receivers = [(name, Receiver(SounderConfig(sample_rate_hz=args.rate, gold_index=gold), mode=args.mode,
+                                     gain_rx_db=args.gain_rx)) for name, gold in rovers]
+    except (ValueError, SounderError) as exc:
+        print(f"rx: {exc}", file=sys.stderr)
         return 2
-    receivers = [(name, Receiver(SounderConfig(sample_rate_hz=args.rate, gold_index=gold), mode=args.mode,
-                                 gain_rx_db=args.gain_rx)) for name, gold in rovers]
     total = int(round(args.seconds * args.rate))
     ctx = zmq.Context()
     push = ctx.socket(zmq.PUSH)
     push.linger = 5000
-    if args.curve:
-        from vusrp.security import CurveKeys
+    try:
+        if args.curve:
+            from vusrp.security import CurveKeys
 
-        CurveKeys(args.curve).configure_client(push)
-    push.connect(args.push)
-    device = vusrp.open(args.device)
+            CurveKeys(args.curve).configure_client(push)
+        push.connect(args.push)
+        device = vusrp.open(args.device)
+    except (zmq.ZMQError, vusrp.VusrpError) as exc:
+        print(f"rx: {exc}", file=sys.stderr)
+        push.close(0)
+        ctx.term()
+        return 2
     got = lost_total = overflows = 0
 
     def send(msg: dict) -> None:

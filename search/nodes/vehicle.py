@@ -30,6 +30,7 @@ from ._stopping import send_or_stop, sleep_or_stop
 __all__ = ["main", "pose_at", "DT_S"]
 
 DT_S = 0.05  # pose period
+MAX_SECONDS = 86400.0   # a day of poses (1.7 million messages, made before the first is sent)
 
 
 def pose_at(waypoints: list[tuple[float, float]], alt_m: float, speed_mps: float, t_s: float) -> Pose:
@@ -71,6 +72,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if len(waypoints) == 1:
         waypoints.append(waypoints[0])
+    # the poses are made up front: --seconds 1e300 had grown without bound, -1 sent no final pose
+    problems = [f"--seconds {args.seconds!r}: need 0 < S <= {MAX_SECONDS:g}"
+                for _ in [0] if not (math.isfinite(args.seconds) and 0 < args.seconds <= MAX_SECONDS)]
+    problems += [f"--{k} {v!r}: need a finite number > 0" for k, v in (("alt", args.alt), ("speed", args.speed))
+                 if not (math.isfinite(v) and v > 0)]
+    if not all(addr.strip() for addr in args.push):
+        problems.append("--push: an empty address")
+    if problems:
+        print(f"vehicle: {'; '.join(problems)}", file=sys.stderr)
+        return 2
     ctx = zmq.Context()
     socks = []
     for addr in args.push:
