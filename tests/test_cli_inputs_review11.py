@@ -342,3 +342,32 @@ def test_vehicle_node_refuses_bad_arguments_with_exit_2(extra, match, free_port,
     assert vehicle_node(["--name", "u", "--waypoints", "0,0;10,0", "--push", f"tcp://127.0.0.1:{free_port}",
                          *extra]) == 2
     assert match in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra, match", [
+    (["--pull", "tcp://127.0.0.1:0", "--record", "{tmp}/r.jsonl"], "port '0'"),
+    (["--pull", "tcp://127.0.0.1:{port}", "--record", ""], "--record"),
+    (["--pull", "tcp://127.0.0.1:{port}", "--record", "{tmp}"], "--record"),
+    (["--pull", "tcp://127.0.0.1:{port}", "--record", "{tmp}/no/r.jsonl"], "--record"),
+])
+def test_strategy_node_refuses_bad_addresses_and_record_paths(extra, match, free_port, tmp_path, capsys):
+    from search.nodes.strategy import main as strategy_node
+
+    extra = [a.replace("{tmp}", str(tmp_path)).replace("{port}", str(free_port)) for a in extra]
+    assert strategy_node(["--poses", f"tcp://127.0.0.1:{free_port + 1}", "--uav", "u", "--rover", "r", *extra]) == 2
+    assert match in capsys.readouterr().err
+
+
+def test_vehicle_server_and_rx_probe_refuse_bad_arguments(free_port, capsys):
+    from search.nodes.rx_probe import main as rx_probe
+    from search.nodes.vehicle_server import main as vehicle_server
+
+    assert vehicle_server(["--rep", f"tcp://127.0.0.1:{free_port}", "--push", f"tcp://127.0.0.1:{free_port + 1}",
+                           "--east", "nan"]) == 2
+    assert "finite" in capsys.readouterr().err
+    dev = f"type=zmq,addr=tcp://127.0.0.1:{free_port}"
+    for argv in ([dev, "-5"], [dev, "10", "--rate", "0"], [dev, "10", "--timeout", "nan"]):
+        with pytest.raises(SystemExit) as exc:
+            rx_probe(argv)
+        assert exc.value.code == 2
+    assert rx_probe(["type=zmq,addr=tcp://", "10"]) == 2

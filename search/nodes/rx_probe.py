@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import resource
 import sys
 import time
@@ -35,13 +36,24 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     import vusrp
 
-    device = vusrp.open(args.device)
+    if args.samples < 1 or not (math.isfinite(args.rate) and args.rate > 0) \
+            or not (math.isfinite(args.timeout) and args.timeout > 0):
+        # -5 samples had exited 0, rate 0 ended in a traceback, timeout nan never gave up
+        p.error("need samples >= 1, a finite --rate > 0 and a finite --timeout > 0")
+    try:
+        device = vusrp.open(args.device)
+    except vusrp.VusrpError as exc:
+        p.error(f"device {args.device!r}: {exc}")
     got = overflows = lost = 0
     energy = 0.0
     try:
-        device.set_rx_rate(args.rate)
-        streamer = device.get_rx_stream(vusrp.StreamArgs("fc32", "sc16"))
-        streamer.issue_stream_cmd(vusrp.StreamCMD(vusrp.StreamMode.start_cont))
+        try:
+            device.set_rx_rate(args.rate)
+            streamer = device.get_rx_stream(vusrp.StreamArgs("fc32", "sc16"))
+            streamer.issue_stream_cmd(vusrp.StreamCMD(vusrp.StreamMode.start_cont))
+        except vusrp.VusrpError as exc:   # e.g. an address it cannot connect to
+            print(f"rx_probe: error: {exc}", file=sys.stderr)
+            return 2
         buffer = np.zeros(1 << 16, np.complex64)
         md = vusrp.RXMetadata()
         idle_since = started = time.monotonic()

@@ -29,6 +29,7 @@ import json
 import logging
 import math
 import sys
+from pathlib import Path
 
 import zmq
 
@@ -224,15 +225,19 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s strategy %(levelname)s %(message)s",
                         stream=sys.stderr)
-    from vusrp.errors import SecurityError
+    from vusrp.errors import SecurityError, VusrpError
     from vusrp.security import CurveKeys, check_bind_address, remove_ipc_file
 
     try:
         for addr in (args.pull, args.poses):
             check_bind_address(addr)  # loopback (or ipc) unless the operator allows more
         curve = CurveKeys(args.curve) if args.curve else None
-    except SecurityError as exc:
+    except VusrpError as exc:   # a refused or malformed address (port 0, 99999), a bad key folder
         print(f"strategy: error: {exc}", file=sys.stderr)
+        return 2
+    record_path = Path(args.record)
+    if not args.record.strip() or record_path.is_dir() or not record_path.parent.is_dir():
+        print(f"strategy: error: --record {args.record!r}: need a file path in an existing folder", file=sys.stderr)
         return 2
     # one context per socket: a CURVE server's authenticator owns its context's ZAP endpoint
     contexts = [zmq.Context(), zmq.Context()]

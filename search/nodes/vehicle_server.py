@@ -136,6 +136,10 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:
         print(f"vehicle_server: --rep {args.rep}: {exc}", file=sys.stderr)
         return 2
+    if not (math.isfinite(args.east) and math.isfinite(args.north)):
+        # a NaN start position ended in a traceback at the first pose's JSON
+        print(f"vehicle_server: --east {args.east!r} --north {args.north!r}: need finite metres", file=sys.stderr)
+        return 2
     vehicle = Vehicle(east_m=args.east, north_m=args.north)
     ctx = zmq.Context()
     rep = ctx.socket(zmq.REP)
