@@ -132,6 +132,9 @@ def _check_counts(args: argparse.Namespace) -> None:
         from .fit import check_fit_seed
 
         check_fit_seed(args.seed, "--seed")
+    elif getattr(args, "seed", None) is not None and args.seed > 2**63 - 1:
+        # the bound `fit`, `serve` and a mission with --processes have (4.6e21 had been accepted here)
+        raise ConfigError(f"--seed = {args.seed}: must be at most 2**63 - 1")
 
 
 def _jsonable(o):

@@ -101,8 +101,9 @@ class MissionConfig:
 
     def validate(self) -> None:
         """Refuse out-of-range settings before anything starts (raises ConfigError)."""
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ConfigError(f"seed={self.seed!r}: must be an integer >= 0")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or not 0 <= self.seed < 2**63:
+            # the channel emulator's bound: with --processes 1e23 had failed only inside its node
+            raise ConfigError(f"seed={self.seed!r}: must be an integer in 0 .. 2**63 - 1")
         if self.fidelity not in FIDELITIES:
             raise ConfigError(f"fidelity={self.fidelity!r}: choose one of {', '.join(FIDELITIES)}")
         if self.receiver_mode not in ("fast", "aerpaw"):

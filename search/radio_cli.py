@@ -199,7 +199,7 @@ def _tx_device(args) -> int:
     try:
         _check_seconds("--seconds", args.seconds)
         _check_seconds("--timeout", args.timeout)
-        check_radio_options(sample_rate=args.sample_rate)
+        check_radio_options(sample_rate=args.sample_rate, amplitude=args.amplitude, gold=args.gold)
         options = {"sample_rate_hz": args.sample_rate, "gold_index": args.gold}
         if args.amplitude is not None:
             options["amplitude"] = args.amplitude
@@ -409,7 +409,7 @@ def _rx_device(args, stop: _StopRequest) -> int:
     try:
         _check_seconds("--seconds", args.seconds)
         _check_seconds("--timeout", args.timeout)
-        check_radio_options(sample_rate=args.sample_rate, gain_rx=args.gain_rx)
+        check_radio_options(sample_rate=args.sample_rate, gain_rx=args.gain_rx, gold=args.gold)
         config = SounderConfig(sample_rate_hz=args.sample_rate, gold_index=args.gold)
         total = int(round(args.seconds * config.sample_rate_hz))
         device = vusrp.open(args.device)

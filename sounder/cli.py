@@ -27,12 +27,19 @@ __all__ = ["rx_main", "tx_main", "check_radio_options"]
 MAX_CENTER_FREQ_HZ = 1e12  # the largest --center-freq (SigMF's schema bound)
 
 
-def check_radio_options(sample_rate: float | None = None, gain_rx: float | None = None) -> None:
-    """Refuse a ``--sample-rate`` or ``--gain-rx`` no radio has, naming the option (the same
-    bounds :class:`SounderConfig` and :class:`~sounder.rx.Receiver` enforce, said in the
-    user's terms)."""
-    from .config import MAX_SAMPLE_RATE_HZ
+def check_radio_options(sample_rate: float | None = None, gain_rx: float | None = None,
+                        amplitude: float | None = None, gold: int | None = None) -> None:
+    """Refuse a ``--sample-rate``, ``--gain-rx``, ``--amplitude`` or ``--gold`` the sounder cannot
+    take, naming the option (the bounds :class:`SounderConfig` and :class:`~sounder.rx.Receiver`
+    enforce, said in the user's terms)."""
+    from .config import MAX_AMPLITUDE, MAX_SAMPLE_RATE_HZ
     from .rx import MAX_GAIN_RX_DB
+
+    n_gold = (1 << SounderConfig.pn_degree) + 1   # Gold codes of the default degree-12 code
+    if gold is not None and not 0 <= gold < n_gold:
+        raise SounderError(f"--gold={gold!r} must be a Gold code index in 0..{n_gold - 1}")
+    if amplitude is not None and not (math.isfinite(amplitude) and 0 < amplitude <= MAX_AMPLITUDE):
+        raise SounderError(f"--amplitude={amplitude!r} must be a linear scale in (0, {MAX_AMPLITUDE:g}]")
 
     if sample_rate is not None and not (math.isfinite(sample_rate) and 0 < sample_rate <= MAX_SAMPLE_RATE_HZ):
         raise SounderError(f"--sample-rate={sample_rate!r} must be a rate in (0, {MAX_SAMPLE_RATE_HZ:g}] Hz")
@@ -102,7 +109,7 @@ def tx_main(argv: Sequence[str] | None = None) -> int:
         # the schema with a traceback); 0-1e12 Hz covers every radio and SigMF's own bound
         if not (math.isfinite(args.center_freq) and 0.0 <= args.center_freq <= MAX_CENTER_FREQ_HZ):
             raise SounderError(f"--center-freq={args.center_freq!r} must be a frequency in 0-{MAX_CENTER_FREQ_HZ:g} Hz")
-        check_radio_options(sample_rate=args.sample_rate)
+        check_radio_options(sample_rate=args.sample_rate, amplitude=args.amplitude, gold=args.gold)
         config = SounderConfig(sample_rate_hz=args.sample_rate, gold_index=args.gold, amplitude=args.amplitude)
         total = int(round(args.seconds * config.sample_rate_hz))
         if total < 1:
@@ -166,7 +173,7 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
     from .rx import Receiver
 
     try:
-        check_radio_options(sample_rate=args.sample_rate, gain_rx=args.gain_rx)
+        check_radio_options(sample_rate=args.sample_rate, gain_rx=args.gain_rx, gold=args.gold)
         iq = open_iq(args.inp, args.format)
         # `is None`, not falsiness: --sample-rate 0 (or a SigMF rate of 0) is an error, not "not given"
         rate = args.sample_rate if args.sample_rate is not None else iq.sample_rate_hz

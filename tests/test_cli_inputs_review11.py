@@ -371,3 +371,30 @@ def test_vehicle_server_and_rx_probe_refuse_bad_arguments(free_port, capsys):
             rx_probe(argv)
         assert exc.value.code == 2
     assert rx_probe(["type=zmq,addr=tcp://", "10"]) == 2
+
+
+def test_messages_name_the_option_typed(capsys, tmp_path):
+    from search.mission_cli import main as mission_main
+    from sounder.cli import tx_main
+
+    out = str(tmp_path / "a.cf32")
+    for argv, match in ((["--gold", "-1"], "--gold=-1"), (["--amplitude", "nan"], "--amplitude=nan")):
+        assert tx_main(["--seconds", "0.01", "--out", out, *argv]) == 2
+        assert match in capsys.readouterr().err
+    assert mission_main(["--option", "alt_m="]) == 2
+    assert "option alt_m='' is not a number" in capsys.readouterr().err
+    assert mission_main(["--seed", str(10 ** 23)]) == 2   # with --processes it had failed inside a node
+    assert "2**63 - 1" in capsys.readouterr().err
+
+
+def test_channel_replay_bounds_its_seed_like_fit_and_serve(tmp_path, capsys):
+    from pathlib import Path
+
+    from channel.cli import main as channel_main
+
+    flight = Path("../shared/data/afar2023/flights/testbed_team288_loc1.csv")
+    if not flight.exists():
+        pytest.skip("the shared flights are not here")
+    assert channel_main(["replay", "--flight", str(flight), "--profile", "testbed", "--seed", str(2 ** 63),
+                         "--out", str(tmp_path / "o.csv")]) == 2
+    assert "at most 2**63 - 1" in capsys.readouterr().err

@@ -78,7 +78,7 @@ def test_errors_exit_2_with_a_message(tmp_path, capsys):
     assert rx_main(["--in", str(tmp_path / "x.wav")]) == 2
     assert "extension" in capsys.readouterr().err
     assert tx_main(["--seconds", "0.01", "--out", str(tmp_path / "a.cf32"), "--gold", "99999"]) == 2
-    assert "gold_index" in capsys.readouterr().err
+    assert "--gold=99999 must be a Gold code index" in capsys.readouterr().err
     assert tx_main(["--seconds", "-1", "--out", str(tmp_path / "a.cf32")]) == 2
 
 

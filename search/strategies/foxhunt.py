@@ -69,6 +69,13 @@ class FoxhuntStrategy(Strategy):
             raise ConfigError(f"foxhunt strategy: unknown option(s) {', '.join(sorted(unknown))} "
                               f"(known: {', '.join(_DEFAULTS)})")
         o = {**_DEFAULTS, **{k: str(v) for k, v in options.items()}}
+        for key in ("alt_m", "speed_mps", "cell_m", "hypotheses", "outside_mass", "outside_margin_m",
+                    "outside_depth_m", "outside_min_sigma_db", "outside_elevation_deg"):
+            try:
+                int(o[key]) if key == "hypotheses" else float(o[key])
+            except ValueError:   # the option named (alt_m= had said only "could not convert string to float")
+                raise ConfigError(f"foxhunt strategy: option {key}={o[key]!r} is not a "
+                                  f"{'whole number' if key == 'hypotheses' else 'number'}") from None
         try:
             self.alt_m = float(o["alt_m"])
             self.speed_mps = float(o["speed_mps"])
