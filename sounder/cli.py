@@ -190,6 +190,9 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
             print(f"foxhunt rx: warning: {note}", file=sys.stderr)
         chunk = config.period_samples * 8
         total = len(iq) + iq.lost_samples
+        if total < config.period_samples:   # said, not an empty output without a word
+            print(f"foxhunt rx: note: {args.inp} holds {total} samples, less than one sounder period "
+                  f"({config.period_samples}): no measurement", file=sys.stderr)
         with _progress("rx", sys.stderr.isatty() and not args.json and total > 50 * chunk) as bar:
             task = bar.add_task("rx", total=total)
             # gaps read as zeros: the periods after one keep the recording's sample indices

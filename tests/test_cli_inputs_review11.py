@@ -398,3 +398,14 @@ def test_channel_replay_bounds_its_seed_like_fit_and_serve(tmp_path, capsys):
     assert channel_main(["replay", "--flight", str(flight), "--profile", "testbed", "--seed", str(2 ** 63),
                          "--out", str(tmp_path / "o.csv")]) == 2
     assert "at most 2**63 - 1" in capsys.readouterr().err
+
+
+def test_rx_says_when_a_recording_is_shorter_than_one_period(tmp_path, capsys):
+    from sounder.cli import rx_main, tx_main
+
+    rec = tmp_path / "short.sigmf-data"
+    assert tx_main(["--out", str(rec), "--seconds", "0.01"]) == 0   # 20,000 samples < 65,520
+    capsys.readouterr()
+    assert rx_main(["--in", str(rec), "--json"]) == 0
+    captured = capsys.readouterr()
+    assert captured.out == "" and "less than one sounder period (65520)" in captured.err
