@@ -52,6 +52,10 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+MAX_DEADLINE_S = 86400.0   # a day after the first row
+MAX_DEADLINES = 100
+
+
 @quiet_on_closed_stdout
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``foxhunt replay`` with *argv*; return the exit status."""
@@ -67,8 +71,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ValueError:
             deadlines = ()
         # NaN fails every comparison, so test for what is allowed rather than against <= 0
-        if not deadlines or not all(math.isfinite(d) and d > 0 for d in deadlines):
-            raise SearchError(f"--deadlines {args.deadlines!r}: need comma-separated finite positive seconds")
+        if not deadlines or not all(math.isfinite(d) and 0 < d <= MAX_DEADLINE_S for d in deadlines):
+            raise SearchError(f"--deadlines {args.deadlines!r}: need comma-separated seconds in (0, {MAX_DEADLINE_S:g}]")
+        if len(deadlines) > MAX_DEADLINES:   # each replays the flight from its start
+            raise SearchError(f"--deadlines: {len(deadlines)} deadlines; at most {MAX_DEADLINES}")
         # below 0.5 m the rover area's grid needs GBs (0.05 m: 7.4 GiB), beyond 100 m it has no cell
         if not (math.isfinite(args.cell_m) and MIN_CELL_M <= args.cell_m <= MAX_CELL_M):
             raise SearchError(f"--cell-m {args.cell_m!r}: need a grid spacing of {MIN_CELL_M:g}-{MAX_CELL_M:g} m")

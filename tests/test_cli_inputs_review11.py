@@ -409,3 +409,17 @@ def test_rx_says_when_a_recording_is_shorter_than_one_period(tmp_path, capsys):
     assert rx_main(["--in", str(rec), "--json"]) == 0
     captured = capsys.readouterr()
     assert captured.out == "" and "less than one sounder period (65520)" in captured.err
+
+
+def test_replay_bounds_its_deadlines(capsys):
+    from pathlib import Path
+
+    from search.replay_cli import main as replay
+
+    flight = Path("../shared/data/afar2023/flights/testbed_team288_loc1.csv")
+    if not flight.exists():
+        pytest.skip("the shared flights are not here")
+    assert replay(["--flight", str(flight), "--deadlines", "1e300"]) == 2   # had printed a 300-digit time
+    assert "(0, 86400]" in capsys.readouterr().err
+    assert replay(["--flight", str(flight), "--deadlines", ",".join(str(k + 1) for k in range(101))]) == 2
+    assert "at most 100" in capsys.readouterr().err
