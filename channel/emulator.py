@@ -168,6 +168,9 @@ class EmulatorConfig:
             raise ConfigError(f"--window={self.window} must be within [block, 2**26]")
         if self.poses_pattern not in ("pull", "sub"):
             raise ConfigError(f"--poses-pattern={self.poses_pattern!r} must be pull or sub")
+        if self.poses_addr and not self.poses_addr.startswith(("tcp://", "ipc://")):
+            # as for the endpoints: another process's vehicle can reach no inproc:// address
+            raise ConfigError(f"--poses {self.poses_addr!r}: the emulator's endpoints are tcp:// or ipc://")
         if not 0 <= self.seed < 2 ** 63:
             raise ConfigError(f"--seed={self.seed} must be within [0, 2**63)")
         if not self.max_seconds > 0:

@@ -307,6 +307,8 @@ class _Outputs:
             check_bind_address(addr)  # loopback unless told, a port in 1-65535
         except VusrpConfigError as exc:
             raise ConfigError(f"--pub {addr}: cannot bind: {exc}") from exc
+        if not addr.startswith(("tcp://", "ipc://")):   # no other process can subscribe to inproc://
+            raise ConfigError(f"--pub {addr}: subscribers are other processes: use tcp:// or ipc://")
         self._pub = zmq.Context.instance().socket(zmq.PUB)
         self._pub.linger = 1000
         # a PUB socket reads its subscribers' subscriptions: bounded, as every receiving socket is

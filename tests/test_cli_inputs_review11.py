@@ -423,3 +423,18 @@ def test_replay_bounds_its_deadlines(capsys):
     assert "(0, 86400]" in capsys.readouterr().err
     assert replay(["--flight", str(flight), "--deadlines", ",".join(str(k + 1) for k in range(101))]) == 2
     assert "at most 100" in capsys.readouterr().err
+
+
+def test_inproc_addresses_no_other_process_can_reach_are_refused(capsys, tmp_path):
+    from channel.emulator import main as serve
+    from search.cli import main as foxhunt
+
+    assert serve(["--profile", "free", "--tx", "name=r0,addr=tcp://127.0.0.1:5555",
+                  "--rx", "name=u0,addr=tcp://127.0.0.1:5556", "--poses", "inproc://x"]) == 2
+    assert "--poses 'inproc://x'" in capsys.readouterr().err
+    src = tmp_path / "s.sigmf-data"
+    assert foxhunt(["tx", "--out", str(src), "--seconds", "0.1"]) == 0
+    capsys.readouterr()
+    assert foxhunt(["rx", "--device", f"type=file,path={tmp_path / 's'}", "--seconds", "0.1",
+                    "--pub", "inproc://x"]) == 2
+    assert "--pub inproc://x" in capsys.readouterr().err
