@@ -192,7 +192,7 @@ def tx_main(argv: Sequence[str] | None = None) -> int:
 def _tx_device(args) -> int:
     import vusrp
     from sounder import SounderConfig, SounderError, Transmitter
-    from sounder.cli import check_radio_options
+    from sounder.cli import check_radio_options, check_room
 
     from search.errors import SearchError
 
@@ -206,6 +206,14 @@ def _tx_device(args) -> int:
         config = SounderConfig(**options)
         total = int(round(args.seconds * config.sample_rate_hz))
         device = vusrp.open(args.device)
+        if getattr(device, "device_type", None) == "file":   # a recording: it must fit on the disk
+            from vusrp.sigmf_io import data_path
+
+            try:
+                check_room(str(data_path(device.args.str("path"))), total * 8)
+            except SounderError:
+                device.close()
+                raise
     except (vusrp.VusrpError, SounderError, SearchError) as exc:
         print(f"foxhunt tx: error: {exc}", file=sys.stderr)
         return 2

@@ -22,7 +22,7 @@ from .fileio import FORMATS, IqWriter, format_of, open_iq
 from .jsonsafe import finite_or_none
 from .pipes import stdout_gone
 
-__all__ = ["rx_main", "tx_main", "check_radio_options"]
+__all__ = ["rx_main", "tx_main", "check_radio_options", "check_room"]
 
 MAX_CENTER_FREQ_HZ = 1e12  # the largest --center-freq (SigMF's schema bound)
 
@@ -53,7 +53,7 @@ def _sample_type(args) -> str:
     return "sc16" if fmt == "sc16" or (fmt == "sigmf" and args.sigmf_datatype == "sc16") else "cf32"
 
 
-def _check_room(out: str, nbytes: int) -> None:
+def check_room(out: str, nbytes: int) -> None:
     """Refuse a write larger than the free space of *out*'s file system (``--seconds 1e300``
     had filled the disk at 1 GB/s)."""
     import shutil
@@ -114,7 +114,7 @@ def tx_main(argv: Sequence[str] | None = None) -> int:
         total = int(round(args.seconds * config.sample_rate_hz))
         if total < 1:
             raise SounderError(f"--seconds={args.seconds!r} at {config.sample_rate_hz:g} Hz is no sample")
-        _check_room(args.out, total * (4 if _sample_type(args) == "sc16" else 8))
+        check_room(args.out, total * (4 if _sample_type(args) == "sc16" else 8))
         tx = Transmitter(config)
         writer = IqWriter(args.out, args.format, sample_rate_hz=config.sample_rate_hz,
                           center_freq_hz=args.center_freq, sigmf_datatype=args.sigmf_datatype,

@@ -438,3 +438,11 @@ def test_inproc_addresses_no_other_process_can_reach_are_refused(capsys, tmp_pat
     assert foxhunt(["rx", "--device", f"type=file,path={tmp_path / 's'}", "--seconds", "0.1",
                     "--pub", "inproc://x"]) == 2
     assert "--pub inproc://x" in capsys.readouterr().err
+
+
+def test_tx_to_a_file_device_refuses_more_than_the_disk_holds(tmp_path, capsys):
+    from search.cli import main as foxhunt
+
+    assert foxhunt(["tx", "--device", f"type=file,path={tmp_path / 'big'}", "--seconds", "1e300"]) == 2
+    assert "do not fit" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
