@@ -48,3 +48,15 @@ def shared_data() -> Path:
     if not SHARED_DATA.exists():
         pytest.skip(f"shared data not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+@pytest.fixture
+def bench_targets():
+    """``bench/targets.py`` as a module (it is a script, not part of a package)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parent.parent / "bench" / "targets.py"
+    spec = importlib.util.spec_from_file_location("bench_targets_for_tests", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

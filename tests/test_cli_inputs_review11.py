@@ -238,7 +238,7 @@ def test_the_rx_node_exits_after_giving_up_instead_of_hanging(free_port):
     assert proc.returncode == 1 and "giving up" in proc.stderr
 
 
-def test_bench_tools_bound_their_counts(capsys):
+def test_bench_tools_bound_their_counts(capsys, bench_targets):
     from sounder.figures import main as figures
     from vusrp.cli import main as vusrp_main
 
@@ -248,22 +248,11 @@ def test_bench_tools_bound_their_counts(capsys):
     for argv in (["--seed", "-1"], ["--periods", str(10 ** 20)]):
         with pytest.raises(SystemExit):
             figures(argv)
-    targets = _targets_module()
+    targets = bench_targets
     for argv in (["--testbed", str(10 ** 20)], ["--workers", "0"], ["--seed", "-1"], ["--parts", ""],
                  ["--out", "/"]):
         with pytest.raises(SystemExit):
             targets.main(argv)
-
-
-def _targets_module():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parent.parent / "bench" / "targets.py"
-    spec = importlib.util.spec_from_file_location("bench_targets_review11", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _scenario_text() -> str:

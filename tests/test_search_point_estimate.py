@@ -178,19 +178,8 @@ def test_foxhunt_replay_point_estimate_option(capsys):
         main(["--flight", str(flight), "--point-estimate", "mode"])
 
 
-def _targets_module():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parent.parent / "bench" / "targets.py"
-    spec = importlib.util.spec_from_file_location("bench_targets_for_test", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_bench_targets_passes_strategy_options_to_every_mission(monkeypatch, capsys):
-    targets = _targets_module()
+def test_bench_targets_passes_strategy_options_to_every_mission(monkeypatch, capsys, bench_targets):
+    targets = bench_targets
     seen = []
 
     class Stop(Exception):
