@@ -69,25 +69,25 @@ class FoxhuntStrategy(Strategy):
             raise ConfigError(f"foxhunt strategy: unknown option(s) {', '.join(sorted(unknown))} "
                               f"(known: {', '.join(_DEFAULTS)})")
         o = {**_DEFAULTS, **{k: str(v) for k, v in options.items()}}
-        for key in ("alt_m", "speed_mps", "cell_m", "hypotheses", "outside_mass", "outside_margin_m",
-                    "outside_depth_m", "outside_min_sigma_db", "outside_elevation_deg"):
+
+        def number(key: str, kind=float):
+            """Option *key* as a number, or a ConfigError naming it (``alt_m=`` had said only
+            "could not convert string to float")."""
             try:
-                int(o[key]) if key == "hypotheses" else float(o[key])
-            except ValueError:   # the option named (alt_m= had said only "could not convert string to float")
+                return kind(o[key])
+            except ValueError:
                 raise ConfigError(f"foxhunt strategy: option {key}={o[key]!r} is not a "
-                                  f"{'whole number' if key == 'hypotheses' else 'number'}") from None
-        try:
-            self.alt_m = float(o["alt_m"])
-            self.speed_mps = float(o["speed_mps"])
-            self.cell_m = float(o["cell_m"])
-            self.n_hyp = int(o["hypotheses"])
-            self.outside_mass = float(o["outside_mass"])
-            outside_margin_m = float(o["outside_margin_m"])
-            self.outside_depth_m = float(o["outside_depth_m"])
-            self.outside_min_sigma_db = float(o["outside_min_sigma_db"])
-            self.outside_elevation_deg = float(o["outside_elevation_deg"])
-        except ValueError as exc:
-            raise ConfigError(f"foxhunt strategy: bad numeric option ({exc})") from exc
+                                  f"{'whole number' if kind is int else 'number'}") from None
+
+        self.alt_m = number("alt_m")
+        self.speed_mps = number("speed_mps")
+        self.cell_m = number("cell_m")
+        self.n_hyp = number("hypotheses", int)
+        self.outside_mass = number("outside_mass")
+        outside_margin_m = number("outside_margin_m")
+        self.outside_depth_m = number("outside_depth_m")
+        self.outside_min_sigma_db = number("outside_min_sigma_db")
+        self.outside_elevation_deg = number("outside_elevation_deg")
         # nan/inf pass (or crash) the range checks below: refuse them by name
         for key in ("alt_m", "speed_mps", "cell_m", "outside_mass", "outside_margin_m", "outside_depth_m",
                     "outside_min_sigma_db", "outside_elevation_deg"):
