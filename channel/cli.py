@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from sounder.pipes import stdout_gone
 
+from .cliargs import nonempty_path
 from .errors import ChannelError, ConfigError, InputError
 
 __all__ = ["main", "build_parser"]
@@ -42,17 +43,17 @@ def build_parser() -> argparse.ArgumentParser:
                                    "a shipped name: write ./NAME)")
     p.add_argument("--json", action="store_true", help="print as JSON instead of TOML")
     p = sub.add_parser("replay", help="simulate measurements along a recorded trajectory")
-    p.add_argument("--flight", required=True, type=_path,
+    p.add_argument("--flight", required=True, type=nonempty_path,
                    help="flight CSV (rover position from its .json sidecar); only the trajectory is read: "
                         "power_db/quality_db, if present, are ignored")
     p.add_argument("--profile", required=True, help="profile name or TOML path")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, type=_path, help="output CSV: t_s,power_db,quality_db")
+    p.add_argument("--out", required=True, type=nonempty_path, help="output CSV: t_s,power_db,quality_db")
     p.add_argument("--rover", nargs=2, type=float, metavar=("LAT", "LON"), help="rover position (instead of the sidecar)")
     p = sub.add_parser("fit", help="fit a profile to real flights")
-    p.add_argument("--flights", required=True, nargs="+", type=_path,
+    p.add_argument("--flights", required=True, nargs="+", type=nonempty_path,
                    help="flight CSVs with power_db/quality_db (each file once)")
-    p.add_argument("--out", required=True, type=_path,
+    p.add_argument("--out", required=True, type=nonempty_path,
                    help="profile file to write; must end in .toml (a name without it would read back as a "
                         "shipped profile)")
     p.add_argument("--seed", type=int, default=FIT_DEFAULTS["seed"], help="0 .. 2**63 - 1 (default 0)")
@@ -61,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--name", default=FIT_DEFAULTS["name"], help="the profile's [profile] name")
     p.add_argument("--json", action="store_true", help="print the fitted profile as JSON")
     p = sub.add_parser("validate", help="real against simulated on recorded flights")
-    p.add_argument("--flights", required=True, nargs="+", type=_path)
+    p.add_argument("--flights", required=True, nargs="+", type=nonempty_path)
     p.add_argument("--profile", default="testbed", help="profile name or TOML path")
     p.add_argument("--loo", "--leave-one-out", dest="leave_one_out", action="store_true",
                    help="for each flight: fit on the others, validate on it, with a free-space baseline "
@@ -70,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="0 or more (with --loo at most 2**63 - 1: the fits record it)")
     p.add_argument("--n-seeds", type=int, default=3, help="replays per flight")
     p.add_argument("--json", action="store_true", help="machine-readable output")
-    p.add_argument("--plot", type=_path, metavar="DIR", help="write comparison plots (PNG) here")
+    p.add_argument("--plot", type=nonempty_path, metavar="DIR", help="write comparison plots (PNG) here")
     # `serve` is dispatched by main() before parsing; listed so a wrong command's choices name it
     sub.add_parser("serve", help="run the emulator process (`foxhunt channel serve --help`)", add_help=False)
     return ap
@@ -103,14 +104,6 @@ def main(argv: list[str] | None = None) -> int:
     except ChannelError as exc:
         print(f"foxhunt channel {args.command}: error: {exc}", file=sys.stderr)
         return 2
-
-
-def _path(text: str) -> Path:
-    """A path option's value: an empty one is refused by argparse, naming the option (``Path("")``
-    is the current folder: ``validate --plot ""`` had written its plots there)."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("must not be empty")
-    return Path(text)
 
 
 def _check_counts(args: argparse.Namespace) -> None:

@@ -72,6 +72,7 @@ import zmq
 
 from sounder.config import SounderConfig
 
+from .cliargs import nonempty_path
 from .emulator_io import RxOutput, TxInput
 from .emulator_poses import PoseInput, PoseTrackBuffer
 from .errors import ChannelError, ConfigError
@@ -608,7 +609,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--window", type=int, default=1 << 20, help="credit window per transmitter, samples")
     ap.add_argument("--max-seconds", type=float, default=math.inf,
                     help="stop after this many seconds of samples processed (skipped silence not counted)")
-    ap.add_argument("--stats", type=Path, default=None, metavar="FILE", help="write counters (JSON) here")
+    ap.add_argument("--stats", type=nonempty_path, default=None, metavar="FILE", help="write counters (JSON) here")
     ap.add_argument("--curve", default="", metavar="DIR", help="CURVE keys (python -m vusrp keys DIR)")
     ap.add_argument("--allow-wildcard", action="store_true", help="permit binding every interface")
     ap.add_argument("--json", action="store_true", help="print the final counters as JSON on stdout")

@@ -52,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="signal chain of every mission (default measurement)")
     p.add_argument("--workers", type=int, default=1, help="local processes (default 1: in this process)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT): run there")
-    p.add_argument("--field", default=None, help="GeoJSON field (default: the AFAR 2023 field)")
+    p.add_argument("--field", type=nonempty, default=None, help="GeoJSON field (default: the AFAR 2023 field)")
     p.add_argument("--final-deadline", type=float, default=None,
                    help="shorten every mission to this search time in seconds (the fast deadline is min(180, it))")
     p.add_argument("--json", action="store_true", help="print one JSON object (missions + summary)")

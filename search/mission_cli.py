@@ -47,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-seconds", type=float, default=None, metavar="S",
                    help="end the search at S s instead of 600 (the fast deadline moves to min(180, S))")
     p.add_argument("--realtime", action="store_true", help="pace at the wall clock instead of lockstep")
-    p.add_argument("--field", default=None, help="GeoJSON field file (default: the AFAR 2023 field)")
+    p.add_argument("--field", type=nonempty, default=None, help="GeoJSON field file (default: the AFAR 2023 field)")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="strategy option (repeatable), e.g. --option alt_m=40")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")

@@ -17,10 +17,10 @@ import math
 import sys
 from collections.abc import Sequence
 from dataclasses import replace
-from pathlib import Path
 
 from sounder.pipes import quiet_on_closed_stdout
 
+from search.cliargs import nonempty_path
 from search.errors import SearchError
 from search.jsonsafe import json_safe
 
@@ -35,13 +35,13 @@ def _parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(prog="foxhunt replay", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--flight", type=Path, required=True, action="append",
+    p.add_argument("--flight", type=nonempty_path, required=True, action="append",
                    help="flight file (.csv, .mat or *_power_log.txt); repeat for several")
     p.add_argument("--estimator", default="bayes", choices=ESTIMATORS, help="estimator (default: bayes)")
-    p.add_argument("--model", type=Path, default=None, help="measurement model TOML (default: shipped)")
+    p.add_argument("--model", type=nonempty_path, default=None, help="measurement model TOML (default: shipped)")
     p.add_argument("--point-estimate", choices=POINT_ESTIMATES, default=None,
                    help="bayes: report the posterior mean or its spatial median (default: the model's)")
-    p.add_argument("--field", type=Path, default=None, help="field GeoJSON (default: AFAR 2023)")
+    p.add_argument("--field", type=nonempty_path, default=None, help="field GeoJSON (default: AFAR 2023)")
     p.add_argument("--deadlines", default="180,600",
                    help="comma-separated seconds after the first row (after the take-off when the sidecar gives takeoff_t_s)")
     p.add_argument("--cell-m", type=float, default=4.0, help="posterior grid spacing (m)")

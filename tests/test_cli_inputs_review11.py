@@ -435,3 +435,18 @@ def test_tx_to_a_file_device_refuses_more_than_the_disk_holds(tmp_path, capsys):
     assert foxhunt(["tx", "--device", f"type=file,path={tmp_path / 'big'}", "--seconds", "1e300"]) == 2
     assert "do not fit" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("argv", [
+    ["mission", "--field", ""], ["campaign", "--strategies", "foxhunt", "--field", ""], ["replay", "--flight", ""],
+    ["replay", "--flight", "x.csv", "--model", ""], ["replay", "--flight", "x.csv", "--field", ""],
+    ["channel", "serve", "--stats", ""], ["channel", "replay", "--flight", "", "--out", "o.csv"],
+])
+def test_more_empty_paths_are_refused_by_name(argv, capsys):
+    """These had been read as ".", the current folder, and named so in their error."""
+    from search.cli import main as foxhunt
+
+    with pytest.raises(SystemExit) as exc:
+        foxhunt(argv)
+    assert exc.value.code == 2
+    assert "must not be empty" in capsys.readouterr().err
