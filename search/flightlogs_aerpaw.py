@@ -40,7 +40,10 @@ def _zone(tz: str | tzinfo | None) -> tzinfo | None:
         return timezone.utc
     m = re.fullmatch(r"([+-])(\d{2}):?(\d{2})", text)
     if m:
-        off = timedelta(hours=int(m.group(2)), minutes=int(m.group(3)))
+        hours, minutes = int(m.group(2)), int(m.group(3))
+        if hours > 23 or minutes > 59:   # timezone() refuses it with Python's raw timedelta message
+            raise ConfigError(f"tz {tz!r}: an offset is +-HH:MM with HH at most 23 and MM at most 59")
+        off = timedelta(hours=hours, minutes=minutes)
         return timezone(off if m.group(1) == "+" else -off)
     try:
         from zoneinfo import ZoneInfo

@@ -450,3 +450,13 @@ def test_more_empty_paths_are_refused_by_name(argv, capsys):
         foxhunt(argv)
     assert exc.value.code == 2
     assert "must not be empty" in capsys.readouterr().err
+
+
+def test_a_utc_offset_beyond_a_day_is_refused_with_the_format():
+    from search.errors import ConfigError as SearchConfigError
+    from search.flightlogs_aerpaw import _zone
+
+    for bad in ("+99:00", "+05:60", "-24:00"):
+        with pytest.raises(SearchConfigError, match="HH at most 23"):
+            _zone(bad)
+    assert str(_zone("+23:59")) == "UTC+23:59"
