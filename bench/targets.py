@@ -42,7 +42,9 @@ if str(REPO) not in sys.path:
 from search.estimators.model import POINT_ESTIMATES  # noqa: E402
 from search.estimators.crb import crb_rms_m  # noqa: E402
 from search.field import Field  # noqa: E402
+from search.errors import ConfigError  # noqa: E402
 from search.mission import MissionConfig, run_mission  # noqa: E402
+from search.mission_cli import parse_options  # noqa: E402
 
 __all__ = ["main", "draw_rovers", "run_profile", "run_replay", "TARGETS"]
 
@@ -255,12 +257,10 @@ def main(argv=None) -> int:
         p.error("--parts names no part")
     if args.out is not None and (args.out.is_dir() or not args.out.parent.is_dir()):
         p.error(f"--out {args.out}: need a file path in an existing folder")
-    options = {}
-    for item in args.option:
-        key, sep, value = item.partition("=")
-        if not (sep and key.strip()):
-            p.error(f"--option {item!r}: expected KEY=VALUE")
-        options[key.strip()] = value.strip()
+    try:
+        options = parse_options(args.option)
+    except ConfigError as exc:
+        p.error(str(exc))
     unknown = set(parts) - set(TARGETS)
     if unknown:
         p.error(f"unknown parts {sorted(unknown)} (choose from {', '.join(TARGETS)})")
