@@ -169,9 +169,8 @@ class EmulatorConfig:
             raise ConfigError(f"--window={self.window} must be within [block, 2**26]")
         if self.poses_pattern not in ("pull", "sub"):
             raise ConfigError(f"--poses-pattern={self.poses_pattern!r} must be pull or sub")
-        if self.poses_addr and not self.poses_addr.startswith(("tcp://", "ipc://")):
-            # as for the endpoints: another process's vehicle can reach no inproc:// address
-            raise ConfigError(f"--poses {self.poses_addr!r}: the emulator's endpoints are tcp:// or ipc://")
+        if self.poses_addr:   # as for the endpoints: another process's vehicle can reach no inproc://
+            _check_transport(self.poses_addr, f"--poses {self.poses_addr!r}")
         if not 0 <= self.seed < 2 ** 63:
             raise ConfigError(f"--seed={self.seed} must be within [0, 2**63)")
         if not self.max_seconds > 0:
@@ -204,6 +203,12 @@ def _num(args, key: str, default: float, where: str) -> float:
     return value
 
 
+def _check_transport(addr: str, where: str) -> None:
+    """ConfigError unless *addr* is tcp:// or ipc://: the emulator's peers are other processes."""
+    if not addr.startswith(("tcp://", "ipc://")):
+        raise ConfigError(f"{where}: the emulator's endpoints are tcp:// or ipc://")
+
+
 def parse_endpoint_spec(text: str, kind: str) -> TxSpec | RxSpec:
     """Parse ``name=rover1,addr=tcp://127.0.0.1:5000,east=1,north=2,up=1.5`` (``--tx``/``--rx``)."""
     from vusrp.args import parse_args
@@ -227,8 +232,7 @@ def parse_endpoint_spec(text: str, kind: str) -> TxSpec | RxSpec:
         check_tcp_port(args["addr"])
     except VusrpConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from exc
-    if not args["addr"].startswith(("tcp://", "ipc://")):
-        raise ConfigError(f"{where}: addr={args['addr']!r}: the emulator's endpoints are tcp:// or ipc://")
+    _check_transport(args["addr"], f"{where}: addr={args['addr']!r}")
     name = args.get("name") or args["addr"]
     pose = Pose(0.0, _num(args, "east", 0.0, where), _num(args, "north", 0.0, where), _num(args, "up", 0.0, where),
                 _num(args, "roll", 0.0, where), _num(args, "pitch", 0.0, where), _num(args, "yaw", 0.0, where),

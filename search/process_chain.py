@@ -121,9 +121,7 @@ class ProcessChain:
             tx_addr, rx_addr, poses_addr, meas_addr, vehicle_addr = (addr(name) for name in
                                                                        ("tx", "rx", "poses", "meas", "vehicle"))
         except BaseException:   # e.g. an ipc path too long: leave no folder behind
-            self._addresses.cleanup()
-            if self._folder is not None:
-                shutil.rmtree(self._folder, ignore_errors=True)
+            self._remove_folders()
             raise
         rate = repr(sounder.sample_rate_hz)
         self._ctx = zmq.Context()
@@ -262,8 +260,12 @@ class ProcessChain:
                 proc.wait()
         self._meas.close(0)
         self._ctx.term()
+        self._remove_folders()
+
+    def _remove_folders(self) -> None:
+        """Remove the ipc sockets' folder and the logs' temporary one (when log_dir was not given)."""
         self._addresses.cleanup()
-        if self._folder is not None:   # the logs' temporary folder (log_dir not given)
+        if self._folder is not None:
             shutil.rmtree(self._folder, ignore_errors=True)
 
     def __enter__(self) -> ProcessChain:
