@@ -40,7 +40,6 @@ def check_radio_options(sample_rate: float | None = None, gain_rx: float | None 
         raise SounderError(f"--gold={gold!r} must be a Gold code index in 0..{n_gold - 1}")
     if amplitude is not None and not (math.isfinite(amplitude) and 0 < amplitude <= MAX_AMPLITUDE):
         raise SounderError(f"--amplitude={amplitude!r} must be a linear scale in (0, {MAX_AMPLITUDE:g}]")
-
     if sample_rate is not None and not (math.isfinite(sample_rate) and 0 < sample_rate <= MAX_SAMPLE_RATE_HZ):
         raise SounderError(f"--sample-rate={sample_rate!r} must be a rate in (0, {MAX_SAMPLE_RATE_HZ:g}] Hz")
     if gain_rx is not None and not (math.isfinite(gain_rx) and abs(gain_rx) <= MAX_GAIN_RX_DB):

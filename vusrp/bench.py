@@ -335,6 +335,10 @@ def latency(transport: str, spp: int = 1024, trips: int = 200, impl: str = "vusr
     return statistics.median(times) * 1e6
 
 
+MAX_BENCH_SAMPLES = 1 << 32   # samples per timed run (32 GiB of fc32 through the transport)
+MAX_BENCH_ROUNDS = 100
+
+
 def check_suite(transports, sizes, total_samples: int, rounds: int) -> None:
     """Refuse what ``run_suite`` cannot measure, naming the argument (the command line's checks).
 
@@ -359,10 +363,6 @@ def check_suite(transports, sizes, total_samples: int, rounds: int) -> None:
         raise ConfigError(f"--samples={total_samples} must be within [1, {MAX_BENCH_SAMPLES}]")
     if not 1 <= rounds <= MAX_BENCH_ROUNDS:
         raise ConfigError(f"--rounds={rounds} must be within [1, {MAX_BENCH_ROUNDS}]")
-
-
-MAX_BENCH_SAMPLES = 1 << 32   # samples per timed run (32 GiB of fc32 through the transport)
-MAX_BENCH_ROUNDS = 100
 
 
 def run_suite(transports=TRANSPORTS, sizes=(1024, 16384, 65536, 262144), total_samples: int = 1 << 25,

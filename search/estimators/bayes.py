@@ -239,10 +239,11 @@ class GridPosterior:
         return w @ self.cells[keep] / w.sum()
 
     @staticmethod
-    def _core(p: np.ndarray, mass: float) -> tuple[np.ndarray, np.ndarray]:
-        """Indices and probabilities of the highest-probability cells holding *mass* of *p*."""
+    def _core(p: np.ndarray, mass: float) -> tuple[np.ndarray | slice, np.ndarray]:
+        """Index (an array, or every cell's slice at *mass* 1: no copy of the cells) and
+        probabilities of the highest-probability cells holding *mass* of *p*."""
         if mass >= 1.0:
-            return np.arange(len(p)), p
+            return slice(None), p
         order = np.argsort(p)[::-1]
         k = min(int(np.searchsorted(np.cumsum(p[order]), mass)) + 1, len(p))
         keep = np.flatnonzero(p >= p[order[k - 1]])   # every cell tied at the cutoff (argsort's order is arbitrary)

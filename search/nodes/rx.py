@@ -89,9 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s rx %(levelname)s %(message)s", stream=sys.stderr)
     import vusrp
-    from sounder import Receiver, SounderConfig
-
-    from sounder import SounderError
+    from sounder import Receiver, SounderConfig, SounderError
 
     # every argument is checked before a socket exists: each of these had ended in a traceback
     # (and --timeout nan never gave up)
