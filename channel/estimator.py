@@ -28,14 +28,17 @@ import functools
 import math
 
 import numpy as np
+from scipy import special
 
 from sounder.config import SounderConfig
 
-__all__ = ["REF_POWER_DB", "REF_GAIN_RX_DB", "iq_noise_to_bin_db", "estimate", "snr_chip_db", "MEAN_WINDOW"]
+__all__ = ["REF_POWER_DB", "REF_GAIN_RX_DB", "iq_noise_to_bin_db", "estimate", "snr_chip_db", "MEAN_WINDOW",
+           "DRAWS_PER_PERIOD"]
 
 REF_POWER_DB = 37.8          # power_db of the default waveform received unattenuated at gain_rx_db = 30
 REF_GAIN_RX_DB = 30.0
 MEAN_WINDOW = 1000           # bins in AERPAW's c[2000:3000] window
+DRAWS_PER_PERIOD = 13        # standard normals per period (phase 2, three CN pairs 6, max 1, its phase 2, window 2)
 
 
 @functools.lru_cache(maxsize=16)
@@ -66,7 +69,9 @@ def estimate(signal_db, noise_bin_db, rng: np.random.Generator, n_chips: int = 4
     noise_bin_db : array_like or float
         Per-bin correlation noise power on the same scale.
     rng : numpy.random.Generator
-        Source of the estimator noise.
+        Source of the estimator noise: ``DRAWS_PER_PERIOD`` standard normals per period, in
+        period order, so consecutive calls over parts of a sequence draw what one call over
+        the whole sequence draws (the phases and the extreme-value draw are taken from normals).
     n_chips : int
         Code length.
 
@@ -79,20 +84,28 @@ def estimate(signal_db, noise_bin_db, rng: np.random.Generator, n_chips: int = 4
     s2 = 10.0 ** (np.broadcast_to(np.asarray(noise_bin_db, dtype=np.float64), sig.shape) / 10.0)
     s = np.sqrt(s2)
     amp = np.where(np.isfinite(sig), 10.0 ** (sig / 20.0), 0.0)
-    theta = rng.uniform(0.0, 2.0 * np.pi, n)
-    rot = np.exp(1j * theta)
+    # a fixed number of standard normals per period, drawn row by row: periods measured in
+    # batches of any size read the same numbers as one call over all of them
+    z = rng.standard_normal((n, DRAWS_PER_PERIOD)).reshape(sig.shape + (DRAWS_PER_PERIOD,))
 
-    def cn(var, size):
-        return np.sqrt(var / 2.0) * (rng.standard_normal(size) + 1j * rng.standard_normal(size))
+    def cn(var, col):  # CN(0, var) from columns col, col + 1
+        return np.sqrt(var / 2.0) * (z[..., col] + 1j * z[..., col + 1])
 
-    centre = amp * rot + cn(s2, n)
-    sig_sum = centre + cn(2.0 * s2, n)
-    # largest |.| of N-1 iid CN(0, s2) bins: |n|^2 ~ Exp(s2), so P(max^2 < x) = (1 - e^{-x/s2})^(N-1)
-    u = rng.uniform(0.0, 1.0, n)
-    max_mag = s * np.sqrt(-np.log1p(-u ** (1.0 / (n_chips - 1))))
-    noise_sum = max_mag * np.exp(1j * rng.uniform(0.0, 2.0 * np.pi, n)) + cn(2.0 * s2, n)
+    def unit(col):  # a uniform phase: the direction of a circular normal
+        w = z[..., col] + 1j * z[..., col + 1]
+        mag = np.abs(w)
+        return np.where(mag > 0.0, w / np.where(mag > 0.0, mag, 1.0), 1.0)
+
+    rot = unit(0)
+    centre = amp * rot + cn(s2, 2)
+    sig_sum = centre + cn(2.0 * s2, 4)
+    # largest |.| of N-1 iid CN(0, s2) bins: |n|^2 ~ Exp(s2), so P(max^2 < x) = (1 - e^{-x/s2})^(N-1);
+    # u = Phi(z6) is uniform, and -log(1 - u^(1/(N-1))) is taken in logs (no rounding of u to 1)
+    log_u = special.log_ndtr(z[..., 6])
+    max_mag = s * np.sqrt(-np.log(np.maximum(-np.expm1(log_u / (n_chips - 1)), 1e-300)))
+    noise_sum = max_mag * unit(7) + cn(2.0 * s2, 9)
     peak = np.where(np.abs(centre) >= max_mag, sig_sum, noise_sum)
-    mean = -(amp / n_chips) * rot + cn(s2 / MEAN_WINDOW, n)
+    mean = -(amp / n_chips) * rot + cn(s2 / MEAN_WINDOW, 11)
     peak_db = 20.0 * np.log10(np.maximum(np.abs(peak), 1e-300))
     mean_db = 20.0 * np.log10(np.maximum(np.abs(mean), 1e-300))
     return peak_db, peak_db - mean_db

@@ -32,22 +32,30 @@ def test_unattenuated_waveform_reads_37_8(mode):
 
 @pytest.mark.parametrize("mode", ["fast", "aerpaw"])
 def test_estimator_model_matches_receiver(mode):
-    """Median power within 1.0 dB and median quality within 2.5 dB of the real receiver, from a
-    clean signal to noise only (30 periods per level: the medians' sampling spread is ~0.3 dB)."""
-    rng = np.random.default_rng(5)
-    n = 65520 * 32
-    x = sounder.Transmitter().generate(n)
+    """Median power within 1.0 dB and median quality within 2.5 dB (fast receiver: 3.0 dB) of the
+    real receiver, from a clean signal to noise only. Each level pools 8 independent noise runs
+    of 16 periods. Near the lock threshold (60 dB; measured over 2 x 48 runs of 15 periods) the
+    fast receiver's median quality sits 1.5 dB above the model's (56.7-56.8 against 55.3 dB): it
+    keeps tracking the peak where AERPAW's argmax, which the model follows, jumps to a noise bin
+    (AERPAW mode reads 55.1). One run's median moves by 1.5 dB (sd), 8 pooled runs by ~0.5 dB, so
+    the fast receiver's tolerance is that bias plus 3 sd; the single run of 30 periods this test
+    had passed or failed with the draw."""
+    x = sounder.Transmitter().generate(65520 * 18)
     s2_db = -40.0
     sigma = np.sqrt(10 ** (s2_db / 10) / 2)
-    for att_db in (20.0, 50.0, 60.0, 70.0, np.inf):
-        noise = sigma * (rng.standard_normal(n) + 1j * rng.standard_normal(n))
-        y = (x * (10 ** (-att_db / 20)) + noise).astype(np.complex64)
-        ms = _receiver(mode).process(y)[2:]
+    model_rng = np.random.default_rng(6)
+    for level, att_db in enumerate((20.0, 50.0, 60.0, 70.0, np.inf)):
+        ms = []
+        for run in range(8):
+            rng = np.random.default_rng([5, level, run])
+            noise = sigma * (rng.standard_normal(x.size) + 1j * rng.standard_normal(x.size))
+            y = (x * (10 ** (-att_db / 20)) + noise).astype(np.complex64)
+            ms += _receiver(mode).process(y)[2:]
         p = np.median([m.power_db for m in ms])
         q = np.median([m.quality_db for m in ms])
-        mp, mq = estimate(np.full(4000, REF_POWER_DB - att_db), iq_noise_to_bin_db(s2_db), rng)
+        mp, mq = estimate(np.full(4000, REF_POWER_DB - att_db), iq_noise_to_bin_db(s2_db), model_rng)
         assert abs(np.median(mp) - p) < 1.0, (att_db, p, np.median(mp))
-        assert abs(np.median(mq) - q) < 2.5, (att_db, q, np.median(mq))
+        assert abs(np.median(mq) - q) < (3.0 if mode == "fast" else 2.5), (att_db, q, np.median(mq))
 
 
 def _flight(n_periods, period_s):
@@ -66,9 +74,9 @@ def _aerpaw_reading(cir: np.ndarray, gain_rx_db: float = 30.0) -> tuple[float, f
 
 @pytest.mark.parametrize("level_db,mode", [(0.0, "fast"), (-38.0, "fast"), (0.0, "aerpaw")])
 def test_iq_and_measurement_fidelity_agree(level_db, mode):
-    """Same profile, same seed: median power within 0.5 dB, median quality within 1.5 dB and
-    quality distributions within a KS distance of 0.25 (160 periods, three realisations in the
-    weak case; the 5 % critical value for two samples of 160 is 0.15: the model's locked quality is a little narrower than the
+    """Same profile, same seed: median power within 0.5 dB, median quality within 1.5 dB (2.0 dB in
+    the weak case, below) and quality distributions within a KS distance of 0.25 (160 periods,
+    six realisations in the weak case, three for the AERPAW receiver; the 5 % critical value for two samples of 160 is 0.15: the model's locked quality is a little narrower than the
     receivers' when fading moves the correlation sidelobes within a period).
 
     ``Link.measure`` models AERPAW's estimator (argmax over all code phases), so the IQ side is
@@ -80,6 +88,14 @@ def test_iq_and_measurement_fidelity_agree(level_db, mode):
     The weak case runs with the fast receiver only: AERPAW's flowgraph has no AGC, so its FLL and
     Costas loop gains scale with the signal amplitude and a weak signal with tens of hertz of
     Doppler loses lock inside the receiver, which the estimator model does not describe.
+
+    In the weak case the fast receiver's correlation vector reads 1.1 dB more quality than the
+    model even on noise alone (AWGN, no channel, 8 x 14 periods: 42.6 against 41.5 dB; its
+    unlocked vector comes from the search's chip-rate samples, which the model's independent
+    bins do not describe). Over 16 realisations the weak case's quality medians differ by
+    +1.1 dB on average (sd 1.1 dB per realisation; +0.9 dB with the estimator draws of before
+    2026-12-18), so six realisations are pooled (sd ~0.45 dB) and the tolerance is that offset
+    plus about 2 sd; the three pooled before passed or failed with the draw.
     """
     base = load_profile("testbed")
     prof = base.replace(link={"tx_power_dbm": base.link.tx_power_dbm + level_db})
@@ -87,11 +103,12 @@ def test_iq_and_measurement_fidelity_agree(level_db, mode):
     tx_pose = Pose(0.0, 0.0, 0.0, 1.5)
     poses = _flight(160, cfg.period_s)
     p_iq, q_iq, p_m, q_m = [], [], [], []
-    # the weak case is noise-dominated (a power spread of ~8 dB per period): three realisations,
-    # pooled, bring the medians' sampling spread under the tolerance; so does the AERPAW receiver's
+    # the weak case is noise-dominated (a power spread of ~8 dB per period): six realisations,
+    # pooled, bring the medians' sampling spread under the tolerance; three do for the AERPAW receiver's
     # strong case, whose loops lose the signal on some realisations (one seed alone passed on 17-19
     # of 26 seeds, measured; the pooled median is not moved by one such realisation)
-    for seed in ((11, 12, 13) if level_db < -20.0 or mode == "aerpaw" else (11,)):
+    weak = level_db < -20.0
+    for seed in ((11, 12, 13, 14, 15, 16) if weak else (11, 12, 13) if mode == "aerpaw" else (11,)):
         meas_link = Link(prof, tx_pose, np.random.default_rng(seed))
         iq_link = Link(prof, tx_pose, np.random.default_rng(seed))
         m = meas_link.measure_many(poses)
@@ -114,5 +131,5 @@ def test_iq_and_measurement_fidelity_agree(level_db, mode):
         q_m.append(m["quality_db"][2:])
     p_iq, q_iq, p_m, q_m = (np.concatenate(v) for v in (p_iq, q_iq, p_m, q_m))
     assert abs(np.median(p_iq) - np.median(p_m)) < 0.5
-    assert abs(np.median(q_iq) - np.median(q_m)) < 1.5
+    assert abs(np.median(q_iq) - np.median(q_m)) < (2.0 if weak else 1.5)
     assert stats.ks_2samp(q_iq, q_m).statistic < 0.25
