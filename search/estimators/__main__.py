@@ -6,10 +6,12 @@ Commands
     Fit the model on the flights (sidecars give the truth), calibrate the tempering on them
     (leave-one-flight-out posteriors) and write the TOML (default: the shipped
     ``search/estimators/data/testbed2023.toml``).
-``fit --profile NAME [--n-flights 12] [--seed 1] [--out PATH]``
+``fit --profile NAME [--n-flights 12] [--seed 1] [--missions N] [--out PATH]``
     Fit on synthetic survey flights flown through the mission engine on a simulated channel
     profile, with the airframe's bearing term (``SIM_AZIMUTH_SMOOTH``; the tempering calibrated
-    on 6 further flights); default output ``search/estimators/data/sim-NAME.toml``.
+    on 6 further flights; with ``--missions N`` again on N simulated ``foxhunt`` missions flown
+    with it, :mod:`search.estimators.missioncal`); default output
+    ``search/estimators/data/sim-NAME.toml``.
 ``lofo --flights F.csv ... [--estimator NAME] [--settings inner|shipped] [--tempering T|inner] [--folds I,J] [--json]``
     For each flight: fit on the others, choose the estimator settings by an inner
     leave-one-flight-out on those others (``--settings inner``, the default) or take the
@@ -193,8 +195,18 @@ def fit_flights(paths: list[Path], field, *, calibrate: bool = True, source: str
     return model, cov
 
 
-def fit_profile(profile: str, field, n_flights: int = 12, seed: int = 1, *, calibrate: bool = True):
-    """Fit a model on synthetic survey flights of a simulated *profile* (see :mod:`.simfit`)."""
+MISSION_SEED_OFFSET = 2000  # the calibration missions' rover and mission seeds start at seed + this
+
+
+def fit_profile(profile: str, field, n_flights: int = 12, seed: int = 1, *, calibrate: bool = True,
+                missions: int = 0):
+    """Fit a model on synthetic survey flights of a simulated *profile* (see :mod:`.simfit`).
+
+    The tempering is calibrated for 90 % coverage on six more survey flights; with *missions*
+    > 0, then once more on that many simulated ``foxhunt`` missions flown with it (rover seed
+    ``seed + 2000``; :mod:`.missioncal`), and the coverage returned is ``{"survey": ...,
+    "missions": ...}``.
+    """
     from channel import load_profile
     from search.estimators.fit import calibrate_tempering, checkpoint_logliks, fit_model
     from search.estimators.model import MeasurementModel
@@ -203,8 +215,9 @@ def fit_profile(profile: str, field, n_flights: int = 12, seed: int = 1, *, cali
     base = MeasurementModel(**BASE)
     channel = load_profile(profile)
     # the digest lets tests/test_search_sim_models.py tell that the profile has changed since
-    cmd = (f"python -m search.estimators fit --profile {profile} --n-flights {n_flights} --seed {seed}; "
-           f"channel profile {channel.name} sha256 {channel.digest()}")
+    cmd = (f"python -m search.estimators fit --profile {profile} --n-flights {n_flights} --seed {seed}"
+           + (f" --missions {missions}" if missions and calibrate else "")
+           + f"; channel profile {channel.name} sha256 {channel.digest()}")
     # homoscedastic (their channels scatter alike at all elevations), with the bearing term
     model = fit_model(simulate_flights(profile, n_flights, seed, base), base, smooth=SMOOTH,
                       azimuth_smooth=SIM_AZIMUTH_SMOOTH, source=cmd)
@@ -216,6 +229,13 @@ def fit_profile(profile: str, field, n_flights: int = 12, seed: int = 1, *, cali
             items.append((post, lls, (fb.rover_east_m, fb.rover_north_m)))
         t, cov = calibrate_tempering(items)
         model = replace(model, tempering=t)
+        if missions:
+            from search.estimators.missioncal import mission_items
+
+            flown = mission_items(profile, model, field, missions, seed + MISSION_SEED_OFFSET)
+            t, cov_missions = calibrate_tempering(flown)
+            model = replace(model, tempering=t)
+            cov = {"survey": cov, "missions": cov_missions}
     return model, cov
 
 
@@ -323,6 +343,8 @@ def main(argv=None) -> int:
     pf.add_argument("--profile", default=None, help="fit on synthetic flights of this channel profile instead")
     pf.add_argument("--n-flights", type=int, default=12, help="synthetic training flights (with --profile)")
     pf.add_argument("--seed", type=int, default=1, help="seed of the synthetic flights (with --profile)")
+    pf.add_argument("--missions", type=int, default=0,
+                    help="with --profile: calibrate the tempering again on this many simulated missions")
     pl = sub.add_parser("lofo", help="leave-one-flight-out replay of the flights")
     pl.add_argument("--flights", nargs="+", default=[DEFAULT_FLIGHTS])
     pl.add_argument("--estimator", default="bayes")
@@ -351,7 +373,7 @@ def main(argv=None) -> int:
             from search.estimators.model import DATA_DIR
 
             model, cov = fit_profile(args.profile, field, args.n_flights, args.seed,
-                                     calibrate=not args.no_calibrate)
+                                     calibrate=not args.no_calibrate, missions=args.missions)
             out = args.out or DATA_DIR / f"sim-{args.profile}.toml"
             model.save(out)
             print(f"wrote {out} (tempering {model.tempering}, coverage by tempering {cov})")
@@ -382,6 +404,7 @@ def main(argv=None) -> int:
 
 
 MAX_SYNTHETIC_FLIGHTS = 1000
+MAX_CALIBRATION_MISSIONS = 1000
 
 
 def _check_args(args, paths: list[Path]) -> None:
@@ -389,6 +412,10 @@ def _check_args(args, paths: list[Path]) -> None:
     if args.cmd == "fit":
         if args.profile and not 1 <= args.n_flights <= MAX_SYNTHETIC_FLIGHTS:
             raise SearchError(f"--n-flights {args.n_flights}: need 1-{MAX_SYNTHETIC_FLIGHTS}")
+        if not 0 <= args.missions <= MAX_CALIBRATION_MISSIONS:
+            raise SearchError(f"--missions {args.missions}: need 0-{MAX_CALIBRATION_MISSIONS}")
+        if args.missions and not args.profile:
+            raise SearchError("--missions: only with --profile (missions are flown on a simulated channel)")
         if args.profile and args.seed < 0:
             raise SearchError(f"--seed {args.seed}: need an integer >= 0 (a numpy seed)")
         if args.profile:
