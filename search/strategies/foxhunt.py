@@ -38,6 +38,9 @@ from search.strategy import MeasurementRecord, PosteriorMap, Strategy, check_fli
 
 __all__ = ["FoxhuntStrategy"]
 
+TURN_CLEARANCE_M = 10.0  # a leg end within this of the fence is flown to a stop (leg ends sit 3-6 m inside)
+SETTLE_SPEED_MPS = 0.5
+
 _DEFAULTS = {"model": "auto", "alt_m": "40", "speed_mps": "9.5", "cell_m": "5", "hypotheses": "150",
              "altitudes": "25,40,60,90", "legs_m": "40,80,140", "outside_altitudes": "90",
              "outside_mass": "0.5", "outside_margin_m": "6",
@@ -128,6 +131,9 @@ class FoxhuntStrategy(Strategy):
         # a leg's straight path must stay in the fence too: on a non-convex UAV area a leg end
         # inside it can lie across a notch (on a convex one this never drops a candidate)
         self._fence = field.uav_area
+        # where a turn at a leg's end stays inside the fence (see _settle_near_fence)
+        self._turn_area = field.uav_area.buffer(-TURN_CLEARANCE_M)
+        shapely.prepare(self._turn_area)
         self._convex_fence = bool(self._fence.equals(self._fence.convex_hull))
         # the leg end when no candidate leg fits (a field too small for the shortest leg)
         c = self.inner.centroid
@@ -263,3 +269,21 @@ class FoxhuntStrategy(Strategy):
                 await drone.goto_coordinates(target, tolerance=3.0)
             except SafetyViolation:
                 await mission.sleep(1.0)
+            await self._settle_near_fence(drone, mission)
+
+    async def _settle_near_fence(self, drone, mission) -> None:
+        """Near the fence, let the UAV stop at its leg end before the next leg is planned.
+
+        A leg ends 3 m short of its end point, still moving at the approach speed (~3 m/s);
+        the next leg's straight path is checked against the fence, but the vehicle turns into
+        it on a curve that carries it on along its old heading (measured: 5.6 m on from 2.7
+        m/s, which took one mission 1 m past the north fence). Within ``TURN_CLEARANCE_M`` of
+        the fence the strategy waits, in 0.2-s steps, until the UAV is under
+        ``SETTLE_SPEED_MPS``.
+        """
+        while mission.time_left_s > 2.0:
+            e, n, _ = drone.enu
+            v = drone.velocity
+            if math.hypot(v.north, v.east) < SETTLE_SPEED_MPS or shapely.contains_xy(self._turn_area, e, n):
+                return
+            await mission.sleep(0.2)
