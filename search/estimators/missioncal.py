@@ -18,12 +18,14 @@ import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 
+from search.strategy import FAST_DEADLINE_S, FINAL_DEADLINE_S
+
 from .fit import checkpoint_logliks
 from .model import MeasurementModel
 
 __all__ = ["MISSION_CHECKPOINTS_S", "mission_items"]
 
-MISSION_CHECKPOINTS_S = (180.0, 600.0)  # the mission's fast and final deadlines (search clock)
+MISSION_CHECKPOINTS_S = (FAST_DEADLINE_S, FINAL_DEADLINE_S)  # the missions' deadlines (search clock)
 
 
 def mission_items(profile: str, model: MeasurementModel, field, n_missions: int, seed: int,
