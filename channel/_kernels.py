@@ -38,6 +38,7 @@ __all__ = [
     "apply_channel_rot",
     "compose_gain_kernel",
     "iq_finish_kernel",
+    "decorrelated_sigma_kernel",
     "iq_grid_kernel",
     "noise_sigma_kernel",
     "phasor_table",
@@ -378,17 +379,20 @@ def iq_grid_kernel(n, t0, t1, grid_step, fading_step, drop_step, period_s, fs_hz
 
 @njit(**JIT)
 def iq_finish_kernel(amp, idx, dropped_c, drop_step, depth_db, per, loss_per, los, f_idx, f_cycles, cos_angles,
-                     phases, los_amp, diffuse_amp, out_re, out_im, out_dropped):
+                     phases, los_amp, diffuse_amp, out_re, out_im, out_dropped, decorrelate, out_spread):
     """Apply the dropouts and the loss of lock to ``amp`` (dB, in place), then compose the complex gain.
 
     ``dropped_c[j]`` holds from sample ``j drop_step`` (empty: no dropouts; the last one holds to
     the end); ``loss_per`` is the loss of lock of each distinct period of ``per`` in order (empty:
     none). The rest are :func:`compose_gain_kernel`'s arguments; ``out_dropped`` gets the dropout
-    state of each fine point.
+    state of each fine point. ``out_spread`` gets, with ``decorrelate``, the power gain (linear)
+    of the energy those losses took from the coherent gain, ``10^(a/10) (1 - 10^(-l/10))`` with
+    ``a`` the gain before and ``l`` the loss (0 without ``decorrelate``).
     """
     nd = dropped_c.size
     j = 0
     for i in range(amp.size):
+        before = amp[i]
         d = False
         if nd > 0:
             d = dropped_c[min(int(idx[i] // drop_step), nd - 1)]
@@ -399,8 +403,31 @@ def iq_finish_kernel(amp, idx, dropped_c, drop_step, depth_db, per, loss_per, lo
             if i > 0 and per[i] != per[i - 1]:
                 j += 1
             amp[i] = amp[i] - loss_per[j]
+        out_spread[i] = 0.0
+        if decorrelate and amp[i] < before:
+            out_spread[i] = 10.0 ** (before / 10.0) * -math.expm1((amp[i] - before) * (math.log(10.0) / 10.0))
     compose_gain_kernel(amp, los, idx, f_idx, f_cycles, cos_angles, phases, los_amp, diffuse_amp, out_re, out_im)
 
+
+
+@njit(**JIT)
+def decorrelated_sigma_kernel(x, grid_step, spread, sigma):
+    """Add to each segment's noise (``sigma``, per real component, in place) the decorrelated
+    part of the signal: ``spread[s]`` (linear power gain at the segment's first grid point)
+    times the mean ``|x|^2`` of the segment's samples, as a variance per complex sample."""
+    n = x.size
+    for s in range(sigma.size):
+        if spread[s] <= 0.0:
+            continue
+        a = s * grid_step
+        b = min(a + grid_step, n)
+        if b <= a:
+            continue
+        acc = 0.0
+        for i in range(a, b):
+            re, im = np.float64(x[i].real), np.float64(x[i].imag)
+            acc += re * re + im * im
+        sigma[s] = math.sqrt(sigma[s] * sigma[s] + 0.5 * spread[s] * acc / (b - a))
 
 
 @njit(**JIT_EXACT)

@@ -20,7 +20,8 @@ from numba import njit
 
 from sounder._jit import JIT_EXACT
 
-from ._kernels import apply_channel_rot, iq_finish_kernel, iq_grid_kernel, noise_sigma_kernel
+from ._kernels import (apply_channel_rot, decorrelated_sigma_kernel, iq_finish_kernel, iq_grid_kernel,
+                       noise_sigma_kernel)
 from ._kernels_scale import large_scale_kernel, table
 from ._kernels_state import dropout_kernel, tracking_kernel
 
@@ -30,7 +31,8 @@ __all__ = ["BLOCK_FLAGS", "BLOCK_SCALARS", "BLOCK_TABLES", "STATE", "STATUS", "i
 BLOCK_SCALARS = ("period_s", "fs_hz", "los_amp", "diffuse_amp", "depth_db", "noise_db", "dmu", "dphase", "clip",
                  "ref_power_db", "track_level_db", "track_width_db", "track_hold_s", "track_depth_db",
                  "drop_rate_hz", "drop_per_mps", "drop_per_dps", "drop_max_rate_hz")
-BLOCK_FLAGS = ("grid_step", "fading_step", "drop_step", "coarse_step", "fading", "dropout", "track", "noise")
+BLOCK_FLAGS = ("grid_step", "fading_step", "drop_step", "coarse_step", "fading", "dropout", "track", "noise",
+               "decorrelate")
 BLOCK_TABLES = ("rot_re", "rot_im", "cos_angles", "phases", "jitter_db", "ov_elev", "ov_unlock")
 # counter: samples since the link's first block; origin_s: the stream time of counter 0 (NaN: not
 # placed yet, set at the first block as t0 - counter / fs), so the noise jitter follows stream time
@@ -40,7 +42,7 @@ STATUS = ("ok", "dropout candidates not drawn", "tracking draws missing")
 
 (_PERIOD, _FS, _LOS_AMP, _DIFF_AMP, _DEPTH, _NOISE_DB, _DMU, _DPHASE, _CLIP, _REF, _TR_LEVEL, _TR_WIDTH, _TR_HOLD,
  _TR_DEPTH, _DR_RATE, _DR_MPS, _DR_DPS, _DR_MAX) = range(18)
-_GRID, _FADING_STEP, _DROP_STEP, _COARSE, _HAS_FADING, _HAS_DROPOUT, _HAS_TRACK, _HAS_NOISE = range(8)
+_GRID, _FADING_STEP, _DROP_STEP, _COARSE, _HAS_FADING, _HAS_DROPOUT, _HAS_TRACK, _HAS_NOISE, _DECORRELATE = range(9)
 _T_ROT_RE, _T_ROT_IM, _T_COS, _T_PH, _T_JITTER, _T_OV_ELEV, _T_OV_UNLOCK = range(7)
 _S_LOS, _S_FADING, _S_TURN_T, _S_TURN_YAW, _S_TURN_DPS, _S_COUNTER, _S_ORIGIN = 4, 5, 6, 7, 8, 9, 10
 _NF = len(BLOCK_FLAGS)
@@ -48,7 +50,7 @@ _NF = len(BLOCK_FLAGS)
 
 @njit(**JIT_EXACT)
 def _block_gains(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_st, track_u, track_st):
-    """The block's complex gain grid: ``(status, re, im, f_los, dropped)``; ``nodes`` rows
+    """The block's complex gain grid: ``(status, re, im, f_los, dropped, spread)``; ``nodes`` rows
     ``(t, NODE_COLUMNS...)`` (grid mode) or empty (exact mode: evaluated here, at the block's start,
     end and every ``coarse_step`` samples)."""
     grid_step, fading_step, drop_step = bi[_GRID], bi[_FADING_STEP], bi[_DROP_STEP]
@@ -84,11 +86,11 @@ def _block_gains(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_s
                            node[1], node[2], node[3], node[4], node[5], st[_S_LOS], st[_S_FADING], idx, t_fine, amp,
                            f_los, los, f_idx, f_cycles, d_t, d_speed, d_turn, per, first, first_elev)
     dropped_c = np.zeros(nd, dtype=np.bool_)
-    re, im = np.empty(k), np.empty(k)
+    re, im, spread = np.empty(k), np.empty(k), np.zeros(k)
     dropped = np.zeros(k, dtype=np.bool_)
     if nd > 0 and not dropout_kernel(d_t, d_speed, d_turn, cand, drop_st, bf[_DR_RATE], bf[_DR_MPS], bf[_DR_DPS],
                                      bf[_DR_MAX], dropped_c):
-        return 1, re, im, f_los, dropped
+        return 1, re, im, f_los, dropped, spread
     loss = np.empty(0)
     if bi[_HAS_TRACK] != 0:
         kp = np.empty(n_per, dtype=np.int64)
@@ -101,19 +103,19 @@ def _block_gains(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_s
                 level[q] = bf[_REF] + (amp[f] - bf[_DEPTH])
             j = kp[q] - int(track_st[3])  # the column of its draws (read only for a new period)
             if (math.isnan(track_st[1]) or kp[q] > track_st[1]) and (j < -track_u.shape[1] or j >= track_u.shape[1]):
-                return 2, re, im, f_los, dropped
+                return 2, re, im, f_los, dropped, spread
         loss = np.empty(n_per)
         tracking_kernel(kp, level, first_elev[:n_per], True, track_u, bf[_TR_LEVEL], bf[_TR_WIDTH], bf[_TR_HOLD],
                         bf[_TR_DEPTH], bf[_PERIOD], table(bf, bi, _NF, _T_OV_ELEV), table(bf, bi, _NF, _T_OV_UNLOCK),
                         track_st, loss)
     iq_finish_kernel(amp, idx, dropped_c, drop_step, bf[_DEPTH], per, loss, los, f_idx, f_cycles,
                      table(bf, bi, _NF, _T_COS), table(bf, bi, _NF, _T_PH), bf[_LOS_AMP], bf[_DIFF_AMP], re, im,
-                     dropped)
+                     dropped, bi[_DECORRELATE] != 0, spread)
     st[_S_LOS] = los[k - 1] % 1.0
     if m > 0:
         st[_S_FADING] = f_cycles[m - 1]
     st[_S_TURN_T], st[_S_TURN_YAW], st[_S_TURN_DPS] = turn_t, turn_yaw, turn_dps
-    return 0, re, im, f_los, dropped
+    return 0, re, im, f_los, dropped, spread
 
 
 @njit(**JIT_EXACT)
@@ -157,8 +159,8 @@ def iq_apply_block(x, out, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand,
     (complex64, length >= 1) into ``out``. Returns the status (``STATUS``; nonzero: nothing
     applied, the state untouched)."""
     n = x.size
-    status, re, im, _, _ = _block_gains(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_st, track_u,
-                                        track_st)
+    status, re, im, _, _, spread = _block_gains(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_st,
+                                                track_u, track_st)
     if status != 0:
         return status
     grid_step = bi[_GRID]
@@ -172,6 +174,8 @@ def iq_apply_block(x, out, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand,
     if bi[_HAS_NOISE] != 0:
         noise_sigma_kernel(counter, grid_step, bf[_FS], bf[_PERIOD], table(bf, bi, _NF, _T_JITTER), bf[_NOISE_DB],
                            sigma, st[_S_ORIGIN])
+    if bi[_DECORRELATE] != 0:
+        decorrelated_sigma_kernel(x, grid_step, spread, sigma)
     apply_channel_rot(x, out, st[0:4], re, im, grid_step, bf[_DMU], bf[_DPHASE], table(bf, bi, _NF, _T_ROT_RE),
                       table(bf, bi, _NF, _T_ROT_IM), sigma, seed, np.uint64(counter), bf[_CLIP], True)
     st[_S_COUNTER] = counter + n

@@ -33,7 +33,7 @@ from scipy import special
 from sounder.config import SounderConfig
 
 __all__ = ["REF_POWER_DB", "REF_GAIN_RX_DB", "iq_noise_to_bin_db", "estimate", "snr_chip_db", "MEAN_WINDOW",
-           "DRAWS_PER_PERIOD"]
+           "DRAWS_PER_PERIOD", "decorrelated_bin_db", "waveform_power_db"]
 
 REF_POWER_DB = 37.8          # power_db of the default waveform received unattenuated at gain_rx_db = 30
 REF_GAIN_RX_DB = 30.0
@@ -52,6 +52,28 @@ def _rrc_energy(config: SounderConfig) -> float:
 def iq_noise_to_bin_db(sigma2_db, config: SounderConfig = SounderConfig()):
     """Per-bin correlation noise (``power_db`` scale) for IQ noise of variance ``sigma2_db`` (dB)."""
     return np.asarray(sigma2_db) + 10.0 * math.log10(config.n_chips * _rrc_energy(config)) - REF_GAIN_RX_DB
+
+
+@functools.lru_cache(maxsize=16)
+def waveform_power_db(config: SounderConfig = SounderConfig()) -> float:
+    """Mean power (dB) per complex sample of the sounder's transmitted waveform (``REF_POWER_DB``'s)."""
+    from sounder.tx import waveform_period
+
+    w = waveform_period(config)
+    return float(10.0 * math.log10(np.mean(np.abs(w) ** 2)))
+
+
+def decorrelated_bin_db(signal_db, config: SounderConfig = SounderConfig()):
+    """Per-bin correlation level (``power_db`` scale) of a period whose signal lost its coherence.
+
+    A signal that would read ``signal_db`` at the correlation peak, once decorrelated (the
+    receiver's loops off the carrier), still carries its energy: to the correlator it is white
+    noise of the waveform's sample power at that gain, ``iq_noise_to_bin_db(signal_db -
+    REF_POWER_DB + waveform_power_db)``, about 48 dB under the peak for the default waveform
+    (4095 chips of processing gain and the three-bin peak sum), so it reads about 39 dB under
+    the peak.
+    """
+    return np.asarray(signal_db) - REF_POWER_DB + iq_noise_to_bin_db(waveform_power_db(config), config)
 
 
 def snr_chip_db(signal_db, noise_bin_db, config: SounderConfig = SounderConfig()):

@@ -19,11 +19,17 @@ dropouts and thermal noise read through the sounder's estimator. The steps:
 5. **Censoring correction**: locked-only bins overstate weak geometries, so ``A`` is corrected
    by replaying the flights and matching, per elevation bin, the quantile that sits in the
    signal part of the real distribution.
-6. **Overhead loss of lock**: near overhead the real receiver loses lock with the signal well
+6. **Noise floor by replays**: the fitted profile reads off-lock periods as decorrelated
+   (``[receiver] off_lock = "decorrelate"``: the energy the peak lost stays in the period as
+   noise, as the real lost rows show, reading higher the stronger the signal around them), so
+   step 1's floor, which took every clearly lost real row as pure noise, sits too high: the noise
+   (not the signal) moves until the replayed median of the clearly lost rows equals the real one.
+7. **Overhead loss of lock**: near overhead the real receiver loses lock with the signal well
    above its level (the antenna null and the airframe between the antennas); an extra off-lock
-   probability against elevation makes the replayed lost fraction per 5-degree node equal the
-   real one.
-7. **Fading**: the Rician K factor that reproduces the real 1-s power fluctuation.
+   probability against elevation, rising toward the axis (isotonic), makes the replayed lost
+   fraction per 5-degree node equal the real one (solved on replays: an off-lock period with a
+   strong signal is not always read as lost).
+8. **Fading**: the Rician K factor that reproduces the real 1-s power fluctuation.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from typing import Callable
 
 import numpy as np
 from scipy.optimize import least_squares
+from sklearn.isotonic import IsotonicRegression
 
 from .errors import ConfigError, InputError
 from .estimator import estimate, iq_noise_to_bin_db
@@ -59,6 +66,8 @@ TRACK_LEVEL_ABOVE_NOISE_DB = (0.0, 60.0)  # where a level-driven loss of lock ca
 TRACK_WIDTH_BOUNDS_DB = (0.5, 20.0)
 OVERHEAD_NODES_DEG = (65.0, 70.0, 75.0, 80.0, 85.0, 90.0)  # the first node stays 0: the table starts there
 OVERHEAD_MIN_ROWS = 40  # rows (subsampled) a node needs
+OVERHEAD_REFINE = 2  # corrections of the overhead table on replays of it
+NOISE_REPLAYS = 2  # fixed-point steps of the noise floor on replays
 MIN_FLIGHTS_AZIMUTH = 4  # the airframe azimuth tables are fitted from this many flights on
 GAIN_LIMIT_DB = 20.0  # no installation/airframe table entry beyond this (a fit on few flights is ill-posed)
 MIN_LOST_ROWS = 50  # clearly lost airborne rows the noise-floor estimate needs
@@ -78,7 +87,7 @@ TEMPLATE: dict = {
     "shadowing": {"sigma_db": 4.0, "correlation_m": 20.0},
     "fading": {"enabled": True, "k_factor_db": 10.0, "n_sinusoids": 16},
     "dropout": {"rate_hz": 0.0, "rate_per_mps": 0.0, "mean_duration_s": 0.5},
-    "receiver": {"gain_rx_db": 30.0, "lock_quality_db": LOST_QUALITY_DB},
+    "receiver": {"gain_rx_db": 30.0, "lock_quality_db": LOST_QUALITY_DB, "off_lock": "decorrelate"},
     # not identifiable from power/quality logs: typical values of two B205mini TCXOs and a full-scale ADC
     "impairments": {"cfo_sigma_hz": 1000.0, "clock_ppm": 0.5, "clip_level": 1.0},
 }
@@ -345,6 +354,9 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
         prof = _update(prof, link={"excess_loss_db": [round(float(v), 3) for v in loss]})
         say(f"censoring correction {it + 1}/{iterations}")
         step()
+    # 5a. the noise floor by replays: off lock the signal's energy reads above the noise, so
+    #     step 1 (the median of the real lost rows taken as pure noise) sits too high
+    prof, noise_bin_db = _fit_noise_by_replay(light, light_air, prof, seed, say, noise_bin_db)
     # 5b. tracking level and width: the pooled lost fraction (secant on the level) and the 1-s
     #     fluctuation (a small grid on the width), by replays
     if prof["receiver"].get("track_level_db", -200.0) > -200.0:
@@ -489,24 +501,75 @@ def _fit_tracking_by_replay(light, light_air, prof, seed, say, noise_bin_db: flo
     return _update(prof, receiver={"track_width_db": best[1], "track_level_db": round(best[2], 3)})
 
 
+def _fit_noise_by_replay(light, light_air, prof, seed, say, noise_bin_db: float) -> tuple[dict, float]:
+    """Move the noise, not the signal (``iq_scale_db`` up, ``tx_power_dbm`` down by the same
+    step), until the replayed median ``power_db`` of the clearly lost rows equals the real one
+    (``NOISE_REPLAYS`` fixed-point steps)."""
+    def floor(rows):
+        return float(np.median(np.concatenate([p[(q < CLEARLY_LOST_QUALITY_DB) & a] for p, q, a in rows])))
+
+    target = floor([(f.power_db, f.quality_db, a) for f, a in zip(light, light_air)])
+    for _ in range(NOISE_REPLAYS):
+        sims = _replay(light, prof, seed + 1100)
+        step = float(np.clip(target - floor([(s["power_db"], s["quality_db"], a) for s, a in zip(sims, light_air)]),
+                             -15.0, 15.0))
+        prof = _update(prof, link={"iq_scale_db": prof["link"]["iq_scale_db"] + step,
+                                   "tx_power_dbm": prof["link"]["tx_power_dbm"] - step})
+        noise_bin_db += step
+        say(f"noise floor by replay: step {step:+.2f} dB -> per-bin noise {noise_bin_db:.1f} dB")
+    return prof, noise_bin_db
+
+
 def _fit_overhead(light, light_air, prof, seed) -> dict:
-    """The extra off-lock probability near overhead, per elevation node: with ``r`` the real and
-    ``s`` the simulated lost fraction of the node's rows, ``p = (r - s) / (1 - s)`` makes
-    ``(1 - s)(1 - p) = 1 - r`` (nodes with too few rows take their lower neighbour's value)."""
-    sims = _replay(light, prof, seed + 1300)
-    el = np.concatenate([f.geometry()["elevation_deg"][a] for f, a in zip(light, light_air)])
-    lost_r = np.concatenate([(f.quality_db < LOST_QUALITY_DB)[a] for f, a in zip(light, light_air)])
-    lost_s = np.concatenate([(s["quality_db"] < LOST_QUALITY_DB)[a] for s, a in zip(sims, light_air)])
+    """The extra off-lock probability near overhead, per elevation node, by replays.
+
+    Off lock a period loses ``track_depth_db`` times a uniform draw, so an unlocked period near
+    overhead, where the signal is strong, is often still read as locked: the replayed lost
+    fraction of a node grows from ``s0`` (no extra unlock) to ``s1`` (``p = 1``), about linearly
+    in ``p``. Each node takes ``p = (r - s0) / (s1 - s0)`` for its real lost fraction ``r``,
+    then ``OVERHEAD_REFINE`` corrections on replays of the fitted table (the nodes interpolate
+    into each other); ``p`` stays in [0, 1], and a node where even ``p = 1`` loses less than the
+    real flights keeps 1. The table rises toward the antennas' null on the axis (isotonic in
+    elevation, nodes weighted by their rows: a single hover must not make it zig-zag). Nodes
+    with too few rows take their lower neighbour's value.
+    """
     nodes = np.asarray(OVERHEAD_NODES_DEG)
     width = nodes[1] - nodes[0]
-    values, last = [], 0.0
-    for c in nodes:
-        sel = np.abs(el - c) <= width / 2
-        if sel.sum() >= OVERHEAD_MIN_ROWS:
-            r, sm = float(lost_r[sel].mean()), float(lost_s[sel].mean())
-            last = float(np.clip((r - sm) / max(1.0 - sm, 1e-3), 0.0, 0.95)) if c > nodes[0] else 0.0
-        values.append(round(last, 3))
-    return {"overhead_elevation_deg": list(OVERHEAD_NODES_DEG), "overhead_unlock": values}
+    el = np.concatenate([f.geometry()["elevation_deg"][a] for f, a in zip(light, light_air)])
+    lost_r = np.concatenate([(f.quality_db < LOST_QUALITY_DB)[a] for f, a in zip(light, light_air)])
+    sel = [np.abs(el - c) <= width / 2 for c in nodes]
+    ok = np.array([s.sum() >= OVERHEAD_MIN_ROWS for s in sel]) & (nodes > nodes[0])
+
+    def lost_per_node(values) -> np.ndarray:
+        trial = _update(prof, receiver={"overhead_elevation_deg": list(OVERHEAD_NODES_DEG),
+                                        "overhead_unlock": [float(v) for v in values]})
+        sims = _replay(light, trial, seed + 1300)
+        lost_s = np.concatenate([(s["quality_db"] < LOST_QUALITY_DB)[a] for s, a in zip(sims, light_air)])
+        return np.array([float(lost_s[m].mean()) if m.any() else 0.0 for m in sel])
+
+    def carried(values) -> list[float]:  # nodes with too few rows take their lower neighbour's value
+        out, last = [], 0.0
+        for v, good in zip(values, ok):
+            last = float(v) if good else last
+            out.append(round(last, 3))
+        out[0] = 0.0  # the table starts at the first node
+        return out
+
+    def monotone(values) -> np.ndarray:  # rising toward the axis null, weighted by the nodes' rows
+        out = np.clip(values, 0.0, 1.0)
+        if ok.sum() > 1:
+            out[ok] = IsotonicRegression(y_min=0.0, y_max=1.0).fit_transform(nodes[ok], out[ok], sample_weight=rows[ok])
+        return out
+
+    rows = np.array([float(m.sum()) for m in sel])
+    real = np.array([float(lost_r[m].mean()) if m.any() else 0.0 for m in sel])
+    s0 = lost_per_node(np.zeros(nodes.size))
+    s1 = lost_per_node(np.r_[0.0, np.ones(nodes.size - 1)])
+    slope = np.maximum(s1 - s0, 1e-3)
+    p = monotone((real - s0) / slope)
+    for _ in range(OVERHEAD_REFINE):
+        p = monotone(p + (real - lost_per_node(carried(p))) / slope)
+    return {"overhead_elevation_deg": list(OVERHEAD_NODES_DEG), "overhead_unlock": carried(p)}
 
 
 def _runs(mask: np.ndarray) -> np.ndarray:

@@ -25,7 +25,7 @@ from . import _kernels_state as _kstate
 from .antenna import pattern_gain_db, pattern_table_columns
 from .dropout import DropoutProcess
 from .errors import ChannelError, ConfigError, InputError
-from .estimator import REF_POWER_DB, estimate, iq_noise_to_bin_db, snr_chip_db
+from .estimator import REF_POWER_DB, decorrelated_bin_db, estimate, iq_noise_to_bin_db, snr_chip_db
 from .fading import FAR_ORIGIN_S, RicianFading, check_cycles, start_cycles
 from .geometry import Pose, PoseTrack, body_to_enu_matrix, ray_angles_in_body
 from .profile import Profile, load_profile
@@ -616,14 +616,28 @@ class Link:
         noise = self.noise_bin_db + self.noise_jitter_db(a["t_s"] - 0.5 * self.sounder.period_s)
         # the period ending at each pose: the same index the IQ path gives its samples
         # the loops follow the large-scale level (fading excluded), like apply_iq's
-        seen = c["signal_db"] - self.tracking_loss_db(self.period_index(a["t_s"] - 0.5 * self.sounder.period_s),
-                                                      c["signal_db"] - c["fading_db"], c["elevation_deg"])
+        loss = self.tracking_loss_db(self.period_index(a["t_s"] - 0.5 * self.sounder.period_s),
+                                     c["signal_db"] - c["fading_db"], c["elevation_deg"])
+        seen = c["signal_db"] - loss
+        if self.profile.receiver.off_lock == "decorrelate":
+            # what a dropout or the loss of lock took from the peak stays in the period as noise
+            drop_db = np.where(c["dropped"], self.profile.dropout.depth_db, 0.0)
+            noise = self._with_decorrelated(noise, c["signal_db"] + drop_db, loss + drop_db)
         power, quality = estimate(seen, noise, self._est_rng, self.sounder.n_chips)
         return {"t_s": a["t_s"], "power_db": power, "quality_db": quality,
                 "snr_db": snr_chip_db(c["signal_db"], self.noise_bin_db, self.sounder),
                 "locked": quality >= self.profile.receiver.lock_quality_db,
                 "distance_m": c["distance_m"], "elevation_deg": c["elevation_deg"],
                 "signal_db": c["signal_db"], "dropped": c["dropped"]}
+
+    def _with_decorrelated(self, noise_bin_db: np.ndarray, signal_db: np.ndarray, loss_db: np.ndarray) -> np.ndarray:
+        """The per-bin level under ``off_lock = "decorrelate"``: the noise plus the part of the
+        signal's energy (``signal_db``, before the loss) that the peak lost, ``1 - 10^(-loss/10)``
+        of it, spread over the bins (:func:`channel.estimator.decorrelated_bin_db`); a period
+        without loss keeps the noise."""
+        lost_fraction = -np.expm1(-loss_db * (math.log(10.0) / 10.0))
+        spread = 10.0 ** (decorrelated_bin_db(signal_db, self.sounder) / 10.0) * lost_fraction
+        return 10.0 * np.log10(10.0 ** (noise_bin_db / 10.0) + spread)
 
     def measure(self, rx_pose: Pose) -> dict:
         """What the sounder reports for the period ending at ``rx_pose`` (measurement fidelity).
@@ -674,6 +688,13 @@ class Link:
             sigma = np.sqrt(10.0 ** ((self.iq_noise_db + jitter) / 10.0) / 2.0)
         else:
             sigma = np.zeros(n_seg)
+        if self.profile.receiver.off_lock == "decorrelate":
+            # what dropouts and the loss of lock took from the coherent gain stays as noise: the
+            # segment's own sample power at that gain
+            seg = np.minimum(np.arange(n) // GRID_STEP, n_seg - 1)
+            px = np.bincount(seg, weights=np.abs(x.astype(np.complex128)) ** 2, minlength=n_seg) / \
+                np.maximum(np.bincount(seg, minlength=n_seg), 1)
+            sigma = np.sqrt(sigma ** 2 + 0.5 * gain["spread"][:n_seg] * px)
         # the grid's last point lies at sample n (end_at_n): a partial last segment reaches it
         _kernels.apply_channel_kernel(x, out, self._iq_state, gain["re"], gain["im"], GRID_STEP, dmu, dphase,
                                       sigma, self.noise_seed, self._iq_counter, self.profile.impairments.clip_level,
@@ -698,10 +719,11 @@ class Link:
         _block_times("Link.iq_gains", rx_pose_start, rx_pose_end)
         if not self.use_kernels:
             return self._iq_gains_numpy(n, rx_pose_start, rx_pose_end)
-        status, re, im, f_los, dropped = _kblock.iq_gains_block(n, *self._block_call(n, rx_pose_start, rx_pose_end))
+        status, re, im, f_los, dropped, spread = _kblock.iq_gains_block(n, *self._block_call(n, rx_pose_start,
+                                                                                           rx_pose_end))
         if status:
             raise ChannelError(f"Link.iq_gains: {_kblock.STATUS[status]}")  # never: _block_call draws ahead
-        return {"re": re, "im": im, "doppler_hz": f_los, "dropped": dropped}
+        return {"re": re, "im": im, "doppler_hz": f_los, "dropped": dropped, "spread": spread}
 
     def _block_call(self, n: int, start: Pose, end: Pose) -> tuple:
         """The arguments of ``_kernels_block`` for an ``n``-sample block (``n >= 1``) after its
@@ -744,7 +766,8 @@ class Link:
                        "drop_per_dps": d.rate_per_dps, "drop_max_rate_hz": d.max_rate_hz}
             flags = {"grid_step": GRID_STEP, "fading_step": FADING_STEP, "drop_step": DROPOUT_STEP,
                      "coarse_step": COARSE_STEP, "fading": fad is not None, "dropout": d.max_rate_hz > 0.0,
-                     "track": self._block_flags_track, "noise": math.isfinite(self.iq_noise_db)}
+                     "track": self._block_flags_track, "noise": math.isfinite(self.iq_noise_db),
+                     "decorrelate": rx.off_lock == "decorrelate"}
             ov_elev, ov_unlock = self._overhead_tables()
             tables = {"rot_re": rot_re, "rot_im": rot_im,
                       "cos_angles": fad.cos_angles if fad is not None else np.empty(0),
@@ -771,6 +794,7 @@ class Link:
             nodes = self._block_nodes(n, t0, t1, rx_pose_start, rx_pose_end)
         nt = nodes["t_s"]
         amp_db = np.interp(t_fine, nt, nodes["amp_db"])
+        before_db = amp_db
         # dropouts on a coarser grid, held over each step
         if self.dropout.max_rate_hz > 0.0:
             d_idx = np.arange(0, n, DROPOUT_STEP, dtype=np.float64)
@@ -812,8 +836,11 @@ class Link:
             sc = (np.empty(0), np.empty(0), 1.0, 0.0)
         re, im = np.empty(k), np.empty(k)
         _kernels.compose_gain_kernel(amp_db, los, idx, f_idx, cycles, *sc, re, im)
+        spread = np.zeros(k)
+        if p.receiver.off_lock == "decorrelate":  # the energy the losses took, as noise (apply_iq)
+            spread = 10.0 ** (before_db / 10.0) * -np.expm1((amp_db - before_db) * (math.log(10.0) / 10.0))
         return {"re": re, "im": im,
-                "doppler_hz": f_los, "dropped": dropped}
+                "doppler_hz": f_los, "dropped": dropped, "spread": spread}
 
     @staticmethod
     def _interpolated(tt: np.ndarray, t0: float, t1: float, start: Pose, end: Pose) -> dict[str, np.ndarray]:

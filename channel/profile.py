@@ -166,6 +166,7 @@ class ReceiverModel:
     track_depth_db: float = _p(40.0, 0.0, 200.0, "largest loss of the correlation peak while the loops are off lock (uniform up to it)")
     overhead_elevation_deg: tuple = _p((), -90.0, 90.0, "elevation nodes (rising) of the extra loss of lock near overhead")
     overhead_unlock: tuple = _p((), 0.0, 1.0, doc="probability (0..1) that a period is off lock at the nodes whatever the level (0 below the first node, the last value above the last)")
+    off_lock: str = _p("attenuate", doc="attenuate | decorrelate: what an off-lock period's lost peak becomes; attenuate: it is gone; decorrelate: its energy stays in the period, spread over every delay bin like noise (the energy-conserving reading of a receiver whose loops lost the carrier: a strong signal off lock reads ~39 dB under its peak, as the real flights' lost rows do)")
     track_iq: bool = _p(True, doc="apply the modelled loss of lock to the IQ as well, so a receiver without the testbed's loop behaviour reads what the testbed receiver reported; false when the IQ feeds a receiver that loses lock by itself")
 
 
@@ -187,6 +188,7 @@ _CHOICES = {
     ("antenna", "tx_axis"): ("up", "down"),
     ("antenna", "rx_axis"): ("up", "down"),
     ("ground", "polarization"): ("vertical", "horizontal"),
+    ("receiver", "off_lock"): ("attenuate", "decorrelate"),
     ("shadowing", "kernel"): ("gaussian", "exponential"),
 }
 

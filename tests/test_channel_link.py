@@ -109,13 +109,24 @@ def test_loss_of_lock_is_one_process_for_both_fidelities():
     quiet = {"noise": {"enabled": False}, "fading": {"enabled": False}, "shadowing": {"sigma_db": 0.0},
              "dropout": {"rate_hz": 0.0, "rate_per_mps": 0.0}, "link": {"tx_level_sigma_db": 0.0}}
     level = Link(prof.replace(**quiet), ROVER, np.random.default_rng(5)).state(pose0).signal_db
-    prof_on = prof.replace(**quiet, receiver={"track_level_db": level, "track_width_db": 1.0, "track_hold_s": 0.1})
+    prof_on = prof.replace(**quiet, receiver={"track_level_db": level, "track_width_db": 1.0, "track_hold_s": 0.1,
+                                              "off_lock": "attenuate"})
     prof_off = prof_on.replace(receiver={"track_iq": False})
     x = np.ones(65520 * 40, dtype=np.complex64)
     y_on = Link(prof_on, ROVER, np.random.default_rng(5)).apply_iq(x, pose0, pose0.at(x.size / 2e6))
     y_off = Link(prof_off, ROVER, np.random.default_rng(5)).apply_iq(x, pose0, pose0.at(x.size / 2e6))
     ratio_db = 20 * np.log10(np.abs(y_on[1::4096]) / np.abs(y_off[1::4096]))
     assert ratio_db.max() < 1e-6 and 0.2 < np.mean(ratio_db < -0.5) < 0.8, ratio_db
+    # decorrelating, the same periods go off lock but keep their energy: the coherent gain drops as
+    # above and the rest comes back as noise (per period, the mean power within 0.5 dB: 65,520
+    # samples of noise per period, its sampling spread ~0.02 dB)
+    y_dec = Link(prof_on.replace(receiver={"off_lock": "decorrelate"}), ROVER,
+                 np.random.default_rng(5)).apply_iq(x, pose0, pose0.at(x.size / 2e6))
+    per_dec = np.mean(np.abs(y_dec.reshape(40, -1)) ** 2, axis=1)
+    per_ref = np.mean(np.abs(y_off.reshape(40, -1)) ** 2, axis=1)
+    np.testing.assert_allclose(10 * np.log10(per_dec / per_ref), 0.0, atol=0.5)
+    coherent_db = 20 * np.log10(np.abs(np.mean(y_dec.reshape(40, -1), axis=1)) / np.abs(np.mean(y_off.reshape(40, -1), axis=1)))
+    assert 0.2 < np.mean(coherent_db < -0.5) < 0.8, coherent_db  # off lock: the coherent part is gone
 
 
 def test_geometry_grid_mode_follows_the_exact_mode():
