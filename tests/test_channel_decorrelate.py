@@ -15,6 +15,7 @@ import pytest
 from channel import Link, Pose, load_profile
 from channel._kernels import decorrelated_sigma_kernel
 from channel.estimator import REF_POWER_DB, decorrelated_bin_db, iq_noise_to_bin_db, waveform_power_db
+from tests.test_channel_fidelity import _aerpaw_reading  # AERPAW's estimator on a correlation vector
 
 sounder = pytest.importorskip("sounder")
 
@@ -96,12 +97,6 @@ def test_iq_chunked_equals_one_shot_decorrelating():
         parts.append(link.apply_iq(x[t:cut], start.at(t / 2e6), start.at(cut / 2e6)))
         t = cut
     np.testing.assert_allclose(np.concatenate(parts), one, atol=1e-6 * np.abs(one).max() + 1e-9)
-
-
-def _aerpaw_reading(cir):
-    r = np.roll(cir, 2 - int(np.argmax(np.abs(cir))))
-    peak_db = 20.0 * np.log10(abs(r[1] + r[2] + r[3]))
-    return peak_db - 30.0, peak_db - 20.0 * np.log10(abs(r[2000:3000].mean()))
 
 
 @pytest.mark.parametrize("off_lock,tol_db", [("decorrelate", 1.2), ("attenuate", 2.5)])
