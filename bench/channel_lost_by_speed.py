@@ -9,10 +9,10 @@ Two tables from the shared testbed flights:
   ``MIN_ROWS`` rows is ``null``.
 
 Speed is the horizontal speed of the flight's pose track (``ve_mps``, ``vn_mps``), as the fit's
-dropout step uses it. The replays are ``channel.replay.replay_flight`` with seeds 0..n-1.
+dropout step uses it. The replays are ``channel.validate.simulate_rows`` with seeds 0..n-1.
 
-Run ``python bench/channel_lost_by_speed.py [--profile testbed] [--seeds 2] [--json]``; about
-a minute per seed on the eight flights.
+Run ``python bench/channel_lost_by_speed.py [--profile testbed] [--seeds 2] [--json]``; 20-23 s
+with the default two seeds on the eight flights (measured 2026-12-18).
 """
 
 from __future__ import annotations
@@ -30,8 +30,7 @@ if str(REPO) not in sys.path:
 
 from channel.flights import Flight, read_flight  # noqa: E402
 from channel.profile import load_profile  # noqa: E402
-from channel.replay import replay_flight  # noqa: E402
-from channel.validate import LOST_QUALITY_DB, MIN_ALT_M  # noqa: E402
+from channel.validate import LOST_QUALITY_DB, MIN_ALT_M, simulate_rows  # noqa: E402
 
 __all__ = ["SPEED_BINS_MPS", "ELEVATION_BINS_DEG", "HOVER_MPS", "PASS_MPS", "MIN_ROWS", "FLIGHTS", "lost_by_speed",
            "hover_vs_pass", "main"]
@@ -57,7 +56,7 @@ def lost_by_speed(flights: list[Flight], profile, seeds: int) -> list[dict]:
     for f in flights:
         air = f.track.up_m >= MIN_ALT_M
         idx = np.digitize(_speed_mps(f), edges) - 1
-        sims = [replay_flight(f, profile, s)["quality_db"] < LOST_QUALITY_DB for s in range(seeds)]
+        sims = [s["quality_db"] < LOST_QUALITY_DB for s in simulate_rows(f, profile, range(seeds))]
         for b in range(edges.size - 1):
             m = air & (idx == b)
             rows[b] += m.sum()
