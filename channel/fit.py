@@ -186,7 +186,7 @@ def check_fit_flights(flights: list[Flight]) -> list[str]:
     lost = bins = 0
     for f in flights:
         air = f.track.up_m >= MIN_ALT_M
-        lost += int(np.sum(air & (f.quality_db < CLEARLY_LOST_QUALITY_DB)))
+        lost += _clearly_lost_power(f.power_db, f.quality_db, air).size
         lock = air & (f.quality_db >= LOCKED_QUALITY_DB)
         _, counts = np.unique(np.floor(f.t_s[lock]).astype(np.int64), return_counts=True)
         bins += int(np.sum(counts >= LOCKED_BIN_ROWS))
@@ -229,14 +229,14 @@ def fit_profile(flights: list[Flight], *, seed: int = 0, iterations: int = 3, na
     air = [f.track.up_m >= MIN_ALT_M for f in flights]
 
     # 1. noise floor -> IQ scale
-    lost_sel = [a & (f.quality_db < CLEARLY_LOST_QUALITY_DB) for f, a in zip(flights, air)]
-    floor = np.concatenate([f.power_db[s] for f, s in zip(flights, lost_sel)])
+    lost_power = [_clearly_lost_power(f.power_db, f.quality_db, a) for f, a in zip(flights, air)]
+    floor = np.concatenate(lost_power)
     if floor.size < 50:
         raise InputError("fit_profile: fewer than 50 clearly lost rows: cannot estimate the noise floor")
     noise_p, noise_q = estimate(np.full(200_000, -np.inf), 0.0, np.random.default_rng(seed))
     noise_p = noise_p[noise_q < CLEARLY_LOST_QUALITY_DB]  # the same selection as the real rows
     noise_bin_db = float(np.median(floor) - np.median(noise_p))
-    per_flight = [np.median(f.power_db[s]) for f, s in zip(flights, lost_sel) if s.sum() >= 50]
+    per_flight = [np.median(p) for p in lost_power if p.size >= 50]
     noise_level_sigma = float(np.std(per_flight, ddof=1)) if len(per_flight) > 1 else 0.0
     spread_real = float(np.subtract(*np.percentile(floor, [75, 25])))
     spread_model = float(np.subtract(*np.percentile(noise_p, [75, 25])))
@@ -501,12 +501,18 @@ def _fit_tracking_by_replay(light, light_air, prof, seed, say, noise_bin_db: flo
     return _update(prof, receiver={"track_width_db": best[1], "track_level_db": round(best[2], 3)})
 
 
+def _clearly_lost_power(power_db: np.ndarray, quality_db: np.ndarray, air: np.ndarray) -> np.ndarray:
+    """``power_db`` of the airborne rows read as clearly lost (``CLEARLY_LOST_QUALITY_DB``): the
+    rows the noise floor is measured on, real (step 1) or replayed (step 5a)."""
+    return power_db[air & (quality_db < CLEARLY_LOST_QUALITY_DB)]
+
+
 def _fit_noise_by_replay(light, light_air, prof, seed, say, noise_bin_db: float) -> tuple[dict, float]:
     """Move the noise, not the signal (``iq_scale_db`` up, ``tx_power_dbm`` down by the same
     step), until the replayed median ``power_db`` of the clearly lost rows equals the real one
     (``NOISE_REPLAYS`` fixed-point steps)."""
     def floor(rows):
-        return float(np.median(np.concatenate([p[(q < CLEARLY_LOST_QUALITY_DB) & a] for p, q, a in rows])))
+        return float(np.median(np.concatenate([_clearly_lost_power(p, q, a) for p, q, a in rows])))
 
     target = floor([(f.power_db, f.quality_db, a) for f, a in zip(light, light_air)])
     for _ in range(NOISE_REPLAYS):
@@ -538,7 +544,9 @@ def _fit_overhead(light, light_air, prof, seed) -> dict:
     el = np.concatenate([f.geometry()["elevation_deg"][a] for f, a in zip(light, light_air)])
     lost_r = np.concatenate([(f.quality_db < LOST_QUALITY_DB)[a] for f, a in zip(light, light_air)])
     sel = [np.abs(el - c) <= width / 2 for c in nodes]
-    ok = np.array([s.sum() >= OVERHEAD_MIN_ROWS for s in sel]) & (nodes > nodes[0])
+    rows = np.array([float(m.sum()) for m in sel])
+    real = np.array([float(lost_r[m].mean()) if m.any() else 0.0 for m in sel])
+    ok = (rows >= OVERHEAD_MIN_ROWS) & (nodes > nodes[0])
 
     def lost_per_node(values) -> np.ndarray:
         trial = _update(prof, receiver={"overhead_elevation_deg": list(OVERHEAD_NODES_DEG),
@@ -561,8 +569,6 @@ def _fit_overhead(light, light_air, prof, seed) -> dict:
             out[ok] = IsotonicRegression(y_min=0.0, y_max=1.0).fit_transform(nodes[ok], out[ok], sample_weight=rows[ok])
         return out
 
-    rows = np.array([float(m.sum()) for m in sel])
-    real = np.array([float(lost_r[m].mean()) if m.any() else 0.0 for m in sel])
     s0 = lost_per_node(np.zeros(nodes.size))
     s1 = lost_per_node(np.r_[0.0, np.ones(nodes.size - 1)])
     slope = np.maximum(s1 - s0, 1e-3)
