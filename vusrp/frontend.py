@@ -37,7 +37,6 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 
 import numpy as np
-from scipy import signal
 
 from .errors import ConfigError
 
@@ -192,6 +191,10 @@ class RxTuning:
         fs = up * self.source_rate_hz
         half = BAND_ZEROS * max(up, down)
         lo, hi = self.band_hz
+        # Imported here: scipy.signal takes 1.2-1.6 s to import, and most processes that import
+        # vusrp never resample (sounder/pn.py spares its receivers the same import).
+        from scipy import signal
+
         prototype = signal.firwin(2 * half + 1, (hi - lo) / 2, window=("kaiser", 5.0), fs=fs)
         shift = np.exp(2j * np.pi * ((lo + hi) / 2 / fs) * np.arange(-half, half + 1))
         return prototype * up * shift

@@ -20,7 +20,6 @@ from math import gcd
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
-from scipy import signal
 
 from .errors import ConfigError
 
@@ -72,6 +71,8 @@ class StreamingResampler:
         if taps is None and self.up == self.down == 1:
             taps = np.ones(1)
         elif taps is None:
+            from scipy import signal  # here, not at the top: its import costs 1.2-1.6 s (frontend.py)
+
             half = 10 * max(self.up, self.down)
             taps = signal.firwin(2 * half + 1, 1.0 / max(self.up, self.down), window=("kaiser", 5.0)) * self.up
         taps = np.asarray(taps)
