@@ -148,6 +148,10 @@ def test_lofo_gives_every_fold_and_inner_model_the_point_estimate(monkeypatch):
 
     monkeypatch.setattr(est, "_final_error_m", fake_error)
     monkeypatch.setattr(replay, "replay_flight", fake_replay)
+    # The fits themselves do not carry the point (the fold's model gets it after): the shipped
+    # model stands in for each, which spares the test seven fits (28 s).
+    shipped = load_model()
+    monkeypatch.setattr(est, "_fit", lambda fbs, source="", excess_smooth=est.EXCESS_SMOOTH: shipped)
     est.lofo(flights, Field.load(), folds=[0], point_estimate="median")
     assert seen_outer == ["median"] and seen_inner and set(seen_inner) == {"median"}
     seen_inner.clear(), seen_outer.clear()
