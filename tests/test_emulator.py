@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -265,6 +267,20 @@ def test_poses_over_zeromq_set_the_free_space_loss(tmp_path):
 
 
 # ---- the real processes: foxhunt tx -> emulator -> foxhunt rx ------------------------------------
+def _wait_listening(addr: str, proc: subprocess.Popen, timeout_s: float) -> None:
+    """Until something accepts TCP connections at *addr* (``tcp://host:port``), or fail."""
+    host, port = addr.removeprefix("tcp://").rsplit(":", 1)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, f"the emulator exited with status {proc.returncode} before it listened"
+        try:
+            socket.create_connection((host, int(port)), timeout=1.0).close()
+            return
+        except OSError:
+            time.sleep(0.05)
+    raise AssertionError(f"nothing listened at {addr} within {timeout_s} s")
+
+
 def _proc(tmp_path: Path, name: str, args: list[str]) -> subprocess.Popen:
     with open(tmp_path / f"{name}.out", "w") as out, open(tmp_path / f"{name}.err", "w") as err:
         return subprocess.Popen([sys.executable, "-m", *args], stdout=out, stderr=err, stdin=subprocess.DEVNULL)
@@ -275,17 +291,19 @@ def test_processes_measure_the_known_attenuation(tmp_path, clock):
     tx_addr, rx_addr = f"tcp://127.0.0.1:{_port()}", f"tcp://127.0.0.1:{_port()}"
     seconds = "1.0"
     stats = tmp_path / "emu.json"
-    procs = {
-        "tx": _proc(tmp_path, "tx", ["search", "tx", "--device", f"type=zmq,addr={tx_addr},clock={clock}",
-                                     "--seconds", seconds]),
-        "channel": _proc(tmp_path, "channel", [
-            "channel", "serve", "--profile", str(_attenuator(tmp_path)), "--clock", clock,
-            "--tx", f"name=rover1,addr={tx_addr}", "--rx", f"name=uav1,addr={rx_addr}", "--stats", str(stats)]),
-        "rx": _proc(tmp_path, "rx", ["search", "rx", "--mode", "aerpaw", "--json", "--device",
-                                     f"type=zmq,addr={rx_addr},clock={clock}", "--seconds", seconds,
-                                     "--timeout", "20" if clock == "lockstep" else "3"]),
-    }
+    # The emulator first, and the others once it has bound the receivers' port: in realtime the
+    # transmitter's second of samples goes by whether or not anyone listens, and an emulator
+    # that started late under load had let all of it go (the receiver then saw nothing).
+    procs = {"channel": _proc(tmp_path, "channel", [
+        "channel", "serve", "--profile", str(_attenuator(tmp_path)), "--clock", clock,
+        "--tx", f"name=rover1,addr={tx_addr}", "--rx", f"name=uav1,addr={rx_addr}", "--stats", str(stats)])}
     try:
+        _wait_listening(rx_addr, procs["channel"], 60.0)
+        procs["rx"] = _proc(tmp_path, "rx", ["search", "rx", "--mode", "aerpaw", "--json", "--device",
+                                             f"type=zmq,addr={rx_addr},clock={clock}", "--seconds", seconds,
+                                             "--timeout", "20" if clock == "lockstep" else "3"])
+        procs["tx"] = _proc(tmp_path, "tx", ["search", "tx", "--device", f"type=zmq,addr={tx_addr},clock={clock}",
+                                             "--seconds", seconds])
         for name in ("rx", "tx", "channel"):
             assert procs[name].wait(timeout=90) == 0, (tmp_path / f"{name}.err").read_text()
     finally:
