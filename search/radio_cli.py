@@ -409,7 +409,7 @@ def rx_main(argv: Sequence[str] | None = None) -> int:
 
 def _rx_device(args, stop: _StopRequest) -> int:
     import vusrp
-    from sounder import Receiver, SounderConfig, SounderError
+    from sounder import Receiver, SounderConfig, SounderError, warm_up
     from sounder.cli import check_radio_options
 
     from search.errors import SearchError
@@ -422,6 +422,9 @@ def _rx_device(args, stop: _StopRequest) -> int:
         check_radio_options(sample_rate=args.sample_rate, gain_rx=args.gain_rx, gold=args.gold)
         config = SounderConfig(sample_rate_hz=args.sample_rate, gold_index=args.gold)
         total = int(round(args.seconds * config.sample_rate_hz))
+        # the kernels now, not at the first lock: a realtime stream would hear that stall (up to
+        # 10 s with an empty numba cache) as overflows, and a realtime recording ran on under it
+        warm_up(config, args.mode)
         device = vusrp.open(args.device)
         outputs = _Outputs(args)
     except errors as exc:

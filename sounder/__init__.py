@@ -22,6 +22,7 @@ __all__ = [
     "gold",
     "mseq",
     "rrc_taps",
+    "warm_up",
 ]
 
 _WHERE: dict[str, str] = {
@@ -37,6 +38,7 @@ _WHERE: dict[str, str] = {
     "gold": "sounder.pn",
     "mseq": "sounder.pn",
     "rrc_taps": "sounder.rrc",
+    "warm_up": "sounder.rx",
 }
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
@@ -45,7 +47,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from .measurement import Measurement
     from .pn import gold, mseq
     from .rrc import rrc_taps
-    from .rx import Receiver
+    from .rx import Receiver, warm_up
     from .rx_aerpaw import AerpawReceiver
     from .rx_fast import FastReceiver
     from .tx import Transmitter

@@ -9,6 +9,7 @@ the same ``power_db``/``quality_db`` definitions and scale.
 from __future__ import annotations
 
 import inspect
+import time
 from typing import Literal
 
 import numpy as np
@@ -17,12 +18,15 @@ from .config import SounderConfig
 from .errors import ConfigError
 from .measurement import Measurement
 
-__all__ = ["MODES", "MAX_GAIN_RX_DB", "Mode", "Receiver"]
+__all__ = ["MODES", "MAX_GAIN_RX_DB", "Mode", "Receiver", "WARM_UP_PERIODS", "warm_up"]
 
 Mode = Literal["fast", "aerpaw"]
 MODES: tuple[str, ...] = ("fast", "aerpaw")
 #: the largest receiver gain (dB, either sign) a :class:`Receiver` takes
 MAX_GAIN_RX_DB = 200.0
+#: periods of clean signal :func:`warm_up` feeds: both receivers lock within three, and by then
+#: every kernel they run has run (tests/test_sounder_warm_up.py)
+WARM_UP_PERIODS = 4
 
 
 class Receiver:
@@ -87,3 +91,41 @@ class Receiver:
     def process(self, iq: np.ndarray) -> list[Measurement]:
         """Feed the next chunk (any size, complex64); return the measurements it completed."""
         return self._impl.process(iq)
+
+
+def warm_up(config: SounderConfig = SounderConfig(), mode: Mode = "fast", **options) -> float:
+    """Compile, or load from numba's on-disk cache, every kernel a receiver of *mode* runs.
+
+    A receiver's kernels compile at their first call, on the first periods it locks: with an
+    empty cache that stalls it about 10 s (``"fast"``) or 4 s (``"aerpaw"``), and loading them
+    from the cache still takes 0.07 s or 0.45 s. A program that starts a realtime stream would
+    hear that stall as overflows; it calls this before it starts the stream. A throwaway
+    receiver (the same *config*, *mode* and *options*) takes :data:`WARM_UP_PERIODS` periods of
+    the transmitter's own signal; nothing of it is kept, so the receivers the program then
+    builds measure exactly as they would have.
+
+    Parameters
+    ----------
+    config : SounderConfig
+        The waveform the real receivers will take.
+    mode : {"fast", "aerpaw"}
+    **options
+        As for :class:`Receiver`.
+
+    Returns
+    -------
+    float
+        The seconds it took.
+
+    Raises
+    ------
+    ConfigError
+        As :class:`Receiver` does for the same arguments.
+    """
+    from .tx import Transmitter
+
+    start = time.perf_counter()
+    receiver = Receiver(config, mode=mode, **options)
+    # at 0.1 of full scale: the level the sounder's tests and benchmarks lock on
+    receiver.process(0.1 * Transmitter(config).generate(WARM_UP_PERIODS * config.period_samples))
+    return time.perf_counter() - start

@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s rx %(levelname)s %(message)s", stream=sys.stderr)
     import vusrp
-    from sounder import Receiver, SounderConfig, SounderError
+    from sounder import Receiver, SounderConfig, SounderError, warm_up
 
     # every argument is checked before a socket exists: each of these had ended in a traceback
     # (and --timeout nan never gave up)
@@ -108,6 +108,10 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--push: an empty address")
         receivers = [(name, Receiver(SounderConfig(sample_rate_hz=args.rate, gold_index=gold), mode=args.mode,
                                      gain_rx_db=args.gain_rx)) for name, gold in rovers]
+        # the kernels before the stream, not at the first lock (up to 10 s with an empty numba
+        # cache: a realtime stream would hear it as overflows); one receiver warms them for all
+        if receivers:
+            warm_up(receivers[0][1].config, args.mode)
     except (ValueError, SounderError) as exc:
         print(f"rx: {exc}", file=sys.stderr)
         return 2
