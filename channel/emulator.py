@@ -79,6 +79,7 @@ from .errors import ChannelError, ConfigError
 from .geometry import Pose
 from .link import Link
 from .profile import Profile, load_profile
+from .warmup import warm_up
 
 __all__ = ["TxSpec", "RxSpec", "EmulatorConfig", "Emulator", "parse_endpoint_spec", "build_parser", "main",
            "NEW_TIMELINE_SAMPLES", "NEW_TIMELINE_S"]
@@ -261,6 +262,9 @@ class Emulator:
         self.stopping = False  # read by the outputs' waits (SIGTERM)
         self.sounder = SounderConfig(sample_rate_hz=c.rate_hz)
         self.links = self._make_links()
+        # the kernels now, before any endpoint opens: compiled at the first block they stalled a
+        # realtime emulator 0.5 s (25 s with an empty numba cache), and its inputs' samples fell behind
+        warm_up(c.profile, sounder=self.sounder, geometry_step_s=c.geometry_step_s)
         # receivers' centre frequencies; None: the first transmitter's, fixed at the first block
         self._rx_freq_hz: list[float | None] = [rx.center_freq_hz for rx in c.rxs]
         self._out_of_band_logged: set[tuple[int, int]] = set()

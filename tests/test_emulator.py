@@ -281,6 +281,20 @@ def _wait_listening(addr: str, proc: subprocess.Popen, timeout_s: float) -> None
     raise AssertionError(f"nothing listened at {addr} within {timeout_s} s")
 
 
+def _wait_connected(addr: str, proc: subprocess.Popen, timeout_s: float) -> None:
+    """Until a TCP connection to *addr*'s port is established (Linux's /proc/net/tcp), or fail."""
+    port = int(addr.rsplit(":", 1)[1])
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, f"the receiver exited with status {proc.returncode} before it connected"
+        for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            if int(local.split(":")[1], 16) == port and state == "01":  # 01: ESTABLISHED
+                return
+        time.sleep(0.05)
+    raise AssertionError(f"nothing connected to {addr} within {timeout_s} s")
+
+
 def _proc(tmp_path: Path, name: str, args: list[str]) -> subprocess.Popen:
     with open(tmp_path / f"{name}.out", "w") as out, open(tmp_path / f"{name}.err", "w") as err:
         return subprocess.Popen([sys.executable, "-m", *args], stdout=out, stderr=err, stdin=subprocess.DEVNULL)
@@ -291,7 +305,7 @@ def test_processes_measure_the_known_attenuation(tmp_path, clock):
     tx_addr, rx_addr = f"tcp://127.0.0.1:{_port()}", f"tcp://127.0.0.1:{_port()}"
     seconds = "1.0"
     stats = tmp_path / "emu.json"
-    # The emulator first, and the others once it has bound the receivers' port: in realtime the
+    # The emulator first, the receiver once it has bound the receivers' port: in realtime the
     # transmitter's second of samples goes by whether or not anyone listens, and an emulator
     # that started late under load had let all of it go (the receiver then saw nothing).
     procs = {"channel": _proc(tmp_path, "channel", [
@@ -302,6 +316,9 @@ def test_processes_measure_the_known_attenuation(tmp_path, clock):
         procs["rx"] = _proc(tmp_path, "rx", ["search", "rx", "--mode", "aerpaw", "--json", "--device",
                                              f"type=zmq,addr={rx_addr},clock={clock}", "--seconds", seconds,
                                              "--timeout", "20" if clock == "lockstep" else "3"])
+        # and the transmitter once the receiver is connected: a receiver reports what was lost in
+        # its own stream, so samples dropped before it joined would be in the emulator's count only
+        _wait_connected(rx_addr, procs["rx"], 60.0)
         procs["tx"] = _proc(tmp_path, "tx", ["search", "tx", "--device", f"type=zmq,addr={tx_addr},clock={clock}",
                                              "--seconds", seconds])
         for name in ("rx", "tx", "channel"):
