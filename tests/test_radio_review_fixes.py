@@ -211,22 +211,19 @@ def _wait_for(predicate, seconds: float) -> bool:
     return False
 
 
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(90)
 def test_rx_logs_each_measurement_at_once_and_closes_them_on_sigterm(long_recording, tmp_path):
-    for attempt in range(3):
-        logs = tmp_path / f"logs{attempt}"
-        proc, lines, reader = _start_rx(long_recording, "--log", str(logs))
-        try:
-            assert _wait_for(lambda: len(lines) >= 5, 60), proc.stderr.read() if proc.poll() is not None else ""
-            power = logs / "power_log.csv"
-            # while running: what was printed is in the logs too (block buffering held it back)
-            assert _wait_for(lambda: len(power.read_text().splitlines()) >= 1 + 5, 5)
-            proc.send_signal(signal.SIGTERM)
-            err = _end(proc, reader)
-        finally:
-            _cleanup(proc)
-        if not _ended_before_the_signal(proc, err):
-            break
+    logs = tmp_path / "logs"
+    proc, lines, reader = _start_rx(long_recording, "--log", str(logs))
+    try:
+        assert _wait_for(lambda: len(lines) >= 5, 60), proc.stderr.read() if proc.poll() is not None else ""
+        power = logs / "power_log.csv"
+        # while running: what was printed is in the logs too (block buffering held it back)
+        assert _wait_for(lambda: len(power.read_text().splitlines()) >= 1 + 5, 5)
+        proc.send_signal(signal.SIGTERM)
+        err = _end(proc, reader)
+    finally:
+        _cleanup(proc)
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert "Traceback" not in err
     assert "stopped by SIGTERM" in err
@@ -235,24 +232,15 @@ def test_rx_logs_each_measurement_at_once_and_closes_them_on_sigterm(long_record
         assert len((logs / name).read_text().splitlines()) == 1 + measured
 
 
-def _ended_before_the_signal(proc, err: str) -> bool:
-    """The whole recording went by before the signal came: a test process starved for the 3 s
-    it plays (seen on a loaded 2-core machine), not an answer to the signal."""
-    return proc.returncode == 0 and "the recording ended after" in err
-
-
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(90)
 def test_ctrl_c_on_rx_exits_130_with_one_summary_line(long_recording):
-    for _attempt in range(3):
-        proc, lines, reader = _start_rx(long_recording)
-        try:
-            assert _wait_for(lambda: len(lines) >= 2, 60)
-            proc.send_signal(signal.SIGINT)
-            err = _end(proc, reader)
-        finally:
-            _cleanup(proc)
-        if not _ended_before_the_signal(proc, err):
-            break
+    proc, lines, reader = _start_rx(long_recording)
+    try:
+        assert _wait_for(lambda: len(lines) >= 2, 60)
+        proc.send_signal(signal.SIGINT)
+        err = _end(proc, reader)
+    finally:
+        _cleanup(proc)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     assert [line for line in err.splitlines() if line.strip()][-1].startswith("foxhunt rx: stopped by SIGINT; ")
