@@ -172,10 +172,17 @@ def test_rx_on_a_recording_stops_at_its_end_instead_of_waiting_for_the_timeout(r
 
 
 # --- 4. logs are written as measured and closed on SIGTERM; Ctrl-C gives one line, no traceback ---------
+def _default_signals() -> None:
+    """In the child, before exec: SIGINT as a terminal's foreground job has it. Run as a shell's
+    background job, pytest and so every child inherit it ignored, and ``foxhunt rx`` rightly
+    leaves an ignored signal ignored (it then played the whole recording and exited 0)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_rx(recording, *extra):
     proc = subprocess.Popen([*FOXHUNT, "rx", "--device", f"type=file,path={recording},clock=realtime",
                              "--seconds", "60", "--timeout", "30", "--json", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_signals)
     lines: list[str] = []
 
     def read():
