@@ -40,9 +40,9 @@ def test_the_readme_command_flies_the_example_without_violations():
 
 @pytest.mark.parametrize("options, message", [
     ({"lane": "40"}, "unknown option"),
-    ({"lane_m": "wide"}, "could not convert"),
+    ({"lane_m": "wide"}, "lane_m='wide' is not a number"),
     ({"top_fraction": "2"}, "top_fraction <= 1"),
-    ({"alt_m": "500"}, "limits"),
+    ({"alt_m": "500"}, "alt_m=500.0 outside 20-110 m"),
 ])
 def test_the_example_checks_its_options(monkeypatch, options, message):
     monkeypatch.syspath_prepend(str(EXAMPLES))

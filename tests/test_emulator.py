@@ -8,7 +8,6 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +26,7 @@ from channel.emulator import main as emulator_main
 from channel.emulator_poses import MAX_POSE_BYTES, parse_pose_message, pose_message
 from channel.errors import ConfigError, InputError
 from channel.propagation import free_space_gain_db
+from tests.test_system_helpers import wait_for
 from vusrp.endpoint import EndpointOptions, StreamReceiver, StreamSender
 
 pytestmark = pytest.mark.timeout(120)
@@ -267,32 +267,26 @@ def test_poses_over_zeromq_set_the_free_space_loss(tmp_path):
 
 
 # ---- the real processes: foxhunt tx -> emulator -> foxhunt rx ------------------------------------
-def _wait_listening(addr: str, proc: subprocess.Popen, timeout_s: float) -> None:
-    """Until something accepts TCP connections at *addr* (``tcp://host:port``), or fail."""
+def _listening(addr: str, proc: subprocess.Popen) -> bool:
+    """Whether something accepts TCP connections at *addr* (``tcp://host:port``)."""
+    assert proc.poll() is None, f"the emulator exited with status {proc.returncode} before it listened"
     host, port = addr.removeprefix("tcp://").rsplit(":", 1)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, f"the emulator exited with status {proc.returncode} before it listened"
-        try:
-            socket.create_connection((host, int(port)), timeout=1.0).close()
-            return
-        except OSError:
-            time.sleep(0.05)
-    raise AssertionError(f"nothing listened at {addr} within {timeout_s} s")
+    try:
+        socket.create_connection((host, int(port)), timeout=1.0).close()
+        return True
+    except OSError:
+        return False
 
 
-def _wait_connected(addr: str, proc: subprocess.Popen, timeout_s: float) -> None:
-    """Until a TCP connection to *addr*'s port is established (Linux's /proc/net/tcp), or fail."""
+def _connected(addr: str, proc: subprocess.Popen) -> bool:
+    """Whether a TCP connection to *addr*'s port is established (Linux's /proc/net/tcp)."""
+    assert proc.poll() is None, f"the receiver exited with status {proc.returncode} before it connected"
     port = int(addr.rsplit(":", 1)[1])
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, f"the receiver exited with status {proc.returncode} before it connected"
-        for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
-            local, state = line.split()[1], line.split()[3]
-            if int(local.split(":")[1], 16) == port and state == "01":  # 01: ESTABLISHED
-                return
-        time.sleep(0.05)
-    raise AssertionError(f"nothing connected to {addr} within {timeout_s} s")
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        local, state = line.split()[1], line.split()[3]
+        if int(local.split(":")[1], 16) == port and state == "01":  # 01: ESTABLISHED
+            return True
+    return False
 
 
 def _proc(tmp_path: Path, name: str, args: list[str]) -> subprocess.Popen:
@@ -312,13 +306,13 @@ def test_processes_measure_the_known_attenuation(tmp_path, clock):
         "channel", "serve", "--profile", str(_attenuator(tmp_path)), "--clock", clock,
         "--tx", f"name=rover1,addr={tx_addr}", "--rx", f"name=uav1,addr={rx_addr}", "--stats", str(stats)])}
     try:
-        _wait_listening(rx_addr, procs["channel"], 60.0)
+        wait_for(lambda: _listening(rx_addr, procs["channel"]), 60.0, f"the emulator to listen at {rx_addr}")
         procs["rx"] = _proc(tmp_path, "rx", ["search", "rx", "--mode", "aerpaw", "--json", "--device",
                                              f"type=zmq,addr={rx_addr},clock={clock}", "--seconds", seconds,
                                              "--timeout", "20" if clock == "lockstep" else "3"])
         # and the transmitter once the receiver is connected: a receiver reports what was lost in
         # its own stream, so samples dropped before it joined would be in the emulator's count only
-        _wait_connected(rx_addr, procs["rx"], 60.0)
+        wait_for(lambda: _connected(rx_addr, procs["rx"]), 60.0, f"the receiver to connect to {rx_addr}")
         procs["tx"] = _proc(tmp_path, "tx", ["search", "tx", "--device", f"type=zmq,addr={tx_addr},clock={clock}",
                                              "--seconds", seconds])
         for name in ("rx", "tx", "channel"):

@@ -24,7 +24,8 @@ import numpy as np
 from shapely.geometry import LineString
 
 from search.errors import ConfigError
-from search.strategy import MeasurementRecord, Strategy
+from search.estimators.sampling import parse_options
+from search.strategy import MeasurementRecord, Strategy, check_flight_limits
 
 __all__ = ["CentroidSweep"]
 
@@ -38,17 +39,11 @@ class CentroidSweep(Strategy):
 
     def __init__(self, field, rng: np.random.Generator, **options) -> None:
         super().__init__(field, rng, **options)
-        unknown = sorted(set(options) - set(_DEFAULTS))
-        if unknown:
-            raise ConfigError(f"centroid_sweep: unknown option(s) {unknown}; known: {sorted(_DEFAULTS)}")
-        try:
-            opts = {k: float(options.get(k, v)) for k, v in _DEFAULTS.items()}
-        except ValueError as exc:
-            raise ConfigError(f"centroid_sweep: {exc}") from None
-        if not all(math.isfinite(v) and v > 0 for v in opts.values()) or opts["top_fraction"] > 1:
-            raise ConfigError(f"centroid_sweep: options must be finite and > 0, top_fraction <= 1: {opts}")
-        if not field.min_alt_m <= opts["alt_m"] <= field.max_alt_m or opts["speed_mps"] > field.max_speed_mps:
-            raise ConfigError(f"centroid_sweep: alt_m or speed_mps outside the field's limits: {opts}")
+        # the strategies' shared checks: unknown keys, non-numbers and nan/inf; the field's rules
+        opts = parse_options("centroid_sweep", options, _DEFAULTS)
+        check_flight_limits("centroid_sweep", field, opts["alt_m"], opts["speed_mps"])
+        if not all(v > 0 for v in opts.values()) or opts["top_fraction"] > 1:
+            raise ConfigError(f"centroid_sweep strategy: options must be > 0, top_fraction <= 1: {opts}")
         self.opts = opts
         self.readings: list[tuple[float, float, float]] = []   # (east_m, north_m, power_db), locked only
 
