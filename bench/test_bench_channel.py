@@ -30,6 +30,7 @@ if __name__ == "__main__":  # run as a script: make the repository's tests/ impo
 
 from channel import Link, Pose, load_profile
 from channel import _kernels as K
+from channel.link import CLOCK_RING
 from channel.emulator import EmulatorConfig
 from tests.test_channel_kernels import ref_apply
 
@@ -60,9 +61,10 @@ def test_bench_apply_kernel_every_effect(benchmark):
     x, gre, gim = _case(rng)
     out = np.empty_like(x)
     state = np.array([0.2, 0.0, 0.0, 0.0])
+    ring = np.zeros(CLOCK_RING, np.complex64)  # a link with a sample-clock offset (1 ppm here) keeps this ring
 
     def run():
-        K.apply_channel_kernel(x, out, state, gre, gim, 256, 1e-6, 1e-3, SIGMA, np.uint64(7), np.uint64(0), 0.05)
+        K.apply_channel_kernel(x, out, state, ring, gre, gim, 256, 1e-6, 1e-3, SIGMA, np.uint64(7), np.uint64(0), 0.05)
 
     run()  # compile outside the timing
     benchmark.pedantic(run, rounds=20, iterations=1, warmup_rounds=2)
@@ -207,10 +209,12 @@ def kernel_rate(n: int = N, rounds: int = 8) -> dict:
     x, gre, gim = _case(rng)
     out = np.empty_like(x)
     state = np.array([0.2, 0.0, 0.0, 0.0])
-    K.apply_channel_kernel(x, out, state, gre, gim, 256, 1e-6, 1e-3, SIGMA, np.uint64(7), np.uint64(0), 0.05)
+    ring = np.zeros(CLOCK_RING, np.complex64)  # a link with a sample-clock offset (1 ppm here) keeps this ring
+    K.apply_channel_kernel(x, out, state, ring, gre, gim, 256, 1e-6, 1e-3, SIGMA, np.uint64(7), np.uint64(0), 0.05)
     c0 = time.process_time()
     for r in range(rounds):
-        K.apply_channel_kernel(x, out, state, gre, gim, 256, 1e-6, 1e-3, SIGMA, np.uint64(7), np.uint64(r * N), 0.05)
+        K.apply_channel_kernel(x, out, state, ring, gre, gim, 256, 1e-6, 1e-3, SIGMA, np.uint64(7), np.uint64(r * N),
+                               0.05)
     return {"cpu_msps": rounds * N / (time.process_time() - c0) / 1e6}
 
 

@@ -82,16 +82,18 @@ _L32 = np.uint64(0xFFFFFFFF)
 
 
 @njit(**JIT)
-def _apply_segment(xr, xi, yr, yi, m, mu_s, dmu, ar, ai, br, bi, rot_re, rot_im, sig, zbase, clip):
-    """One grid segment, planar float64 (``xr[j + 1]`` is sample ``j``, ``xr[0]`` the one before).
+def _apply_run(xr, xi, yr, yi, m, mu_s, dmu, ar, ai, br, bi, rot_re, rot_im, sig, zbase, clip):
+    """``m`` samples of one grid segment over which the delay's whole part stays the same
+    (``mu_s``: the first one's fraction), planar float64 (``xr[j + 1]`` is the input at sample
+    ``j``'s delay, ``xr[j]`` the one before it). The arrays start at the run's first sample, so the
+    loop starts at 0 (from an offset it ran 15-25 % slower, measured).
 
     Nothing is carried from sample to sample, so LLVM vectorises the loop; the two Irwin-Hall
     byte sums of the SplitMix64 draw are formed side by side in 16- then 32-bit lanes (the same
     integers as four separate byte sums).
     """
     for j in range(m):
-        mu = mu_s + j * dmu
-        mu = mu - 1.0 if mu >= 1.0 else (mu + 1.0 if mu < 0.0 else mu)
+        mu = min(max(mu_s + j * dmu, 0.0), 1.0)  # in [0, 1) but for rounding at the run's ends
         a = xr[j + 1]
         b = xi[j + 1]
         u0 = a + mu * (xr[j] - a)
@@ -113,6 +115,51 @@ def _apply_segment(xr, xi, yr, yi, m, mu_s, dmu, ar, ai, br, bi, rot_re, rot_im,
 
 
 @njit(**JIT)
+def _whole_delay(d_s, j, dmu):
+    """The whole part of sample ``j``'s delay from the segment's ``d_s``, not yet wrapped (monotonic
+    in ``j``: runs of one whole part are intervals)."""
+    return math.floor(d_s + j * dmu)
+
+
+@njit(**JIT)
+def _run_end(d_s, j0, m, dmu, whole):
+    """The first sample after ``j0`` (at most ``m``) whose delay has another whole part (bisection)."""
+    if _whole_delay(d_s, m - 1, dmu) == whole:
+        return m
+    lo, hi = j0, m - 1  # whole at lo, another at hi
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if _whole_delay(d_s, mid, dmu) == whole:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+@njit(**JIT)
+def _load_run(x, ring, counter0, first, count, xr, xi):
+    """``xr[q], xi[q] = `` input sample ``first + q`` of the block for ``q < count`` (``< 0``:
+    from the ring of earlier ones; before the stream's first sample, zero)."""
+    if first >= 0:
+        for q in range(count):
+            v = x[first + q]
+            xr[q] = v.real
+            xi[q] = v.imag
+        return
+    mask = ring.size - 1
+    for q in range(count):
+        s = first + q
+        if s >= 0:
+            v = x[s]
+        elif np.int64(counter0) + s >= 0:
+            v = ring[(np.int64(counter0) + s) & mask]
+        else:
+            v = np.complex64(0.0)
+        xr[q] = v.real
+        xi[q] = v.imag
+
+
+@njit(**JIT)
 def phasor_table(grid_step, dphase, rot_re, rot_im):
     """``rot[j] = e^{j j dphase}`` for ``j < grid_step`` (a link's carrier offset is fixed: built once)."""
     for j in range(grid_step):
@@ -121,26 +168,25 @@ def phasor_table(grid_step, dphase, rot_re, rot_im):
 
 
 @njit(**JIT)
-def apply_channel_rot(x, out, state, gain_re, gain_im, grid_step, dmu, dphase, rot_re, rot_im, sigma, seed,
+def apply_channel_rot(x, out, state, ring, gain_re, gain_im, grid_step, dmu, dphase, rot_re, rot_im, sigma, seed,
                       counter0, clip, end_at_n=False):
     """:func:`apply_channel_kernel` with the phasor table ``rot`` (:func:`phasor_table`) given."""
     n = x.size
-    mu0 = state[0]
+    d0 = state[0]
     phase = state[1]
+    iwrap = ring.size - 2 if ring.size > 2 else 1  # a sample and its neighbour stay in the ring
+    wrap = float(iwrap)
     lim = clip if clip > 0.0 else math.inf
     xr = np.empty(grid_step + 1)
     xi = np.empty(grid_step + 1)
     yr = np.empty(grid_step)
     yi = np.empty(grid_step)
-    xr[0] = state[2]
-    xi[0] = state[3]
     k = 0
     while k * grid_step < n:
         start = k * grid_step
         m = min(grid_step, n - start)
-        for j in range(m):
-            xr[j + 1] = x[start + j].real
-            xi[j + 1] = x[start + j].imag
+        d_s = d0 + start * dmu
+        d_s -= wrap * math.floor(d_s / wrap)
         g0r = gain_re[k]
         g0i = gain_im[k]
         # the segment's length: a partial last one ends at sample n on Link's grid (end_at_n)
@@ -150,28 +196,47 @@ def apply_channel_rot(x, out, state, gain_re, gain_im, grid_step, dmu, dphase, r
         p = phase + start * dphase
         p0r = math.cos(p)
         p0i = math.sin(p)
-        mu_s = mu0 + start * dmu
-        mu_s -= math.floor(mu_s)
+        ar, ai = g0r * p0r - g0i * p0i, g0r * p0i + g0i * p0r
+        br, bi = dgr * p0r - dgi * p0i, dgr * p0i + dgi * p0r
         # sigma = 0 adds exact zeros: no branch, the same code for a noiseless link
         zbase = seed + (counter0 + np.uint64(start) + np.uint64(1)) * GOLDEN
-        _apply_segment(xr, xi, yr, yi, m, mu_s, dmu, g0r * p0r - g0i * p0i, g0r * p0i + g0i * p0r,
-                       dgr * p0r - dgi * p0i, dgr * p0i + dgi * p0r, rot_re, rot_im, sigma[k], zbase, lim)
+        # runs of one whole delay: one run per segment but where the whole part steps (every
+        # 1 / |dmu| samples)
+        j0 = 0
+        while j0 < m:
+            whole = _whole_delay(d_s, j0, dmu)
+            j1 = _run_end(d_s, j0, m, dmu, whole)
+            back = whole % iwrap  # the delay wraps into [0, wrap): so do the samples it reads back
+            _load_run(x, ring, counter0, start + j0 - back - 1, j1 - j0 + 1, xr, xi)
+            mu_s = (d_s - whole) + j0 * dmu
+            _apply_run(xr, xi, yr[j0:], yi[j0:], j1 - j0, mu_s, dmu, ar + j0 * br, ai + j0 * bi, br, bi, rot_re[j0:],
+                       rot_im[j0:], sigma[k], zbase + np.uint64(j0) * GOLDEN, lim)
+            j0 = j1
         for j in range(m):
             out[start + j] = complex(yr[j], yi[j])
-        xr[0] = xr[m]
-        xi[0] = xi[m]
         k += 1
-    end_mu = mu0 + n * dmu
-    state[0] = end_mu - math.floor(end_mu)
+    end_d = d0 + n * dmu
+    state[0] = end_d - wrap * math.floor(end_d / wrap)
     end = phase + n * dphase
     state[1] = end - 2.0 * math.pi * math.floor(end / (2.0 * math.pi))
     if n > 0:
         state[2] = x[n - 1].real
         state[3] = x[n - 1].imag
+    # the ring keeps the last input samples at their stream index modulo its size, as many as the
+    # next block can reach back: floor(delay) + 2 while the delay grows (the block's own samples
+    # serve the rest), all of them while it falls (it wraps up to ring.size - 2); two slice
+    # copies, not a masked store per sample (that cost ~10 % of a 20-ppm link's 16,384-sample block)
+    reach = ring.size if dmu < 0.0 else int(state[0]) + 3
+    count = min(n, ring.size, reach)
+    first = n - count
+    pos = (np.int64(counter0) + first) & (ring.size - 1)
+    head = min(count, ring.size - pos)
+    ring[pos:pos + head] = x[first:first + head]
+    ring[:count - head] = x[first + head:n]
 
 
 @njit(**JIT)
-def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase, sigma, seed, counter0, clip,
+def apply_channel_kernel(x, out, state, ring, gain_re, gain_im, grid_step, dmu, dphase, sigma, seed, counter0, clip,
                          end_at_n=False):
     """Apply one block of a channel realisation.
 
@@ -180,8 +245,13 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
     x, out : complex64[:]
         Input and output blocks (same length; may not alias).
     state : float64[4]
-        ``[mu, phase, prev_re, prev_im]``: fractional delay in [0, 1), carrier phase, and the
-        previous block's last input sample; updated in place.
+        ``[delay, phase, last_re, last_im]``: the delay in samples (in ``[0, wrap)``), carrier
+        phase, and the previous block's last input sample; updated in place.
+    ring : complex64[:]
+        The last ``ring.size`` input samples (a power of two, at least 2), each at its stream
+        index modulo ``ring.size``; updated in place. Its size sets where the delay wraps:
+        ``ring.size - 2`` samples, or 1 for a two-sample ring, which keeps a fractional delay
+        only.
     gain_re, gain_im : float64[:]
         Complex channel gain at samples ``0, grid_step, 2 grid_step, ...`` (at least
         ``ceil(n / grid_step) + 1`` points); linear interpolation between them. With
@@ -189,14 +259,14 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
         ``min(i grid_step, n)``), so a partial last segment reaches it at the block's end.
     grid_step : int
     dmu : float
-        Fractional-delay change per sample (the sample-clock offset), ``|dmu| < 1``.
+        Delay change per sample (the sample-clock offset), ``|dmu| < 1``.
     dphase : float
         Carrier phase step per sample (carrier offset plus Doppler), radians.
     sigma : float64[:]
         Noise standard deviation per real component, one value per grid segment (the noise
         level may move from one sounder period to the next).
     seed, counter0 : uint64
-        Noise stream and the index of this block's first sample in it.
+        Noise stream and the index of this block's first sample in it (also the ring's index).
     clip : float
         Clipping level per rail (0: off).
     end_at_n : bool
@@ -205,17 +275,20 @@ def apply_channel_kernel(x, out, state, gain_re, gain_im, grid_step, dmu, dphase
 
     Notes
     -----
-    Sample ``i`` is ``((1 - mu_i) x[i] + mu_i x[i-1]) g_i e^{j(phase + i dphase)} + noise``,
-    clipped, with ``mu_i = (mu + i dmu) mod 1``. Each grid segment is processed in planar
-    float64 buffers with nothing carried from sample to sample, so the loop vectorises (about
-    1.5x the scalar loop); ``Link`` builds the phasor table once and calls
+    Sample ``i`` is ``((1 - mu_i) x[i - k_i] + mu_i x[i - k_i - 1]) g_i e^{j(phase + i dphase)} +
+    noise``, clipped, with the delay ``d_i = (delay + i dmu) mod wrap``, ``k_i`` its whole part
+    and ``mu_i`` its fraction; input before the stream's first sample is zero. The delay
+    accumulates, as a sample-clock offset does, until it wraps (every ``wrap / |dmu|`` samples);
+    a negative offset starts at ``wrap``, a latency of ``wrap`` samples. Each grid segment is
+    processed in planar float64 buffers with nothing carried from sample to sample, so the loop
+    vectorises (about 1.5x the scalar loop); ``Link`` builds the phasor table once and calls
     :func:`apply_channel_rot`.
     """
     seg = min(grid_step, max(x.size, 1))
     rot_re = np.empty(grid_step)
     rot_im = np.empty(grid_step)
     phasor_table(seg, dphase, rot_re, rot_im)
-    apply_channel_rot(x, out, state, gain_re, gain_im, grid_step, dmu, dphase, rot_re, rot_im, sigma, seed,
+    apply_channel_rot(x, out, state, ring, gain_re, gain_im, grid_step, dmu, dphase, rot_re, rot_im, sigma, seed,
                       counter0, clip, end_at_n)
 
 

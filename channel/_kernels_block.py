@@ -152,12 +152,14 @@ def origin_tolerance_s(t0_s, fs_hz):
 
 
 @njit(**JIT_EXACT)
-def iq_apply_block(x, out, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_st, track_u, track_st, seed):
+def iq_apply_block(x, out, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_st, track_u, track_st, seed,
+                   ring):
     """``Link.apply_iq`` in one call: the gain grid of :func:`iq_gains_block`, the noise level of
     each segment (its jitter from the sounder period of the segment's stream time, ``origin_s +
     sample / fs``; ``origin_s`` placed at the first block), then ``apply_channel_rot`` from ``x``
-    (complex64, length >= 1) into ``out``. Returns the status (``STATUS``; nonzero: nothing
-    applied, the state untouched)."""
+    (complex64, length >= 1) into ``out``, with ``ring`` the link's history of input samples
+    (the sample-clock delay's). Returns the status (``STATUS``; nonzero: nothing applied, the
+    state untouched)."""
     n = x.size
     status, re, im, _, _, spread = _block_gains(n, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand, drop_st,
                                                 track_u, track_st)
@@ -176,7 +178,7 @@ def iq_apply_block(x, out, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand,
                            sigma, st[_S_ORIGIN])
     if bi[_DECORRELATE] != 0:
         decorrelated_sigma_kernel(x, grid_step, spread, sigma)
-    apply_channel_rot(x, out, st[0:4], re, im, grid_step, bf[_DMU], bf[_DPHASE], table(bf, bi, _NF, _T_ROT_RE),
+    apply_channel_rot(x, out, st[0:4], ring, re, im, grid_step, bf[_DMU], bf[_DPHASE], table(bf, bi, _NF, _T_ROT_RE),
                       table(bf, bi, _NF, _T_ROT_IM), sigma, seed, np.uint64(counter), bf[_CLIP], True)
     st[_S_COUNTER] = counter + n
     return 0

@@ -47,6 +47,10 @@ GEOMETRY_STEP_S = 0.1  # pose time between large-scale evaluations in apply_iq's
 DROPOUT_STEP = 8192  # samples between dropout-state evaluations in apply_iq (4 ms at 2 MS/s)
 FADING_STEP = 1024  # samples between fading evaluations in apply_iq (>= 17 per cycle at 113 Hz)
 JITTER_TABLE = 1 << 16  # noise-jitter values, one per sounder period (repeats after ~36 min)
+# input samples a link with a sample-clock offset keeps: its delay accumulates up to CLOCK_RING - 2
+# samples (32.8 ms at 2 MS/s; 18 h at 0.5 ppm, 27 min at 20 ppm) before it wraps, and a negative
+# offset starts there (a latency of that much); 512 KiB of complex64 per link
+CLOCK_RING = 1 << 16
 FADING_POINTS = 16  # fading gains averaged per sounder period in measure (>= 4 per Doppler cycle at 10 m/s)
 TRACK_BLOCK = 4096  # sounder periods of tracking draws generated at a time
 _ST_LOS, _ST_FADING, _ST_TURN, _ST_COUNTER, _ST_ORIGIN = (_kblock.STATE.index(k) for k in (
@@ -264,11 +268,16 @@ class Link:
             self.iq_noise_db = -math.inf
         self.noise_bin_db = float(iq_noise_to_bin_db(self.iq_noise_db, sounder))
         # streaming state shared by both fidelities
-        # the streaming state of both paths in one array (_kernels_block.STATE): the fractional
+        # the streaming state of both paths in one array (_kernels_block.STATE): the sample-clock
         # delay, carrier phase and last sample, the LOS and fading cycles (NaN: not started), the
         # last turn-rate evaluation (time NaN: none; its time, yaw and rate), the noise counter and
         # the stream time of its sample 0 (NaN: placed by the first block)
         self._st = np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, 0.0, 0.0, math.nan])
+        # the input history the sample-clock delay reads (_kernels.apply_channel_kernel): without
+        # an offset the delay stays at 0 and the sample before the block is all it needs
+        self._clock_ring = np.zeros(CLOCK_RING if p.impairments.clock_ppm else 2, dtype=np.complex64)
+        if p.impairments.clock_ppm < 0.0:  # a falling delay starts just under the wrap (and falls from there)
+            self._st[0] = CLOCK_RING - 2.0 + p.impairments.clock_ppm * 1e-6
         self._block_args: tuple | None = None  # the rest of the realisation packed for _kernels_block
         self._nodes: dict[int, tuple] = {}  # geometry grid of apply_iq: node index -> large-scale values
         self._az_tables: tuple | None = None
@@ -671,7 +680,8 @@ class Link:
         if n == 0:
             return out
         if self.use_kernels:
-            status = _kblock.iq_apply_block(x, out, *self._block_call(n, rx_pose_start, rx_pose_end), self.noise_seed)
+            status = _kblock.iq_apply_block(x, out, *self._block_call(n, rx_pose_start, rx_pose_end), self.noise_seed,
+                                            self._clock_ring)
             if status:
                 raise ChannelError(f"Link.apply_iq: {_kblock.STATUS[status]}")  # never: _block_call draws ahead
             return out
@@ -696,9 +706,9 @@ class Link:
                 np.maximum(np.bincount(seg, minlength=n_seg), 1)
             sigma = np.sqrt(sigma ** 2 + 0.5 * gain["spread"][:n_seg] * px)
         # the grid's last point lies at sample n (end_at_n): a partial last segment reaches it
-        _kernels.apply_channel_kernel(x, out, self._iq_state, gain["re"], gain["im"], GRID_STEP, dmu, dphase,
-                                      sigma, self.noise_seed, self._iq_counter, self.profile.impairments.clip_level,
-                                      True)
+        _kernels.apply_channel_kernel(x, out, self._iq_state, self._clock_ring, gain["re"], gain["im"], GRID_STEP, dmu,
+                                      dphase, sigma, self.noise_seed, self._iq_counter,
+                                      self.profile.impairments.clip_level, True)
         self._iq_counter = np.uint64(self._iq_counter + np.uint64(n))
         return out
 

@@ -31,16 +31,33 @@ def ref_noise(seed: int, counter0: int, n: int) -> tuple[np.ndarray, np.ndarray]
     return ref_normal(z), ref_normal(z >> np.uint64(32))
 
 
-def ref_apply(x, state, gre, gim, step, dmu, dphase, sigma, seed, counter0, clip):
-    """The obvious per-sample formula of the kernel, vectorised."""
+def ref_history(x, ring, counter0):
+    """Input sample ``s`` of the block as a function (``s < 0``: the ring's, zero before the stream)."""
+    xx = x.astype(np.complex128)
+    rr = ring.astype(np.complex128)
+
+    def sample(s):
+        s = np.asarray(s, dtype=np.int64)
+        t = counter0 + s
+        hist = np.where(t >= 0, rr[np.maximum(t, 0) % rr.size], 0.0)
+        return np.where(s >= 0, xx[np.clip(s, 0, max(xx.size - 1, 0))] if xx.size else 0.0, hist)
+    return sample
+
+
+def ref_apply(x, state, gre, gim, step, dmu, dphase, sigma, seed, counter0, clip, ring=None):
+    """The obvious per-sample formula of the kernel, vectorised (``ring`` of two: the fractional
+    delay alone; updated in place as the kernel's)."""
+    ring = np.zeros(2, np.complex64) if ring is None else ring
     if np.ndim(sigma) == 0:
         sigma = np.full(max(gre.size - 1, 1), float(sigma))
     n = x.size
     i = np.arange(n)
-    xx = x.astype(np.complex128)
-    prev = np.concatenate([[complex(state[2], state[3])], xx[:-1]])
-    mu = (state[0] + i * dmu) % 1.0
-    y = (1.0 - mu) * xx + mu * prev
+    wrap = ring.size - 2.0 if ring.size > 2 else 1.0
+    d = (state[0] + i * dmu) % wrap
+    whole = np.floor(d).astype(np.int64)
+    mu = d - whole
+    sample = ref_history(x, ring, counter0)
+    y = (1.0 - mu) * sample(i - whole) + mu * sample(i - whole - 1)
     k = i // step
     frac = (i - k * step) / step
     g = (gre[k] + 1j * gim[k]) + frac * ((gre[k + 1] + 1j * gim[k + 1]) - (gre[k] + 1j * gim[k]))
@@ -51,14 +68,21 @@ def ref_apply(x, state, gre, gim, step, dmu, dphase, sigma, seed, counter0, clip
         y = y + sig * (nr + 1j * ni)
     if clip > 0:
         y = np.clip(y.real, -clip, clip) + 1j * np.clip(y.imag, -clip, clip)
+    # as many as the next block can reach back: floor(delay) + 2 while it grows, all while it falls
+    end = (state[0] + n * dmu) % wrap
+    reach = ring.size if dmu < 0 else int(end) + 3
+    for j in range(max(0, n - min(ring.size, reach)), n):
+        ring[(counter0 + j) % ring.size] = x[j]
     return y.astype(np.complex64)
 
 
-def run_kernel(x, state, gre, gim, step, dmu, dphase, sigma, seed, counter0, clip):
+def run_kernel(x, state, gre, gim, step, dmu, dphase, sigma, seed, counter0, clip, ring=None):
+    ring = np.zeros(2, np.complex64) if ring is None else ring
     out = np.empty_like(x)
     if np.ndim(sigma) == 0:
         sigma = np.full(max(gre.size - 1, 1), float(sigma))
-    K.apply_channel_kernel(x, out, state, gre, gim, step, dmu, dphase, sigma, np.uint64(seed), np.uint64(counter0), clip)
+    K.apply_channel_kernel(x, out, state, ring, gre, gim, step, dmu, dphase, sigma, np.uint64(seed),
+                           np.uint64(counter0), clip)
     return out
 
 
@@ -83,15 +107,21 @@ def test_noise_generator_matches_reference_and_is_normal():
     assert abs(np.corrcoef(nr[1:], nr[:-1])[0, 1]) < tol
 
 
+@pytest.mark.parametrize("ring_size", [2, 1024])
 @pytest.mark.parametrize("n", [1, 5, 63, 64, 65, 1000, 4097])
-def test_kernel_equals_reference_random(rng, n):
+def test_kernel_equals_reference_random(rng, n, ring_size):
     x, gre, gim = random_case(rng, n)
     state = np.array([0.3, 1.1, 0.2, -0.4])
-    args = (gre, gim, 64, 2.3e-3, 0.01, 0.05, 99, 1234, 0.0)  # mu never lands on a wrap exactly
-    want = ref_apply(x, state.copy(), *args)
-    got = run_kernel(x, state, *args)
+    ring = (rng.standard_normal(ring_size) + 1j * rng.standard_normal(ring_size)).astype(np.complex64)
+    ring_ref = ring.copy()
+    # the delay's whole part steps every 435 samples; mu never lands on a step exactly
+    args = (gre, gim, 64, 2.3e-3, 0.01, 0.05, 99, 1234, 0.0)
+    want = ref_apply(x, state.copy(), *args, ring=ring_ref)
+    got = run_kernel(x, state, *args, ring=ring)
     np.testing.assert_allclose(got, want, rtol=0, atol=2e-5 * max(1.0, np.abs(want).max()))
-    assert 0.0 <= state[0] < 1.0
+    np.testing.assert_array_equal(ring, ring_ref)
+    assert 0.0 <= state[0] < (1.0 if ring_size == 2 else ring_size - 2)
+    assert state[0] == pytest.approx((0.3 + n * 2.3e-3) % (1.0 if ring_size == 2 else ring_size - 2.0))
     assert state[2] == np.float32(x[-1].real) and state[3] == np.float32(x[-1].imag)
 
 
@@ -116,23 +146,86 @@ def test_kernel_propagates_nan(rng):
     assert np.isnan(got[100]) and np.isfinite(got[99])
 
 
+@pytest.mark.parametrize("ring_size, dmu", [(2, 1e-3), (2, 0.2937), (256, 1e-3), (256, -7e-3), (64, 0.05)])
 @pytest.mark.parametrize("cuts", [[64 * 3, 64 * 10], [1, 2, 64 * 7], [500, 777]])
-def test_kernel_chunked_equals_one_shot(rng, cuts):
+def test_kernel_chunked_equals_one_shot(rng, cuts, ring_size, dmu):
+    """Chunks carry the delay and the ring: one-shot output, bit for bit up to float rounding,
+    across whole-delay steps, reads of earlier chunks and (ring 64 at 0.05/sample) wraps."""
     n = 64 * 20
     x, gre, gim = random_case(rng, n)
     state = np.array([0.1, 0.0, 0.0, 0.0])
-    dmu, dphase, sigma, seed, clip = 1e-3, 0.003, 0.1, 42, 0.0
+    dphase, sigma, seed, clip = 0.003, 0.1, 42, 0.0
     # a per-sample gain grid (step 1) makes any chunk boundary a grid point
     rows = np.interp(np.arange(n + 1), np.arange(gre.size) * 64, gre)
     rows_i = np.interp(np.arange(n + 1), np.arange(gim.size) * 64, gim)
-    one = run_kernel(x, state.copy(), rows, rows_i, 1, dmu, dphase, sigma, seed, 0, clip)
+    ring = np.zeros(ring_size, np.complex64)
+    one = run_kernel(x, state.copy(), rows, rows_i, 1, dmu, dphase, sigma, seed, 0, clip, ring=ring.copy())
+    want = ref_apply(x, state.copy(), rows, rows_i, 1, dmu, dphase, sigma, seed, 0, clip, ring=ring.copy())
+    np.testing.assert_allclose(one, want, atol=2e-5 * max(1.0, np.abs(want).max()))
     st = state.copy()
     parts, start = [], 0
     for stop in cuts + [n]:
         parts.append(run_kernel(x[start:stop], st, rows[start:stop + 1], rows_i[start:stop + 1], 1, dmu, dphase,
-                                sigma, seed, start, clip))
+                                sigma, seed, start, clip, ring=ring))
         start = stop
     np.testing.assert_allclose(np.concatenate(parts), one, atol=1e-5)
+
+
+def _lag_samples(y, x, centre, half=2048, max_lag=64):
+    """The lag of ``y`` behind ``x`` around sample ``centre`` (cross-correlation peak, parabolic)."""
+    seg = slice(centre - half, centre + half)
+    lags = np.arange(-max_lag, max_lag + 1)
+    c = np.array([np.abs(np.vdot(x[centre - half - k:centre + half - k], y[seg])) for k in lags])
+    j = int(np.argmax(c))
+    a, b, e = c[j - 1], c[j], c[j + 1]
+    return lags[j] + 0.5 * (a - e) / (a - 2 * b + e)
+
+
+def _smooth_noise(rng, n):
+    """Complex noise low-passed to a quarter of the band (linear interpolation is then near exact)."""
+    from scipy.signal import firwin, lfilter
+    w = rng.standard_normal(n + 256) + 1j * rng.standard_normal(n + 256)
+    return lfilter(firwin(129, 0.25), 1.0, w)[256:].astype(np.complex64)
+
+
+def test_sample_clock_delay_accumulates(rng):
+    """A sample-clock offset drifts the stream: the lag grows as i * dmu (tolerance 0.05 samples)
+    past whole samples, processed in blocks; a two-sample ring keeps the old sawtooth under one."""
+    n, dmu, block = 120_000, 2.5e-4, 16_384
+    x = _smooth_noise(rng, n)
+    ones = np.ones(n // 64 + 2)
+    zero = np.zeros_like(ones)
+
+    def run(ring_size):
+        st, ring, out = np.zeros(4), np.zeros(ring_size, np.complex64), np.empty(n, np.complex64)
+        for a in range(0, n, block):
+            b = min(a + block, n)
+            k = a // 64
+            out[a:b] = run_kernel(x[a:b], st, ones[k:], zero[k:], 64, dmu, 0.0, 0.0, 1, a, 0.0, ring=ring)
+        return out
+
+    drifted, sawtooth = run(1 << 12), run(2)
+    for centre in (10_000, 40_000, 70_000, 100_000):
+        assert _lag_samples(drifted, x, centre) == pytest.approx(centre * dmu, abs=0.05)
+        assert -0.05 <= _lag_samples(sawtooth, x, centre) <= 1.05
+    assert centre * dmu > 20  # the test looks past the one-sample sawtooth
+
+
+def test_negative_sample_clock_offset_starts_at_the_wrap(rng):
+    """A negative offset started just under the wrap (as ``Link`` starts one) has ring.size - 2
+    samples of latency (zeros before the stream); the lag then falls at |dmu| and wraps back up
+    every (ring.size - 2) / |dmu| samples."""
+    n, dmu, size = 400_000, -2e-4, 64
+    wrap = size - 2.0
+    x = _smooth_noise(rng, n)
+    ones = np.ones(n // 64 + 2)
+    ring = np.zeros(size, np.complex64)
+    state = np.array([wrap + dmu, 0.0, 0.0, 0.0])
+    y = run_kernel(x, state, ones, np.zeros_like(ones), 64, dmu, 0.0, 0.0, 1, 0, 0.0, ring=ring)
+    assert np.all(y[:size - 4] == 0) and y[size] != 0  # sample i reads x[i - floor(wrap - (i + 1) |dmu|)]
+    for centre in (100_000, 250_000, 330_000):  # the last one past the wrap at 310,000
+        want = (wrap + (centre + 1) * dmu) % wrap
+        assert _lag_samples(y, x, centre, half=1024, max_lag=int(wrap)) == pytest.approx(want, abs=0.05)
 
 
 def ref_compose(amp_db, los_cycles, idx, f_idx, f_cycles, cos_angles, phases, los_amp, diffuse_amp):

@@ -95,13 +95,13 @@ def test_block_kernel_refuses_missing_draws_without_touching_state():
     short_drop[-3] = link.dropout.state.copy()  # (..., candidates, dropout state, track draws, track state)
     short_drop[-3][3] = 0.0  # the first undrawn candidate starts before the block
     short_drop[-3][1] = short_drop[-3][0]
-    assert KB.iq_apply_block(x, out, *short_drop, link.noise_seed) == 1
+    assert KB.iq_apply_block(x, out, *short_drop, link.noise_seed, link._clock_ring) == 1
     np.testing.assert_array_equal(link._st, st)
     short_track = args.copy()
     short_track[-2] = np.ascontiguousarray(link._track_u[:, :1])
-    assert KB.iq_apply_block(x, out, *short_track, link.noise_seed) == 2
+    assert KB.iq_apply_block(x, out, *short_track, link.noise_seed, link._clock_ring) == 2
     np.testing.assert_array_equal(link._st, st)
-    assert KB.iq_apply_block(x, out, *args, link.noise_seed) == 0 and np.isfinite(out).all()
+    assert KB.iq_apply_block(x, out, *args, link.noise_seed, link._clock_ring) == 0 and np.isfinite(out).all()
 
 
 def test_apply_channel_rot_equals_apply_channel_kernel(rng):
@@ -113,14 +113,16 @@ def test_apply_channel_rot_equals_apply_channel_kernel(rng):
     outs = []
     for rot in (False, True):
         state = np.array([0.4, 2.0, 0.1, -0.2])
+        ring = np.zeros(256, np.complex64)
         out = np.empty_like(x)
         if rot:
             rr, ri = np.empty(64), np.empty(64)
             K.phasor_table(64, 0.02, rr, ri)
-            K.apply_channel_rot(x, out, state, gre, gim, 64, -1e-3, 0.02, rr, ri, sigma, np.uint64(3), np.uint64(9),
-                                2.0)
+            K.apply_channel_rot(x, out, state, ring, gre, gim, 64, -1e-3, 0.02, rr, ri, sigma, np.uint64(3),
+                                np.uint64(9), 2.0)
         else:
-            K.apply_channel_kernel(x, out, state, gre, gim, 64, -1e-3, 0.02, sigma, np.uint64(3), np.uint64(9), 2.0)
-        outs.append((out, state))
-    np.testing.assert_array_equal(outs[0][0], outs[1][0])
-    np.testing.assert_array_equal(outs[0][1], outs[1][1])
+            K.apply_channel_kernel(x, out, state, ring, gre, gim, 64, -1e-3, 0.02, sigma, np.uint64(3), np.uint64(9),
+                                   2.0)
+        outs.append((out, state, ring))
+    for a, b in zip(*outs):
+        np.testing.assert_array_equal(a, b)

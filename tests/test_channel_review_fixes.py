@@ -131,17 +131,19 @@ def _ref_apply(x: np.ndarray, state: np.ndarray, pos: np.ndarray, g: np.ndarray,
     between its points at sample positions ``pos``."""
     i = np.arange(x.size)
     xx = x.astype(np.complex128)
-    prev = np.concatenate([[complex(state[2], state[3])], xx[:-1]])
+    prev = np.concatenate([[0.0], xx[:-1]])  # a two-sample ring at the stream's start: zero before it
     mu = (state[0] + i * dmu) % 1.0
     gain = np.interp(i, pos, g.real) + 1j * np.interp(i, pos, g.imag)
     return (((1.0 - mu) * xx + mu * prev) * gain * np.exp(1j * (state[1] + i * dphase))).astype(np.complex64)
 
 
 def _run(x: np.ndarray, state: np.ndarray, g: np.ndarray, step: int, dmu: float, dphase: float,
-         counter0: int = 0) -> np.ndarray:
+         counter0: int = 0, ring: np.ndarray | None = None) -> np.ndarray:
+    """The kernel with a two-sample ring (a fractional delay, the sample before the block) unless given."""
     out = np.empty_like(x)
-    K.apply_channel_kernel(x, out, state, g.real.copy(), g.imag.copy(), step, dmu, dphase, np.zeros(g.size),
-                           np.uint64(1), np.uint64(counter0), 0.0, True)
+    ring = np.zeros(2, np.complex64) if ring is None else ring
+    K.apply_channel_kernel(x, out, state, ring, g.real.copy(), g.imag.copy(), step, dmu, dphase,
+                           np.zeros(g.size), np.uint64(1), np.uint64(counter0), 0.0, True)
     return out
 
 
@@ -179,15 +181,15 @@ def test_kernel_chunks_off_the_grid_equal_one_shot(rng: np.random.Generator) -> 
     dmu, dphase = math.sqrt(2.0) * 1e-4, 0.003  # mu wraps between samples: no rounding decides a slip
     one = _run(x, np.zeros(4), gain(_link_grid(n, GRID_STEP)), GRID_STEP, dmu, dphase)
     cuts = [300, 1, 257, *rng.integers(1, 3000, 40)]
-    st, parts, s = np.zeros(4), [], 0
+    st, ring, parts, s = np.zeros(4), np.zeros(2, np.complex64), [], 0
     for c in cuts:
         e = min(s + int(c), n)
-        parts.append(_run(x[s:e], st, gain(s + _link_grid(e - s, GRID_STEP)), GRID_STEP, dmu, dphase, s))
+        parts.append(_run(x[s:e], st, gain(s + _link_grid(e - s, GRID_STEP)), GRID_STEP, dmu, dphase, s, ring))
         s = e
         if s == n:
             break
     if s < n:
-        parts.append(_run(x[s:], st, gain(s + _link_grid(n - s, GRID_STEP)), GRID_STEP, dmu, dphase, s))
+        parts.append(_run(x[s:], st, gain(s + _link_grid(n - s, GRID_STEP)), GRID_STEP, dmu, dphase, s, ring))
     np.testing.assert_allclose(np.concatenate(parts), one, rtol=0, atol=2e-6 * np.abs(one).max())
 
 
