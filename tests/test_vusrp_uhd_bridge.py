@@ -325,6 +325,18 @@ def test_a_stuck_bridge_is_stopped_after_bridge_timeout():
         device.get_rx_rate()
 
 
+def test_a_slow_start_is_not_a_stuck_request(tmp_path):
+    """The bridge's start (interpreter, uhd, here a device module that takes 2 s to import) may
+    outlast a short bridge_timeout: the wait for its hello is START_TIMEOUT_S at least."""
+    slow = tmp_path / "slow_device.py"
+    slow.write_text(f"import time\ntime.sleep(2.0)\nexec(open({str(FAKE)!r}).read())\n")
+    device = vusrp.open(f"type=b200,bridge=1,device_module={slow},bridge_timeout=1")
+    try:
+        assert device.get_rx_rate() > 0
+    finally:
+        device.close()
+
+
 def test_a_dropped_device_reaps_its_bridge():
     device = _fake()
     streamer = device.get_rx_stream(StreamArgs("fc32"))

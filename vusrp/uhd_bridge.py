@@ -66,6 +66,9 @@ DEVICE_MODULE_ENV = "FOXHUNT_UHD_BRIDGE_DEVICE"
 BRIDGE_KEYS = ("bridge", "python", "bridge_timeout", "device_module")  # device args for vusrp, not for UHD
 SERVER = Path(__file__).resolve().parent / "uhd_bridge_server.py"
 _SLICE_MS = 100  # how often a wait checks that the bridge is still alive
+# starting the interpreter and importing uhd is not a request: it may take longer than a short
+# bridge_timeout on a loaded machine (over 1 s beside a two-worker test run, 2026-12-18)
+START_TIMEOUT_S = 30.0
 _RELEASE_S = 10.0  # how long shutdown waits for another thread to let go of a link (it does within a slice)
 
 
@@ -213,7 +216,8 @@ class BridgeProcess:
         The interpreter that runs ``uhd_bridge_server.py`` (its uhd must work with its numpy).
     timeout_s : float
         The longest any request may take beyond its own timeout (opening a B205mini loads
-        its FPGA image: several seconds).
+        its FPGA image: several seconds). The bridge's start (its hello) may take the longer of
+        this and ``START_TIMEOUT_S``.
     device_module : str, optional
         Test hook: a Python file whose ``MultiUSRP`` the bridge uses instead of UHD's.
     """
@@ -259,7 +263,7 @@ class BridgeProcess:
             command += ["--device-module", str(Path(device_module).resolve())]
         self._state.popen = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=self._state.log,
                                              stderr=subprocess.STDOUT, cwd=self._state.tmpdir)
-        deadline = time.monotonic() + self.timeout_s
+        deadline = time.monotonic() + max(self.timeout_s, START_TIMEOUT_S)
         sock = self.control.sock
         while not sock.poll(_SLICE_MS, zmq.POLLIN):
             if self._state.popen.poll() == proto.EXIT_MISSING_MODULE:
