@@ -51,7 +51,7 @@ def _numpy_seconds(x, gre, gim) -> float:
     best = np.inf
     for _ in range(3):
         t0 = time.perf_counter()
-        ref_apply(x, np.array([0.2, 0.0, 0.0, 0.0]), gre, gim, 256, 1e-6, 1e-3, SIGMA, 7, 0, 0.05)
+        ref_apply(x, np.array([0.2, 0.0]), gre, gim, 256, 1e-6, 1e-3, SIGMA, 7, 0, 0.05)
         best = min(best, time.perf_counter() - t0)
     return best
 
@@ -60,7 +60,7 @@ def test_bench_apply_kernel_every_effect(benchmark):
     rng = np.random.default_rng(1)
     x, gre, gim = _case(rng)
     out = np.empty_like(x)
-    state = np.array([0.2, 0.0, 0.0, 0.0])
+    state = np.array([0.2, 0.0])
     ring = np.zeros(CLOCK_RING, np.complex64)  # a link with a sample-clock offset (1 ppm here) keeps this ring
 
     def run():
@@ -208,7 +208,7 @@ def kernel_rate(n: int = N, rounds: int = 8) -> dict:
     rng = np.random.default_rng(1)
     x, gre, gim = _case(rng)
     out = np.empty_like(x)
-    state = np.array([0.2, 0.0, 0.0, 0.0])
+    state = np.array([0.2, 0.0])
     ring = np.zeros(CLOCK_RING, np.complex64)  # a link with a sample-clock offset (1 ppm here) keeps this ring
     K.apply_channel_kernel(x, out, state, ring, gre, gim, 256, 1e-6, 1e-3, SIGMA, np.uint64(7), np.uint64(0), 0.05)
     c0 = time.process_time()

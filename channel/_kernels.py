@@ -219,9 +219,6 @@ def apply_channel_rot(x, out, state, ring, gain_re, gain_im, grid_step, dmu, dph
     state[0] = end_d - wrap * math.floor(end_d / wrap)
     end = phase + n * dphase
     state[1] = end - 2.0 * math.pi * math.floor(end / (2.0 * math.pi))
-    if n > 0:
-        state[2] = x[n - 1].real
-        state[3] = x[n - 1].imag
     # the ring keeps the last input samples at their stream index modulo its size, as many as the
     # next block can reach back: floor(delay) + 2 while the delay grows (the block's own samples
     # serve the rest), all of them while it falls (it wraps up to ring.size - 2); two slice
@@ -244,9 +241,9 @@ def apply_channel_kernel(x, out, state, ring, gain_re, gain_im, grid_step, dmu, 
     ----------
     x, out : complex64[:]
         Input and output blocks (same length; may not alias).
-    state : float64[4]
-        ``[delay, phase, last_re, last_im]``: the delay in samples (in ``[0, wrap)``), carrier
-        phase, and the previous block's last input sample; updated in place.
+    state : float64[2]
+        ``[delay, phase]``: the delay in samples (in ``[0, wrap)``) and the carrier phase;
+        updated in place (the samples before the block are in ``ring``).
     ring : complex64[:]
         The last ``ring.size`` input samples (a power of two, at least 2), each at its stream
         index modulo ``ring.size``; updated in place. Its size sets where the delay wraps:

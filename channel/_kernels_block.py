@@ -36,7 +36,7 @@ BLOCK_FLAGS = ("grid_step", "fading_step", "drop_step", "coarse_step", "fading",
 BLOCK_TABLES = ("rot_re", "rot_im", "cos_angles", "phases", "jitter_db", "ov_elev", "ov_unlock")
 # counter: samples since the link's first block; origin_s: the stream time of counter 0 (NaN: not
 # placed yet, set at the first block as t0 - counter / fs), so the noise jitter follows stream time
-STATE = ("mu", "phase", "prev_re", "prev_im", "los_cycles", "fading_cycles", "turn_t", "turn_yaw", "turn_dps",
+STATE = ("delay", "phase", "los_cycles", "fading_cycles", "turn_t", "turn_yaw", "turn_dps",
          "counter", "origin_s")
 STATUS = ("ok", "dropout candidates not drawn", "tracking draws missing")
 
@@ -44,7 +44,7 @@ STATUS = ("ok", "dropout candidates not drawn", "tracking draws missing")
  _TR_DEPTH, _DR_RATE, _DR_MPS, _DR_DPS, _DR_MAX) = range(18)
 _GRID, _FADING_STEP, _DROP_STEP, _COARSE, _HAS_FADING, _HAS_DROPOUT, _HAS_TRACK, _HAS_NOISE, _DECORRELATE = range(9)
 _T_ROT_RE, _T_ROT_IM, _T_COS, _T_PH, _T_JITTER, _T_OV_ELEV, _T_OV_UNLOCK = range(7)
-_S_LOS, _S_FADING, _S_TURN_T, _S_TURN_YAW, _S_TURN_DPS, _S_COUNTER, _S_ORIGIN = 4, 5, 6, 7, 8, 9, 10
+_S_LOS, _S_FADING, _S_TURN_T, _S_TURN_YAW, _S_TURN_DPS, _S_COUNTER, _S_ORIGIN = 2, 3, 4, 5, 6, 7, 8
 _NF = len(BLOCK_FLAGS)
 
 
@@ -178,7 +178,7 @@ def iq_apply_block(x, out, t0, t1, poses, ls_rf, ls_ri, nodes, bf, bi, st, cand,
                            sigma, st[_S_ORIGIN])
     if bi[_DECORRELATE] != 0:
         decorrelated_sigma_kernel(x, grid_step, spread, sigma)
-    apply_channel_rot(x, out, st[0:4], ring, re, im, grid_step, bf[_DMU], bf[_DPHASE], table(bf, bi, _NF, _T_ROT_RE),
+    apply_channel_rot(x, out, st[0:2], ring, re, im, grid_step, bf[_DMU], bf[_DPHASE], table(bf, bi, _NF, _T_ROT_RE),
                       table(bf, bi, _NF, _T_ROT_IM), sigma, seed, np.uint64(counter), bf[_CLIP], True)
     st[_S_COUNTER] = counter + n
     return 0

@@ -269,15 +269,15 @@ class Link:
         self.noise_bin_db = float(iq_noise_to_bin_db(self.iq_noise_db, sounder))
         # streaming state shared by both fidelities
         # the streaming state of both paths in one array (_kernels_block.STATE): the sample-clock
-        # delay, carrier phase and last sample, the LOS and fading cycles (NaN: not started), the
+        # delay and carrier phase, the LOS and fading cycles (NaN: not started), the
         # last turn-rate evaluation (time NaN: none; its time, yaw and rate), the noise counter and
         # the stream time of its sample 0 (NaN: placed by the first block)
-        self._st = np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, 0.0, 0.0, math.nan])
+        self._st = np.array([0.0, 0.0, 0.0, math.nan, math.nan, math.nan, 0.0, 0.0, math.nan])
         # the input history the sample-clock delay reads (_kernels.apply_channel_kernel): without
         # an offset the delay stays at 0 and the sample before the block is all it needs
         self._clock_ring = np.zeros(CLOCK_RING if p.impairments.clock_ppm else 2, dtype=np.complex64)
-        if p.impairments.clock_ppm < 0.0:  # a falling delay starts just under the wrap (and falls from there)
-            self._st[0] = CLOCK_RING - 2.0 + p.impairments.clock_ppm * 1e-6
+        if p.impairments.clock_ppm < 0.0:  # a falling delay starts just under the wrap (ring size - 2)
+            self._st[0] = self._clock_ring.size - 2.0 + p.impairments.clock_ppm * 1e-6
         self._block_args: tuple | None = None  # the rest of the realisation packed for _kernels_block
         self._nodes: dict[int, tuple] = {}  # geometry grid of apply_iq: node index -> large-scale values
         self._az_tables: tuple | None = None
@@ -292,7 +292,7 @@ class Link:
     # ---- streaming state (views of self._st, named for the numpy path) ----------------------
     @property
     def _iq_state(self) -> np.ndarray:
-        return self._st[0:4]
+        return self._st[0:2]
 
     @property
     def _iq_counter(self) -> np.uint64:

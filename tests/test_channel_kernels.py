@@ -111,7 +111,7 @@ def test_noise_generator_matches_reference_and_is_normal():
 @pytest.mark.parametrize("n", [1, 5, 63, 64, 65, 1000, 4097])
 def test_kernel_equals_reference_random(rng, n, ring_size):
     x, gre, gim = random_case(rng, n)
-    state = np.array([0.3, 1.1, 0.2, -0.4])
+    state = np.array([0.3, 1.1])
     ring = (rng.standard_normal(ring_size) + 1j * rng.standard_normal(ring_size)).astype(np.complex64)
     ring_ref = ring.copy()
     # the delay's whole part steps every 435 samples; mu never lands on a step exactly
@@ -122,16 +122,15 @@ def test_kernel_equals_reference_random(rng, n, ring_size):
     np.testing.assert_array_equal(ring, ring_ref)
     assert 0.0 <= state[0] < (1.0 if ring_size == 2 else ring_size - 2)
     assert state[0] == pytest.approx((0.3 + n * 2.3e-3) % (1.0 if ring_size == 2 else ring_size - 2.0))
-    assert state[2] == np.float32(x[-1].real) and state[3] == np.float32(x[-1].imag)
 
 
 def test_kernel_edges_zero_length_clip_and_wraps(rng):
     x, gre, gim = random_case(rng, 0)
-    state = np.zeros(4)
+    state = np.zeros(2)
     assert run_kernel(x, state, gre, gim, 64, 0.0, 0.0, 0.0, 1, 0, 0.0).size == 0
     # clipping bounds every rail; negative clock offset wraps mu from below
     x, gre, gim = random_case(rng, 3000)
-    state = np.array([0.0, 0.0, 0.0, 0.0])
+    state = np.zeros(2)
     args = (gre * 10, gim * 10, 64, -3.1e-3, -0.2, 0.0, 5, 0, 0.5)
     want = ref_apply(x, state.copy(), *args)
     got = run_kernel(x, state, *args)
@@ -142,7 +141,7 @@ def test_kernel_edges_zero_length_clip_and_wraps(rng):
 def test_kernel_propagates_nan(rng):
     x, gre, gim = random_case(rng, 200)
     x[100] = np.nan
-    got = run_kernel(x, np.zeros(4), gre, gim, 64, 0.0, 0.0, 0.0, 1, 0, 0.0)
+    got = run_kernel(x, np.zeros(2), gre, gim, 64, 0.0, 0.0, 0.0, 1, 0, 0.0)
     assert np.isnan(got[100]) and np.isfinite(got[99])
 
 
@@ -153,7 +152,7 @@ def test_kernel_chunked_equals_one_shot(rng, cuts, ring_size, dmu):
     across whole-delay steps, reads of earlier chunks and (ring 64 at 0.05/sample) wraps."""
     n = 64 * 20
     x, gre, gim = random_case(rng, n)
-    state = np.array([0.1, 0.0, 0.0, 0.0])
+    state = np.array([0.1, 0.0])
     dphase, sigma, seed, clip = 0.003, 0.1, 42, 0.0
     # a per-sample gain grid (step 1) makes any chunk boundary a grid point
     rows = np.interp(np.arange(n + 1), np.arange(gre.size) * 64, gre)
@@ -197,7 +196,7 @@ def test_sample_clock_delay_accumulates(rng):
     zero = np.zeros_like(ones)
 
     def run(ring_size):
-        st, ring, out = np.zeros(4), np.zeros(ring_size, np.complex64), np.empty(n, np.complex64)
+        st, ring, out = np.zeros(2), np.zeros(ring_size, np.complex64), np.empty(n, np.complex64)
         for a in range(0, n, block):
             b = min(a + block, n)
             k = a // 64
@@ -220,7 +219,7 @@ def test_negative_sample_clock_offset_starts_at_the_wrap(rng):
     x = _smooth_noise(rng, n)
     ones = np.ones(n // 64 + 2)
     ring = np.zeros(size, np.complex64)
-    state = np.array([wrap + dmu, 0.0, 0.0, 0.0])
+    state = np.array([wrap + dmu, 0.0])
     y = run_kernel(x, state, ones, np.zeros_like(ones), 64, dmu, 0.0, 0.0, 1, 0, 0.0, ring=ring)
     assert np.all(y[:size - 4] == 0) and y[size] != 0  # sample i reads x[i - floor(wrap - (i + 1) |dmu|)]
     for centre in (100_000, 250_000, 330_000):  # the last one past the wrap at 310,000

@@ -112,7 +112,7 @@ def test_apply_channel_rot_equals_apply_channel_kernel(rng):
     sigma = rng.uniform(0.0, 0.1, n // 64 + 1)
     outs = []
     for rot in (False, True):
-        state = np.array([0.4, 2.0, 0.1, -0.2])
+        state = np.array([0.4, 2.0])
         ring = np.zeros(256, np.complex64)
         out = np.empty_like(x)
         if rot:

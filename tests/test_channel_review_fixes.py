@@ -149,7 +149,7 @@ def _run(x: np.ndarray, state: np.ndarray, g: np.ndarray, step: int, dmu: float,
 
 def test_partial_last_segment_reaches_the_last_point() -> None:
     """The reviewer's case: points 1, 1, 2 at samples 0, 256, 300; sample 299 is 43/44 of the way."""
-    out = _run(np.ones(300, np.complex64), np.zeros(4), np.array([1.0, 1.0, 2.0], complex), 256, 0.0, 0.0)
+    out = _run(np.ones(300, np.complex64), np.zeros(2), np.array([1.0, 1.0, 2.0], complex), 256, 0.0, 0.0)
     assert out[-1].real == pytest.approx(1.0 + 43.0 / 44.0, rel=1e-6)
     np.testing.assert_allclose(out.real, np.interp(np.arange(300), [0, 256, 300], [1.0, 1.0, 2.0]), rtol=1e-6)
 
@@ -161,7 +161,7 @@ def test_kernel_on_link_grid_equals_reference(rng: np.random.Generator, n: int) 
     x = (rng.standard_normal(n) + 1j * rng.standard_normal(n)).astype(np.complex64)
     pos = _link_grid(n, GRID_STEP)
     g = rng.standard_normal(pos.size) + 1j * rng.standard_normal(pos.size)
-    state = np.array([0.3, 1.1, 0.2, -0.4])
+    state = np.array([0.3, 1.1])
     want = _ref_apply(x, state, pos, g, 2.3e-3, 0.01)
     got = _run(x, state, g, GRID_STEP, 2.3e-3, 0.01)
     np.testing.assert_allclose(got, want, rtol=0, atol=2e-6 * max(1.0, np.abs(want).max()))
@@ -179,9 +179,9 @@ def test_kernel_chunks_off_the_grid_equal_one_shot(rng: np.random.Generator) -> 
         return a + b * pos
 
     dmu, dphase = math.sqrt(2.0) * 1e-4, 0.003  # mu wraps between samples: no rounding decides a slip
-    one = _run(x, np.zeros(4), gain(_link_grid(n, GRID_STEP)), GRID_STEP, dmu, dphase)
+    one = _run(x, np.zeros(2), gain(_link_grid(n, GRID_STEP)), GRID_STEP, dmu, dphase)
     cuts = [300, 1, 257, *rng.integers(1, 3000, 40)]
-    st, ring, parts, s = np.zeros(4), np.zeros(2, np.complex64), [], 0
+    st, ring, parts, s = np.zeros(2), np.zeros(2, np.complex64), [], 0
     for c in cuts:
         e = min(s + int(c), n)
         parts.append(_run(x[s:e], st, gain(s + _link_grid(e - s, GRID_STEP)), GRID_STEP, dmu, dphase, s, ring))
