@@ -69,7 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "fitted the same way (ignores --profile)")
     p.add_argument("--iterations", type=int, default=3, help="censoring-correction iterations of the --loo fits")
     p.add_argument("--seed", type=int, default=0, help="0 or more (with --loo at most 2**63 - 1: the fits record it)")
-    p.add_argument("--n-seeds", type=int, default=3, help="replays per flight")
+    p.add_argument("--n-seeds", type=int, default=3,
+                   help="replays per flight (default 3); pooled figures are Monte Carlo estimates: on the "
+                        "testbed leave-one-out the elevation RMSE's sd is 0.76 dB from 3, 0.31 dB from 20")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--plot", type=nonempty_path, metavar="DIR", help="write comparison plots (PNG) here")
     # `serve` is dispatched by main() before parsing; listed so a wrong command's choices name it
